@@ -1,0 +1,1 @@
+"""Everything that talks: schemas, Zenoh bus, vehicle runtime, HTTP service, recorder, CLI."""

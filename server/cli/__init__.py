@@ -1,0 +1,44 @@
+"""The ``glider`` console script: one subcommand per module in this package.
+
+Each subcommand module exposes ``HELP`` (one line), ``add_arguments(parser)`` and ``run(args) -> int``, and
+keeps its heavy imports inside ``run`` so that ``glider --help`` stays fast.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+from collections.abc import Sequence
+
+# subcommand -> module under server.cli (a module per command keeps each one small and owned).
+COMMANDS: dict[str, str] = {
+    "up": "up",
+    "sim": "sim",
+    "serve": "serve",
+    "router": "router",
+    "linearize": "linearize",
+    "experiment": "experiment",
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="glider", description="Steering control and telemetry for underwater gliders.")
+    parser.add_argument("--log-level", default="INFO", help="logging level (DEBUG, INFO, WARNING, ...)")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for name, module_name in COMMANDS.items():
+        try:
+            module = importlib.import_module(f"server.cli.{module_name}")
+        except ModuleNotFoundError as exc:
+            if exc.name != f"server.cli.{module_name}":
+                raise
+            continue  # a command not built yet is simply not offered
+        p = sub.add_parser(name, help=module.HELP, description=module.HELP)
+        module.add_arguments(p)
+        p.set_defaults(_run=module.run)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    return int(args._run(args))

@@ -1,0 +1,311 @@
+"""Every Zenoh key and every message of the system, defined once (DESIGN.md, "Zenoh contract").
+
+The vehicle, the hardware bridge, replay, the operator service, the recorder, the Rerun sink and the tests all
+import from here; nothing else spells a key or a field name. Payloads are UTF-8 JSON in SI units; degrees appear
+only in REST bodies (``heading_deg``) and are converted here, once.
+
+Extensions to DESIGN.md (documented in docs/interfaces.md): ``mpc.horizon_u_m`` / ``mpc.horizon_yaw_rad`` (the
+MPC's predicted input and output over the horizon, for the panel), ``counters`` (rejected commands, deadline
+misses, ... so that bad input is visible in telemetry), and ``dive`` (the current dive's id).
+"""
+from __future__ import annotations
+
+import math
+import re
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, NonNegativeInt, TypeAdapter, model_validator
+
+GLIDER_ID_RE = r"^[a-z0-9_-]{1,32}$"
+_GLIDER_ID = re.compile(GLIDER_ID_RE)
+
+# Hardware limits of the moving mass, Eqs. (33)-(34).
+U_MAX_M = 0.005
+DU_MAX_M = 0.0001
+# Operator bounds on the dimensionless MPC weights of Eqs. (30)-(31).
+WEIGHT_MAX = 1000.0
+
+GliderId = Annotated[str, Field(pattern=GLIDER_ID_RE, description="glider id, [a-z0-9_-]{1,32}")]
+CmdId = Annotated[str, Field(min_length=1, max_length=64, description="client-chosen id echoed by the ack")]
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+Weight = Annotated[float, Field(ge=0.0, le=WEIGHT_MAX, allow_inf_nan=False, description="dimensionless")]
+Mode = Literal["auto", "manual", "off"]
+Source = Literal["sim", "bridge", "replay"]
+
+
+def is_glider_id(glider: str) -> bool:
+    return bool(_GLIDER_ID.match(glider))
+
+
+# --- keys -----------------------------------------------------------------------------------------------------
+def _key(glider: str, leaf: str) -> str:
+    if not is_glider_id(glider):
+        raise ValueError(f"invalid glider id {glider!r}: must match {GLIDER_ID_RE}")
+    return f"glider/{glider}/{leaf}"
+
+
+def telemetry_key(glider: str) -> str:
+    return _key(glider, "telemetry")
+
+
+def cmd_key(glider: str) -> str:
+    return _key(glider, "cmd")
+
+
+def event_key(glider: str) -> str:
+    return _key(glider, "event")
+
+
+def config_key(glider: str) -> str:
+    return _key(glider, "config")
+
+
+def alive_key(glider: str) -> str:
+    return _key(glider, "alive")
+
+
+ALL_TELEMETRY = "glider/*/telemetry"
+ALL_EVENTS = "glider/*/event"
+ALL_CMDS = "glider/*/cmd"
+ALL_CONFIG = "glider/*/config"
+ALL_ALIVE = "glider/*/alive"
+
+
+def glider_of_key(key: str) -> str:
+    """The ``<id>`` of a ``glider/<id>/...`` key; ``ValueError`` if the key is not one of ours."""
+    parts = str(key).split("/")
+    if len(parts) != 3 or parts[0] != "glider" or not is_glider_id(parts[1]):
+        raise ValueError(f"not a glider key: {key!r}")
+    return parts[1]
+
+
+def rerun_path(glider: str, signal: str) -> str:
+    """Rerun entity path of one signal (Rerun paths start with '/', Zenoh keys do not)."""
+    return f"/glider/{glider}/{signal}"
+
+
+class _Msg(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+# --- telemetry ------------------------------------------------------------------------------------------------
+class Estimate(_Msg):
+    """The online estimator's state, Eqs. (25)-(28): theta = [-A, B] published as a[] and b[]."""
+
+    order: Annotated[int, Field(ge=1, le=10)]
+    a: list[Finite] = Field(description="a_1..a_n of Eq. (23)")
+    b: list[Finite] = Field(description="b_1..b_n of Eq. (23)")
+    pred_yaw_rad: Finite | None = Field(None, description="one-step prediction of Eq. (26)")
+    err_rad: Finite | None = Field(None, description="prediction error y(k) - y_hat(k)")
+    cov_trace: Finite | None = Field(None, description="trace of P(k), Eq. (28)")
+
+
+class MpcInfo(_Msg):
+    """The QP of Eqs. (41)-(42) at this step."""
+
+    status: Literal["solved", "held", "off"]
+    solve_us: Finite | None = None
+    iters: NonNegativeInt | None = None
+    cost: Finite | None = None
+    horizon_u_m: list[Finite] = Field(default_factory=list, description="z_k = u(k..k+p-1)")
+    horizon_yaw_rad: list[Finite] = Field(default_factory=list, description="predicted y(k+1..k+p), Eq. (29)")
+
+
+class Counters(_Msg):
+    """Running counts since the vehicle started; bad input is counted, never fatal."""
+
+    cmds_ok: NonNegativeInt = 0
+    cmds_rejected: NonNegativeInt = 0
+    deadline_misses: NonNegativeInt = 0
+    solver_holds: NonNegativeInt = 0
+    samples_skipped: NonNegativeInt = 0
+
+
+class Telemetry(_Msg):
+    """One record per control step on ``glider/<id>/telemetry``; fields a source cannot know are null."""
+
+    glider: GliderId
+    source: Source
+    seq: NonNegativeInt
+    t_s: Finite = Field(description="time since the vehicle started, s")
+    wall_time: Finite = Field(description="UNIX time of the record, s")
+    dive: str | None = None
+    yaw_rad: Annotated[float, Field(ge=-math.pi, le=math.pi)]
+    roll_rad: Finite | None
+    pitch_rad: Finite | None
+    depth_m: Finite | None
+    x_m: Finite | None = None
+    y_m: Finite | None = None
+    speed_m_s: Finite | None = None
+    buoyancy_n: Finite | None = None
+    ref_yaw_rad: Annotated[float, Field(ge=-math.pi, le=math.pi)]
+    u_m: Annotated[float, Field(ge=-U_MAX_M, le=U_MAX_M, description="commanded y_G, m")]
+    mode: Mode
+    w1: Weight
+    w2: Weight
+    estimate: Estimate
+    mpc: MpcInfo
+    counters: Counters = Field(default_factory=Counters)
+
+
+# --- commands (glider/<id>/cmd) -------------------------------------------------------------------------------
+class WeightsCmd(_Msg):
+    type: Literal["weights"]
+    id: CmdId
+    w1: Weight
+    w2: Weight
+
+    @model_validator(mode="after")
+    def _not_both_zero(self) -> WeightsCmd:
+        if self.w1 == 0.0 and self.w2 == 0.0:
+            raise ValueError("w1 and w2 cannot both be 0: the cost of Eq. (32) would vanish")
+        return self
+
+
+class ReferenceCmd(_Msg):
+    type: Literal["reference"]
+    id: CmdId
+    yaw_rad: Annotated[float, Field(ge=-2 * math.pi, le=2 * math.pi, allow_inf_nan=False)]
+
+
+class ControllerCmd(_Msg):
+    type: Literal["controller"]
+    id: CmdId
+    enabled: bool
+
+
+class ManualCmd(_Msg):
+    type: Literal["manual"]
+    id: CmdId
+    u_m: Annotated[float, Field(ge=-U_MAX_M, le=U_MAX_M, allow_inf_nan=False)]
+
+
+class EstimatorCmd(_Msg):
+    type: Literal["estimator"]
+    id: CmdId
+    reset: bool = False
+    order: Literal[2, 5] | None = None
+    forgetting: Annotated[float, Field(gt=0.0, le=1.0, allow_inf_nan=False)] | None = None
+
+
+Command = Annotated[WeightsCmd | ReferenceCmd | ControllerCmd | ManualCmd | EstimatorCmd, Field(discriminator="type")]
+COMMAND = TypeAdapter(Command)
+
+
+# --- events (glider/<id>/event) -------------------------------------------------------------------------------
+class Change(_Msg):
+    old: object = None
+    new: object = None
+
+
+class AckEvent(_Msg):
+    type: Literal["ack"] = "ack"
+    glider: GliderId
+    t_s: Finite
+    wall_time: Finite
+    cmd_id: str | None = Field(description="the command's id, null if it had none readable")
+    ok: bool
+    error: str | None = None
+    changes: dict[str, Change] = Field(default_factory=dict, description="field -> old, new")
+
+
+class DiveEvent(_Msg):
+    type: Literal["dive"] = "dive"
+    glider: GliderId
+    t_s: Finite
+    wall_time: Finite
+    phase: Literal["start", "end"]
+    dive: str
+    source: Source
+
+
+class NoticeEvent(_Msg):
+    """Solver fallbacks, estimator resets or repairs, and errors: something an operator should see."""
+
+    type: Literal["solver", "estimator", "error"]
+    glider: GliderId
+    t_s: Finite
+    wall_time: Finite
+    detail: str
+
+
+Event = Annotated[AckEvent | DiveEvent | NoticeEvent, Field(discriminator="type")]
+EVENT = TypeAdapter(Event)
+
+
+# --- configuration (glider/<id>/config queryable) -------------------------------------------------------------
+class EstimatorConfig(_Msg):
+    order: Annotated[int, Field(ge=1, le=10)]
+    forgetting: Annotated[float, Field(gt=0.0, le=1.0)]
+    adapting: bool
+
+
+class Limits(_Msg):
+    u_max_m: Finite = U_MAX_M
+    du_max_m: Finite = DU_MAX_M
+
+
+class VehicleConfig(_Msg):
+    glider: GliderId
+    source: Source
+    dt_s: Finite
+    horizon: Annotated[int, Field(ge=1)]
+    mode: Mode
+    w1: Weight
+    w2: Weight
+    ref_yaw_rad: Annotated[float, Field(ge=-math.pi, le=math.pi)]
+    manual_u_m: Annotated[float, Field(ge=-U_MAX_M, le=U_MAX_M)]
+    estimator: EstimatorConfig
+    limits: Limits = Field(default_factory=Limits)
+    scenario: str | None = None
+
+
+# --- REST bodies (the operator service turns these into Commands) ---------------------------------------------
+class WeightsBody(_Msg):
+    w1: Weight = Field(description="output tracking weight of Eq. (30), dimensionless")
+    w2: Weight = Field(description="move suppression weight of Eq. (31), dimensionless")
+
+    @model_validator(mode="after")
+    def _not_both_zero(self) -> WeightsBody:
+        if self.w1 == 0.0 and self.w2 == 0.0:
+            raise ValueError("w1 and w2 cannot both be 0: the cost of Eq. (32) would vanish")
+        return self
+
+
+class ReferenceBody(_Msg):
+    """Exactly one of ``heading_deg`` (compass, [0, 360)) or ``yaw_rad`` ((-pi, pi])."""
+
+    heading_deg: Annotated[float, Field(ge=0.0, lt=360.0, allow_inf_nan=False)] | None = None
+    yaw_rad: Annotated[float, Field(gt=-math.pi, le=math.pi, allow_inf_nan=False)] | None = None
+
+    @model_validator(mode="after")
+    def _exactly_one(self) -> ReferenceBody:
+        if (self.heading_deg is None) == (self.yaw_rad is None):
+            raise ValueError("give exactly one of heading_deg or yaw_rad")
+        return self
+
+    def to_yaw_rad(self) -> float:
+        """Yaw psi is the compass heading (z down, clockwise from north), wrapped to (-pi, pi]."""
+        if self.yaw_rad is not None:
+            return self.yaw_rad
+        assert self.heading_deg is not None
+        yaw = math.radians(self.heading_deg)
+        return yaw - 2 * math.pi if yaw > math.pi else yaw
+
+
+class ControllerBody(_Msg):
+    enabled: bool
+
+
+class ManualBody(_Msg):
+    u_m: Annotated[float, Field(ge=-U_MAX_M, le=U_MAX_M, allow_inf_nan=False, description="y_G command, m")]
+
+
+class EstimatorBody(_Msg):
+    reset: bool = False
+    order: Literal[2, 5] | None = None
+    forgetting: Annotated[float, Field(gt=0.0, le=1.0, allow_inf_nan=False)] | None = None
+
+
+class ReplayBody(_Msg):
+    speed: Annotated[float, Field(gt=0.0, le=1000.0, allow_inf_nan=False)] = 1.0
