@@ -188,7 +188,9 @@ class EstimatorCmd(_Msg):
     forgetting: Annotated[float, Field(gt=0.0, le=1.0, allow_inf_nan=False)] | None = None
 
 
-Command = Annotated[WeightsCmd | ReferenceCmd | ControllerCmd | ManualCmd | EstimatorCmd, Field(discriminator="type")]
+Command = Annotated[
+    WeightsCmd | ReferenceCmd | ControllerCmd | ManualCmd | EstimatorCmd, Field(discriminator="type")
+]
 COMMAND = TypeAdapter(Command)
 
 

@@ -22,7 +22,9 @@ COMMANDS: dict[str, str] = {
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="glider", description="Steering control and telemetry for underwater gliders.")
+    parser = argparse.ArgumentParser(
+        prog="glider", description="Steering control and telemetry for underwater gliders."
+    )
     parser.add_argument("--log-level", default="INFO", help="logging level (DEBUG, INFO, WARNING, ...)")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name, module_name in COMMANDS.items():
