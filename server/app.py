@@ -1,0 +1,86 @@
+"""The operator service: FastAPI app factory (REST, WebSocket, the control panel, OpenAPI at ``/docs``).
+
+``create_app(settings, session)`` builds the app on a Zenoh session owned by the caller (``glider serve`` or
+``glider up``, or a test fixture). The lifespan starts a ``FleetView`` on the serving loop and closes it at
+shutdown; the session itself stays the caller's. Dive routes (``/api/dives*``, replay) come with the recorder
+and are added as their own routers.
+"""
+from __future__ import annotations
+
+import asyncio
+import logging
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+
+import zenoh
+from fastapi import FastAPI
+from fastapi.staticfiles import StaticFiles
+
+from server.fleet import FleetView
+from server.history import ChangeHistory, ChangeRecord
+from server.routes import commands, gliders, health, history, streams
+from server.settings import Settings
+
+log = logging.getLogger(__name__)
+
+VERSION = "0.1.0"
+
+
+def create_app(settings: Settings, session: zenoh.Session, change_history: ChangeHistory | None = None) -> FastAPI:
+    """Build the service.
+
+    Parameters
+    ----------
+    settings
+        Must carry a token (``Settings.with_token()`` makes one): the service refuses to run writable without.
+    session
+        An open Zenoh session on the fleet's bus; the caller closes it after the app has shut down.
+    change_history
+        The history to append to (a fresh one by default); pass one to share it with the recorder.
+    """
+    if settings.token is None or not settings.token.get_secret_value():
+        raise ValueError("the operator service needs a token: set GLIDER_TOKEN or use Settings.with_token()")
+    hist = change_history if change_history is not None else ChangeHistory()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        loop = asyncio.get_running_loop()
+        fleet = FleetView(session, loop, ack_timeout_s=settings.ack_timeout_s,
+                          config_timeout_s=settings.config_timeout_s, stale_after_s=settings.stale_after_s,
+                          queue_size=settings.ws_queue)
+
+        def on_change(record: ChangeRecord) -> None:  # may run on any thread: hand over to the loop
+            loop.call_soon_threadsafe(fleet.publish_local, "change", record.glider, record.model_dump_json())
+
+        fleet.start()
+        hist.add_listener(on_change)
+        app.state.fleet = fleet
+        try:
+            yield
+        finally:
+            hist.remove_listener(on_change)
+            fleet.close()
+
+    app = FastAPI(
+        title="Glider steering service",
+        version=VERSION,
+        description="Live telemetry and operator commands for autonomous underwater gliders. "
+        "Reads are open; writes need `Authorization: Bearer <token>`.",
+        lifespan=lifespan,
+    )
+    app.state.settings = settings
+    app.state.history = hist
+    app.state.token_bytes = settings.token.get_secret_value().encode()
+    for module in (health, gliders, commands, history, streams):
+        app.include_router(module.router)
+    _mount_panel(app, settings)
+    return app
+
+
+def _mount_panel(app: FastAPI, settings: Settings) -> None:
+    """The panel at ``/`` and uPlot (installed from npm into web/node_modules) at ``/vendor/uplot``."""
+    uplot_dir = settings.web_dir / "node_modules" / "uplot" / "dist"
+    if not uplot_dir.is_dir():
+        log.warning("uPlot is not installed in %s: run `npm ci` in web/ (the panel has no plots)", uplot_dir)
+    app.mount("/vendor/uplot", StaticFiles(directory=uplot_dir, check_dir=False), name="uplot")
+    app.frontend("/", directory=settings.web_dir, fallback="auto", check_dir=False)

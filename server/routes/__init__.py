@@ -1,0 +1,1 @@
+"""The operator service's routers, one per resource (health, gliders, commands, streams, history)."""

@@ -1,0 +1,114 @@
+"""Writes: ``PUT .../weights|reference|controller|manual`` and ``POST .../estimator`` (bearer token needed).
+
+Each write becomes one ``server.schema`` Command on ``glider/<id>/cmd`` and answers the vehicle's ack:
+
+* 200 ``CommandResult`` when the vehicle accepted it (and the change enters the history),
+* 409 ``{"detail": {"error": <the vehicle's reason>, "cmd_id": ...}}`` when the vehicle refused it,
+* 504 when no ack came within the ack timeout (2 s by default), 404 for an unknown glider,
+* 422 naming the field for a body out of bounds (before anything is sent), 401 without the right token.
+"""
+from __future__ import annotations
+
+import time
+from typing import Any
+
+from fastapi import APIRouter, HTTPException, Request
+from pydantic import BaseModel, ConfigDict, Field
+
+from server.fleet import AckTimeout, FleetView
+from server.history import ChangeHistory
+from server.routes.deps import Authorized, FleetDep, HistoryDep, client_label
+from server.routes.gliders import known_glider
+from server.schema import (
+    Change,
+    ControllerBody,
+    ControllerCmd,
+    EstimatorBody,
+    EstimatorCmd,
+    ManualBody,
+    ManualCmd,
+    ReferenceBody,
+    ReferenceCmd,
+    WeightsBody,
+    WeightsCmd,
+)
+
+router = APIRouter(tags=["commands"], dependencies=[Authorized])
+
+_ERRORS: dict[int | str, dict[str, Any]] = {
+    401: {"description": "missing or wrong bearer token"},
+    404: {"description": "unknown glider"},
+    409: {"description": "the vehicle refused the command; `detail.error` is its reason"},
+    504: {"description": "no ack from the vehicle within the ack timeout"},
+}
+
+
+class CommandResult(BaseModel):
+    """The vehicle's acceptance of one command."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    ok: bool = Field(description="always true here; refusals are 409")
+    glider: str
+    cmd_id: str
+    changes: dict[str, Change] = Field(description="field -> {old, new} as the vehicle reported it")
+    ack_ms: float = Field(description="time from this request to the vehicle's ack, ms")
+    history_seq: int = Field(description="seq of the change history record")
+
+
+async def _command(
+    request: Request, fleet: FleetView, history: ChangeHistory, glider: str, cmd: Any
+) -> CommandResult:
+    known_glider(fleet, glider)
+    t0 = time.perf_counter()
+    try:
+        ack = await fleet.send(glider, cmd)
+    except AckTimeout as exc:
+        raise HTTPException(504, str(exc)) from exc
+    ack_ms = (time.perf_counter() - t0) * 1e3
+    if not ack.ok:
+        raise HTTPException(409, {"error": ack.error or "refused without a reason", "cmd_id": cmd.id})
+    record = history.append(
+        wall_time=time.time(), glider=glider, cmd_id=cmd.id, type=cmd.type,
+        request=cmd.model_dump(exclude={"id", "type"}), changes=ack.changes,
+        client=client_label(request), ack_ms=ack_ms,
+    )
+    return CommandResult(ok=True, glider=glider, cmd_id=cmd.id, changes=ack.changes, ack_ms=ack_ms,
+                         history_seq=record.seq)
+
+
+@router.put("/api/gliders/{glider}/weights", responses=_ERRORS, summary="set the MPC weights w1, w2")
+async def put_weights(glider: str, body: WeightsBody, request: Request, fleet: FleetDep,
+                      history: HistoryDep) -> CommandResult:
+    cmd = WeightsCmd(type="weights", id=fleet.new_cmd_id(), w1=body.w1, w2=body.w2)
+    return await _command(request, fleet, history, glider, cmd)
+
+
+@router.put("/api/gliders/{glider}/reference", responses=_ERRORS,
+            summary="set the reference heading (heading_deg in [0, 360) or yaw_rad in (-pi, pi])")
+async def put_reference(glider: str, body: ReferenceBody, request: Request, fleet: FleetDep,
+                        history: HistoryDep) -> CommandResult:
+    cmd = ReferenceCmd(type="reference", id=fleet.new_cmd_id(), yaw_rad=body.to_yaw_rad())
+    return await _command(request, fleet, history, glider, cmd)
+
+
+@router.put("/api/gliders/{glider}/controller", responses=_ERRORS, summary="switch the MPC on (auto) or off")
+async def put_controller(glider: str, body: ControllerBody, request: Request, fleet: FleetDep,
+                         history: HistoryDep) -> CommandResult:
+    cmd = ControllerCmd(type="controller", id=fleet.new_cmd_id(), enabled=body.enabled)
+    return await _command(request, fleet, history, glider, cmd)
+
+
+@router.put("/api/gliders/{glider}/manual", responses=_ERRORS, summary="command the moving mass y_G directly")
+async def put_manual(glider: str, body: ManualBody, request: Request, fleet: FleetDep,
+                     history: HistoryDep) -> CommandResult:
+    cmd = ManualCmd(type="manual", id=fleet.new_cmd_id(), u_m=body.u_m)
+    return await _command(request, fleet, history, glider, cmd)
+
+
+@router.post("/api/gliders/{glider}/estimator", responses=_ERRORS, summary="reset or reconfigure the estimator")
+async def post_estimator(glider: str, body: EstimatorBody, request: Request, fleet: FleetDep,
+                         history: HistoryDep) -> CommandResult:
+    cmd = EstimatorCmd(type="estimator", id=fleet.new_cmd_id(), reset=body.reset, order=body.order,
+                       forgetting=body.forgetting)
+    return await _command(request, fleet, history, glider, cmd)

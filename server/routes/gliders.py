@@ -1,0 +1,37 @@
+"""``GET /api/gliders`` and ``GET /api/gliders/{id}``: the fleet and one glider's latest state."""
+from __future__ import annotations
+
+import time
+from typing import Any
+
+from fastapi import APIRouter, HTTPException
+
+from server.fleet import FleetView, GliderState
+from server.routes.deps import FleetDep
+
+router = APIRouter(tags=["gliders"])
+
+
+def known_glider(fleet: FleetView, glider: str) -> GliderState:
+    """The glider's state, or 404 if the bus has never shown it (no telemetry, no liveliness)."""
+    st = fleet.get(glider)
+    if st is None:
+        raise HTTPException(404, f"unknown glider {glider!r}")
+    return st
+
+
+@router.get("/api/gliders", summary="the fleet: one row per glider seen on the bus")
+def list_gliders(fleet: FleetDep) -> list[dict[str, Any]]:
+    return fleet.summaries()
+
+
+@router.get("/api/gliders/{glider}", summary="one glider's latest telemetry, its configuration and recent events")
+async def get_glider(glider: str, fleet: FleetDep) -> dict[str, Any]:
+    st = known_glider(fleet, glider)
+    config = await fleet.fetch_config(glider)
+    return {
+        **st.summary(time.monotonic(), fleet.stale_after_s),
+        "telemetry": st.telemetry.model_dump() if st.telemetry else None,
+        "config": config.model_dump() if config else None,
+        "events": list(st.events),
+    }
