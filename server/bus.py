@@ -1,0 +1,236 @@
+"""The Zenoh bus: session options shared by every ``glider`` command, and small helpers over the session.
+
+Every process of the system opens its session through :func:`open_session` with a :class:`ZenohOptions`, built
+from the command line by :func:`add_zenoh_arguments` / :func:`zenoh_options_from_args`. Options apply on top of an
+optional Zenoh configuration file (``--zenoh-config``); the command line wins over the file.
+
+Multicast scouting is **off** unless asked for, with ``--zenoh-scout`` or with
+``scouting: {multicast: {enabled: true}}`` in the configuration file (Zenoh's own default is on; ours is off).
+Sessions find each other through explicit ``--zenoh-connect`` / ``--zenoh-listen`` endpoints, a router, or gossip
+among peers already connected. This keeps tests and CI hermetic and stops a laptop from joining a fleet by
+accident.
+
+Payloads are UTF-8 JSON (``application/json``) of the models in :mod:`server.schema`; no other module spells a
+key. Zenoh callbacks run on Zenoh's threads: they must only enqueue (:class:`Inbox`), never block or step a
+vehicle.
+"""
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import logging
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Generic, Literal, TypeVar
+
+import zenoh
+from pydantic import BaseModel, ValidationError
+
+from server import schema
+
+log = logging.getLogger(__name__)
+
+Mode = Literal["peer", "client", "router"]
+MODES: tuple[Mode, ...] = ("peer", "client", "router")
+JSON = zenoh.Encoding.APPLICATION_JSON
+
+T = TypeVar("T")
+
+
+# --- session options ------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ZenohOptions:
+    """How a process joins the Zenoh network.
+
+    Parameters
+    ----------
+    mode
+        ``"peer"`` (default), ``"client"`` (only through a router) or ``"router"`` (``glider router``).
+    connect
+        Endpoints to connect to, e.g. ``("tcp/10.0.0.2:7447",)``.
+    listen
+        Endpoints to listen on, e.g. ``("tcp/127.0.0.1:7447",)``; empty keeps Zenoh's default for the mode.
+    config_file
+        A Zenoh JSON5 configuration file; the fields above override its values.
+    scout
+        Enable multicast scouting (off by default, see the module docstring).
+    """
+
+    mode: Mode = "peer"
+    connect: tuple[str, ...] = ()
+    listen: tuple[str, ...] = ()
+    config_file: str | None = None
+    scout: bool = False
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise ValueError(f"zenoh mode must be one of {MODES}, got {self.mode!r}")
+        for ep in (*self.connect, *self.listen):
+            if not isinstance(ep, str) or "/" not in ep:
+                raise ValueError(f"zenoh endpoint must look like 'tcp/HOST:PORT', got {ep!r}")
+
+
+def add_zenoh_arguments(parser: argparse.ArgumentParser, *, with_mode: bool = True) -> None:
+    """Add ``--zenoh-connect``, ``--zenoh-listen``, ``--zenoh-config``, ``--zenoh-scout`` (and ``--zenoh-mode``).
+
+    ``--zenoh-connect`` and ``--zenoh-listen`` may be repeated or take comma-separated endpoints.
+    """
+    g = parser.add_argument_group("zenoh", "how this process joins the Zenoh network")
+    g.add_argument("--zenoh-connect", action="append", default=[], metavar="ENDPOINT",
+                   help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable, or comma-separated)")
+    g.add_argument("--zenoh-listen", action="append", default=[], metavar="ENDPOINT",
+                   help="endpoint to listen on, e.g. tcp/0.0.0.0:7448 (repeatable, or comma-separated)")
+    g.add_argument("--zenoh-config", default=None, metavar="FILE",
+                   help="Zenoh JSON5 configuration file; the other --zenoh-* options override it")
+    g.add_argument("--zenoh-scout", action="store_true",
+                   help="enable multicast scouting (off by default: use explicit endpoints or a router)")
+    if with_mode:
+        g.add_argument("--zenoh-mode", choices=("peer", "client"), default=None,
+                       help="peer (default, or the config file's mode) or client (everything through a router)")
+
+
+def _endpoints(values: Sequence[str] | None) -> tuple[str, ...]:
+    out: list[str] = []
+    for v in values or ():
+        out.extend(e.strip() for e in v.split(",") if e.strip())
+    return tuple(out)
+
+
+def zenoh_options_from_args(args: argparse.Namespace, *, mode: Mode | None = None) -> ZenohOptions:
+    """The :class:`ZenohOptions` of parsed arguments; ``mode`` forces a mode (``glider router``).
+
+    Without ``--zenoh-mode`` the mode is the config file's, else ``"peer"``; multicast scouting is on only with
+    ``--zenoh-scout`` or when the file enables it explicitly.
+    """
+    config_file = getattr(args, "zenoh_config", None)
+    file_mode, file_scout = _file_settings(config_file) if config_file else (None, False)
+    return ZenohOptions(
+        mode=mode or getattr(args, "zenoh_mode", None) or file_mode or "peer",
+        connect=_endpoints(getattr(args, "zenoh_connect", ())),
+        listen=_endpoints(getattr(args, "zenoh_listen", ())),
+        config_file=config_file,
+        scout=bool(getattr(args, "zenoh_scout", False)) or file_scout,
+    )
+
+
+def _file_settings(path: str) -> tuple[Mode | None, bool]:
+    """The mode and the multicast switch a Zenoh config file sets explicitly (``get_json`` is null if unset)."""
+    conf = zenoh.Config.from_file(path)
+    mode = json.loads(conf.get_json("mode"))
+    if mode is not None and mode not in MODES:
+        raise ValueError(f"{path}: zenoh mode must be one of {MODES}, got {mode!r}")
+    return mode, json.loads(conf.get_json("scouting/multicast/enabled")) is True
+
+
+def zenoh_config(opts: ZenohOptions) -> zenoh.Config:
+    """Build the :class:`zenoh.Config` of ``opts`` (file first, then the explicit options on top)."""
+    conf = zenoh.Config.from_file(opts.config_file) if opts.config_file else zenoh.Config()
+    conf.insert_json5("mode", json.dumps(opts.mode))
+    conf.insert_json5("scouting/multicast/enabled", json.dumps(opts.scout))
+    if opts.connect:
+        conf.insert_json5("connect/endpoints", json.dumps(list(opts.connect)))
+    if opts.listen:
+        conf.insert_json5("listen/endpoints", json.dumps(list(opts.listen)))
+    return conf
+
+
+def open_session(opts: ZenohOptions) -> zenoh.Session:
+    """Open a Zenoh session; close it with ``session.close()`` (or use it as a context manager)."""
+    session = zenoh.open(zenoh_config(opts))
+    log.info("zenoh %s session %s (connect=%s, listen=%s, multicast scouting %s)", opts.mode, session.zid(),
+             list(opts.connect), list(opts.listen), "on" if opts.scout else "off")
+    return session
+
+
+# --- JSON over the bus ----------------------------------------------------------------------------------------
+def declare_json_publisher(session: zenoh.Session, key: str, *, express: bool = True) -> zenoh.Publisher:
+    """A publisher of JSON payloads on ``key``.
+
+    ``express`` sends each message without waiting to batch it with the next: at 10 Hz per key, batching buys
+    nothing and costs latency.
+    """
+    return session.declare_publisher(key, encoding=JSON, express=express)
+
+
+def put_json(session: zenoh.Session, key: str, msg: BaseModel) -> None:
+    """Put one message of :mod:`server.schema` on ``key`` (e.g. a Command on ``schema.cmd_key(id)``)."""
+    session.put(key, msg.model_dump_json(), encoding=JSON)
+
+
+def payload_bytes(sample: zenoh.Sample) -> bytes:
+    return bytes(sample.payload.to_bytes())
+
+
+def query_config(session: zenoh.Session, glider: str, *, timeout_s: float = 2.0) -> schema.VehicleConfig | None:
+    """Ask a vehicle's ``glider/<id>/config`` queryable; ``None`` if nobody valid answers within ``timeout_s``."""
+    for reply in session.get(schema.config_key(glider), timeout=timeout_s):
+        if reply.ok is None:
+            continue
+        try:
+            return schema.VehicleConfig.model_validate_json(payload_bytes(reply.ok))
+        except ValidationError as exc:
+            log.warning("invalid config reply for %s: %s", glider, exc)
+    return None
+
+
+# --- what callbacks may do: enqueue ---------------------------------------------------------------------------
+class Inbox(Generic[T]):
+    """A bounded, thread-safe FIFO between Zenoh callbacks (producers) and one consumer thread.
+
+    Past ``capacity`` items, :meth:`offer` drops the new item and counts it: a flood can never grow memory or
+    delay the consumer by more than ``capacity`` items.
+    """
+
+    def __init__(self, capacity: int) -> None:
+        if capacity < 1:
+            raise ValueError(f"capacity must be >= 1, got {capacity}")
+        self.capacity = capacity
+        self._items: collections.deque[T] = collections.deque()
+        self._lock = threading.Lock()
+        self._dropped = 0
+
+    def offer(self, item: T) -> bool:
+        """Enqueue ``item``; ``False`` (and counted as dropped) if the inbox is full."""
+        with self._lock:
+            if len(self._items) >= self.capacity:
+                self._dropped += 1
+                return False
+            self._items.append(item)
+            return True
+
+    def drain(self, max_items: int | None = None) -> list[T]:
+        """Take up to ``max_items`` (all if ``None``) items, oldest first."""
+        with self._lock:
+            n = len(self._items) if max_items is None else min(max_items, len(self._items))
+            return [self._items.popleft() for _ in range(n)]
+
+    @property
+    def dropped(self) -> int:
+        return self._dropped
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+
+class RateLimitedLog:
+    """Log a repeating condition at most once per ``interval_s`` per topic, saying how many were suppressed."""
+
+    def __init__(self, logger: logging.Logger, interval_s: float = 5.0) -> None:
+        self._logger = logger
+        self._interval_s = interval_s
+        self._last: dict[str, float] = {}
+        self._suppressed: collections.Counter[str] = collections.Counter()
+
+    def warning(self, topic: str, msg: str, *args: object) -> None:
+        now = time.monotonic()
+        last = self._last.get(topic)
+        if last is not None and now - last < self._interval_s:
+            self._suppressed[topic] += 1
+            return
+        n = self._suppressed.pop(topic, 0)
+        self._last[topic] = now
+        suffix = f" ({n} similar suppressed in the last {self._interval_s:g} s)" if n else ""
+        self._logger.warning(msg + suffix, *args)
