@@ -1,0 +1,260 @@
+"""The ``telemetry.csv`` of a dive or an experiment: columns derived from :class:`server.schema.Telemetry`.
+
+The column set is computed from the schema's fields, never spelled by hand, so a schema change changes the
+CSV with it. The rules (documented in ``docs/results.md``):
+
+- a scalar field is one column named by its dotted path: ``yaw_rad``, ``estimate.err_rad``, ``counters.cmds_ok``;
+- a list field becomes a fixed number of columns with **1-based** indices in brackets, following the paper's
+  numbering: ``estimate.a[1]`` .. ``estimate.a[10]`` are a_1..a_n of Eq. (23) (width: the schema's upper bound
+  on ``Estimate.order``), ``mpc.horizon_u_m[i]`` is u(k+i-1) of z_k and ``mpc.horizon_yaw_rad[i]`` is y(k+i)
+  of Eq. (29) (width: the MPC horizon p, 5 by default). Unused trailing cells of a list are empty;
+- ``None`` is an empty cell; floats are written with ``repr`` (exact round trip); text is CSV-quoted as needed.
+
+:class:`TelemetryCsvWriter` writes the header, then one row per record and flushes each row, so a killed
+process loses nothing that was written. :func:`read_telemetry_csv` reads such a file back into validated
+:class:`~server.schema.Telemetry` records (an empty text cell reads as ``None``).
+"""
+from __future__ import annotations
+
+import csv
+import functools
+import io
+import types
+import typing
+from collections.abc import Iterator, Mapping, Sequence
+from pathlib import Path
+from typing import Any, TextIO
+
+from pydantic import BaseModel
+
+from server.schema import Estimate, Telemetry
+
+DEFAULT_HORIZON = 5  # the paper's prediction horizon p (Sec. 4)
+
+
+def _max_order() -> int:
+    """The schema's upper bound on ``Estimate.order`` (its ``le`` constraint), the width of a[] and b[]."""
+    for meta in Estimate.model_fields["order"].metadata:
+        le = getattr(meta, "le", None)
+        if le is not None:
+            return int(le)
+    raise RuntimeError("schema.Estimate.order has no upper bound: the CSV width of a[]/b[] is undefined")
+
+
+MAX_ORDER = _max_order()
+
+
+def _model_of(annotation: Any) -> type[BaseModel] | None:
+    """The pydantic model class inside an annotation (``Model`` or ``Model | None``), else None."""
+    is_union = typing.get_origin(annotation) in (typing.Union, types.UnionType)
+    candidates = typing.get_args(annotation) if is_union else (annotation,)
+    for cand in candidates:
+        if isinstance(cand, type) and issubclass(cand, BaseModel):
+            return cand
+    return None
+
+
+def _is_list(annotation: Any) -> bool:
+    return typing.get_origin(annotation) is list
+
+
+def list_widths(horizon: int = DEFAULT_HORIZON) -> dict[str, int]:
+    """Number of CSV columns of each list field of Telemetry, by dotted path."""
+    if horizon < 1:
+        raise ValueError(f"horizon must be >= 1, got {horizon}")
+    return {
+        "estimate.a": MAX_ORDER,
+        "estimate.b": MAX_ORDER,
+        "mpc.horizon_u_m": horizon,
+        "mpc.horizon_yaw_rad": horizon,
+    }
+
+
+def _walk(model: type[BaseModel], prefix: str, widths: Mapping[str, int]) -> Iterator[tuple[str, int | None]]:
+    """Yield (dotted path, list width or None for a scalar) for every leaf field, in schema order."""
+    for name, info in model.model_fields.items():
+        path = f"{prefix}{name}"
+        sub = _model_of(info.annotation)
+        if sub is not None:
+            yield from _walk(sub, f"{path}.", widths)
+        elif _is_list(info.annotation):
+            if path not in widths:
+                raise RuntimeError(f"list field {path!r} of the schema has no CSV width: add it to list_widths()")
+            yield path, widths[path]
+        else:
+            yield path, None
+
+
+def telemetry_columns(horizon: int = DEFAULT_HORIZON) -> list[str]:
+    """The header of ``telemetry.csv``, derived from the fields of :class:`server.schema.Telemetry`.
+
+    Parameters
+    ----------
+    horizon
+        The MPC prediction horizon p: the number of ``mpc.horizon_*[i]`` columns.
+    """
+    cols: list[str] = []
+    for path, width in _walk(Telemetry, "", list_widths(horizon)):
+        if width is None:
+            cols.append(path)
+        else:
+            cols.extend(f"{path}[{i}]" for i in range(1, width + 1))
+    return cols
+
+
+def _cell(value: object) -> str:
+    if value is None:
+        return ""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return repr(value)
+    return str(value)
+
+
+def flatten(record: Telemetry, horizon: int = DEFAULT_HORIZON) -> list[str]:
+    """One CSV row (cells in :func:`telemetry_columns` order) of a Telemetry record.
+
+    Raises
+    ------
+    ValueError
+        If a list is longer than its columns (e.g. an MPC horizon longer than ``horizon``).
+    """
+    return _flatten_dict(record.model_dump(), list_widths(horizon))
+
+
+@functools.cache
+def _plan(widths: tuple[tuple[str, int], ...]) -> tuple[tuple[tuple[str, ...], int | None], ...]:
+    """The leaf paths (split) and list widths of Telemetry, computed once per set of widths."""
+    return tuple((tuple(path.split(".")), width) for path, width in _walk(Telemetry, "", dict(widths)))
+
+
+def _flatten_dict(data: Mapping[str, Any], widths: Mapping[str, int]) -> list[str]:
+    row: list[str] = []
+    for parts, width in _plan(tuple(sorted(widths.items()))):
+        value: Any = data
+        for part in parts:
+            value = value[part]
+        if width is None:
+            row.append(_cell(value))
+            continue
+        if len(value) > width:
+            raise ValueError(f"{'.'.join(parts)} has {len(value)} values but the CSV has {width} columns for it")
+        row.extend(_cell(v) for v in value)
+        row.extend("" for _ in range(width - len(value)))
+    return row
+
+
+class TelemetryCsvWriter:
+    """Write Telemetry records to a CSV file: the header first, then one flushed row per record.
+
+    Parameters
+    ----------
+    target
+        A path (opened for writing, parents created, truncated) or an open text stream (not closed by us).
+    horizon
+        The MPC horizon p: number of ``mpc.horizon_*[i]`` columns.
+
+    Examples
+    --------
+    >>> with TelemetryCsvWriter(path) as w:   # doctest: +SKIP
+    ...     w.write(record)
+    """
+
+    def __init__(self, target: str | Path | TextIO, horizon: int = DEFAULT_HORIZON) -> None:
+        self._widths = list_widths(horizon)
+        self.columns = telemetry_columns(horizon)
+        if isinstance(target, (str, Path)):
+            path = Path(target)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            self._file: TextIO = path.open("w", newline="", encoding="utf-8")
+            self._owns = True
+        else:
+            self._file = target
+            self._owns = False
+        self._csv = csv.writer(self._file, lineterminator="\n")
+        self._csv.writerow(self.columns)
+        self._file.flush()
+        self.rows = 0
+
+    def write(self, record: Telemetry) -> None:
+        """Append one record and flush it to the file.
+
+        Raises
+        ------
+        ValueError
+            If a list of the record is longer than its columns; nothing is written then.
+        """
+        row = _flatten_dict(record.model_dump(), self._widths)
+        self._csv.writerow(row)
+        self._file.flush()
+        self.rows += 1
+
+    def write_many(self, records: Sequence[Telemetry]) -> None:
+        """Append many records (one flush at the end: for batch writers such as the experiments)."""
+        rows = [_flatten_dict(r.model_dump(), self._widths) for r in records]
+        self._csv.writerows(rows)
+        self._file.flush()
+        self.rows += len(rows)
+
+    def close(self) -> None:
+        if self._owns and not self._file.closed:
+            self._file.close()
+
+    def __enter__(self) -> TelemetryCsvWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _unflatten(row: Mapping[str, str], widths: Mapping[str, int], line: int) -> dict[str, Any]:
+    nested: dict[str, Any] = {}
+    for path, width in _walk(Telemetry, "", widths):
+        parts = path.split(".")
+        node = nested
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+        if width is None:
+            cell = row.get(path)
+            if cell is None:
+                raise ValueError(f"line {line}: column {path!r} is missing")
+            node[parts[-1]] = None if cell == "" else cell
+            continue
+        cells = [row.get(f"{path}[{i}]", "") for i in range(1, width + 1)]
+        n = next((i for i, c in enumerate(cells) if c == ""), width)
+        if any(c != "" for c in cells[n:]):
+            raise ValueError(f"line {line}: {path} has a gap (empty cell before a value)")
+        node[parts[-1]] = cells[:n]
+    return nested
+
+
+def read_telemetry_csv(source: str | Path | TextIO) -> Iterator[Telemetry]:
+    """Read a ``telemetry.csv`` back into validated Telemetry records.
+
+    The horizon is taken from the header. Raises ``ValueError`` naming the line for a malformed row (a
+    missing column, a gap in a list, a value the schema rejects).
+    """
+    if isinstance(source, (str, Path)):
+        with Path(source).open(newline="", encoding="utf-8") as f:
+            yield from read_telemetry_csv(f)
+        return
+    reader = csv.DictReader(source)
+    header = reader.fieldnames or []
+    horizon = sum(1 for c in header if c.startswith("mpc.horizon_u_m["))
+    widths = list_widths(max(horizon, 1))
+    missing = set(telemetry_columns(max(horizon, 1))) - set(header)
+    if missing:
+        raise ValueError(f"telemetry.csv header lacks {sorted(missing)[:5]}")
+    for line, row in enumerate(reader, start=2):
+        try:
+            yield Telemetry.model_validate(_unflatten(row, widths, line))
+        except ValueError as exc:  # pydantic's ValidationError is a ValueError
+            raise ValueError(f"line {line}: {exc}") from exc
+
+
+def rows_to_text(records: Sequence[Telemetry], horizon: int = DEFAULT_HORIZON) -> str:
+    """The whole CSV of ``records`` as a string (header included)."""
+    buf = io.StringIO()
+    TelemetryCsvWriter(buf, horizon).write_many(records)
+    return buf.getvalue()

@@ -1,0 +1,210 @@
+"""Rerun sink: telemetry and events of any number of gliders into a ``rr.RecordingStream``, plus a blueprint.
+
+The sink only logs; where the stream goes (a ``.rrd`` file, a live gRPC viewer, both via ``rec.set_sinks``)
+is the caller's choice. Entity paths come from :func:`server.schema.rerun_path` (``/glider/<id>/<signal>``),
+times go on two timelines: ``sim_time`` (the record's ``t_s``, a duration) and ``wall_time`` (its UNIX time).
+Values stay in SI (radians, metres, newtons), as their entity names say.
+
+Examples
+--------
+>>> rec = rr.RecordingStream("glider_steering", recording_id="dive-1")      # doctest: +SKIP
+>>> sink = RerunSink(rec)
+>>> sink.log_telemetry(record)          # one record (live recorder)
+>>> sink.log_telemetry_batch(records)   # many records at once (experiments, replay), columnar
+>>> rec.save("recording.rrd", default_blueprint=blueprint(["sg-042"]))
+"""
+from __future__ import annotations
+
+from collections import defaultdict
+from collections.abc import Callable, Iterable, Sequence
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from server.schema import AckEvent, DiveEvent, Event, NoticeEvent, Telemetry, rerun_path
+
+SIM_TIME = "sim_time"
+WALL_TIME = "wall_time"
+
+# signal (entity leaf under /glider/<id>/) -> how to read it from a record. Scalars only; a/b are below.
+SCALARS: dict[str, Callable[[Telemetry], float | None]] = {
+    "yaw_rad": lambda t: t.yaw_rad,
+    "ref_yaw_rad": lambda t: t.ref_yaw_rad,
+    "estimate/pred_yaw_rad": lambda t: t.estimate.pred_yaw_rad,
+    "estimate/err_rad": lambda t: t.estimate.err_rad,
+    "estimate/cov_trace": lambda t: t.estimate.cov_trace,
+    "u_m": lambda t: t.u_m,
+    "roll_rad": lambda t: t.roll_rad,
+    "pitch_rad": lambda t: t.pitch_rad,
+    "depth_m": lambda t: t.depth_m,
+    "buoyancy_n": lambda t: t.buoyancy_n,
+    "speed_m_s": lambda t: t.speed_m_s,
+    "x_m": lambda t: t.x_m,
+    "y_m": lambda t: t.y_m,
+    "w1": lambda t: t.w1,
+    "w2": lambda t: t.w2,
+    "mpc/solve_us": lambda t: t.mpc.solve_us,
+    "mpc/cost": lambda t: t.mpc.cost,
+}
+VECTORS: dict[str, Callable[[Telemetry], list[float]]] = {
+    "estimate/a": lambda t: t.estimate.a,
+    "estimate/b": lambda t: t.estimate.b,
+}
+EVENTS = "events"
+_LEVEL = {"ack": "INFO", "dive": "INFO", "estimator": "INFO", "solver": "WARN", "error": "ERROR"}
+
+
+class RerunSink:
+    """Log Telemetry records and Events to a Rerun recording stream.
+
+    Parameters
+    ----------
+    rec
+        The stream to log to (owned by the caller: its sinks, saving and flushing are the caller's).
+    """
+
+    def __init__(self, rec: rr.RecordingStream) -> None:
+        self.rec = rec
+        self._names: dict[tuple[str, str], int] = {}  # (glider, vector signal) -> series count announced
+
+    # --- one record at a time (live) ----------------------------------------------------------------------
+    def log_telemetry(self, t: Telemetry) -> None:
+        """Log one record on ``sim_time`` = ``t.t_s`` and ``wall_time`` = ``t.wall_time``."""
+        self._set_time(t.t_s, t.wall_time)
+        for signal, get in SCALARS.items():
+            value = get(t)
+            if value is not None:
+                self.rec.log(rerun_path(t.glider, signal), rr.Scalars(float(value)))
+        for signal, getv in VECTORS.items():
+            values = getv(t)
+            self._announce(t.glider, signal, len(values))
+            if values:
+                self.rec.log(rerun_path(t.glider, signal), rr.Scalars(np.asarray(values, dtype=np.float64)))
+
+    def log_event(self, event: Event) -> None:
+        """Log one event (ack, dive start/end, notice) as a text line under ``/glider/<id>/events``."""
+        self._set_time(event.t_s, event.wall_time)
+        self.rec.log(rerun_path(event.glider, EVENTS), rr.TextLog(describe(event), level=_LEVEL[event.type]))
+
+    def log_text(self, glider: str, t_s: float, wall_time: float, text: str, level: str = "INFO") -> None:
+        """Log a free text line (e.g. an experiment's scheduled change) on the glider's event log."""
+        self._set_time(t_s, wall_time)
+        self.rec.log(rerun_path(glider, EVENTS), rr.TextLog(text, level=level))
+
+    # --- many records at once (experiments, replay) ---------------------------------------------------------
+    def log_telemetry_batch(self, records: Sequence[Telemetry]) -> None:
+        """Log many records column-wise (``send_columns``): the same entities as :meth:`log_telemetry`."""
+        by_glider: dict[str, list[Telemetry]] = defaultdict(list)
+        for r in records:
+            by_glider[r.glider].append(r)
+        for glider, recs in by_glider.items():
+            t_s = np.array([r.t_s for r in recs], dtype=np.float64)
+            wall = np.array([r.wall_time for r in recs], dtype=np.float64)
+            for signal, get in SCALARS.items():
+                vals = [get(r) for r in recs]
+                keep = np.array([v is not None for v in vals])
+                if keep.any():
+                    data = np.array([v for v in vals if v is not None], dtype=np.float64)
+                    self._send(rerun_path(glider, signal), t_s[keep], wall[keep], data)
+            for signal, getv in VECTORS.items():
+                rows = [getv(r) for r in recs]
+                width = max((len(v) for v in rows), default=0)
+                if width == 0:
+                    continue
+                data = np.full((len(rows), width), np.nan)
+                for i, v in enumerate(rows):
+                    data[i, : len(v)] = v
+                self._announce(glider, signal, width)
+                self._send(rerun_path(glider, signal), t_s, wall, data)
+
+    def log_texts_batch(self, glider: str, t_s: Sequence[float], wall_time: Sequence[float],
+                        texts: Sequence[str], levels: Sequence[str]) -> None:
+        """Log many event lines at once (column-wise)."""
+        if not texts:
+            return
+        self.rec.send_columns(
+            rerun_path(glider, EVENTS),
+            indexes=[rr.TimeColumn(SIM_TIME, duration=np.asarray(t_s, dtype=np.float64)),
+                     rr.TimeColumn(WALL_TIME, timestamp=np.asarray(wall_time, dtype=np.float64))],
+            columns=rr.TextLog.columns(text=list(texts), level=list(levels)),
+        )
+
+    # --- internals ------------------------------------------------------------------------------------------
+    def _set_time(self, t_s: float, wall_time: float) -> None:
+        self.rec.set_time(SIM_TIME, duration=float(t_s))
+        self.rec.set_time(WALL_TIME, timestamp=float(wall_time))
+
+    def _send(self, path: str, t_s: np.ndarray, wall: np.ndarray, data: np.ndarray) -> None:
+        self.rec.send_columns(
+            path,
+            indexes=[rr.TimeColumn(SIM_TIME, duration=t_s), rr.TimeColumn(WALL_TIME, timestamp=wall)],
+            columns=rr.Scalars.columns(scalars=data),
+        )
+
+    def _announce(self, glider: str, signal: str, count: int) -> None:
+        """Name the series of a vector signal (a1..an) once per glider and whenever n changes."""
+        if count == 0 or self._names.get((glider, signal)) == count:
+            return
+        self._names[(glider, signal)] = count
+        letter = signal.rsplit("/", 1)[-1]
+        names = [f"{letter}{i}" for i in range(1, count + 1)]
+        self.rec.log(rerun_path(glider, signal), rr.SeriesLines(names=names), static=True)
+
+
+def describe(event: Event) -> str:
+    """A one-line human description of an event."""
+    if isinstance(event, AckEvent):
+        if not event.ok:
+            return f"command {event.cmd_id} rejected: {event.error}"
+        changes = ", ".join(f"{k}: {c.old} -> {c.new}" for k, c in event.changes.items())
+        return f"command {event.cmd_id} applied" + (f" ({changes})" if changes else "")
+    if isinstance(event, DiveEvent):
+        return f"dive {event.dive} {event.phase} ({event.source})"
+    assert isinstance(event, NoticeEvent)
+    return f"{event.type}: {event.detail}"
+
+
+def _glider_tab(glider: str) -> rrb.Container:
+    def p(signal: str) -> str:
+        return rerun_path(glider, signal)
+
+    def series(name: str, signals: Iterable[str]) -> rrb.TimeSeriesView:
+        return rrb.TimeSeriesView(name=name, origin=p("").rstrip("/"), contents=[p(s) for s in signals])
+
+    return rrb.Vertical(
+        rrb.Horizontal(
+            series("heading: yaw, reference, prediction (rad)",
+                   ["yaw_rad", "ref_yaw_rad", "estimate/pred_yaw_rad"]),
+            series("input y_G (m)", ["u_m"]),
+        ),
+        rrb.Horizontal(
+            series("estimate a1..an (Eq. 23)", ["estimate/a"]),
+            series("estimate b1..bn (Eq. 23)", ["estimate/b"]),
+            series("prediction error (rad)", ["estimate/err_rad"]),
+        ),
+        rrb.Horizontal(
+            series("roll, pitch (rad)", ["roll_rad", "pitch_rad"]),
+            series("depth (m)", ["depth_m"]),
+            series("net buoyancy (N)", ["buoyancy_n"]),
+            series("MPC solve time (us)", ["mpc/solve_us"]),
+        ),
+        rrb.TextLogView(name="events", origin=p(EVENTS)),
+        row_shares=[3, 2, 2, 1],
+        name=glider,
+    )
+
+
+def blueprint(gliders: Sequence[str]) -> rrb.Blueprint:
+    """The default layout: one tab per glider with heading, input, estimator, attitude, depth and events.
+
+    Parameters
+    ----------
+    gliders
+        Glider ids (``[a-z0-9_-]{1,32}``); at least one.
+    """
+    if not gliders:
+        raise ValueError("blueprint() needs at least one glider id")
+    tabs = [_glider_tab(g) for g in gliders]
+    root = tabs[0] if len(tabs) == 1 else rrb.Tabs(*tabs)
+    return rrb.Blueprint(root, rrb.TimePanel(timeline=SIM_TIME), collapse_panels=True)
