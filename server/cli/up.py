@@ -1,0 +1,44 @@
+"""``glider up``: the whole embedded system in one process (bus, N simulated gliders, the service)."""
+from __future__ import annotations
+
+import argparse
+
+from server.cli.serve import add_service_arguments
+
+HELP = "start everything: in-process Zenoh, simulated gliders and the operator service with its dashboard"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from server.bus import add_zenoh_arguments
+
+    parser.add_argument("--gliders", type=int, default=1, help="number of simulated gliders (default 1)")
+    parser.add_argument("--scenario", default="calm", help="simulation scenario of the vehicles (default calm)")
+    parser.add_argument("--speed", type=float, default=1.0, help="simulated time per wall second (default 1)")
+    parser.add_argument("--seed", type=int, default=0, help="random seed of the simulated environment")
+    add_service_arguments(parser)
+    add_zenoh_arguments(parser)
+
+
+def glider_ids(n: int) -> list[str]:
+    """``sg-001``, ``sg-002``, ... (valid ids of ``server.schema.GLIDER_ID_RE``)."""
+    return [f"sg-{i:03d}" for i in range(1, n + 1)]
+
+
+def run(args: argparse.Namespace) -> int:
+    from server.app import create_app
+    from server.bus import open_session, zenoh_options_from_args
+    from server.cli.serve import serve_app, settings_from_args
+    from server.vehicle import start_fleet
+
+    if not 1 <= args.gliders <= 1000:
+        raise SystemExit("--gliders must be within 1..1000")
+    settings = settings_from_args(args)
+    # One session shared by the vehicles and the service: they still talk only over the bus (local delivery),
+    # so splitting them into `glider sim` and `glider serve` processes changes no code.
+    with open_session(zenoh_options_from_args(args)) as session:
+        fleet = start_fleet(session, glider_ids(args.gliders), scenario=args.scenario, speed=args.speed,
+                            seed=args.seed)
+        try:
+            return serve_app(create_app(settings, session), settings)
+        finally:
+            fleet.stop()
