@@ -6,15 +6,19 @@ only in REST bodies (``heading_deg``) and are converted here, once.
 
 Extensions to DESIGN.md (documented in docs/interfaces.md): ``mpc.horizon_u_m`` / ``mpc.horizon_yaw_rad`` (the
 MPC's predicted input and output over the horizon, for the panel), ``counters`` (rejected commands, deadline
-misses, ... so that bad input is visible in telemetry), and ``dive`` (the current dive's id).
+misses, ... so that bad input is visible in telemetry), ``dive`` (the current dive's id), ``max_depth_m`` in the
+configuration (where a dive ends), and an optional ``glider`` on every command (a command addressed to another
+glider is refused). :func:`parse_command` is the one way to read a command off the bus: it refuses oversized,
+malformed or invalid payloads with a short reason.
 """
 from __future__ import annotations
 
+import json
 import math
 import re
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, NonNegativeInt, TypeAdapter, model_validator
+from pydantic import BaseModel, ConfigDict, Field, NonNegativeInt, TypeAdapter, ValidationError, model_validator
 
 GLIDER_ID_RE = r"^[a-z0-9_-]{1,32}$"
 _GLIDER_ID = re.compile(GLIDER_ID_RE)
@@ -115,7 +119,8 @@ class Counters(_Msg):
     """Running counts since the vehicle started; bad input is counted, never fatal."""
 
     cmds_ok: NonNegativeInt = 0
-    cmds_rejected: NonNegativeInt = 0
+    cmds_rejected: NonNegativeInt = Field(0, description="refused with an ack (ok: false)")
+    cmds_dropped: NonNegativeInt = Field(0, description="dropped unread: the command queue was full (a flood)")
     deadline_misses: NonNegativeInt = 0
     solver_holds: NonNegativeInt = 0
     samples_skipped: NonNegativeInt = 0
@@ -149,9 +154,20 @@ class Telemetry(_Msg):
 
 
 # --- commands (glider/<id>/cmd) -------------------------------------------------------------------------------
-class WeightsCmd(_Msg):
-    type: Literal["weights"]
+MAX_COMMAND_BYTES = 4096
+
+
+class _Cmd(_Msg):
+    """Commands are strict: ``"1"`` is not a number and ``"yes"`` is not a boolean (ints are fine for floats)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
+
     id: CmdId
+    glider: GliderId | None = Field(None, description="the addressee; if given it must be the key's glider")
+
+
+class WeightsCmd(_Cmd):
+    type: Literal["weights"]
     w1: Weight
     w2: Weight
 
@@ -162,27 +178,23 @@ class WeightsCmd(_Msg):
         return self
 
 
-class ReferenceCmd(_Msg):
+class ReferenceCmd(_Cmd):
     type: Literal["reference"]
-    id: CmdId
     yaw_rad: Annotated[float, Field(ge=-2 * math.pi, le=2 * math.pi, allow_inf_nan=False)]
 
 
-class ControllerCmd(_Msg):
+class ControllerCmd(_Cmd):
     type: Literal["controller"]
-    id: CmdId
     enabled: bool
 
 
-class ManualCmd(_Msg):
+class ManualCmd(_Cmd):
     type: Literal["manual"]
-    id: CmdId
     u_m: Annotated[float, Field(ge=-U_MAX_M, le=U_MAX_M, allow_inf_nan=False)]
 
 
-class EstimatorCmd(_Msg):
+class EstimatorCmd(_Cmd):
     type: Literal["estimator"]
-    id: CmdId
     reset: bool = False
     order: Literal[2, 5] | None = None
     forgetting: Annotated[float, Field(gt=0.0, le=1.0, allow_inf_nan=False)] | None = None
@@ -192,6 +204,53 @@ Command = Annotated[
     WeightsCmd | ReferenceCmd | ControllerCmd | ManualCmd | EstimatorCmd, Field(discriminator="type")
 ]
 COMMAND = TypeAdapter(Command)
+
+
+class CommandError(ValueError):
+    """A command refused before it reaches the autopilot; ``cmd_id`` is its id when one could be read."""
+
+    def __init__(self, reason: str, cmd_id: str | None = None) -> None:
+        super().__init__(reason)
+        self.reason = reason
+        self.cmd_id = cmd_id
+
+
+def parse_command(raw: bytes, glider: str) -> Command:
+    """Read one command put on ``cmd_key(glider)``.
+
+    Raises
+    ------
+    CommandError
+        With a short reason (at most one per payload) for oversized, non-UTF-8, malformed or invalid JSON, an
+        unknown ``type``, out-of-range or non-finite values, unknown fields, or another glider's id.
+    """
+    if len(raw) > MAX_COMMAND_BYTES:
+        raise CommandError(f"command of {len(raw)} bytes exceeds {MAX_COMMAND_BYTES}")
+    try:
+        cmd = COMMAND.validate_json(raw)
+    except ValidationError as exc:
+        raise CommandError(_reason(exc), _id_of(raw)) from None
+    if cmd.glider is not None and cmd.glider != glider:
+        raise CommandError(f"command for glider {cmd.glider!r} sent to {glider!r}", cmd.id)
+    return cmd
+
+
+def _id_of(raw: bytes) -> str | None:
+    """The ``id`` of a refused command, if the payload is a JSON object with a usable one (for its ack)."""
+    try:
+        doc = json.loads(raw)
+    except ValueError:  # includes UnicodeDecodeError
+        return None
+    cmd_id = doc.get("id") if isinstance(doc, dict) else None
+    return cmd_id if isinstance(cmd_id, str) and 0 < len(cmd_id) <= 64 else None
+
+
+def _reason(exc: ValidationError) -> str:
+    """The first validation error as ``field: message`` (the full list can be long and repetitive)."""
+    err = exc.errors(include_url=False, include_input=False)[0]
+    loc = ".".join(str(p) for p in err["loc"])
+    more = f" (+{exc.error_count() - 1} more)" if exc.error_count() > 1 else ""
+    return f"{loc}: {err['msg']}{more}" if loc else f"{err['msg']}{more}"
 
 
 # --- events (glider/<id>/event) -------------------------------------------------------------------------------
@@ -260,6 +319,7 @@ class VehicleConfig(_Msg):
     estimator: EstimatorConfig
     limits: Limits = Field(default_factory=Limits)
     scenario: str | None = None
+    max_depth_m: Finite | None = Field(None, description="a dive ends at this depth, m; the next starts on top")
 
 
 # --- REST bodies (the operator service turns these into Commands) ---------------------------------------------
