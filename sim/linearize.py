@@ -26,9 +26,11 @@ PAPER_EQUILIBRIUM.setflags(write=False)
 PAPER_BUOYANCY_N = 4.9
 
 PSI = 8  # index of ψ in the state
-# Unknowns of a steady motion: u, v, w, φ, θ, p, q, r; equations: ν̇ = 0 (6), φ̇ = 0, θ̇ = 0.
-_TRIM_VARS = (3, 4, 5, 6, 7, 9, 10, 11)
-_TRIM_EQS = (3, 4, 5, 9, 10, 11, 6, 7)
+# Unknowns of a steady motion: u, v, w, φ, θ, p, q, r; equations: ν̇ = 0 (6), φ̇ = 0, θ̇ = 0. At y_G = 0 the
+# straight glide keeps v = φ = p = r = 0 exactly by symmetry, leaving u, w, θ (q = 0) and u̇ = ẇ = q̇ = 0.
+_TURN_VARS, _TURN_EQS = (3, 4, 5, 6, 7, 9, 10, 11), (3, 4, 5, 9, 10, 11, 6, 7)
+_GLIDE_VARS, _GLIDE_EQS = (3, 5, 7), (3, 5, 10)
+_ZERO_RTOL = 1e-10  # polynomial coefficients and poles below this (relative) are exact zeros: the integrator
 
 
 @dataclass(frozen=True, slots=True)
@@ -104,27 +106,25 @@ def paper_tf_z() -> tuple[FloatArray, FloatArray]:
 
 
 def _trim_residual(z: FloatArray, params: GliderParams, buoyancy_n: float, y_g_m: float) -> FloatArray:
+    variables, equations = (_GLIDE_VARS, _GLIDE_EQS) if z.size == 3 else (_TURN_VARS, _TURN_EQS)
     s = np.zeros(12)
-    s[list(_TRIM_VARS)] = z
-    return state_derivative(s, y_g_m, buoyancy_n, params)[list(_TRIM_EQS)]
+    s[list(variables)] = z
+    return state_derivative(s, y_g_m, buoyancy_n, params)[list(equations)]
 
 
-def _trim_guess(params: GliderParams, buoyancy_n: float) -> FloatArray:
+def _trim_guess(buoyancy_n: float) -> FloatArray:
     """Sec. 2.3's listed glide, scaled: V ∝ √|B|, pitched down for B > 0 (heavy) and up for B < 0."""
     scale = math.sqrt(abs(buoyancy_n) / PAPER_BUOYANCY_N)
     sign = 1.0 if buoyancy_n >= 0.0 else -1.0
-    guess = np.zeros(8)
-    guess[0] = 0.83 * scale
-    guess[2] = 0.011 * scale * sign
-    guess[4] = -0.65 * sign
-    return guess
+    return np.array([0.83 * scale, 0.011 * scale * sign, -0.65 * sign])
 
 
 def _solve_trim(guess: FloatArray, params: GliderParams, buoyancy_n: float, y_g_m: float) -> FloatArray | None:
     sol = scipy.optimize.root(_trim_residual, guess, args=(params, buoyancy_n, y_g_m), method="hybr", tol=1e-13)
     z = sol.x
     ok = np.all(np.isfinite(z)) and np.max(np.abs(_trim_residual(z, params, buoyancy_n, y_g_m))) < 1e-9
-    return z if ok and abs(z[4]) < 0.5 * math.pi else None
+    theta = z[2] if z.size == 3 else z[4]
+    return z if ok and abs(theta) < 0.5 * math.pi else None
 
 
 def trim(params: GliderParams, buoyancy_n: float, y_g_m: float = 0.0) -> FloatArray:
@@ -153,19 +153,22 @@ def trim(params: GliderParams, buoyancy_n: float, y_g_m: float = 0.0) -> FloatAr
     """
     if not (math.isfinite(buoyancy_n) and buoyancy_n != 0.0 and math.isfinite(y_g_m)):
         raise ValueError(f"trim: need finite, nonzero buoyancy_n and finite y_g_m, got {buoyancy_n!r}, {y_g_m!r}")
-    z = _solve_trim(_trim_guess(params, buoyancy_n), params, buoyancy_n, 0.0)
-    if z is not None and y_g_m != 0.0:
-        z = _solve_trim(z, params, buoyancy_n, y_g_m)
-    if z is None:  # fall back on the attractor: simulate from the Sec. 5.1 state
+    glide = _solve_trim(_trim_guess(buoyancy_n), params, buoyancy_n, 0.0)
+    if glide is None:  # fall back on the attractor: simulate from the Sec. 5.1 state
         s = np.zeros(12)
         s[3] = 0.1
         for k in range(6000):
-            s = rk4_interval(s, y_g_m, buoyancy_n, params, 0.1, 0.1 * k)
-        z = _solve_trim(s[list(_TRIM_VARS)], params, buoyancy_n, y_g_m)
-    if z is None:
-        raise ValueError(f"no steady glide found for buoyancy_n={buoyancy_n!r}, y_g_m={y_g_m!r}")
+            s = rk4_interval(s, 0.0, buoyancy_n, params, 0.1, 0.1 * k)
+        glide = _solve_trim(s[list(_GLIDE_VARS)], params, buoyancy_n, 0.0)
+    if glide is None:
+        raise ValueError(f"no steady glide found for buoyancy_n={buoyancy_n!r}")
     out = np.zeros(12)
-    out[list(_TRIM_VARS)] = z
+    out[list(_GLIDE_VARS)] = glide
+    if y_g_m != 0.0:
+        turn = _solve_trim(out[list(_TURN_VARS)], params, buoyancy_n, y_g_m)
+        if turn is None:
+            raise ValueError(f"no steady turn found for buoyancy_n={buoyancy_n!r}, y_g_m={y_g_m!r}")
+        out[list(_TURN_VARS)] = turn
     return out
 
 
@@ -228,6 +231,13 @@ def _tf_from_ss(a: FloatArray, b: FloatArray, c: FloatArray) -> TransferFunction
     return TransferFunction(num=num, den=den)
 
 
+def _clean(coeffs: FloatArray) -> FloatArray:
+    """Set coefficients below ``_ZERO_RTOL`` of the largest to exactly 0 (round-off of an exact zero)."""
+    out = np.array(coeffs, dtype=np.float64)
+    out[np.abs(out) <= _ZERO_RTOL * np.max(np.abs(out))] = 0.0
+    return out
+
+
 def _trim_leading(num: FloatArray, rtol: float = 1e-9) -> FloatArray:
     big = np.max(np.abs(num)) if num.size else 0.0
     nz = np.flatnonzero(np.abs(num) > rtol * big)
@@ -263,10 +273,11 @@ def linearize(params: GliderParams, state: FloatArray, buoyancy_n: float, y_g_m:
     am, bm, cm = minimal_realization(a, b, c)
     tfs = _tf_from_ss(am, bm, cm)
     num_s = _trim_leading(tfs.num)
+    den_s = _clean(tfs.den)
     poles = np.linalg.eigvals(am)
+    poles[np.abs(poles) <= _ZERO_RTOL * np.max(np.abs(poles))] = 0.0
     zeros = np.roots(num_s) if num_s.size > 1 else np.zeros(0)
-    integrator = abs(tfs.den[-1]) <= 1e-9 * np.max(np.abs(tfs.den))
-    rate_gain = num_s[-1] / tfs.den[-2] if integrator else math.nan
+    rate_gain = num_s[-1] / den_s[-2] if den_s[-1] == 0.0 else math.nan
     ad, bd, cd, _dd, _ = scipy.signal.cont2discrete((am, bm.reshape(-1, 1), cm.reshape(1, -1), np.zeros((1, 1))),
                                                     dt_s, method="zoh")
     tfz = _tf_from_ss(ad, bd.ravel(), cd.ravel())
@@ -275,7 +286,7 @@ def linearize(params: GliderParams, state: FloatArray, buoyancy_n: float, y_g_m:
         state=x0, buoyancy_n=float(buoyancy_n), y_g_m=float(y_g_m), dt_s=float(dt_s),
         residual=state_derivative(x0, y_g_m, buoyancy_n, params), a_full=a, b_full=b,
         a_min=am, b_min=bm, c_min=cm, order=int(am.shape[0]),
-        tf_s=TransferFunction(num=num_s, den=tfs.den), poles_s=np.sort_complex(poles),
+        tf_s=TransferFunction(num=num_s, den=den_s), poles_s=np.sort_complex(poles),
         zeros_s=np.sort_complex(zeros), gain_s=float(num_s[0]), rate_gain_rad_s_per_m=float(rate_gain),
         tf_z=TransferFunction(num=tfz.num[1:].copy(), den=tfz.den), arx_a=arx_a, arx_b=arx_b,
     )
