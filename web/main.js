@@ -1,0 +1,149 @@
+// The control panel: fleet list (polled), one glider's live stream, plots, controls, history and events.
+import { adoptToken, getJSON, hasToken } from "./api.js";
+import { Controls, describeChanges, headingOf } from "./controls.js";
+import { Plots } from "./plots.js";
+import { Stream } from "./stream.js";
+
+const $ = (id) => document.getElementById(id);
+const STALE_MS = 1500; // no telemetry for this long: the glider's data is shown as stale
+const SELECTED_KEY = "glider-selected";
+
+const state = { glider: null, stream: null, streamOpen: false, lastTelMs: 0, alive: null, tel: null };
+const plots = new Plots($("plots"));
+const controls = new Controls();
+
+function setPill(el, cls, text) {
+  el.className = `pill ${cls}`;
+  el.textContent = text;
+}
+
+function renderFleet(rows) {
+  const list = $("fleet-list");
+  $("fleet-count").textContent = rows.length ? `(${rows.length})` : "";
+  $("fleet-empty").hidden = rows.length > 0;
+  list.replaceChildren(...rows.map((g) => {
+    const li = document.createElement("li");
+    li.dataset.glider = g.glider;
+    li.className = g.glider === state.glider ? "selected" : "";
+    const live = g.alive && !g.stale ? "live" : g.alive ? "stale" : "gone";
+    li.title = `${live}${g.age_s != null ? `, last telemetry ${g.age_s.toFixed(1)} s ago` : ""}`;
+    const hd = g.yaw_rad != null ? `${headingOf(g.yaw_rad).toFixed(0)}°` : "—";
+    li.innerHTML = `<span class="dot ${live}"></span><span class="gid"></span>` +
+      `<span class="gmeta">${g.mode ?? "—"} · ${hd}</span>`;
+    li.querySelector(".gid").textContent = g.glider;
+    li.addEventListener("click", () => select(g.glider));
+    return li;
+  }));
+  if (!state.glider && rows.length) {
+    const saved = sessionStorage.getItem(SELECTED_KEY);
+    select(rows.some((g) => g.glider === saved) ? saved : rows[0].glider);
+  }
+}
+
+async function pollFleet() {
+  try {
+    renderFleet(await getJSON("/api/gliders"));
+  } catch { /* the stream state shows the outage */ }
+}
+
+function addHistoryRow(rec) {
+  const tr = document.createElement("tr");
+  const cells = [rec.seq, new Date(rec.wall_time * 1000).toLocaleTimeString(), rec.type, describeChanges(rec.changes), rec.client];
+  for (const c of cells) { const td = document.createElement("td"); td.textContent = c; tr.append(td); }
+  const body = $("history-body");
+  body.prepend(tr);
+  while (body.children.length > 50) body.lastChild.remove();
+}
+
+function addEvent(ev) {
+  const li = document.createElement("li");
+  let text;
+  if (ev.type === "ack") text = ev.ok ? `ack ${ev.cmd_id}: ${describeChanges(ev.changes)}` : `refused ${ev.cmd_id}: ${ev.error}`;
+  else if (ev.type === "dive") text = `dive ${ev.phase}: ${ev.dive}`;
+  else text = `${ev.type}: ${ev.detail}`;
+  li.className = ev.type === "ack" && !ev.ok || ev.type === "error" ? "bad" : "";
+  li.textContent = `${new Date(ev.wall_time * 1000).toLocaleTimeString()}  ${text}`;
+  const list = $("events");
+  list.prepend(li);
+  while (list.children.length > 30) list.lastChild.remove();
+}
+
+function onTelemetry(tel) {
+  state.tel = tel;
+  state.lastTelMs = performance.now();
+  plots.push(tel);
+  controls.update(tel);
+  $("b-source").textContent = `source ${tel.source}`;
+  $("b-mode").textContent = `mode ${tel.mode}`;
+  $("b-mode").className = `badge mode-${tel.mode}`;
+  const st = tel.mpc.status;
+  $("b-mpc").textContent = `MPC ${st}${tel.mpc.solve_us != null ? ` · ${(tel.mpc.solve_us / 1e3).toFixed(2)} ms` : ""}`;
+  $("b-mpc").className = `badge mpc-${st}`;
+  $("b-seq").textContent = `seq ${tel.seq} · t ${tel.t_s.toFixed(1)} s`;
+}
+
+function onMessage(msg) {
+  if (msg.glider && msg.glider !== state.glider) return;
+  if (msg.kind === "telemetry") onTelemetry(msg.data);
+  else if (msg.kind === "event") addEvent(msg.data);
+  else if (msg.kind === "change") addHistoryRow(msg.data);
+  else if (msg.kind === "alive") state.alive = msg.data.alive;
+  else if (msg.kind === "tick") $("b-drops").textContent = `drops ${msg.data.dropped}`;
+}
+
+async function select(glider) {
+  if (glider === state.glider) return;
+  state.glider = glider;
+  state.tel = null;
+  state.lastTelMs = 0;
+  state.alive = null;
+  sessionStorage.setItem(SELECTED_KEY, glider);
+  $("glider-name").textContent = glider;
+  for (const li of $("fleet-list").children) li.classList.toggle("selected", li.dataset.glider === glider);
+  plots.reset();
+  controls.select(glider);
+  $("history-body").replaceChildren();
+  $("events").replaceChildren();
+  if (state.stream) state.stream.close();
+  state.stream = new Stream(`/api/gliders/${encodeURIComponent(glider)}/stream`, onMessage, (s) => {
+    state.streamOpen = s === "open";
+    refreshState();
+  });
+  try {
+    const [detail, hist] = await Promise.all([getJSON(`/api/gliders/${glider}`),
+      getJSON(`/api/gliders/${glider}/history?limit=50`)]);
+    if (state.glider !== glider) return;
+    if (detail.config) plots.dtS = detail.config.dt_s;
+    for (const rec of hist) addHistoryRow(rec);
+  } catch { /* shown by the state pills */ }
+}
+
+/** The connection pill and the stale banner: disconnected, stale, gone, or live. */
+function refreshState() {
+  const banner = $("stale-banner");
+  const age = state.lastTelMs ? performance.now() - state.lastTelMs : Infinity;
+  let problem = "";
+  if (!state.streamOpen) {
+    setPill($("conn"), "pill-bad", "disconnected — reconnecting");
+    problem = "Disconnected from the service: the values shown are the last received.";
+  } else if (!state.glider) {
+    setPill($("conn"), "pill-ok", "connected");
+  } else if (state.alive === false) {
+    setPill($("conn"), "pill-bad", "vehicle gone");
+    problem = `${state.glider} left the bus (no liveliness): its last values are shown.`;
+  } else if (age > STALE_MS) {
+    setPill($("conn"), "pill-warn", "stale");
+    problem = state.lastTelMs ? `No telemetry from ${state.glider} for ${(age / 1000).toFixed(1)} s.` : `Waiting for telemetry from ${state.glider}…`;
+  } else {
+    setPill($("conn"), "pill-ok", "live");
+  }
+  banner.hidden = !problem;
+  banner.textContent = problem;
+  document.body.classList.toggle("is-stale", !!problem);
+}
+
+adoptToken();
+setPill($("auth"), hasToken() ? "pill-ok" : "pill-warn", hasToken() ? "write access" : "read only (no token)");
+pollFleet();
+setInterval(pollFleet, 1000);
+setInterval(refreshState, 250);
