@@ -1,0 +1,546 @@
+"""The paper's processor-in-loop and lake experiments (Secs. 5-6) as pure runs that return arrays.
+
+A :class:`RunSpec` is one glider over one span: its environment, how the moving mass is driven (an open-loop
+excitation, the calibration command of Sec. 6 step 1, or the adaptive MPC), the estimator's order and start,
+the weights and the reference schedule. :func:`run` executes it and returns a :class:`Trace`. The named
+experiments of the paper are lists of runs (:func:`experiments`); runs shared by several experiments (the
+Sec. 5.2 run is also the w2 = 0 run of the sweep and the 5th-order run of Sec. 5.3) are the same spec, so a
+caller can execute each once. Metrics are pure functions of traces (:mod:`sim.metrics` style, kept here).
+
+Choices where the paper is silent (documented in ``docs/results.md``):
+
+- reference headings of the MPC runs (Secs. 5.2-5.4): 0 until 10 s, +10° from 10 s, -10° from 230 s, so
+  the buoyancy steps (200 s, 350 s) and the disturbance (110-125 s) fall on constant references;
+- run lengths: 400 s for Secs. 5.1-5.4 (Eq. 44 sums 3998 terms: 4000 samples at 0.1 s); 200 s for each lake
+  step (the 800 ml tank fills in 200 s at 4 ml/s);
+- start parameters: Sec. 5.2-5.4 runs start from *our* Sec. 5.1 estimate (the paper's procedure: "the
+  initial parameters ... are achieved in Table 4 in Section 5.1"), the lake run from our calibration run
+  (Table 6's role); the printed Tables 4 and 6 are the alternative ``start="table4"`` / ``"table6"``;
+- the lake calibration command (Fig. 23, not given numerically): random levels in ±1.5 mm held 4-12 s,
+  moved at the servo's rate limit of 0.1 mm per step.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import zlib
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from control.angles import unwrap_next, wrap_pi
+from control.arx import TABLE4_THETA, TABLE6_THETA, ArxHistory
+from control.rls import RlsEstimator, RlsSettings
+from sim.environment import Environment, buoyancy_steps, calm, disturbance, excitation, lake
+from sim.params import FloatArray, GliderParams
+from sim.plant import SimulatedGlider
+
+DT_S = 0.1  # control interval (s), Sec. 5.1
+DEG = math.pi / 180.0
+U_MAX_M = 0.005  # Eq. (33)
+DU_MAX_M = 0.0001  # Eq. (34)
+HORIZON = 5  # p, Sec. 4
+
+Drive = Literal["excitation", "calibration", "mpc"]
+Start = Literal["zero", "sec51", "calibration", "table4", "table6"]
+
+
+@dataclass(frozen=True, slots=True)
+class Schedule:
+    """A piecewise-constant signal: ``initial`` until the first step, then each ``(t_s, value)`` from t_s on."""
+
+    initial: float
+    steps: tuple[tuple[float, float], ...] = ()
+
+    def at(self, t_s: float) -> float:
+        value = self.initial
+        for t0, v in self.steps:
+            if t_s >= t0:
+                value = v
+        return value
+
+    def scaled(self, factor: float) -> Schedule:
+        return Schedule(self.initial, tuple((t * factor, v) for t, v in self.steps))
+
+
+@dataclass(frozen=True, slots=True)
+class RunSpec:
+    """One glider over one span of ``duration_s`` (s), stepped every ``DT_S``.
+
+    ``drive``: ``"excitation"`` (Sec. 5.1, uniform ±``amplitude_m`` each step, MPC off), ``"calibration"``
+    (Sec. 6 step 1, held random levels, controller off) or ``"mpc"`` (the adaptive MPC of Sec. 4).
+    Before ``active_from_s`` the estimator does not adapt and the MPC is off (y_G = 0): Sec. 6's first 25 s.
+    ``start`` names where θ(0) comes from (``"zero"`` is the paper's Sec. 3 zero vector; ``"sec51"`` and
+    ``"calibration"`` are the final estimates of the runs that precede this one, supplied by the caller).
+    ``extra_orders`` (open-loop runs only) are further estimators fed the same data, e.g. order 2 for Sec. 5.3.
+    """
+
+    key: str
+    glider: str
+    duration_s: float
+    env: Environment
+    drive: Drive
+    order: int = 5
+    w1: float = 1.0
+    w2: float = 0.0
+    reference: Schedule = Schedule(0.0)
+    active_from_s: float = 0.0
+    start: Start = "zero"
+    amplitude_m: float = 0.0015
+    extra_orders: tuple[int, ...] = ()
+
+    @property
+    def steps(self) -> int:
+        return round(self.duration_s / DT_S)
+
+    def seed_key(self) -> int:
+        """A stable integer of the run's key (not Python's salted ``hash``), to derive its random stream."""
+        return zlib.crc32(self.key.encode())
+
+
+@dataclass
+class Trace:
+    """Everything a run produced, one row per control step k (t = k · DT_S, before the step's input)."""
+
+    spec: RunSpec
+    t_s: FloatArray
+    yaw_rad: FloatArray  # measured, wrapped (disturbance, waves, noise included)
+    yaw_unwrapped_rad: FloatArray  # measured, unwrapped (what the estimator and MPC see)
+    true_yaw_rad: FloatArray  # the 6-DOF state's psi, unwrapped
+    roll_rad: FloatArray
+    pitch_rad: FloatArray
+    depth_m: FloatArray
+    x_m: FloatArray
+    y_m: FloatArray
+    speed_m_s: FloatArray
+    buoyancy_n: FloatArray
+    yaw_disturbance_rad: FloatArray
+    ref_yaw_rad: FloatArray  # unwrapped reference the MPC tracks
+    u_m: FloatArray  # y_G applied during [t_k, t_k+1)
+    mode: list[str]
+    theta: FloatArray  # (N, 2n) estimate after the update at k
+    pred_yaw_rad: FloatArray  # a-priori one-step prediction of Eq. (26), NaN when none
+    err_rad: FloatArray
+    cov_trace: FloatArray
+    mpc_status: list[str]
+    solve_us: FloatArray
+    iters: FloatArray
+    cost: FloatArray
+    horizon_u_m: FloatArray  # (N, p), NaN when the MPC is off
+    horizon_yaw_rad: FloatArray
+    theta0: FloatArray
+    extra_theta: dict[int, FloatArray] = field(default_factory=dict)  # order -> (N, 2n) of extra estimators
+
+    @property
+    def order(self) -> int:
+        return self.spec.order
+
+    @property
+    def a(self) -> FloatArray:
+        return -self.theta[:, : self.order]
+
+    @property
+    def b(self) -> FloatArray:
+        return self.theta[:, self.order:]
+
+
+# --- the experiments ------------------------------------------------------------------------------------------
+MPC_REFERENCE = Schedule(0.0, ((10.0, 10 * DEG), (230.0, -10 * DEG)))
+LAKE_REFERENCE = Schedule(0.0, ((25.0, 10 * DEG), (110.0, -10 * DEG)))
+SWEEP_W2 = (0.0, 0.1, 0.2, 0.3, 0.4)
+LAKE_ACTIVE_S = 25.0
+
+
+def _scaled_env(env: Environment, f: float) -> Environment:
+    return dataclasses.replace(
+        env,
+        buoyancy_steps=tuple((t * f, d) for t, d in env.buoyancy_steps),
+        yaw_impulses=tuple((t * f, d * f, a) for t, d, a in env.yaw_impulses),
+        ramp_start_s=env.ramp_start_s * f,
+        buoyancy_rate_n_s=env.buoyancy_rate_n_s / f,
+    )
+
+
+def _scaled(spec: RunSpec, f: float) -> RunSpec:
+    if f == 1.0:
+        return spec
+    return dataclasses.replace(spec, duration_s=spec.duration_s * f, env=_scaled_env(spec.env, f),
+                               reference=spec.reference.scaled(f), active_from_s=spec.active_from_s * f)
+
+
+def _w2_id(w2: float) -> str:
+    return f"{w2:.1f}".replace(".", "p")
+
+
+def experiments(quick: bool = False) -> dict[str, tuple[RunSpec, ...]]:
+    """The named experiments of Secs. 5-6 as run lists; ``quick`` shortens every time by 4 (for tests)."""
+    f = 0.25 if quick else 1.0
+    steps_env = buoyancy_steps()
+    sec51 = RunSpec("sec51-estimator", "sec51", 400.0, calm(), "excitation", extra_orders=(2,))
+    sweep = tuple(
+        RunSpec(f"sec52-mpc-o5-w2-{_w2_id(w2)}", f"w2-{_w2_id(w2)}", 400.0, steps_env, "mpc", w2=w2,
+                reference=MPC_REFERENCE, start="sec51")
+        for w2 in SWEEP_W2
+    )
+    sec52 = sweep[0]
+    second = dataclasses.replace(sec52, key="sec53-mpc-o2-w2-0p0", glider="order-2", order=2)
+    dist_env = dataclasses.replace(steps_env, yaw_impulses=disturbance().yaw_impulses)
+    sec54 = dataclasses.replace(sec52, key="sec54-disturbance", glider="disturbance", env=dist_env)
+    calib_env = dataclasses.replace(lake(), buoyancy_rate_n_s=0.0)
+    calib = RunSpec("sec6-calibration", "lake-calibration", 200.0, calib_env, "calibration",
+                    active_from_s=LAKE_ACTIVE_S)
+    lake_run = RunSpec("sec6-lake", "lake", 200.0, lake(), "mpc", w2=0.1, reference=LAKE_REFERENCE,
+                       active_from_s=LAKE_ACTIVE_S, start="calibration")
+    table = {
+        "estimator": (sec51,),
+        "buoyancy-steps": (sec51, sec52),
+        "weight-sweep": (sec51, *sweep),
+        "order": (sec51, sec52, second),
+        "disturbance": (sec51, sec54),
+        "lake": (calib, lake_run),
+    }
+    return {name: tuple(_scaled(s, f) for s in runs) for name, runs in table.items()}
+
+
+NAMES = ("estimator", "buoyancy-steps", "weight-sweep", "order", "disturbance", "lake")
+
+
+def start_theta(spec: RunSpec, finals: dict[str, dict[int, FloatArray]]) -> FloatArray | None:
+    """θ(0) of a run: ``finals`` maps a preceding run's key prefix ("sec51", "calibration") to its final θ
+    by order. ``None`` means the paper's zero vector."""
+    n = spec.order
+    if spec.start == "zero":
+        return None
+    if spec.start == "table4":
+        return np.array(TABLE4_THETA) if n == 5 else None
+    if spec.start == "table6":
+        return np.array(TABLE6_THETA) if n == 5 else None
+    source = finals.get(spec.start)
+    if source is None or n not in source:
+        raise ValueError(f"run {spec.key!r} starts from the {spec.start!r} estimate of order {n}: run that first")
+    return np.asarray(source[n], dtype=np.float64)
+
+
+def calibration_command(rng: np.random.Generator, n: int, amplitude_m: float = 0.0015) -> FloatArray:
+    """Sec. 6 step 1 command (Fig. 23, our choice): random levels in ±amplitude_m held 4-12 s, slewed at
+    the rate limit of Eq. (34)."""
+    u = np.empty(n)
+    level, hold, current = 0.0, 0, 0.0
+    for k in range(n):
+        if hold == 0:
+            level = float(rng.uniform(-amplitude_m, amplitude_m))
+            hold = int(rng.integers(40, 121))
+        hold -= 1
+        current += float(np.clip(level - current, -DU_MAX_M, DU_MAX_M))
+        u[k] = current
+    return u
+
+
+# --- running ----------------------------------------------------------------------------------------------
+def run(spec: RunSpec, params: GliderParams, rng: np.random.Generator, theta0: FloatArray | None = None,
+        progress: Callable[[int], None] | None = None) -> Trace:
+    """Execute one run.
+
+    Parameters
+    ----------
+    spec
+        What to run.
+    params
+        Glider parameters (the paper's Sec. 5 values: ``GliderParams()``).
+    rng
+        The run's only source of randomness (excitation, calibration command, sensor noise).
+    theta0
+        Initial θ = [-a, b] of the estimator (length 2·order); ``None`` is the zero vector.
+    progress
+        Called with the number of steps done since the last call (every 200 steps and at the end).
+    """
+    n = spec.steps
+    if spec.drive == "mpc":
+        return _mpc_loop(spec, params, rng, theta0, progress)
+    drive = (excitation(rng, n, spec.amplitude_m) if spec.drive == "excitation"
+             else calibration_command(rng, n, spec.amplitude_m))
+    return _open_loop(spec, params, rng, theta0, drive, progress)
+
+
+def _empty(spec: RunSpec, n: int, theta0: FloatArray | None) -> Trace:
+    nan = np.full(n, np.nan)
+    m = 2 * spec.order
+    return Trace(
+        spec=spec, t_s=np.arange(n) * DT_S, yaw_rad=nan.copy(), yaw_unwrapped_rad=nan.copy(),
+        true_yaw_rad=nan.copy(), roll_rad=nan.copy(), pitch_rad=nan.copy(), depth_m=nan.copy(), x_m=nan.copy(),
+        y_m=nan.copy(), speed_m_s=nan.copy(), buoyancy_n=nan.copy(), yaw_disturbance_rad=nan.copy(),
+        ref_yaw_rad=nan.copy(), u_m=nan.copy(), mode=["off"] * n, theta=np.full((n, m), np.nan),
+        pred_yaw_rad=nan.copy(), err_rad=nan.copy(), cov_trace=nan.copy(), mpc_status=["off"] * n,
+        solve_us=nan.copy(), iters=nan.copy(), cost=nan.copy(), horizon_u_m=np.full((n, HORIZON), np.nan),
+        horizon_yaw_rad=np.full((n, HORIZON), np.nan),
+        theta0=np.zeros(m) if theta0 is None else np.asarray(theta0, dtype=np.float64).copy(),
+    )
+
+
+def record_measurement(tr: Trace, k: int, plant: SimulatedGlider, prev_unwrapped: float | None) -> float:
+    """Store the plant's measurement at step k in the trace; return the unwrapped measured yaw."""
+    m = plant.measure()
+    y = m.yaw_rad if prev_unwrapped is None else unwrap_next(m.yaw_rad, prev_unwrapped)
+    tr.yaw_rad[k], tr.yaw_unwrapped_rad[k], tr.true_yaw_rad[k] = m.yaw_rad, y, plant.state[8]
+    tr.roll_rad[k], tr.pitch_rad[k], tr.depth_m[k] = m.roll_rad, m.pitch_rad, m.depth_m
+    tr.x_m[k], tr.y_m[k], tr.speed_m_s[k], tr.buoyancy_n[k] = m.x_m, m.y_m, m.speed_m_s, m.buoyancy_n
+    tr.yaw_disturbance_rad[k] = plant.env.yaw_disturbance_rad(m.t_s)
+    return y
+
+
+def _open_loop(spec: RunSpec, params: GliderParams, rng: np.random.Generator, theta0: FloatArray | None,
+               drive: FloatArray, progress: Callable[[int], None] | None) -> Trace:
+    """Secs. 5.1 and 6 step 1: the input is given, the RLS of Eqs. (25)-(28) runs beside it (MPC off)."""
+    n = spec.steps
+    tr = _empty(spec, n, theta0)
+    plant = SimulatedGlider(params, spec.env, rng, dt_s=DT_S)
+    orders = (spec.order, *spec.extra_orders)
+    ests = {o: RlsEstimator(RlsSettings(order=o, theta0=None if (o != spec.order or theta0 is None)
+                                        else tuple(float(v) for v in theta0))) for o in orders}
+    hists = {o: ArxHistory(o) for o in orders}
+    extra = {o: np.full((n, 2 * o), np.nan) for o in spec.extra_orders}
+    y_prev: float | None = None
+    for k in range(n):
+        y = record_measurement(tr, k, plant, y_prev)
+        y_prev = y
+        active = tr.t_s[k] >= spec.active_from_s
+        for o in orders:
+            est = ests[o]
+            est.adapting = active
+            est.update(hists[o].psi, y)
+        main = ests[spec.order]
+        tr.theta[k] = main.theta
+        tr.pred_yaw_rad[k] = np.nan if main.pred is None else main.pred
+        tr.err_rad[k] = np.nan if main.err is None else main.err
+        tr.cov_trace[k] = main.cov_trace
+        for o in spec.extra_orders:
+            extra[o][k] = ests[o].theta
+        u = float(drive[k])
+        tr.u_m[k] = u
+        tr.mode[k] = "manual"
+        tr.ref_yaw_rad[k] = spec.reference.at(float(tr.t_s[k]))
+        for o in orders:
+            hists[o].push(y, u)
+        plant.step(u)
+        if progress is not None and (k + 1) % 200 == 0:
+            progress(200)
+    if progress is not None and n % 200:
+        progress(n % 200)
+    tr.extra_theta = extra
+    return tr
+
+
+def rng_for(seed: int, spec: RunSpec) -> np.random.Generator:
+    """The run's generator: a child of ``seed`` keyed by the run, so runs are reproducible in any order."""
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(spec.seed_key(),)))
+
+
+def wrapped(values: FloatArray) -> FloatArray:
+    """Wrap each angle to (-π, π] with :func:`control.angles.wrap_pi`."""
+    return np.array([wrap_pi(float(v)) for v in values])
+
+
+
+# --- metrics (pure functions of traces) ---------------------------------------------------------------------
+def rms(x: FloatArray) -> float:
+    x = np.asarray(x, dtype=np.float64)
+    x = x[np.isfinite(x)]
+    return float(np.sqrt(np.mean(x * x))) if x.size else math.nan
+
+
+def window(tr: Trace, t0_s: float, t1_s: float = math.inf) -> np.ndarray:
+    """Boolean mask of the steps with t0_s <= t < t1_s."""
+    return (tr.t_s >= t0_s) & (tr.t_s < t1_s)
+
+
+def tracking_error_rad(tr: Trace, measured: bool = True) -> FloatArray:
+    """y - r (rad) at each step, of the measured yaw (what the controller sees) or the true 6-DOF yaw."""
+    y = tr.yaw_unwrapped_rad if measured else tr.true_yaw_rad
+    return np.array([wrap_pi(float(v)) for v in y - tr.ref_yaw_rad])
+
+
+def settle_time_s(t_s: FloatArray, err: FloatArray, t_from_s: float, tol: float,
+                  t_to_s: float = math.inf) -> float:
+    """Time after ``t_from_s`` until |err| <= tol for good (up to ``t_to_s``); NaN if it never settles."""
+    mask = (t_s >= t_from_s) & (t_s < t_to_s)
+    ts, e = t_s[mask], np.abs(err[mask])
+    if ts.size == 0 or e[-1] > tol:
+        return math.nan
+    outside = np.nonzero(e > tol)[0]
+    return 0.0 if outside.size == 0 else float(ts[outside[-1]] + DT_S - t_from_s)
+
+
+def param_convergence_s(tr: Trace, rel_tol: float = 0.1) -> float:
+    """Earliest t after which ||θ(t) - θ_final|| <= rel_tol ||θ_final|| for the rest of the run."""
+    final = tr.theta[-1]
+    dist = np.linalg.norm(tr.theta - final, axis=1) / max(float(np.linalg.norm(final)), 1e-300)
+    outside = np.nonzero(dist > rel_tol)[0]
+    return 0.0 if outside.size == 0 else float(tr.t_s[min(outside[-1] + 1, tr.t_s.size - 1)])
+
+
+def prediction_convergence_s(tr: Trace, ratio: float = 1.0, window_s: float = 5.0) -> float:
+    """Earliest t after which the one-step prediction error's RMS over every ``window_s`` window stays below
+    ``ratio`` times the RMS of the yaw increment Δy in that window (ratio 1: better than "y(k) = y(k-1)")."""
+    w = max(1, round(window_s / DT_S))
+    e2 = np.nan_to_num(tr.err_rad) ** 2
+    dy2 = np.r_[0.0, np.diff(tr.yaw_unwrapped_rad)] ** 2
+    ker = np.ones(w) / w
+    e_rms = np.sqrt(np.convolve(e2, ker, mode="valid"))
+    dy_rms = np.sqrt(np.convolve(dy2, ker, mode="valid"))
+    bad = np.nonzero(e_rms > ratio * dy_rms)[0]
+    if bad.size == 0:
+        return 0.0
+    if bad[-1] == e_rms.size - 1:
+        return math.nan
+    return float(tr.t_s[bad[-1] + w])
+
+
+def input_stats(tr: Trace, mask: np.ndarray | None = None) -> dict[str, float]:
+    """|u| and |Δu| extremes and the vibration measures of the input over ``mask`` (default: all).
+
+    ``du_rms_m``: RMS of Δu(k) = u(k) - u(k-1); ``reversals_per_min``: sign changes of Δu per minute, moves
+    under 1 µm ignored (a still mass does not reverse).
+    """
+    u = tr.u_m if mask is None else tr.u_m[mask]
+    du = np.diff(u)
+    moving = du[np.abs(du) > 1e-6]
+    reversals = int(np.count_nonzero(np.diff(np.sign(moving)) != 0)) if moving.size > 1 else 0
+    minutes = max(u.size * DT_S / 60.0, 1e-9)
+    return {
+        "u_abs_max_m": float(np.max(np.abs(u))) if u.size else math.nan,
+        "du_abs_max_m": float(np.max(np.abs(du))) if du.size else 0.0,
+        "du_rms_m": rms(du),
+        "reversals_per_min": reversals / minutes,
+    }
+
+
+def yaw_rate_hf_rms_rad_s(tr: Trace, mask: np.ndarray | None = None, cutoff_s: float = 5.0) -> float:
+    """RMS (rad/s) of the high-frequency part of the true yaw rate: r minus its centred ``cutoff_s`` moving
+    mean (periods shorter than about ``cutoff_s`` s): the "trembling" of Sec. 5.3."""
+    rate = np.gradient(tr.true_yaw_rad, DT_S)
+    w = max(1, round(cutoff_s / DT_S)) | 1
+    pad = np.pad(rate, w // 2, mode="edge")
+    smooth = np.convolve(pad, np.ones(w) / w, mode="valid")
+    hf = rate - smooth
+    return rms(hf if mask is None else hf[mask])
+
+
+def offline_fit(tr: Trace, order: int, t0_s: float) -> tuple[FloatArray, float]:
+    """Batch least-squares θ of Eq. (23) on the run's data from ``t0_s`` on, and its residual RMS (rad):
+    the best an ARX model of that order can do on the same data (a reference for the online estimate)."""
+    y, u = tr.yaw_unwrapped_rad, tr.u_m
+    k0 = max(order, round(t0_s / DT_S))
+    rows = [np.r_[y[k - 1::-1][:order], u[k - 1::-1][:order]] for k in range(k0, y.size)]
+    phi, target = np.array(rows), y[k0:]
+    theta, *_ = np.linalg.lstsq(phi, target, rcond=None)
+    return theta, rms(target - phi @ theta)
+
+
+
+# --- summaries (the metrics of each experiment) -------------------------------------------------------------
+SETTLE_TOL_RAD = 1.0 * DEG  # a heading is "reached" within 1°
+TRANSIENT_SHARE = 0.15  # 60 s of a 400 s run after each reference step are excluded from "hold" metrics
+
+
+def _ab(theta: FloatArray, order: int) -> dict[str, list[float]]:
+    return {"a": [float(-v) for v in theta[:order]], "b": [float(v) for v in theta[order:]]}
+
+
+def estimator_summary(tr: Trace, t_eval_s: float) -> dict[str, object]:
+    """Sec. 5.1 metrics: final θ (Table 4), convergence times, one-step prediction error (Fig. 9)."""
+    late = window(tr, t_eval_s)
+    dy = np.r_[0.0, np.diff(tr.yaw_unwrapped_rad)]
+    theta_ls, res_ls = offline_fit(tr, tr.order, t_eval_s)
+    out: dict[str, object] = {
+        "final": _ab(tr.theta[-1], tr.order),
+        "param_convergence_s": param_convergence_s(tr),
+        "prediction_convergence_s": prediction_convergence_s(tr),
+        "pred_err_rms_rad": rms(tr.err_rad[late]),
+        "pred_err_max_rad": float(np.nanmax(np.abs(tr.err_rad[late]))),
+        "yaw_increment_rms_rad": rms(dy[late]),
+        "pred_err_ratio": rms(tr.err_rad[late]) / rms(dy[late]),
+        "yaw_span_rad": float(np.ptp(tr.yaw_unwrapped_rad)),
+        "eval_from_s": t_eval_s,
+        "offline_ls": {**_ab(theta_ls, tr.order), "residual_rms_rad": res_ls},
+    }
+    for order, hist in tr.extra_theta.items():
+        out[f"final_order{order}"] = _ab(hist[-1], order)
+    return out
+
+
+def closed_loop_summary(tr: Trace, energy: Callable[[FloatArray], float] | None = None) -> dict[str, object]:
+    """Tracking, input and vibration metrics of an MPC run (Secs. 5.2-5.4, 6)."""
+    spec = tr.spec
+    active = window(tr, spec.active_from_s)
+    err = tracking_error_rad(tr)
+    steps = [(t, v) for t, v in spec.reference.steps if t >= spec.active_from_s] or [(spec.active_from_s, 0.0)]
+    ends = [t for t, _ in steps[1:]] + [spec.duration_s]
+    settle = [settle_time_s(tr.t_s, err, t0, SETTLE_TOL_RAD, t1) for (t0, _), t1 in zip(steps, ends, strict=True)]
+    hold = active.copy()
+    for t0, _ in steps:  # steady holds: the first 15 % of the run's span after a reference step is transient
+        hold &= ~window(tr, t0, t0 + TRANSIENT_SHARE * spec.duration_s)
+    status = np.array(tr.mpc_status)
+    solve = tr.solve_us[np.isfinite(tr.solve_us)]
+    out: dict[str, object] = {
+        "order": spec.order, "w1": spec.w1, "w2": spec.w2,
+        "tracking_rms_rad": rms(err[active]),
+        "tracking_hold_rms_rad": rms(err[hold]),
+        "tracking_hold_max_rad": float(np.max(np.abs(err[hold]))) if hold.any() else math.nan,
+        "settle_s": settle,
+        **input_stats(tr, active),
+        "yaw_rate_hf_rms_rad_s": yaw_rate_hf_rms_rad_s(tr, active),
+        "mpc_solved": int(np.count_nonzero(status == "solved")),
+        "mpc_held": int(np.count_nonzero(status == "held")),
+        "solve_us_median": float(np.median(solve)) if solve.size else math.nan,
+        "solve_us_p99": float(np.percentile(solve, 99)) if solve.size else math.nan,
+        "final": _ab(tr.theta[-1], spec.order),
+    }
+    if energy is not None:
+        out["energy_j"] = float(energy(tr.u_m[active]))
+    return out
+
+
+def buoyancy_summary(tr: Trace) -> list[dict[str, float]]:
+    """Per buoyancy step (Fig. 11): how far θ moved within a window after it and the largest tracking error."""
+    err = tracking_error_rad(tr)
+    span = 50.0 * tr.spec.duration_s / 400.0
+    rows = []
+    for t0, delta in tr.spec.env.buoyancy_steps:
+        k0 = int(np.searchsorted(tr.t_s, t0))
+        k1 = min(int(np.searchsorted(tr.t_s, t0 + span)), tr.t_s.size - 1)
+        if k0 >= tr.t_s.size:
+            continue
+        before = tr.theta[max(k0 - 1, 0)]
+        rows.append({
+            "t_s": t0, "delta_n": delta,
+            "theta_change_rel": float(np.linalg.norm(tr.theta[k1] - before) / np.linalg.norm(before)),
+            "tracking_max_after_rad": float(np.max(np.abs(err[k0:k1 + 1]))),
+        })
+    return rows
+
+
+def disturbance_summary(tr: Trace) -> dict[str, float]:
+    """Sec. 5.4: the true heading's largest excursion and the recovery time after the last impulse ends."""
+    impulses = tr.spec.env.yaw_impulses
+    t_start = min(t for t, _, _ in impulses)
+    t_end = max(t + d for t, d, _ in impulses)
+    later = [t for t, _ in tr.spec.reference.steps if t > t_end] + [t for t, _ in tr.spec.env.buoyancy_steps
+                                                                    if t > t_end]
+    t_next = min([*later, tr.spec.duration_s])
+    true_err = tracking_error_rad(tr, measured=False)
+    meas_err = tracking_error_rad(tr)
+    during = window(tr, t_start, t_end + 0.1 * (t_next - t_end))
+    return {
+        "impulse_rad": float(max(abs(a) for _, _, a in impulses)),
+        "disturbance_from_s": t_start, "disturbance_to_s": t_end, "window_to_s": t_next,
+        "true_yaw_excursion_max_rad": float(np.max(np.abs(true_err[during]))),
+        "recovery_s": settle_time_s(tr.t_s, meas_err, t_end, SETTLE_TOL_RAD, t_next),
+        "recovery_tol_rad": SETTLE_TOL_RAD,
+    }
+
+
+def _mpc_loop(spec: RunSpec, params: GliderParams, rng: np.random.Generator, theta0: FloatArray | None,
+              progress: Callable[[int], None] | None) -> Trace:
+    raise NotImplementedError("waiting for control.autopilot")
