@@ -8,12 +8,17 @@ and are added as their own routers.
 from __future__ import annotations
 
 import asyncio
+import json
 import logging
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
+from typing import Any
 
 import zenoh
-from fastapi import FastAPI
+from fastapi import FastAPI, Request
+from fastapi.encoders import jsonable_encoder
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
 
 from server.fleet import FleetView
@@ -71,10 +76,28 @@ def create_app(settings: Settings, session: zenoh.Session, change_history: Chang
     app.state.settings = settings
     app.state.history = hist
     app.state.token_bytes = settings.token.get_secret_value().encode()
+    app.add_exception_handler(RequestValidationError, _validation_error)  # type: ignore[arg-type]
     for module in (health, gliders, commands, history, streams):
         app.include_router(module.router)
     _mount_panel(app, settings)
     return app
+
+
+def _json_safe(value: Any) -> Any:
+    """``value`` if it is strict JSON, else its repr (a NaN or an exception in an error must not become a 500)."""
+    try:
+        encoded = jsonable_encoder(value)
+        json.dumps(encoded, allow_nan=False)
+        return encoded
+    except (TypeError, ValueError):
+        return repr(value)
+
+
+async def _validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
+    """FastAPI's 422 (``detail`` lists ``loc`` naming the field), made safe for non-finite inputs like NaN."""
+    detail = [{k: list(v) if k == "loc" else _json_safe(v) for k, v in err.items() if k != "url"}
+              for err in exc.errors()]
+    return JSONResponse(status_code=422, content={"detail": detail})
 
 
 def _mount_panel(app: FastAPI, settings: Settings) -> None:

@@ -33,15 +33,20 @@ async def _serve(ws: WebSocket, glider: str | None) -> None:
     await ws.accept()
     client = fleet.subscribe(glider)
     reader = asyncio.create_task(_drain(ws))
+    next_tick = time.monotonic() + tick_s
     try:
         while not reader.done():
             try:
-                text = await asyncio.wait_for(client.queue.get(), tick_s)
+                text = await asyncio.wait_for(client.queue.get(), max(0.0, next_tick - time.monotonic()))
             except TimeoutError:
+                text = None
+            if text is None or time.monotonic() >= next_tick:  # the heartbeat, whether data flows or not
+                next_tick = time.monotonic() + tick_s
                 tick = {"server_time": time.time(), "dropped": client.dropped, "sent": client.sent}
-                text = json.dumps({"kind": "tick", "glider": glider, "data": tick})
-            await ws.send_text(text)
-            client.sent += 1
+                await ws.send_text(json.dumps({"kind": "tick", "glider": glider, "data": tick}))
+            if text is not None:
+                await ws.send_text(text)
+                client.sent += 1
     except (WebSocketDisconnect, RuntimeError):
         pass  # the browser went away mid-send
     finally:
@@ -56,7 +61,7 @@ async def stream_all(websocket: WebSocket) -> None:
 
 @router.websocket("/api/gliders/{glider}/stream")
 async def stream_one(websocket: WebSocket, glider: str) -> None:
-    if not is_glider_id(glider):
+    if not is_glider_id(glider):  # refused at the handshake (HTTP 403)
         await websocket.close(code=1008, reason="invalid glider id")
         return
     await _serve(websocket, glider)

@@ -1,0 +1,361 @@
+"""The operator service's REST and WebSocket API against a real uvicorn server and real vehicles on Zenoh.
+
+One module-scoped system: a service session listening on a free loopback port, a vehicle session connected to
+it running simulated gliders (``server.vehicle.start_fleet``), and the app served by uvicorn on another free
+port. Every route is exercised over HTTP/WebSocket, with the auth and validation cases.
+"""
+from __future__ import annotations
+
+import asyncio
+import json
+import math
+import socket
+import threading
+import time
+from collections.abc import Callable, Iterator
+from typing import Any
+
+import httpx2 as httpx
+import pytest
+import uvicorn
+import zenoh
+from websockets.sync.client import connect as ws_connect
+
+from server.app import create_app
+from server.bus import ZenohOptions, open_session
+from server.fleet import StreamClient
+from server.history import ChangeHistory
+from server.schema import U_MAX_M, WEIGHT_MAX, telemetry_key
+from server.settings import Settings
+
+pytestmark = pytest.mark.timeout(90)
+
+TOKEN = "test-token-0123456789"
+AUTH = {"Authorization": f"Bearer {TOKEN}"}
+GLIDERS = ["ta", "tb"]
+DEAD = "tdead"  # a glider whose vehicle is stopped: known to the service, never answers
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def wait_for(cond: Callable[[], Any], timeout_s: float = 10.0, what: str = "condition") -> Any:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        value = cond()
+        if value:
+            return value
+        time.sleep(0.05)
+    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+
+
+class ServiceThread:
+    """uvicorn serving ``app`` on its own loop in a thread (the test's main thread stays free)."""
+
+    def __init__(self, app: Any, port: int) -> None:
+        self.server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning",
+                                                    lifespan="on"))
+        self.thread = threading.Thread(target=lambda: asyncio.run(self.server.serve()), daemon=True)
+        self.url = f"http://127.0.0.1:{port}"
+
+    def __enter__(self) -> ServiceThread:
+        self.thread.start()
+        wait_for(lambda: self.server.started, 15.0, "uvicorn to start")
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.server.should_exit = True
+        self.thread.join(10)
+
+
+@pytest.fixture(scope="module")
+def system() -> Iterator[dict[str, Any]]:
+    start_fleet = pytest.importorskip("server.vehicle").start_fleet  # TEMP until the vehicle lands
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    with open_session(ZenohOptions(listen=(endpoint,))) as service_bus, \
+            open_session(ZenohOptions(connect=(endpoint,))) as vehicle_bus:
+        fleet = start_fleet(vehicle_bus, GLIDERS, scenario="calm", speed=1.0, seed=1)
+        dead = start_fleet(vehicle_bus, [DEAD], scenario="calm", speed=1.0, seed=2)
+        history = ChangeHistory()
+        app = create_app(Settings(token=TOKEN, ack_timeout_s=2.0), service_bus, history)  # type: ignore[arg-type]
+        with ServiceThread(app, free_port()) as svc, httpx.Client(base_url=svc.url, timeout=10.0) as http:
+            try:
+                seen = lambda: {g["glider"] for g in http.get("/api/gliders").json()} >= {*GLIDERS, DEAD}  # noqa: E731
+                wait_for(seen, 20.0, "the gliders to appear in /api/gliders")
+                dead.stop()  # its liveliness goes; the service still knows the glider
+                wait_for(lambda: not _row(http, DEAD)["alive"], 10.0, "the stopped glider to lose liveliness")
+                yield {"http": http, "url": svc.url, "history": history, "vehicle_bus": vehicle_bus}
+            finally:
+                fleet.stop()
+
+
+def _row(http: httpx.Client, glider: str) -> dict[str, Any]:
+    return next(g for g in http.get("/api/gliders").json() if g["glider"] == glider)
+
+
+def _telemetry(http: httpx.Client, glider: str) -> dict[str, Any]:
+    return http.get(f"/api/gliders/{glider}").json()["telemetry"]
+
+
+def _loc(resp: httpx.Response) -> list[list[Any]]:
+    return [e["loc"] for e in resp.json()["detail"]]
+
+
+# --- reads ----------------------------------------------------------------------------------------------------
+def test_health_reports_the_bus_and_the_fleet(system: dict[str, Any]) -> None:
+    r = system["http"].get("/api/health")
+    assert r.status_code == 200
+    body = r.json()
+    assert body["status"] == "ok" and body["bus"]["open"] is True
+    assert body["bus"]["peers"], "the vehicle session is a peer of the service's"
+    assert body["gliders"] >= 3 and body["alive"] >= 2
+
+
+def test_fleet_lists_live_gliders_and_the_stopped_one(system: dict[str, Any]) -> None:
+    rows = {g["glider"]: g for g in system["http"].get("/api/gliders").json()}
+    for g in GLIDERS:
+        assert rows[g]["alive"] is True and rows[g]["stale"] is False and rows[g]["source"] == "sim"
+    assert rows[DEAD]["alive"] is False
+
+
+def test_glider_detail_has_latest_telemetry_and_config(system: dict[str, Any]) -> None:
+    http = system["http"]
+    first = http.get("/api/gliders/ta").json()
+    assert first["telemetry"]["glider"] == "ta"
+    assert first["config"]["glider"] == "ta" and first["config"]["dt_s"] > 0
+    wait_for(lambda: _telemetry(http, "ta")["seq"] > first["telemetry"]["seq"], 5.0, "newer telemetry")
+
+
+def test_unknown_glider_is_404_for_reads_and_writes(system: dict[str, Any]) -> None:
+    http = system["http"]
+    assert http.get("/api/gliders/nobody").status_code == 404
+    r = http.put("/api/gliders/nobody/weights", json={"w1": 1.0, "w2": 0.1}, headers=AUTH)
+    assert r.status_code == 404 and "nobody" in r.json()["detail"]
+
+
+# --- auth -----------------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("headers", [{}, {"Authorization": "Bearer wrong"}, {"Authorization": f"Basic {TOKEN}"}],
+                         ids=["missing", "wrong", "not-bearer"])
+def test_writes_need_the_token(system: dict[str, Any], headers: dict[str, str]) -> None:
+    http = system["http"]
+    writes = [("PUT", "weights", {"w1": 1.0, "w2": 0.1}), ("PUT", "reference", {"heading_deg": 10}),
+              ("PUT", "controller", {"enabled": True}), ("PUT", "manual", {"u_m": 0.0}),
+              ("POST", "estimator", {"reset": True})]
+    for method, path, body in writes:
+        r = http.request(method, f"/api/gliders/ta/{path}", json=body, headers=headers)
+        assert r.status_code == 401, (path, r.text)
+        assert r.headers["www-authenticate"] == "Bearer"
+
+
+# --- validation -----------------------------------------------------------------------------------------------
+@pytest.mark.parametrize(("path", "body", "field"), [
+    ("weights", {"w1": 1.0, "w2": WEIGHT_MAX * 2}, "w2"),
+    ("weights", {"w1": -1.0, "w2": 0.1}, "w1"),
+    ("weights", {"w1": 1.0}, "w2"),
+    ("weights", {"w1": 1.0, "w2": 0.1, "w3": 1.0}, "w3"),
+    ("reference", {"heading_deg": 360.0}, "heading_deg"),
+    ("reference", {"heading_deg": -0.5}, "heading_deg"),
+    ("manual", {"u_m": U_MAX_M * 1.01}, "u_m"),
+    ("controller", {"enabled": "maybe"}, "enabled"),
+])
+def test_out_of_bounds_bodies_get_422_naming_the_field(system: dict[str, Any], path: str, body: dict[str, Any],
+                                                      field: str) -> None:
+    r = system["http"].put(f"/api/gliders/ta/{path}", json=body, headers=AUTH)
+    assert r.status_code == 422
+    assert ["body", field] in _loc(r)
+
+
+def test_non_finite_and_contradictory_bodies_get_422(system: dict[str, Any]) -> None:
+    http = system["http"]
+    r = http.put("/api/gliders/ta/weights", content='{"w1": NaN, "w2": 0.1}',
+                 headers={**AUTH, "Content-Type": "application/json"})
+    assert r.status_code == 422
+    r = http.put("/api/gliders/ta/weights", json={"w1": 0.0, "w2": 0.0}, headers=AUTH)
+    assert r.status_code == 422 and "cannot both be 0" in r.text
+    r = http.put("/api/gliders/ta/reference", json={"heading_deg": 10.0, "yaw_rad": 0.1}, headers=AUTH)
+    assert r.status_code == 422 and "exactly one" in r.text
+    r = http.post("/api/gliders/ta/estimator", json={"order": 3}, headers=AUTH)
+    assert r.status_code == 422 and ["body", "order"] in _loc(r)
+
+
+def test_no_ack_within_2_s_is_504(system: dict[str, Any]) -> None:
+    t0 = time.monotonic()
+    r = system["http"].put(f"/api/gliders/{DEAD}/weights", json={"w1": 1.0, "w2": 0.3}, headers=AUTH)
+    elapsed = time.monotonic() - t0
+    assert r.status_code == 504 and "no ack" in r.json()["detail"]
+    assert 1.9 <= elapsed < 4.0
+    assert not [h for h in system["history"].records() if h.glider == DEAD], "a timeout is not a change"
+
+
+# --- accepted writes: the ack, the telemetry, the history -----------------------------------------------------
+def test_weights_change_is_acked_applied_and_recorded(system: dict[str, Any]) -> None:
+    http = system["http"]
+    before = _telemetry(http, "ta")
+    new_w2 = round(before["w2"] + 0.37, 3)
+    r = http.put("/api/gliders/ta/weights", json={"w1": 2.0, "w2": new_w2}, headers={**AUTH, "X-Client": "pytest"})
+    assert r.status_code == 200, r.text
+    body = r.json()
+    assert body["ok"] is True and body["changes"]["w2"] == {"old": before["w2"], "new": new_w2}
+    wait_for(lambda: _telemetry(http, "ta")["w2"] == new_w2, 5.0, "the new w2 in telemetry")
+    rec = http.get("/api/history", params={"since_seq": body["history_seq"] - 1}).json()[0]
+    assert rec["seq"] == body["history_seq"] and rec["glider"] == "ta" and rec["type"] == "weights"
+    assert rec["changes"]["w2"]["new"] == new_w2
+    assert "pytest" in rec["client"] and rec["client"].startswith("127.0.0.1")
+    assert abs(rec["wall_time"] - time.time()) < 10
+
+
+def test_reference_in_degrees_and_radians(system: dict[str, Any]) -> None:
+    http = system["http"]
+    r = http.put("/api/gliders/tb/reference", json={"heading_deg": 270.0}, headers=AUTH)
+    assert r.status_code == 200, r.text
+    wait_for(lambda: math.isclose(_telemetry(http, "tb")["ref_yaw_rad"], -math.pi / 2, abs_tol=1e-9), 5.0,
+             "heading 270° as yaw -pi/2")
+    r = http.put("/api/gliders/tb/reference", json={"yaw_rad": 0.25}, headers=AUTH)
+    assert r.status_code == 200
+    wait_for(lambda: math.isclose(_telemetry(http, "tb")["ref_yaw_rad"], 0.25, abs_tol=1e-9), 5.0, "yaw 0.25")
+
+
+def test_controller_off_manual_and_back_on(system: dict[str, Any]) -> None:
+    http = system["http"]
+    assert http.put("/api/gliders/tb/controller", json={"enabled": False}, headers=AUTH).status_code == 200
+    wait_for(lambda: _telemetry(http, "tb")["mode"] == "off", 5.0, "mode off")
+    r = http.put("/api/gliders/tb/manual", json={"u_m": 0.001}, headers=AUTH)
+    assert r.status_code == 200, r.text
+    wait_for(lambda: _telemetry(http, "tb")["mode"] == "manual", 5.0, "mode manual")
+    assert http.put("/api/gliders/tb/controller", json={"enabled": True}, headers=AUTH).status_code == 200
+    wait_for(lambda: _telemetry(http, "tb")["mode"] == "auto", 5.0, "mode auto")
+    types = [h["type"] for h in http.get("/api/gliders/tb/history").json()]
+    assert types[-3:] == ["controller", "manual", "controller"]
+
+
+def test_estimator_reset_and_reconfigure(system: dict[str, Any]) -> None:
+    http = system["http"]
+    r = http.post("/api/gliders/tb/estimator", json={"reset": True, "order": 5, "forgetting": 0.98}, headers=AUTH)
+    assert r.status_code == 200, r.text
+    wait_for(lambda: _telemetry(http, "tb")["estimate"]["order"] == 5, 5.0, "estimator order 5")
+    cfg = http.get("/api/gliders/tb").json()["config"]["estimator"]
+    assert cfg["order"] == 5 and cfg["forgetting"] == pytest.approx(0.98)
+
+
+def test_history_is_append_only_and_filtered(system: dict[str, Any]) -> None:
+    http = system["http"]
+    everything = http.get("/api/history").json()
+    seqs = [h["seq"] for h in everything]
+    assert seqs == list(range(1, len(seqs) + 1))
+    assert all(h["glider"] == "tb" for h in http.get("/api/gliders/tb/history").json())
+    assert http.get("/api/history", params={"limit": 1}).json() == everything[-1:]
+    assert http.get("/api/history", params={"since_seq": len(seqs)}).json() == []
+
+
+# --- streams --------------------------------------------------------------------------------------------------
+def _ws_url(system: dict[str, Any], path: str) -> str:
+    return system["url"].replace("http://", "ws://") + path
+
+
+def _receive(ws: Any, pred: Callable[[dict[str, Any]], bool], timeout_s: float = 5.0) -> dict[str, Any]:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        msg = json.loads(ws.recv(timeout=max(0.01, deadline - time.monotonic())))
+        if pred(msg):
+            return msg
+    raise AssertionError("no matching stream message")
+
+
+def test_glider_stream_carries_only_its_telemetry_events_and_changes(system: dict[str, Any]) -> None:
+    with ws_connect(_ws_url(system, "/api/gliders/ta/stream")) as ws:
+        seqs = []
+        for _ in range(5):
+            msg = _receive(ws, lambda m: m["kind"] == "telemetry")
+            assert msg["glider"] == "ta" and msg["data"]["glider"] == "ta"
+            seqs.append(msg["data"]["seq"])
+        assert seqs == sorted(seqs) and len(set(seqs)) == 5
+        r = system["http"].put("/api/gliders/ta/weights", json={"w1": 1.0, "w2": 0.2}, headers=AUTH)
+        cmd_id = r.json()["cmd_id"]
+        ack = _receive(ws, lambda m: m["kind"] == "event" and m["data"].get("cmd_id") == cmd_id)
+        assert ack["data"]["ok"] is True
+        change = _receive(ws, lambda m: m["kind"] == "change")
+        assert change["data"]["cmd_id"] == cmd_id
+        tick = _receive(ws, lambda m: m["kind"] == "tick", 3.0)
+        assert tick["data"]["dropped"] == 0
+
+
+def test_fleet_stream_carries_every_glider(system: dict[str, Any]) -> None:
+    with ws_connect(_ws_url(system, "/api/stream")) as ws:
+        seen: set[str] = set()
+        deadline = time.monotonic() + 5.0
+        while not set(GLIDERS) <= seen and time.monotonic() < deadline:
+            msg = json.loads(ws.recv(timeout=5.0))
+            if msg["kind"] == "telemetry":
+                seen.add(msg["glider"])
+        assert set(GLIDERS) <= seen
+
+
+def test_stream_of_an_invalid_id_is_refused(system: dict[str, Any]) -> None:
+    from websockets.exceptions import InvalidStatus
+
+    with pytest.raises(InvalidStatus) as err:
+        ws_connect(_ws_url(system, "/api/gliders/Bad%20Id/stream"))
+    assert err.value.response.status_code == 403
+
+
+def test_slow_client_queue_drops_the_oldest_and_counts() -> None:
+    client = StreamClient(None, maxsize=3)
+    for i in range(5):
+        client.offer(str(i))
+    assert client.dropped == 2
+    assert [client.queue.get_nowait() for _ in range(3)] == ["2", "3", "4"]
+
+
+def test_malformed_bus_messages_are_dropped_and_counted(system: dict[str, Any]) -> None:
+    http = system["http"]
+    before = http.get("/api/health").json()["malformed"]
+    bus: zenoh.Session = system["vehicle_bus"]
+    bus.put(telemetry_key("ta"), b"{not json")
+    bus.put(telemetry_key("ta"), json.dumps({"glider": "ta", "seq": -1}))
+    wait_for(lambda: http.get("/api/health").json()["malformed"] >= before + 2, 5.0, "the malformed count")
+    assert _row(http, "ta")["alive"] is True
+
+
+# --- docs and the panel ---------------------------------------------------------------------------------------
+def test_openapi_documents_routes_bounds_and_bearer_auth(system: dict[str, Any]) -> None:
+    http = system["http"]
+    assert http.get("/docs").status_code == 200
+    spec = http.get("/openapi.json").json()
+    for path in ["/api/health", "/api/gliders", "/api/gliders/{glider}", "/api/gliders/{glider}/weights",
+                 "/api/gliders/{glider}/reference", "/api/gliders/{glider}/controller",
+                 "/api/gliders/{glider}/manual", "/api/gliders/{glider}/estimator", "/api/history",
+                 "/api/gliders/{glider}/history"]:
+        assert path in spec["paths"], path
+    scheme = next(iter(spec["components"]["securitySchemes"].values()))
+    assert scheme["type"] == "http" and scheme["scheme"] == "bearer"
+    w2 = spec["components"]["schemas"]["WeightsBody"]["properties"]["w2"]
+    assert w2["maximum"] == WEIGHT_MAX and w2["minimum"] == 0
+    assert "504" in spec["paths"]["/api/gliders/{glider}/weights"]["put"]["responses"]
+
+
+def test_panel_and_its_uplot_are_served_locally(system: dict[str, Any]) -> None:
+    http = system["http"]
+    page = http.get("/")
+    assert page.status_code == 200 and '<script type="module" src="main.js">' in page.text
+    assert http.get("/main.js").headers["content-type"].startswith("text/javascript")
+    uplot = http.get("/vendor/uplot/uPlot.esm.js")
+    assert uplot.status_code == 200 and "export" in uplot.text
+
+
+# --- settings -------------------------------------------------------------------------------------------------
+def test_settings_generate_a_secret_token_and_the_app_refuses_none(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv("GLIDER_TOKEN", raising=False)
+    s = Settings()
+    assert s.host == "127.0.0.1" and s.token is None
+    with_token = s.with_token()
+    secret = with_token.token.get_secret_value()  # type: ignore[union-attr]
+    assert len(secret) >= 24 and secret not in repr(with_token)
+    assert with_token.dashboard_url(8123) == f"http://127.0.0.1:8123/#token={secret}"
+    monkeypatch.setenv("GLIDER_TOKEN", "from-env")
+    assert Settings().with_token().token.get_secret_value() == "from-env"  # type: ignore[union-attr]
+    with open_session(ZenohOptions()) as session, pytest.raises(ValueError, match="token"):
+        create_app(s, session)
