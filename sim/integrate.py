@@ -132,7 +132,7 @@ def rk4_interval_batch(
     bn = np.ascontiguousarray(np.broadcast_to(np.asarray(buoyancy_n, dtype=np.float64), (n,)))
     for name, arr in (("states", s0), ("y_g_m", yg), ("buoyancy_n", bn)):
         if not np.all(np.isfinite(arr)):
-            row = int(np.argmax(~np.isfinite(arr.reshape(n, -1)).any(axis=1)))
+            row = int(np.argmax((~np.isfinite(arr.reshape(n, -1))).any(axis=1)))
             if name == "states":
                 raise NonFiniteStateError(t_s, s0[row], f"initial state of glider {row}")
             raise ValueError(f"{name}[{row}] must be finite, got {arr[row]!r}")
