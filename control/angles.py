@@ -1,0 +1,76 @@
+"""Heading arithmetic: wrapping and the reference rule of the autopilot.
+
+The controller works on *unwrapped* yaw (a continuous angle that may leave (-π, π]); the compass and the
+telemetry give wrapped yaw. The two functions here are the only place where angles are wrapped.
+"""
+
+from __future__ import annotations
+
+import math
+
+__all__ = ["nearest_equivalent", "unwrap_next", "wrap_pi"]
+
+_TAU = 2.0 * math.pi
+
+
+def wrap_pi(angle_rad: float) -> float:
+    """Wrap an angle to the half-open interval (-π, π].
+
+    Parameters
+    ----------
+    angle_rad : float
+        Any finite angle, rad.
+
+    Returns
+    -------
+    float
+        The equivalent angle in (-π, π], rad. Exactly -π maps to +π. Non-finite input is returned unchanged
+        (NaN stays NaN) so that callers can detect it.
+    """
+    if not math.isfinite(angle_rad):
+        return angle_rad
+    r = math.remainder(angle_rad, _TAU)  # in [-π, π], exact for |angle| < 2**52 · 2π
+    if r <= -math.pi:
+        return math.pi
+    return r
+
+
+def nearest_equivalent(target_rad: float, current_rad: float) -> float:
+    """The angle equivalent to ``target_rad`` (mod 2π) that is nearest to ``current_rad``.
+
+    This is the autopilot's reference rule: a heading from 10° to 350° is a 20° turn, not a 340° one.
+    When the two directions are exactly opposite (the difference wraps to exactly π) the rule turns toward
+    *increasing* yaw: the result is ``current_rad + π``. That follows from ``wrap_pi`` mapping to (-π, π].
+
+    Parameters
+    ----------
+    target_rad : float
+        Desired heading, rad, wrapped or not.
+    current_rad : float
+        Current unwrapped yaw, rad.
+
+    Returns
+    -------
+    float
+        ``current_rad + wrap_pi(target_rad - current_rad)``, rad, in (current - π, current + π].
+    """
+    return current_rad + wrap_pi(target_rad - current_rad)
+
+
+def unwrap_next(measured_rad: float, previous_unwrapped_rad: float) -> float:
+    """Unwrap one new yaw sample against the previous unwrapped value.
+
+    Parameters
+    ----------
+    measured_rad : float
+        New sample, rad (wrapped or not).
+    previous_unwrapped_rad : float
+        Previous unwrapped yaw, rad.
+
+    Returns
+    -------
+    float
+        The equivalent of ``measured_rad`` nearest to ``previous_unwrapped_rad`` (a jump of more than π between
+        two samples, 0.1 s apart, is read as the shorter way round).
+    """
+    return nearest_equivalent(measured_rad, previous_unwrapped_rad)

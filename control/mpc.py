@@ -1,0 +1,509 @@
+"""Model predictive controller of the yaw, Eqs. (29)-(43).
+
+Prediction (Eq. 29), cost (Eqs. 30-32), constraints (Eqs. 33-34) and the QP (Eqs. 39-42) at step k:
+
+* Eq. (29) over ``i = 1 … p`` is stacked as ``Tₐ Y = T_b z - A_y y_past + B_u u_past`` with unit lower-triangular
+  Toeplitz ``Tₐ``; hence ``Y = G z + Y_free`` with ``G = Tₐ⁻¹ T_b`` (the step-response Toeplitz matrix) and
+  ``Y_free`` the free response. In the paper's Eq. (35) notation ``E = -G`` and ``E₀ = R - Y_free``
+  (the text's element formulas swap the roles of a and b; these are derived from Eq. 29 and tested against a
+  step-by-step run of it).
+* Eq. (31) sums Δu over ``i = 1 … p-1``, but Eqs. (36)-(38) penalize ``u(k) - u(k-1)`` too. We follow the
+  matrix form (36)-(38): ``p`` moves, the first one against the last applied command; Eq. (34) likewise bounds
+  the first move against it.
+* ``H = w_y² GᵀG + w_Δu² FᵀF`` and ``f = w_y² Gᵀ(Y_free - R) + w_Δu² FᵀF₀`` (Eqs. 39-41, with
+  ``w_y = w1/s1``, ``w_Δu = w2/s2``); without active constraints ``z* = -H⁻¹ f`` (Eq. 43).
+
+Options beyond the paper (off by default): a terminal weight on ``y(k+p)`` and *ramp move blocking* — the
+per-step increment Δu is held constant over blocks of steps, so a long prediction horizon costs few decision
+variables. Generally ``z = S x + s₀ u(k-1)``; the paper's case is ``S = I``, ``s₀ = 0``.
+
+Solver numerics: inputs are ~1e-4 m, so the QP is solved in millimetres and with the cost divided by
+``max(diag H)``; OSQP runs with tight tolerances and solution polishing (see ``OSQP_SETTINGS``). The applied
+command is finally clipped into both bounds (a last guard; it never moves an exact solution by more than
+round-off). On any solver failure the controller holds the last command (the paper's rule), reported as "held".
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+import numpy.typing as npt
+import osqp
+from scipy import signal, sparse
+
+__all__ = ["OSQP_SETTINGS", "Backend", "Mpc", "MpcSettings", "MpcSolution", "MpcWeights", "Predictor"]
+
+FloatArray = npt.NDArray[np.float64]
+Backend = Literal["osqp", "daqp", "cvxpy"]
+
+#: Decision variables are handed to the solvers in millimetres.
+X_SCALE_M = 1e-3
+
+#: OSQP settings for the scaled problem; the tolerances apply to the normalized cost (max diag H = 1, mm).
+OSQP_SETTINGS: dict[str, Any] = {
+    "eps_abs": 1e-9,
+    "eps_rel": 1e-9,
+    "eps_prim_inf": 1e-10,
+    "eps_dual_inf": 1e-10,
+    "polish": False,   # osqp#785: prints on every unconstrained solve; we polish ourselves (control.qp)
+    "polish_refine_iter": 5,
+    "max_iter": 20000,
+    "warm_starting": True,
+    "verbose": False,
+}
+
+
+@dataclass(frozen=True, slots=True)
+class MpcWeights:
+    """Tuning weights ``w1`` (tracking, Eq. 30) and ``w2`` (move suppression, Eq. 31), dimensionless.
+
+    Raises
+    ------
+    ValueError
+        If a weight is negative or not finite, or both are zero.
+    """
+
+    w1: float = 1.0
+    w2: float = 0.1
+
+    def __post_init__(self) -> None:
+        for name in ("w1", "w2"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int | float):
+                raise ValueError(f"{name} must be a number, got {v!r}")
+            if not (math.isfinite(v) and v >= 0.0):
+                raise ValueError(f"{name} must be finite and >= 0, got {v}")
+        if self.w1 == 0.0 and self.w2 == 0.0:
+            raise ValueError("w1 and w2 cannot both be zero")
+
+
+@dataclass(frozen=True, slots=True)
+class MpcSettings:
+    """Structure of the MPC problem (fixed for the life of a solver).
+
+    Parameters
+    ----------
+    horizon : int
+        Prediction horizon ``p`` (the paper: 5).
+    s1_rad : float
+        Output scale factor ``s1`` of Eq. (30), rad (the paper: 2π).
+    s2_m : float
+        Input scale factor ``s2`` of Eq. (31), m (the paper: 0.01).
+    u_max_m : float
+        Bound of Eq. (33), m.
+    du_max_m : float
+        Bound of Eq. (34) per step, m.
+    blocks : tuple of int or None
+        Ramp move blocking: lengths of the blocks over which Δu is held constant; their sum (the control
+        horizon) must not exceed ``horizon``; Δu = 0 afterwards. None is the paper: one free u per step.
+    terminal_weight : float
+        Extra weight on ``y(k+p)``, a multiple of ``w1/s1`` (0 is the paper).
+    backend : {"osqp", "daqp", "cvxpy"}
+        QP solver.
+    """
+
+    horizon: int = 5
+    s1_rad: float = 2.0 * math.pi
+    s2_m: float = 0.01
+    u_max_m: float = 0.005
+    du_max_m: float = 1e-4
+    blocks: tuple[int, ...] | None = None
+    terminal_weight: float = 0.0
+    backend: Backend = "osqp"
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.horizon, int) and self.horizon >= 1):
+            raise ValueError(f"horizon must be an int >= 1, got {self.horizon!r}")
+        for name in ("s1_rad", "s2_m", "u_max_m", "du_max_m"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0.0):
+                raise ValueError(f"{name} must be finite and > 0, got {v}")
+        if self.blocks is not None:
+            if not self.blocks or any((not isinstance(b, int)) or b < 1 for b in self.blocks):
+                raise ValueError(f"blocks must be positive ints, got {self.blocks!r}")
+            if sum(self.blocks) > self.horizon:
+                raise ValueError(f"blocks sum to {sum(self.blocks)} > horizon {self.horizon}")
+        if not (math.isfinite(self.terminal_weight) and self.terminal_weight >= 0.0):
+            raise ValueError(f"terminal_weight must be finite and >= 0, got {self.terminal_weight}")
+        if self.backend not in ("osqp", "daqp", "cvxpy"):
+            raise ValueError(f"unknown backend {self.backend!r}")
+
+    @property
+    def n_decisions(self) -> int:
+        """Number of QP decision variables."""
+        return self.horizon if self.blocks is None else len(self.blocks)
+
+
+@dataclass(frozen=True, slots=True)
+class MpcSolution:
+    """Outcome of one MPC step.
+
+    ``u_m`` is the command to apply (the last command when held); ``z_m`` and ``y_rad`` are the planned inputs
+    ``u(k) … u(k+p-1)`` and predicted outputs ``y(k+1) … y(k+p)`` (unwrapped, rad), empty when held.
+    ``solve_us`` is the solver's own timing, ``cost`` the value of Eq. (32).
+    """
+
+    status: Literal["solved", "held"]
+    u_m: float
+    z_m: tuple[float, ...]
+    y_rad: tuple[float, ...]
+    iters: int | None
+    solve_us: float | None
+    cost: float | None
+    notice: str | None
+
+
+class Predictor:
+    """Closed-form prediction matrices of Eq. (29): ``Y = G z + Y_free``.
+
+    Parameters
+    ----------
+    order : int
+        ARX order ``n``.
+    horizon : int
+        ``p``.
+
+    Notes
+    -----
+    ``build(theta, past)`` takes ``θ = [-a, b]`` and ``past = [y(k) … y(k-n+1), u(k-1) … u(k-n+1)]`` and fills
+    ``G`` (p × p) and ``y_free`` (p) in place from precomputed index maps (no per-step allocation but for the
+    inverse-Toeplitz column, computed by ``lfilter``).
+    """
+
+    __slots__ = ("G", "Phi", "_M", "_big", "_cext", "_ext", "_idx_big", "_idx_t", "_impulse", "_tinv",
+                 "horizon", "order", "y_free")
+
+    def __init__(self, order: int, horizon: int) -> None:
+        n, p = order, horizon
+        self.order, self.horizon = n, p
+        # ext = [0, 1, a_1..a_n, -a_1..-a_n, b_1..b_n]
+        self._ext = np.zeros(2 + 3 * n)
+        self._ext[1] = 1.0
+        a_at = lambda j: 1 + j             # noqa: E731 - a_0 = 1 at index 1
+        nega_at = lambda j: 1 + n + j      # noqa: E731
+        b_at = lambda j: 1 + 2 * n + j     # noqa: E731
+        idx = np.zeros((p, p + n + n - 1), dtype=np.intp)
+        for i in range(1, p + 1):
+            for m in range(p):                          # T_b: coefficient of u(k+m)
+                if 1 <= i - m <= n:
+                    idx[i - 1, m] = b_at(i - m)
+            for q in range(n):                          # -A_y: coefficient of y(k-q)
+                if i + q <= n:
+                    idx[i - 1, p + q] = nega_at(i + q)
+            for q in range(1, n):                       # B_u: coefficient of u(k-q)
+                if i + q <= n:
+                    idx[i - 1, p + n + q - 1] = b_at(i + q)
+        del a_at
+        self._idx_big = idx
+        self._big = np.zeros(idx.shape)
+        it = np.zeros((p, p), dtype=np.intp)
+        for i in range(p):
+            for m in range(i + 1):
+                it[i, m] = 1 + i - m
+        self._idx_t = it
+        self._cext = np.zeros(p + 1)
+        self._impulse = np.zeros(p)
+        self._impulse[0] = 1.0
+        self._tinv = np.zeros((p, p))
+        self._M = np.zeros(idx.shape)
+        self.G: FloatArray = self._M[:, :p]
+        self.Phi: FloatArray = self._M[:, p:]
+        self.y_free = np.zeros(p)
+
+    def build(self, theta: FloatArray, past: FloatArray) -> None:
+        """Fill ``G`` and ``y_free`` for ``θ`` and the past data (Eq. 29 stacked over the horizon)."""
+        n = self.order
+        ext = self._ext
+        np.negative(theta[:n], out=ext[2:2 + n])
+        ext[2 + n:2 + 2 * n] = theta[:n]
+        ext[2 + 2 * n:] = theta[n:]
+        # Tₐ⁻¹ is lower-triangular Toeplitz: its first column is the impulse response of 1/A(q⁻¹).
+        self._cext[1:] = signal.lfilter(self._impulse[:1], ext[1:2 + n], self._impulse)
+        np.take(self._cext, self._idx_t, out=self._tinv)
+        np.take(ext, self._idx_big, out=self._big)
+        np.matmul(self._tinv, self._big, out=self._M)
+        np.matmul(self.Phi, past, out=self.y_free)
+
+
+def _parametrization(s: MpcSettings) -> tuple[FloatArray, FloatArray, list[int], list[int]]:
+    """``S``, ``s₀`` of ``z = S x + s₀ u(k-1)`` and the rows that carry Eq. (33) and Eq. (34) constraints."""
+    p = s.horizon
+    if s.blocks is None:
+        return np.eye(p), np.zeros(p), list(range(p)), list(range(p))
+    S = np.zeros((p, len(s.blocks)))
+    t = 0
+    box_rows, rate_rows = [], []
+    for j, length in enumerate(s.blocks):
+        rate_rows.append(t)
+        for _ in range(length):
+            S[t:, j] += 1.0                 # u(k+i) = u(k-1) + Σ_{t<=i} Δu(t)
+            t += 1
+        box_rows.append(t - 1)              # u is monotone within a block: its ends bound it
+    return S, np.ones(p), box_rows, rate_rows
+
+
+class Mpc:
+    """The MPC of Eqs. (29)-(43) with a solver set up once and updated every step.
+
+    Parameters
+    ----------
+    order : int
+        ARX order ``n`` of the estimates it will receive.
+    settings : MpcSettings
+        Problem structure and backend.
+    weights : MpcWeights
+        Initial weights; assign ``mpc.weights`` to change them (applies at the next ``solve``).
+    """
+
+    def __init__(self, order: int, settings: MpcSettings | None = None,
+                 weights: MpcWeights | None = None) -> None:
+        self.settings = s = settings if settings is not None else MpcSettings()
+        self.weights = weights if weights is not None else MpcWeights()
+        p = s.horizon
+        self.predictor = Predictor(order, p)
+        S, s0, box_rows, rate_rows = _parametrization(s)
+        self._identity = s.blocks is None
+        self._S, self._s0 = S, s0
+        F = np.eye(p) - np.eye(p, k=-1)                       # Eq. (37)
+        e1 = np.zeros(p)
+        e1[0] = 1.0
+        self._Dx = F @ S                                      # Δu = Dx x + d0 u(k-1)  (Eqs. 36, 38)
+        self._d0 = F @ s0 - e1
+        self._DtD = self._Dx.T @ self._Dx
+        self._Dtd0 = self._Dx.T @ self._d0
+        self._box_rows, self._rate_rows = box_rows, rate_rows
+        self.A_con = np.vstack([S[box_rows], self._Dx[rate_rows]])      # Eqs. (33)-(34) as l <= A x <= u
+        self._lo0 = np.concatenate([np.full(len(box_rows), -s.u_max_m), np.full(len(rate_rows), -s.du_max_m)])
+        self._hi0 = -self._lo0
+        self._cu = np.concatenate([s0[box_rows], self._d0[rate_rows]])  # bounds shift by -cu·u(k-1)
+        m = s.n_decisions
+        self.H = np.zeros((m, m))
+        self.f = np.zeros(m)
+        self.lo = np.zeros(self.A_con.shape[0])
+        self.hi = np.zeros(self.A_con.shape[0])
+        self._Gx = self.predictor.G if self._identity else np.zeros((p, m))
+        self._y0 = np.zeros(p)
+        self._cy = np.zeros(p)
+        self._Hs = np.zeros((m, m))
+        self._fs = np.zeros(m)
+        self._los = np.zeros_like(self.lo)
+        self._his = np.zeros_like(self.hi)
+        self._backend = _make_backend(s.backend, self)
+        # past = [y(k) … y(k-n+1), u(k-1) … u(k-n+1)] for the predictor
+        self._past = np.zeros(2 * order - 1)
+        self.last_theta = np.zeros(2 * order)
+
+    @property
+    def order(self) -> int:
+        """ARX order of the predictor."""
+        return self.predictor.order
+
+    def set_order(self, order: int) -> None:
+        """Use estimates of another ARX order from the next step on (the solver is kept)."""
+        self.predictor = Predictor(order, self.settings.horizon)
+        if self._identity:
+            self._Gx = self.predictor.G
+        self._past = np.zeros(2 * order - 1)
+        self.last_theta = np.zeros(2 * order)
+
+    # ------------------------------------------------------------------ QP data
+    def build(self, theta: FloatArray, y_now_rad: float, y_past_rad: FloatArray, u_past_m: FloatArray,
+              ref_rad: float) -> None:
+        """Build ``H``, ``f``, ``lo``, ``hi`` (Eqs. 39-42) for step k.
+
+        Parameters
+        ----------
+        theta : ndarray
+            θ̂(k) = [-a, b].
+        y_now_rad : float
+            y(k), unwrapped, rad.
+        y_past_rad, u_past_m : ndarray
+            ``[y(k-1) … y(k-n)]`` and ``[u(k-1) … u(k-n)]`` (Ψ(k) of Eq. 26); ``u(k-1)`` is the last command.
+        ref_rad : float
+            r(k+i), constant over the horizon, unwrapped, rad.
+        """
+        n = self.predictor.order
+        past = self._past
+        past[0] = y_now_rad
+        past[1:n] = y_past_rad[:n - 1]
+        past[n:] = u_past_m[:n - 1]
+        self.last_theta[:] = theta
+        self._ref = ref_rad
+        u_prev = float(u_past_m[0])
+        self._u_prev = u_prev
+        pr = self.predictor
+        pr.build(theta, past)
+        w, s = self.weights, self.settings
+        wy2 = (w.w1 / s.s1_rad) ** 2
+        wd2 = (w.w2 / s.s2_m) ** 2
+        Gx, y0, cy = self._Gx, self._y0, self._cy
+        if self._identity:
+            y0[:] = pr.y_free
+        else:
+            np.matmul(pr.G, self._S, out=Gx)
+            np.matmul(pr.G, self._s0, out=y0)
+            y0 *= u_prev
+            y0 += pr.y_free
+        np.subtract(y0, ref_rad, out=cy)                      # c_y = Y(x=0) - R = -E₀
+        H, f = self.H, self.f
+        np.matmul(Gx.T, Gx, out=H)
+        H *= wy2
+        H += wd2 * self._DtD
+        np.matmul(Gx.T, cy, out=f)
+        f *= wy2
+        f += (wd2 * u_prev) * self._Dtd0
+        if s.terminal_weight > 0.0:
+            wt2 = wy2 * s.terminal_weight ** 2
+            g = Gx[-1]
+            H += wt2 * np.multiply.outer(g, g)
+            f += (wt2 * cy[-1]) * g
+        np.multiply(self._cu, -u_prev, out=self.lo)
+        self.hi[:] = self.lo
+        self.lo += self._lo0
+        self.hi += self._hi0
+
+    def cost(self, x: FloatArray) -> float:
+        """Value of Eq. (32) (plus the terminal term) for decision ``x`` at the last ``build``."""
+        w, s = self.weights, self.settings
+        ey = self._Gx @ x + self._cy
+        ed = self._Dx @ x + self._d0 * self._u_prev
+        j = (w.w1 / s.s1_rad) ** 2 * float(ey @ ey) + (w.w2 / s.s2_m) ** 2 * float(ed @ ed)
+        if s.terminal_weight > 0.0:
+            j += (w.w1 / s.s1_rad * s.terminal_weight) ** 2 * float(ey[-1]) ** 2
+        return j
+
+    def inputs(self, x: FloatArray) -> FloatArray:
+        """Planned inputs ``z = S x + s₀ u(k-1)``, m."""
+        return x if self._identity else self._S @ x + self._s0 * self._u_prev
+
+    def outputs(self, x: FloatArray) -> FloatArray:
+        """Predicted outputs ``y(k+1) … y(k+p)`` for decision ``x``, rad (unwrapped)."""
+        return self._Gx @ x + self._y0
+
+    def unconstrained(self) -> FloatArray:
+        """Eq. (43): ``x* = -H⁻¹ f`` at the last ``build`` (raises LinAlgError if H is singular)."""
+        return -np.linalg.solve(self.H, self.f)
+
+    # ------------------------------------------------------------------ solve
+    def solve(self, theta: FloatArray, y_now_rad: float, y_past_rad: FloatArray, u_past_m: FloatArray,
+              ref_rad: float) -> MpcSolution:
+        """Build and solve the QP of step k; see ``build`` for the arguments.
+
+        Returns the command ``u(k)``: the first planned input, clipped into Eqs. (33)-(34) as a last guard; or
+        ``u(k-1)`` with status "held" when the data are not finite or the solver fails.
+        """
+        u_prev = float(u_past_m[0])
+        self.build(theta, y_now_rad, y_past_rad, u_past_m, ref_rad)
+        H, f = self.H, self.f
+        chk = float(np.sum(H)) + float(np.sum(f)) + float(np.sum(self.lo))
+        if not math.isfinite(chk):
+            return _held(u_prev, "non-finite QP data")
+        scale = float(np.max(np.diagonal(H)))
+        if not scale > 0.0:
+            return _held(u_prev, "degenerate QP: zero Hessian")
+        xs = X_SCALE_M
+        np.multiply(H, xs * xs / scale, out=self._Hs)         # mm and normalized cost
+        np.multiply(f, xs / scale, out=self._fs)
+        np.multiply(self.lo, 1.0 / xs, out=self._los)
+        np.multiply(self.hi, 1.0 / xs, out=self._his)
+        ok, xi, iters, solve_us, why = self._backend.solve(self._Hs, self._fs, self._los, self._his)
+        if not ok or xi is None:
+            return _held(u_prev, why, iters, solve_us)
+        x = xi * xs
+        z = self.inputs(x)
+        s = self.settings
+        u = float(z[0])
+        lo_u = max(-s.u_max_m, u_prev - s.du_max_m)
+        hi_u = min(s.u_max_m, u_prev + s.du_max_m)
+        notice = None
+        if not (lo_u <= u <= hi_u):
+            clipped = min(max(u, lo_u), hi_u)
+            if abs(clipped - u) > 1e-12:
+                notice = f"command clipped by {abs(clipped - u):.3g} m"
+            u = clipped
+        y = self.outputs(x)
+        return MpcSolution("solved", u, tuple(z.tolist()), tuple(y.tolist()), iters, solve_us,
+                           self.cost(x), notice)
+
+
+def _held(u_prev: float, why: str | None, iters: int | None = None,
+          solve_us: float | None = None) -> MpcSolution:
+    return MpcSolution("held", u_prev, (), (), iters, solve_us, None, why)
+
+
+# ---------------------------------------------------------------------- backends
+class _OsqpBackend:
+    """OSQP, set up once with the constant constraint matrix; P, q, l, u are updated each step."""
+
+    def __init__(self, mpc: Mpc) -> None:
+        m = mpc.settings.n_decisions
+        rows, cols = np.triu_indices(m)
+        order = np.lexsort((rows, cols))                      # CSC: column-major upper triangle
+        rows, cols = rows[order], cols[order]
+        self._flat = (rows * m + cols).astype(np.intp)
+        P0 = sparse.csc_matrix((np.ones(rows.size), (rows, cols)), shape=(m, m))
+        if P0.nnz != rows.size or not np.array_equal(P0.indices, rows):
+            raise AssertionError("unexpected CSC layout of P")
+        self._px = np.zeros(rows.size)
+        A = sparse.csc_matrix(mpc.A_con)
+        n_con = mpc.A_con.shape[0]
+        self._solver = osqp.OSQP()
+        P_init = sparse.csc_matrix((np.eye(m)[rows, cols] + 0.0, (rows, cols)), shape=(m, m))
+        self._solver.setup(P_init, np.zeros(m), A, -np.ones(n_con), np.ones(n_con), **OSQP_SETTINGS)
+
+    def solve(self, H: FloatArray, f: FloatArray, lo: FloatArray,
+              hi: FloatArray) -> tuple[bool, FloatArray | None, int | None, float | None, str | None]:
+        np.take(H, self._flat, out=self._px)
+        sv = self._solver
+        sv.update(q=f, Px=self._px, l=lo, u=hi)
+        res = sv.solve(raise_error=False)
+        info = res.info
+        us = float(info.run_time) * 1e6
+        if info.status_val != 1:                             # 1 = solved (2 = solved inaccurate is a failure)
+            return False, None, int(info.iter), us, f"osqp: {info.status}"
+        return True, res.x, int(info.iter), us, None
+
+
+class _DaqpBackend:
+    """DAQP, a dual active-set solver (exact to round-off), warm-started from the last active set."""
+
+    def __init__(self, mpc: Mpc) -> None:
+        import daqp  # optional dependency, imported only when selected
+
+        m = mpc.settings.n_decisions
+        self._daqp = daqp
+        self._A = np.ascontiguousarray(mpc.A_con)
+        self._model = daqp.Model()
+        n_con = self._A.shape[0]
+        self._sense = np.zeros(n_con, dtype=np.int32)
+        flag, _ = self._model.setup(np.eye(m), np.zeros(m), self._A, np.ones(n_con), -np.ones(n_con),
+                                    self._sense)
+        if flag < 0:
+            raise RuntimeError(f"daqp setup failed ({flag})")
+
+    def solve(self, H: FloatArray, f: FloatArray, lo: FloatArray,
+              hi: FloatArray) -> tuple[bool, FloatArray | None, int | None, float | None, str | None]:
+        md = self._model
+        flag = md.update(H=H, f=f, bupper=hi, blower=lo)
+        if flag < 0:
+            return False, None, None, None, f"daqp: update failed ({flag})"
+        x, _fval, exitflag, info = md.solve()
+        us = float(info["solve_time"]) * 1e6
+        if exitflag != 1:
+            return False, None, int(info["iterations"]), us, f"daqp: exit flag {exitflag}"
+        return True, np.asarray(x, dtype=float), int(info["iterations"]), us, None
+
+
+def _make_backend(name: str, mpc: Mpc) -> Any:
+    if name == "osqp":
+        return _OsqpBackend(mpc)
+    if name == "daqp":
+        return _DaqpBackend(mpc)
+    if name == "cvxpy":
+        from control.mpc_cvxpy import CvxpyBackend  # lazy: cvxpy is optional
+
+        return CvxpyBackend(mpc)
+    raise ValueError(f"unknown backend {name!r}")

@@ -1,0 +1,158 @@
+"""The MPC problem written straight from Eqs. (29)-(34) in cvxpy: the test oracle and a selectable backend.
+
+It is formulated from the paper's equations, not from ``H`` and ``f``: the predicted outputs are variables
+tied by Eq. (29) as equality constraints, the cost is Eqs. (30)-(32) (the first move counted against the last
+command, as Eqs. 36-38) and the bounds are Eqs. (33)-(34). Everything that changes per step is a cvxpy
+``Parameter`` (a DPP problem compiled once). cvxpy is imported here only, and this module is imported only when
+the backend is selected. Inputs are variables in millimetres, for the solver's sake.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import numpy.typing as npt
+
+if TYPE_CHECKING:
+    from control.mpc import Mpc
+
+__all__ = ["CvxpyBackend", "CvxpyProblem"]
+
+FloatArray = npt.NDArray[np.float64]
+
+CLARABEL_SETTINGS: dict[str, Any] = {
+    "tol_gap_abs": 1e-12, "tol_gap_rel": 1e-12, "tol_feas": 1e-12, "tol_ktratio": 1e-10,
+    "max_iter": 200,
+}
+
+
+class CvxpyProblem:
+    """Eqs. (29)-(34) as a parametrized cvxpy problem.
+
+    Parameters
+    ----------
+    order, horizon : int
+        ``n`` and ``p``.
+    u_max_m, du_max_m : float
+        Bounds of Eqs. (33)-(34), m.
+    blocks : tuple of int or None
+        Ramp move blocking (equal Δu within each block, Δu = 0 after the blocks), or None (the paper).
+    terminal_weight : float
+        Extra weight on ``y(k+p)`` as a multiple of ``w1/s1``.
+    """
+
+    def __init__(self, order: int, horizon: int, u_max_m: float, du_max_m: float,
+                 blocks: tuple[int, ...] | None = None, terminal_weight: float = 0.0) -> None:
+        import cvxpy as cp
+
+        n, p = order, horizon
+        self.cp = cp
+        self.a = cp.Parameter(n)
+        self.b = cp.Parameter(n)
+        self.y_past = cp.Parameter(n)        # y(k), …, y(k-n+1)
+        self.u_past = cp.Parameter(n)        # u(k-1), …, u(k-n)
+        self.ref = cp.Parameter(p)
+        self.wy = cp.Parameter(nonneg=True)  # w1/s1
+        self.wd = cp.Parameter(nonneg=True)  # w2/s2
+        u_mm = cp.Variable(p)                # u(k) … u(k+p-1) in mm
+        y = cp.Variable(p)                   # y(k+1) … y(k+p)
+        yp = cp.Variable(n)                  # copies of the parameters keep the problem DPP
+        up = cp.Variable(n)
+        rv = cp.Variable(p)
+        self.u_mm, self.y = u_mm, y
+        u = 1e-3 * u_mm
+        cons = [yp == self.y_past, up == self.u_past, rv == self.ref]
+
+        def u_at(t: int) -> Any:             # u(k+t)
+            return u[t] if t >= 0 else up[-t - 1]
+
+        def y_at(t: int) -> Any:             # y(k+t)
+            return y[t - 1] if t >= 1 else yp[-t]
+
+        for i in range(1, p + 1):            # Eq. (29)
+            rhs = sum(self.b[j - 1] * u_at(i - j) for j in range(1, n + 1)) \
+                - sum(self.a[j - 1] * y_at(i - j) for j in range(1, n + 1))
+            cons.append(y[i - 1] == rhs)
+        du = [u_at(i) - u_at(i - 1) for i in range(p)]        # Eq. (36): the first move against u(k-1)
+        for i in range(p):
+            cons += [cp.abs(u[i]) <= u_max_m, cp.abs(du[i]) <= du_max_m]   # Eqs. (33)-(34)
+        if blocks is not None:
+            t = 0
+            for length in blocks:
+                for s in range(t + 1, t + length):
+                    cons.append(du[s] == du[t])
+                t += length
+            cons += [du[s] == 0 for s in range(t, p)]
+        j_y = cp.sum_squares(self.wy * (rv - y))              # Eq. (30)
+        j_du = cp.sum_squares(self.wd * cp.hstack(du))        # Eq. (31) with Eqs. (36)-(38)
+        cost = j_y + j_du                                     # Eq. (32)
+        if terminal_weight > 0.0:
+            cost = cost + cp.square(terminal_weight * self.wy * (rv[p - 1] - y[p - 1]))
+        self.problem = cp.Problem(cp.Minimize(1e4 * cost), cons)   # scaled cost: same minimizer
+        if not self.problem.is_dpp():
+            raise AssertionError("the MPC problem must be DPP")
+
+    def solve(self, theta: FloatArray, y_past_rad: FloatArray, u_past_m: FloatArray, ref_rad: float,
+              wy: float, wd: float) -> tuple[str, FloatArray | None, float | None]:
+        """Solve for θ = [-a, b], ``y_past = [y(k) … y(k-n+1)]``, ``u_past = [u(k-1) … u(k-n)]``.
+
+        Returns the status, the planned inputs in m (or None) and the cost of Eq. (32).
+        """
+        n = self.a.size
+        self.a.value = -np.asarray(theta[:n], dtype=float)
+        self.b.value = np.asarray(theta[n:], dtype=float)
+        self.y_past.value = np.asarray(y_past_rad, dtype=float)
+        self.u_past.value = np.asarray(u_past_m, dtype=float)
+        self.ref.value = np.full(self.ref.size, float(ref_rad))
+        self.wy.value, self.wd.value = float(wy), float(wd)
+        try:
+            self.problem.solve(solver=self.cp.CLARABEL, **CLARABEL_SETTINGS)
+        except self.cp.error.SolverError as exc:
+            return f"error: {exc}", None, None
+        status = str(self.problem.status)
+        if status != self.cp.OPTIMAL or self.u_mm.value is None:
+            return status, None, None
+        return status, 1e-3 * np.asarray(self.u_mm.value, dtype=float), float(self.problem.value) * 1e-4
+
+
+class CvxpyBackend:
+    """Adapter so that ``Mpc`` can run on ``CvxpyProblem`` (it reads the step data from the ``Mpc``)."""
+
+    def __init__(self, mpc: Mpc) -> None:
+        self._mpc = mpc
+        self._order = mpc.order
+        self._prob = self._make()
+
+    def _make(self) -> CvxpyProblem:
+        s = self._mpc.settings
+        return CvxpyProblem(self._mpc.order, s.horizon, s.u_max_m, s.du_max_m, s.blocks, s.terminal_weight)
+
+    def solve(self, H: FloatArray, f: FloatArray, lo: FloatArray,
+              hi: FloatArray) -> tuple[bool, FloatArray | None, int | None, float | None, str | None]:
+        mpc = self._mpc
+        if mpc.order != self._order:
+            self._order = mpc.order
+            self._prob = self._make()
+        n = mpc.order
+        past = mpc._past
+        y_past = past[:n]                     # y(k) … y(k-n+1)
+        u_past = np.zeros(n)                  # u(k-1) … u(k-n); u(k-n) does not enter Eq. (29)
+        u_past[:n - 1] = past[n:]
+        u_past[0] = mpc._u_prev
+        w, s = mpc.weights, mpc.settings
+        status, z, _cost = self._prob.solve(mpc.last_theta, y_past, u_past, mpc._ref,
+                                            w.w1 / s.s1_rad, w.w2 / s.s2_m)
+        stats = self._prob.problem.solver_stats
+        us = None if stats is None or stats.solve_time is None else float(stats.solve_time) * 1e6
+        iters = None if stats is None or stats.num_iters is None else int(stats.num_iters)
+        if z is None:
+            return False, None, iters, us, f"cvxpy: {status}"
+        x = z if mpc._identity else _blocks_from_inputs(z, mpc)
+        return True, x / 1e-3, iters, us, None
+
+
+def _blocks_from_inputs(z: FloatArray, mpc: Mpc) -> FloatArray:
+    """Recover the block increments of ``z = S x + s₀ u(k-1)`` (least squares; exact for a blocked z)."""
+    x, *_ = np.linalg.lstsq(mpc._S, z - mpc._s0 * mpc._u_prev, rcond=None)
+    return np.asarray(x, dtype=float)

@@ -1,0 +1,228 @@
+"""Recursive least squares estimator of the ARX parameters, Eqs. (25)-(28).
+
+Implements, with a forgetting factor λ ∈ (0, 1] (λ = 1 is the paper)::
+
+    ŷ(k) = Ψᵀ(k) θ̂(k-1)                                   (26)
+    K(k) = P(k-1) Ψ(k) / (λ + Ψᵀ(k) P(k-1) Ψ(k))          (27)
+    θ̂(k) = θ̂(k-1) + K(k) [y(k) - ŷ(k)]                     (25)
+    P(k) = [I - K(k) Ψᵀ(k)] P(k-1) / λ                    (28)
+
+Eq. (28) is printed as ``[1 - Kᵀ(k)Ψ(k)] P(k-1)``, a scalar times P; that is not RLS (it would shrink P
+uniformly). We implement the matrix form above, which is what Eq. (27) requires.
+
+Numerics: P is carried as a square-root factor ``P = S Sᵀ`` and updated by Potter's algorithm::
+
+    φ = Sᵀ Ψ,   α = λ + φᵀφ,   K = S φ / α,   S ← (S - K φᵀ / (1 + sqrt(λ/α))) / sqrt(λ)
+
+which is algebraically Eqs. (27)-(28) (expand ``S (I - c φφᵀ)² Sᵀ`` with ``c = 1/(α + sqrt(λα))``) but keeps P
+symmetric and positive semi-definite by construction and keeps full precision with a large P(0). With this
+plant the standard form cannot: the ARX(5,5) regressors are nearly collinear (poles and zeros of F(z) almost
+cancel), so identifying it to round-off needs a P(0) of order 1e20 or more, where ``P - PΨΨᵀP/α`` cancels
+catastrophically (see docs/control.md).
+
+Guards (counted in ``skipped``/``resets`` and reported through ``notice``): a sample with a non-finite ``y`` or Ψ
+is skipped; a factor that is non-finite, a trace(P) above ``trace_max`` (covariance wind-up, e.g. λ < 1 without
+excitation), or a numerically rank-deficient factor (checked every ``check_every`` updates) resets P to ``p0 I``
+(and a non-finite θ̂ to θ(0)). Symmetry cannot be lost: P is only ever formed as ``S Sᵀ``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+__all__ = ["RlsEstimator", "RlsSettings"]
+
+FloatArray = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True, slots=True)
+class RlsSettings:
+    """Settings of the estimator.
+
+    Parameters
+    ----------
+    order : int
+        ARX order ``n`` (``2n`` parameters).
+    p0 : float
+        Initial covariance ``P(0) = p0 I`` (the paper: 1000), also the value a reset returns to.
+    theta0 : tuple of float or None
+        Initial ``θ = [-a, b]`` (length ``2n``); ``None`` is the paper's zero vector.
+    forgetting : float
+        λ ∈ (0, 1]; 1 is the paper (no forgetting).
+    trace_max : float or None
+        A covariance with a larger trace counts as blown up and is reset; None means ``1e6 · 2n · p0``.
+    check_every : int
+        Run the full symmetry and Cholesky test every this many updates.
+    """
+
+    order: int = 5
+    p0: float = 1000.0
+    theta0: tuple[float, ...] | None = None
+    forgetting: float = 1.0
+    trace_max: float | None = None
+    check_every: int = 100
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.order, int) and self.order >= 1):
+            raise ValueError(f"order must be an int >= 1, got {self.order!r}")
+        if not (math.isfinite(self.p0) and self.p0 > 0.0):
+            raise ValueError(f"p0 must be finite and > 0, got {self.p0}")
+        if not (0.0 < self.forgetting <= 1.0):
+            raise ValueError(f"forgetting factor must lie in (0, 1], got {self.forgetting}")
+        if self.theta0 is not None:
+            if len(self.theta0) != 2 * self.order:
+                raise ValueError(f"theta0 needs {2 * self.order} values for order {self.order}, "
+                                 f"got {len(self.theta0)}")
+            if not all(math.isfinite(v) for v in self.theta0):
+                raise ValueError("theta0 must be finite")
+        if self.trace_max is not None and not (
+                math.isfinite(self.trace_max) and self.trace_max > 2 * self.order * self.p0):
+            raise ValueError(f"trace_max must exceed the initial trace {2 * self.order * self.p0}")
+
+    @property
+    def trace_limit(self) -> float:
+        """The effective wind-up limit on trace(P)."""
+        return self.trace_max if self.trace_max is not None else 1e6 * 2 * self.order * self.p0
+        if self.check_every < 1:
+            raise ValueError(f"check_every must be >= 1, got {self.check_every}")
+
+
+class RlsEstimator:
+    """Online estimator of ``θ = [-a, b]`` (Eqs. 25-28); ``update`` is the only mutator of the estimate.
+
+    Attributes (read them, do not assign)
+    ----------
+    theta : ndarray
+        Current estimate θ̂(k), length ``2n``.
+    pred : float or None
+        A-priori prediction ŷ(k) of the last sample (Eq. 26), rad.
+    err : float or None
+        Prediction error ``y(k) - ŷ(k)`` of the last sample, rad.
+    skipped : int
+        Samples skipped because ``y`` or Ψ was not finite.
+    resets : int
+        Covariance resets so far (guards only, not ``reset()`` calls).
+    notice : str or None
+        What the guards did in the last update, else None.
+    """
+
+    __slots__ = ("_K", "_S", "_phi", "_since_check", "adapting", "err", "forgetting", "notice", "pred",
+                 "resets", "settings", "skipped", "theta")
+
+    def __init__(self, settings: RlsSettings | None = None, *, adapting: bool = True) -> None:
+        self.settings = settings if settings is not None else RlsSettings()
+        m = 2 * self.settings.order
+        self.theta: FloatArray = np.zeros(m)
+        self._S: FloatArray = np.zeros((m, m))
+        self._phi = np.zeros(m)
+        self._K = np.zeros(m)
+        self.forgetting = self.settings.forgetting
+        self.adapting = adapting
+        self.skipped = 0
+        self.resets = 0
+        self.pred: float | None = None
+        self.err: float | None = None
+        self.notice: str | None = None
+        self._since_check = 0
+        self.reset()
+
+    @property
+    def order(self) -> int:
+        """ARX order ``n``."""
+        return self.settings.order
+
+    @property
+    def P(self) -> FloatArray:
+        """Covariance P(k) = S Sᵀ, a new array."""
+        return self._S @ self._S.T
+
+    @property
+    def cov_trace(self) -> float:
+        """trace(P(k)) = ‖S‖²_F."""
+        return float(np.vdot(self._S, self._S))
+
+    def reset(self) -> None:
+        """Return θ̂ to ``theta0`` (or 0) and P to ``p0 I``; counters are kept."""
+        s = self.settings
+        self.theta[:] = 0.0 if s.theta0 is None else s.theta0
+        self._reset_cov()
+
+    def set_forgetting(self, forgetting: float) -> None:
+        """Change λ ∈ (0, 1]; applies at the next update."""
+        if not (0.0 < forgetting <= 1.0):
+            raise ValueError(f"forgetting factor must lie in (0, 1], got {forgetting}")
+        self.forgetting = float(forgetting)
+
+    def predict(self, psi: FloatArray) -> float:
+        """``Ψᵀ θ̂``, Eq. (26)."""
+        return float(psi @ self.theta)
+
+    def observe(self, psi: FloatArray, y: float) -> None:
+        """Compute the prediction and its error for ``y(k)`` without learning from it (not counted)."""
+        self.notice = None
+        pred = float(psi @ self.theta)
+        self.pred = pred if math.isfinite(pred) else None
+        self.err = y - pred if (math.isfinite(pred) and math.isfinite(y)) else None
+
+    def update(self, psi: FloatArray, y: float) -> None:
+        """Process one sample ``y(k)`` with its regression vector ``Ψ(k)`` (Eqs. 25-28).
+
+        The prediction and its error are computed even when adaptation is off; θ̂ and P change only when
+        ``adapting``. Non-finite data are skipped (counted in ``skipped``) and leave the estimate untouched.
+        """
+        self.notice = None
+        pred = float(psi @ self.theta)                        # Eq. (26)
+        if not (math.isfinite(pred) and math.isfinite(y)):
+            self.pred = pred if math.isfinite(pred) else None
+            self.err = None
+            self.skipped += 1
+            self.notice = "skipped non-finite sample"
+            return
+        self.pred = pred
+        err = y - pred
+        self.err = err
+        if not self.adapting:
+            return
+        lam = self.forgetting
+        S, phi, K = self._S, self._phi, self._K
+        np.matmul(psi, S, out=phi)                            # φ = Sᵀ Ψ
+        alpha = lam + float(phi @ phi)                        # λ + Ψᵀ P Ψ
+        np.matmul(S, phi, out=K)
+        K *= 1.0 / alpha                                      # Eq. (27): K = P Ψ / (λ + Ψᵀ P Ψ)
+        self.theta += K * err                                 # Eq. (25)
+        K *= 1.0 / (1.0 + math.sqrt(lam / alpha))
+        S -= np.multiply.outer(K, phi)                        # Eq. (28) in square-root form
+        if lam != 1.0:
+            S *= 1.0 / math.sqrt(lam)
+        self._guard()
+
+    def _guard(self) -> None:
+        tr = float(np.vdot(self._S, self._S))
+        if not math.isfinite(tr) or not math.isfinite(float(np.sum(self.theta))):
+            if not np.all(np.isfinite(self.theta)):
+                s = self.settings
+                self.theta[:] = 0.0 if s.theta0 is None else s.theta0
+            self._reset_cov("covariance reset: non-finite")
+            return
+        if tr > self.settings.trace_limit:
+            self._reset_cov(f"covariance reset: trace {tr:.3g} > {self.settings.trace_limit:.3g}")
+            return
+        self._since_check += 1
+        if self._since_check >= self.settings.check_every:
+            self._since_check = 0
+            sv = np.linalg.svd(self._S, compute_uv=False)
+            if not sv[-1] > 1e-15 * sv[0]:
+                self._reset_cov(f"covariance reset: not positive definite (cond(S) {sv[0] / sv[-1]:.3g})")
+
+    def _reset_cov(self, notice: str | None = None) -> None:
+        m = self._S.shape[0]
+        self._S[:] = 0.0
+        self._S[np.arange(m), np.arange(m)] = math.sqrt(self.settings.p0)
+        self._since_check = 0
+        if notice is not None:
+            self.resets += 1
+            self.notice = notice
