@@ -5,12 +5,15 @@ import { send } from "./api.js";
 import { DEG } from "./plots.js";
 
 const $ = (id) => document.getElementById(id);
-const fmt = (v) => (typeof v === "number" ? (Math.abs(v) >= 100 || v === 0 ? v.toFixed(1).replace(/\.0$/, "") : v.toPrecision(3)) : String(v));
+const fmt = (v) => (typeof v === "number" ? String(Number(v.toPrecision(4))) : String(v));
 export const headingOf = (yawRad) => ((yawRad * DEG) % 360 + 360) % 360;
 
 /** "w2 0.1 → 0.5, ..." from an ack's changes {field: {old, new}}; angles shown in degrees. */
 export function describeChanges(changes) {
-  return Object.entries(changes || {}).map(([k, c]) => {
+  const all = Object.entries(changes || {});
+  const changed = all.filter(([, c]) => JSON.stringify(c.old) !== JSON.stringify(c.new));
+  if (all.length && !changed.length) return `unchanged (${all.map(([k, c]) => `${k} ${fmt(c.new)}`).join(", ")})`;
+  return changed.map(([k, c]) => {
     if (k.endsWith("_rad")) return `${k.replace(/_rad$/, "").replace(/^ref_yaw$/, "heading")} ${fmt(headingOf(c.old))}° → ${fmt(headingOf(c.new))}°`;
     if (k.endsWith("_m") && typeof c.new === "number") return `${k} ${fmt(c.old * 1e3)} → ${fmt(c.new * 1e3)} mm`;
     return `${k} ${fmt(c.old)} → ${fmt(c.new)}`;

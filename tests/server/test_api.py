@@ -25,7 +25,7 @@ from server.app import create_app
 from server.bus import ZenohOptions, open_session
 from server.fleet import StreamClient
 from server.history import ChangeHistory
-from server.schema import U_MAX_M, WEIGHT_MAX, telemetry_key
+from server.schema import U_MAX_M, WEIGHT_MAX, AckEvent, alive_key, cmd_key, event_key, telemetry_key
 from server.settings import Settings
 
 pytestmark = pytest.mark.timeout(90)
@@ -73,7 +73,7 @@ class ServiceThread:
 
 @pytest.fixture(scope="module")
 def system() -> Iterator[dict[str, Any]]:
-    start_fleet = pytest.importorskip("server.vehicle").start_fleet  # TEMP until the vehicle lands
+    from server.vehicle import start_fleet  # the real vehicle: only the tests and `glider up` import it
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     with open_session(ZenohOptions(listen=(endpoint,))) as service_bus, \
@@ -191,6 +191,31 @@ def test_no_ack_within_2_s_is_504(system: dict[str, Any]) -> None:
     assert not [h for h in system["history"].records() if h.glider == DEAD], "a timeout is not a change"
 
 
+def test_a_vehicle_refusal_is_409_with_its_reason(system: dict[str, Any]) -> None:
+    """A vehicle answering ``ok: false`` (a small responder on the bus: the simulator refuses nothing the
+    REST bounds let through) gives 409 with the vehicle's reason, and no history record."""
+    bus: zenoh.Session = system["vehicle_bus"]
+    glider, reason = "trefuse", "moving mass jammed"
+
+    def refuse(sample: zenoh.Sample) -> None:
+        cmd = json.loads(sample.payload.to_bytes())
+        ack = AckEvent(glider=glider, t_s=0.0, wall_time=time.time(), cmd_id=cmd["id"], ok=False, error=reason)
+        bus.put(event_key(glider), ack.model_dump_json())
+
+    token = bus.liveliness().declare_token(alive_key(glider))
+    sub = bus.declare_subscriber(cmd_key(glider), refuse)
+    try:
+        wait_for(lambda: any(g["glider"] == glider for g in system["http"].get("/api/gliders").json()), 5.0,
+                 "the responder's liveliness")
+        r = system["http"].put(f"/api/gliders/{glider}/manual", json={"u_m": 0.002}, headers=AUTH)
+        assert r.status_code == 409
+        assert r.json()["detail"]["error"] == reason and r.json()["detail"]["cmd_id"]
+        assert not system["http"].get(f"/api/gliders/{glider}/history").json()
+    finally:
+        sub.undeclare()
+        token.undeclare()
+
+
 # --- accepted writes: the ack, the telemetry, the history -----------------------------------------------------
 def test_weights_change_is_acked_applied_and_recorded(system: dict[str, Any]) -> None:
     http = system["http"]
@@ -234,11 +259,16 @@ def test_controller_off_manual_and_back_on(system: dict[str, Any]) -> None:
 
 def test_estimator_reset_and_reconfigure(system: dict[str, Any]) -> None:
     http = system["http"]
-    r = http.post("/api/gliders/tb/estimator", json={"reset": True, "order": 5, "forgetting": 0.98}, headers=AUTH)
+    old_order = _telemetry(http, "tb")["estimate"]["order"]
+    new_order = 2 if old_order == 5 else 5
+    body = {"reset": True, "order": new_order, "forgetting": 0.98}
+    r = http.post("/api/gliders/tb/estimator", json=body, headers=AUTH)
     assert r.status_code == 200, r.text
-    wait_for(lambda: _telemetry(http, "tb")["estimate"]["order"] == 5, 5.0, "estimator order 5")
-    cfg = http.get("/api/gliders/tb").json()["config"]["estimator"]
-    assert cfg["order"] == 5 and cfg["forgetting"] == pytest.approx(0.98)
+    assert r.json()["changes"]["estimator.order"] == {"old": old_order, "new": new_order}
+    wait_for(lambda: _telemetry(http, "tb")["estimate"]["order"] == new_order, 5.0, f"estimator order {new_order}")
+    # The vehicle refreshes its config snapshot at the end of the step that acked: allow a step for it.
+    estimator = lambda: http.get("/api/gliders/tb").json()["config"]["estimator"]  # noqa: E731
+    wait_for(lambda: estimator()["order"] == new_order and estimator()["forgetting"] == 0.98, 5.0, "the config")
 
 
 def test_history_is_append_only_and_filtered(system: dict[str, Any]) -> None:

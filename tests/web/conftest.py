@@ -1,0 +1,91 @@
+"""Browser tests of the control panel: headless Debian Chromium (pytest-playwright) against a real service.
+
+The service runs under uvicorn on a free loopback port, on a Zenoh session that a real simulated vehicle
+(``server.vehicle.start_fleet``) joins over loopback TCP. Without ``/usr/bin/chromium`` the browser tests fail
+when ``CI`` is set and are skipped otherwise.
+"""
+from __future__ import annotations
+
+import asyncio
+import os
+import socket
+import threading
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import httpx2 as httpx
+import pytest
+import uvicorn
+
+from server.app import create_app
+from server.bus import ZenohOptions, open_session
+from server.settings import Settings
+
+CHROMIUM = Path("/usr/bin/chromium")
+CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                 "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+TOKEN = "panel-test-token-42"
+GLIDER = "wa"
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _chromium_present() -> None:
+    if not CHROMIUM.exists():
+        if os.environ.get("CI"):
+            pytest.fail(f"{CHROMIUM} is missing (apt-get install chromium)")
+        pytest.skip(f"{CHROMIUM} is missing (apt-get install chromium); set CI to make this a failure")
+
+
+@pytest.fixture(scope="session")
+def browser_type_launch_args(browser_type_launch_args: dict[str, Any]) -> dict[str, Any]:
+    return {**browser_type_launch_args, "executable_path": str(CHROMIUM), "headless": True, "args": CHROMIUM_ARGS}
+
+
+@pytest.fixture(scope="session")
+def browser_context_args(browser_context_args: dict[str, Any]) -> dict[str, Any]:
+    return {**browser_context_args, "viewport": {"width": 1500, "height": 1250}}
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def wait_for(cond: Callable[[], Any], timeout_s: float = 10.0, what: str = "condition") -> Any:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        value = cond()
+        if value:
+            return value
+        time.sleep(0.05)
+    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+
+
+@pytest.fixture(scope="module")
+def service() -> Iterator[dict[str, Any]]:
+    """The service on a free port and one real simulated glider ``wa`` on the bus."""
+    from server.vehicle import start_fleet  # the real vehicle: only the tests and `glider up` import it
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    port = free_port()
+    with open_session(ZenohOptions(listen=(endpoint,))) as service_bus, \
+            open_session(ZenohOptions(connect=(endpoint,))) as vehicle_bus:
+        fleet = start_fleet(vehicle_bus, [GLIDER], scenario="calm", speed=1.0, seed=3)
+        app = create_app(Settings(token=TOKEN), service_bus)  # type: ignore[arg-type]
+        server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
+        thread = threading.Thread(target=lambda: asyncio.run(server.serve()), daemon=True)
+        thread.start()
+        url = f"http://127.0.0.1:{port}"
+        try:
+            wait_for(lambda: server.started, 15.0, "uvicorn")
+            with httpx.Client(base_url=url, timeout=10.0) as http:
+                wait_for(lambda: any(g["glider"] == GLIDER for g in http.get("/api/gliders").json()), 20.0,
+                         "the glider on the bus")
+                yield {"url": url, "http": http, "fleet": fleet, "glider": GLIDER, "token": TOKEN}
+        finally:
+            fleet.stop()
+            server.should_exit = True
+            thread.join(10)

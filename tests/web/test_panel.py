@@ -1,0 +1,126 @@
+"""The control panel in headless Chromium: it loads cleanly, plots live data, and writes through the API."""
+from __future__ import annotations
+
+import os
+import re
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import pytest
+from playwright.sync_api import Page, expect
+
+pytestmark = [pytest.mark.browser, pytest.mark.timeout(120)]
+
+# GLIDER_PANEL_SCREENSHOT=docs/panel.png refreshes the documentation's screenshot from this test.
+SCREENSHOT = os.environ.get("GLIDER_PANEL_SCREENSHOT")
+GLIDER = "wa"  # the service fixture's glider (tests/web/conftest.py)
+TOKEN = "panel-test-token-42"
+
+
+def wait_for(cond: Callable[[], Any], timeout_s: float, what: str) -> Any:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if value := cond():
+            return value
+        time.sleep(0.05)
+    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+
+
+def _open(page: Page, service: dict[str, Any], token: str | None = TOKEN) -> list[str]:
+    errors: list[str] = []
+    page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    page.goto(service["url"] + (f"/#token={token}" if token else "/"))
+    expect(page.locator("#glider-name")).to_have_text(GLIDER, timeout=10_000)
+    return errors
+
+
+def _points(page: Page, plot: str) -> int:
+    return int(page.locator(f"#plot-{plot}").get_attribute("data-points") or 0)
+
+
+def test_panel_loads_cleanly_plots_live_data_and_adopts_the_token(page: Page, service: dict[str, Any]) -> None:
+    errors = _open(page, service)
+    assert "token" not in page.url, "the token is removed from the address bar"
+    expect(page.locator("#auth")).to_have_text("write access")
+    expect(page.locator("#conn")).to_have_text("live", timeout=10_000)
+    expect(page.locator(f'#fleet-list li[data-glider="{GLIDER}"] .dot.live')).to_be_visible()
+    page.wait_for_function("Number(document.querySelector('#plot-yaw').dataset.points) >= 5", timeout=10_000)
+    before = {p: _points(page, p) for p in ("yaw", "u", "roll", "pitch", "depth", "est", "solve")}
+    page.wait_for_timeout(1500)
+    after = {p: _points(page, p) for p in before}
+    assert all(after[p] > before[p] for p in before), (before, after)
+    assert page.locator("#plot-yaw canvas").count() == 1
+    expect(page.locator("#b-mpc")).to_contain_text(re.compile(r"MPC (solved|held|off)"))
+    heading = page.locator("#heading-now").inner_text()
+    assert heading.endswith("°") and 0.0 <= float(heading[:-1]) < 360.0
+    assert not errors, errors
+
+
+def test_w2_change_is_acknowledged_and_reaches_the_telemetry(page: Page, service: dict[str, Any]) -> None:
+    errors = _open(page, service)
+    expect(page.locator("#conn")).to_have_text("live", timeout=10_000)
+    old = service["http"].get(f"/api/gliders/{GLIDER}").json()["telemetry"]["w2"]
+    new = round(old + 0.25, 2)
+    w2 = page.locator("#w2")
+    w2.click()
+    w2.fill(str(new))
+    status = page.locator("#weights-status")
+    page.wait_for_timeout(300)
+    assert status.inner_text() == "", "nothing is sent before Enter"
+    w2.press("Enter")
+    expect(status).to_contain_text("acknowledged", timeout=5_000)
+    expect(status).to_contain_text(f"w2 {old:g} → {new:g}")
+    wait_for(lambda: service["http"].get(f"/api/gliders/{GLIDER}").json()["telemetry"]["w2"] == new, 5.0,
+             "the new w2 in telemetry")
+    expect(page.locator("#history-body tr").first).to_contain_text("weights")
+    expect(page.locator("#history-body tr").first).to_contain_text(f"w2 {old:g} → {new:g}")
+    w2.blur()
+    expect(w2).to_have_value(f"{new:g}", timeout=5_000)
+    assert not errors, errors
+
+
+def test_refused_value_shows_the_reason(page: Page, service: dict[str, Any]) -> None:
+    _open(page, service)
+    w2 = page.locator("#w2")
+    w2.fill("5000")
+    w2.press("Enter")
+    status = page.locator("#weights-status")
+    expect(status).to_contain_text("refused (422)", timeout=5_000)
+    expect(status).to_contain_text("w2: Input should be less than or equal to 1000")
+    manual = page.locator("#manual")
+    manual.fill("9")
+    manual.press("Enter")
+    expect(page.locator("#controller-status")).to_contain_text("refused (422): u_m", timeout=5_000)
+
+
+def test_heading_input_in_degrees_moves_the_reference(page: Page, service: dict[str, Any]) -> None:
+    _open(page, service)
+    heading = page.locator("#heading")
+    heading.fill("90")
+    heading.press("Enter")
+    expect(page.locator("#heading-status")).to_contain_text("acknowledged", timeout=5_000)
+    expect(page.locator("#heading-ref")).to_have_text("90.0°", timeout=5_000)
+    if SCREENSHOT:  # let the yaw turn towards the new reference before the picture
+        page.wait_for_timeout(12_000)
+        Path(SCREENSHOT).parent.mkdir(parents=True, exist_ok=True)
+        page.screenshot(path=SCREENSHOT, full_page=True)
+
+
+def test_without_a_token_writes_are_refused_as_unauthorized(page: Page, service: dict[str, Any]) -> None:
+    page.goto(service["url"] + "/")  # a fresh context: no token in sessionStorage
+    expect(page.locator("#auth")).to_contain_text("read only")
+    expect(page.locator("#glider-name")).to_have_text(GLIDER, timeout=10_000)
+    page.locator("#ctl-on").click()
+    expect(page.locator("#controller-status")).to_contain_text("refused (401): not authorized", timeout=5_000)
+
+
+def test_a_vehicle_that_leaves_the_bus_shows_as_gone(page: Page, service: dict[str, Any]) -> None:
+    _open(page, service)
+    expect(page.locator("#conn")).to_have_text("live", timeout=10_000)
+    service["fleet"].stop()  # the last test of the module: the vehicle goes away
+    expect(page.locator("#conn")).to_have_text("vehicle gone", timeout=10_000)
+    expect(page.locator("#stale-banner")).to_contain_text("left the bus")
+    expect(page.locator(f'#fleet-list li[data-glider="{GLIDER}"] .dot.gone')).to_be_visible(timeout=5_000)
