@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from control.angles import wrap_pi
 from sim.environment import Environment
 from sim.integrate import rk4_interval
 from sim.params import FloatArray, GliderParams
@@ -21,11 +22,6 @@ def initial_state_sec51() -> FloatArray:
     s = np.zeros(12)
     s[3] = 0.1
     return s
-
-
-def wrap_angle_rad(angle_rad: float) -> float:
-    """Wrap an angle to (-π, π] (same convention as ``control.angles.wrap_pi``)."""
-    return math.pi - (math.pi - angle_rad) % (2.0 * math.pi)
 
 
 @dataclass(frozen=True, slots=True)
@@ -98,7 +94,7 @@ class SimulatedGlider:
             depth += self.rng.normal(0.0, env.depth_noise_std_m)
         return Measurement(
             t_s=t,
-            yaw_rad=wrap_angle_rad(float(yaw)),
+            yaw_rad=wrap_pi(float(yaw)),
             roll_rad=float(roll),
             pitch_rad=float(pitch),
             depth_m=depth,

@@ -11,7 +11,7 @@ from sim.environment import SCENARIOS, Environment
 from sim.integrate import NonFiniteStateError, rk4_interval
 from sim.linearize import trim
 from sim.params import GliderParams
-from sim.plant import Measurement, SimulatedGlider, initial_state_sec51, wrap_angle_rad
+from sim.plant import Measurement, SimulatedGlider, initial_state_sec51
 
 
 def test_default_start_is_the_sec_5_1_state() -> None:
@@ -58,8 +58,8 @@ def test_measurement_wraps_yaw_and_adds_the_disturbance_only_to_the_measurement(
     assert m.yaw_rad == pytest.approx(3.3 - 2.0 * math.pi)
     assert g.state[8] == 3.1  # the plant's yaw is untouched
     assert -math.pi < m.yaw_rad <= math.pi
-    assert wrap_angle_rad(-math.pi) == math.pi and wrap_angle_rad(math.pi) == math.pi
-    assert wrap_angle_rad(7.0) == pytest.approx(7.0 - 2.0 * math.pi)
+    g.state[8] = -math.pi - 0.2  # plus the 0.2 rad disturbance: -π, which wraps to +π
+    assert g.measure().yaw_rad == pytest.approx(math.pi)
 
 
 def test_sensor_noise_is_drawn_from_the_rng() -> None:
