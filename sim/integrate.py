@@ -4,7 +4,7 @@ y_G and B are held constant over each control interval (0.1 s in the paper, Fig.
 into ``n_sub`` equal RK4 substeps. The default internal step ``DEFAULT_STEP_S`` was chosen by the
 convergence study in ``docs/physics.md`` (pinned by ``tests/sim/test_integrate.py``): halving it changes a
 200 s excited trajectory by far less than the sensor resolution while the fastest mode (≈ -10 1/s at the
-paper's equilibrium, up to ≈ -14 1/s at B = 8.7 N) stays deep inside RK4's stability region.
+paper's equilibrium, up to ≈ -13 1/s at B = 8.7 N) stays deep inside RK4's stability region.
 """
 from __future__ import annotations
 
