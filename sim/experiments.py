@@ -30,8 +30,10 @@ from typing import Literal
 
 import numpy as np
 
-from control.angles import unwrap_next, wrap_pi
+from control.angles import nearest_equivalent, unwrap_next, wrap_pi
 from control.arx import TABLE4_THETA, TABLE6_THETA, ArxHistory
+from control.autopilot import Autopilot, AutopilotConfig
+from control.mpc import MpcWeights
 from control.rls import RlsEstimator, RlsSettings
 from sim.environment import Environment, buoyancy_steps, calm, disturbance, excitation, lake
 from sim.params import FloatArray, GliderParams
@@ -42,6 +44,8 @@ DEG = math.pi / 180.0
 U_MAX_M = 0.005  # Eq. (33)
 DU_MAX_M = 0.0001  # Eq. (34)
 HORIZON = 5  # p, Sec. 4
+PAPER_P0 = 1000.0  # P(0) = 1000 I, Sec. 3
+DIAGNOSTIC_P0 = 1e9  # a P(0) under which the prior no longer dominates the b-coefficients (u is ~1e-3 m)
 
 Drive = Literal["excitation", "calibration", "mpc"]
 Start = Literal["zero", "sec51", "calibration", "table4", "table6"]
@@ -74,7 +78,8 @@ class RunSpec:
     Before ``active_from_s`` the estimator does not adapt and the MPC is off (y_G = 0): Sec. 6's first 25 s.
     ``start`` names where θ(0) comes from (``"zero"`` is the paper's Sec. 3 zero vector; ``"sec51"`` and
     ``"calibration"`` are the final estimates of the runs that precede this one, supplied by the caller).
-    ``extra_orders`` (open-loop runs only) are further estimators fed the same data, e.g. order 2 for Sec. 5.3.
+    ``extra`` (open-loop runs only) are further estimators (order, P(0) scale p0) fed the same data: order 2
+    for Sec. 5.3's start, and a large p0 to show what the paper's P(0) = 1000 I does to the estimate.
     """
 
     key: str
@@ -89,7 +94,7 @@ class RunSpec:
     active_from_s: float = 0.0
     start: Start = "zero"
     amplitude_m: float = 0.0015
-    extra_orders: tuple[int, ...] = ()
+    extra: tuple[tuple[int, float], ...] = ()
 
     @property
     def steps(self) -> int:
@@ -131,7 +136,8 @@ class Trace:
     horizon_u_m: FloatArray  # (N, p), NaN when the MPC is off
     horizon_yaw_rad: FloatArray
     theta0: FloatArray
-    extra_theta: dict[int, FloatArray] = field(default_factory=dict)  # order -> (N, 2n) of extra estimators
+    extra_theta: dict[str, FloatArray] = field(default_factory=dict)  # label -> (N, 2n) of extra estimators
+    extra_err: dict[str, FloatArray] = field(default_factory=dict)  # label -> (N,) one-step prediction errors
 
     @property
     def order(self) -> int:
@@ -175,10 +181,14 @@ def _w2_id(w2: float) -> str:
 
 
 def experiments(quick: bool = False) -> dict[str, tuple[RunSpec, ...]]:
-    """The named experiments of Secs. 5-6 as run lists; ``quick`` shortens every time by 4 (for tests)."""
+    """The named experiments of Secs. 5-6: each one's own runs (its figures and telemetry).
+
+    Runs that only supply start parameters (the Sec. 5.1 estimate for Secs. 5.2-5.4) are not listed here but
+    in :func:`providers`. ``quick`` divides every time by 4 (durations, schedules, ramps): for tests.
+    """
     f = 0.25 if quick else 1.0
+    pre = providers(quick=False)
     steps_env = buoyancy_steps()
-    sec51 = RunSpec("sec51-estimator", "sec51", 400.0, calm(), "excitation", extra_orders=(2,))
     sweep = tuple(
         RunSpec(f"sec52-mpc-o5-w2-{_w2_id(w2)}", f"w2-{_w2_id(w2)}", 400.0, steps_env, "mpc", w2=w2,
                 reference=MPC_REFERENCE, start="sec51")
@@ -188,23 +198,37 @@ def experiments(quick: bool = False) -> dict[str, tuple[RunSpec, ...]]:
     second = dataclasses.replace(sec52, key="sec53-mpc-o2-w2-0p0", glider="order-2", order=2)
     dist_env = dataclasses.replace(steps_env, yaw_impulses=disturbance().yaw_impulses)
     sec54 = dataclasses.replace(sec52, key="sec54-disturbance", glider="disturbance", env=dist_env)
-    calib_env = dataclasses.replace(lake(), buoyancy_rate_n_s=0.0)
-    calib = RunSpec("sec6-calibration", "lake-calibration", 200.0, calib_env, "calibration",
-                    active_from_s=LAKE_ACTIVE_S)
     lake_run = RunSpec("sec6-lake", "lake", 200.0, lake(), "mpc", w2=0.1, reference=LAKE_REFERENCE,
                        active_from_s=LAKE_ACTIVE_S, start="calibration")
     table = {
-        "estimator": (sec51,),
-        "buoyancy-steps": (sec51, sec52),
-        "weight-sweep": (sec51, *sweep),
-        "order": (sec51, sec52, second),
-        "disturbance": (sec51, sec54),
-        "lake": (calib, lake_run),
+        "estimator": (pre["sec51"],),
+        "buoyancy-steps": (sec52,),
+        "weight-sweep": sweep,
+        "order": (sec52, second),
+        "disturbance": (sec54,),
+        "lake": (pre["calibration"], lake_run),
     }
     return {name: tuple(_scaled(s, f) for s in runs) for name, runs in table.items()}
 
 
-NAMES = ("estimator", "buoyancy-steps", "weight-sweep", "order", "disturbance", "lake")
+def providers(quick: bool = False) -> dict[str, RunSpec]:
+    """The runs whose final estimates start others, by the ``start`` name they provide."""
+    f = 0.25 if quick else 1.0
+    sec51 = RunSpec("sec51-estimator", "sec51", 400.0, calm(), "excitation",
+                    extra=((2, PAPER_P0), (5, DIAGNOSTIC_P0)))
+    calib_env = dataclasses.replace(lake(), buoyancy_rate_n_s=0.0)
+    calib = RunSpec("sec6-calibration", "lake-calibration", 200.0, calib_env, "calibration",
+                    active_from_s=LAKE_ACTIVE_S)
+    return {"sec51": _scaled(sec51, f), "calibration": _scaled(calib, f)}
+
+
+def final_estimates(tr: Trace) -> dict[int, FloatArray]:
+    """The final θ of a run by order: its main estimator and the extra ones with the paper's P(0)."""
+    out = {tr.order: tr.theta[-1].copy()}
+    for order, p0 in tr.spec.extra:
+        if p0 == PAPER_P0 and order not in out:
+            out[order] = tr.extra_theta[extra_label(order, p0)][-1].copy()
+    return out
 
 
 def start_theta(spec: RunSpec, finals: dict[str, dict[int, FloatArray]]) -> FloatArray | None:
@@ -292,44 +316,53 @@ def record_measurement(tr: Trace, k: int, plant: SimulatedGlider, prev_unwrapped
 
 def _open_loop(spec: RunSpec, params: GliderParams, rng: np.random.Generator, theta0: FloatArray | None,
                drive: FloatArray, progress: Callable[[int], None] | None) -> Trace:
-    """Secs. 5.1 and 6 step 1: the input is given, the RLS of Eqs. (25)-(28) runs beside it (MPC off)."""
+    """Secs. 5.1 and 6 step 1: the input is given, the RLS of Eqs. (25)-(28) runs beside it (MPC off).
+
+    The extra estimators of ``spec.extra`` (order, P(0) scale) see the same data; they start from zero."""
     n = spec.steps
     tr = _empty(spec, n, theta0)
     plant = SimulatedGlider(params, spec.env, rng, dt_s=DT_S)
-    orders = (spec.order, *spec.extra_orders)
-    ests = {o: RlsEstimator(RlsSettings(order=o, theta0=None if (o != spec.order or theta0 is None)
-                                        else tuple(float(v) for v in theta0))) for o in orders}
-    hists = {o: ArxHistory(o) for o in orders}
-    extra = {o: np.full((n, 2 * o), np.nan) for o in spec.extra_orders}
+    main = RlsEstimator(RlsSettings(order=spec.order,
+                                    theta0=None if theta0 is None else tuple(float(v) for v in theta0)))
+    hist = ArxHistory(spec.order)
+    extras = [(extra_label(o, p0), RlsEstimator(RlsSettings(order=o, p0=p0, trace_max=max(1e10, 1e3 * p0))),
+               ArxHistory(o)) for o, p0 in spec.extra]
+    theta_x = {label: np.full((n, 2 * e.order), np.nan) for label, e, _ in extras}
+    err_x = {label: np.full(n, np.nan) for label, _, _ in extras}
     y_prev: float | None = None
     for k in range(n):
         y = record_measurement(tr, k, plant, y_prev)
         y_prev = y
         active = tr.t_s[k] >= spec.active_from_s
-        for o in orders:
-            est = ests[o]
-            est.adapting = active
-            est.update(hists[o].psi, y)
-        main = ests[spec.order]
+        main.adapting = active
+        main.update(hist.psi, y)
         tr.theta[k] = main.theta
         tr.pred_yaw_rad[k] = np.nan if main.pred is None else main.pred
         tr.err_rad[k] = np.nan if main.err is None else main.err
         tr.cov_trace[k] = main.cov_trace
-        for o in spec.extra_orders:
-            extra[o][k] = ests[o].theta
         u = float(drive[k])
+        for label, est, h in extras:
+            est.adapting = active
+            est.update(h.psi, y)
+            theta_x[label][k] = est.theta
+            err_x[label][k] = np.nan if est.err is None else est.err
+            h.push(y, u)
         tr.u_m[k] = u
         tr.mode[k] = "manual"
         tr.ref_yaw_rad[k] = spec.reference.at(float(tr.t_s[k]))
-        for o in orders:
-            hists[o].push(y, u)
+        hist.push(y, u)
         plant.step(u)
         if progress is not None and (k + 1) % 200 == 0:
             progress(200)
     if progress is not None and n % 200:
         progress(n % 200)
-    tr.extra_theta = extra
+    tr.extra_theta, tr.extra_err = theta_x, err_x
     return tr
+
+
+def extra_label(order: int, p0: float) -> str:
+    """Name of an extra estimator of a run: ``order2_p0_1000``."""
+    return f"order{order}_p0_{p0:g}"
 
 
 def rng_for(seed: int, spec: RunSpec) -> np.random.Generator:
@@ -439,108 +472,45 @@ def offline_fit(tr: Trace, order: int, t0_s: float) -> tuple[FloatArray, float]:
 
 
 
-# --- summaries (the metrics of each experiment) -------------------------------------------------------------
-SETTLE_TOL_RAD = 1.0 * DEG  # a heading is "reached" within 1°
-TRANSIENT_SHARE = 0.15  # 60 s of a 400 s run after each reference step are excluded from "hold" metrics
-
-
-def _ab(theta: FloatArray, order: int) -> dict[str, list[float]]:
-    return {"a": [float(-v) for v in theta[:order]], "b": [float(v) for v in theta[order:]]}
-
-
-def estimator_summary(tr: Trace, t_eval_s: float) -> dict[str, object]:
-    """Sec. 5.1 metrics: final θ (Table 4), convergence times, one-step prediction error (Fig. 9)."""
-    late = window(tr, t_eval_s)
-    dy = np.r_[0.0, np.diff(tr.yaw_unwrapped_rad)]
-    theta_ls, res_ls = offline_fit(tr, tr.order, t_eval_s)
-    out: dict[str, object] = {
-        "final": _ab(tr.theta[-1], tr.order),
-        "param_convergence_s": param_convergence_s(tr),
-        "prediction_convergence_s": prediction_convergence_s(tr),
-        "pred_err_rms_rad": rms(tr.err_rad[late]),
-        "pred_err_max_rad": float(np.nanmax(np.abs(tr.err_rad[late]))),
-        "yaw_increment_rms_rad": rms(dy[late]),
-        "pred_err_ratio": rms(tr.err_rad[late]) / rms(dy[late]),
-        "yaw_span_rad": float(np.ptp(tr.yaw_unwrapped_rad)),
-        "eval_from_s": t_eval_s,
-        "offline_ls": {**_ab(theta_ls, tr.order), "residual_rms_rad": res_ls},
-    }
-    for order, hist in tr.extra_theta.items():
-        out[f"final_order{order}"] = _ab(hist[-1], order)
-    return out
-
-
-def closed_loop_summary(tr: Trace, energy: Callable[[FloatArray], float] | None = None) -> dict[str, object]:
-    """Tracking, input and vibration metrics of an MPC run (Secs. 5.2-5.4, 6)."""
-    spec = tr.spec
-    active = window(tr, spec.active_from_s)
-    err = tracking_error_rad(tr)
-    steps = [(t, v) for t, v in spec.reference.steps if t >= spec.active_from_s] or [(spec.active_from_s, 0.0)]
-    ends = [t for t, _ in steps[1:]] + [spec.duration_s]
-    settle = [settle_time_s(tr.t_s, err, t0, SETTLE_TOL_RAD, t1) for (t0, _), t1 in zip(steps, ends, strict=True)]
-    hold = active.copy()
-    for t0, _ in steps:  # steady holds: the first 15 % of the run's span after a reference step is transient
-        hold &= ~window(tr, t0, t0 + TRANSIENT_SHARE * spec.duration_s)
-    status = np.array(tr.mpc_status)
-    solve = tr.solve_us[np.isfinite(tr.solve_us)]
-    out: dict[str, object] = {
-        "order": spec.order, "w1": spec.w1, "w2": spec.w2,
-        "tracking_rms_rad": rms(err[active]),
-        "tracking_hold_rms_rad": rms(err[hold]),
-        "tracking_hold_max_rad": float(np.max(np.abs(err[hold]))) if hold.any() else math.nan,
-        "settle_s": settle,
-        **input_stats(tr, active),
-        "yaw_rate_hf_rms_rad_s": yaw_rate_hf_rms_rad_s(tr, active),
-        "mpc_solved": int(np.count_nonzero(status == "solved")),
-        "mpc_held": int(np.count_nonzero(status == "held")),
-        "solve_us_median": float(np.median(solve)) if solve.size else math.nan,
-        "solve_us_p99": float(np.percentile(solve, 99)) if solve.size else math.nan,
-        "final": _ab(tr.theta[-1], spec.order),
-    }
-    if energy is not None:
-        out["energy_j"] = float(energy(tr.u_m[active]))
-    return out
-
-
-def buoyancy_summary(tr: Trace) -> list[dict[str, float]]:
-    """Per buoyancy step (Fig. 11): how far θ moved within a window after it and the largest tracking error."""
-    err = tracking_error_rad(tr)
-    span = 50.0 * tr.spec.duration_s / 400.0
-    rows = []
-    for t0, delta in tr.spec.env.buoyancy_steps:
-        k0 = int(np.searchsorted(tr.t_s, t0))
-        k1 = min(int(np.searchsorted(tr.t_s, t0 + span)), tr.t_s.size - 1)
-        if k0 >= tr.t_s.size:
-            continue
-        before = tr.theta[max(k0 - 1, 0)]
-        rows.append({
-            "t_s": t0, "delta_n": delta,
-            "theta_change_rel": float(np.linalg.norm(tr.theta[k1] - before) / np.linalg.norm(before)),
-            "tracking_max_after_rad": float(np.max(np.abs(err[k0:k1 + 1]))),
-        })
-    return rows
-
-
-def disturbance_summary(tr: Trace) -> dict[str, float]:
-    """Sec. 5.4: the true heading's largest excursion and the recovery time after the last impulse ends."""
-    impulses = tr.spec.env.yaw_impulses
-    t_start = min(t for t, _, _ in impulses)
-    t_end = max(t + d for t, d, _ in impulses)
-    later = [t for t, _ in tr.spec.reference.steps if t > t_end] + [t for t, _ in tr.spec.env.buoyancy_steps
-                                                                    if t > t_end]
-    t_next = min([*later, tr.spec.duration_s])
-    true_err = tracking_error_rad(tr, measured=False)
-    meas_err = tracking_error_rad(tr)
-    during = window(tr, t_start, t_end + 0.1 * (t_next - t_end))
-    return {
-        "impulse_rad": float(max(abs(a) for _, _, a in impulses)),
-        "disturbance_from_s": t_start, "disturbance_to_s": t_end, "window_to_s": t_next,
-        "true_yaw_excursion_max_rad": float(np.max(np.abs(true_err[during]))),
-        "recovery_s": settle_time_s(tr.t_s, meas_err, t_end, SETTLE_TOL_RAD, t_next),
-        "recovery_tol_rad": SETTLE_TOL_RAD,
-    }
-
-
 def _mpc_loop(spec: RunSpec, params: GliderParams, rng: np.random.Generator, theta0: FloatArray | None,
               progress: Callable[[int], None] | None) -> Trace:
-    raise NotImplementedError("waiting for control.autopilot")
+    """Secs. 5.2-5.4 and 6 step 2 with the vehicle's :class:`control.autopilot.Autopilot`: each step it
+    unwraps y(k), updates θ̂ (Eqs. 25-28) and solves the MPC QP (Eqs. 29-42) with θ̂(k); u(k) is applied."""
+    n = spec.steps
+    tr = _empty(spec, n, theta0)
+    plant = SimulatedGlider(params, spec.env, rng, dt_s=DT_S)
+    cfg = AutopilotConfig.paper(order=spec.order, horizon=HORIZON, weights=MpcWeights(w1=spec.w1, w2=spec.w2),
+                                theta0=None if theta0 is None else tuple(float(v) for v in theta0))
+    pilot = Autopilot(cfg, ref_yaw_rad=spec.reference.at(0.0))
+    y_prev: float | None = None
+    for k in range(n):
+        t = float(tr.t_s[k])
+        y = record_measurement(tr, k, plant, y_prev)
+        y_prev = y
+        active = t >= spec.active_from_s
+        if pilot.adapting != active:
+            pilot.configure_estimator(adapting=active)
+        pilot.set_mode("auto" if active else "off")
+        pilot.set_reference(spec.reference.at(t))
+        st = pilot.step(tr.yaw_rad[k])
+        est, mpc = st.estimate, st.mpc
+        tr.theta[k, : spec.order] = np.negative(est.a)
+        tr.theta[k, spec.order:] = est.b
+        tr.pred_yaw_rad[k] = np.nan if est.pred_yaw_rad is None else nearest_equivalent(est.pred_yaw_rad, y)
+        tr.err_rad[k] = np.nan if est.err_rad is None else est.err_rad
+        tr.cov_trace[k] = est.cov_trace
+        tr.ref_yaw_rad[k] = nearest_equivalent(st.ref_yaw_rad, y)
+        tr.mode[k], tr.mpc_status[k] = st.mode, mpc.status
+        tr.solve_us[k] = np.nan if mpc.solve_us is None else mpc.solve_us
+        tr.iters[k] = np.nan if mpc.iters is None else mpc.iters
+        tr.cost[k] = np.nan if mpc.cost is None else mpc.cost
+        if mpc.horizon_u_m:
+            tr.horizon_u_m[k] = mpc.horizon_u_m
+            tr.horizon_yaw_rad[k] = [nearest_equivalent(v, y) for v in mpc.horizon_yaw_rad]
+        tr.u_m[k] = st.u_m
+        plant.step(st.u_m)
+        if progress is not None and (k + 1) % 200 == 0:
+            progress(200)
+    if progress is not None and n % 200:
+        progress(n % 200)
+    return tr

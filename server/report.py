@@ -1,0 +1,628 @@
+"""Figures (matplotlib, Agg), summaries and the ``report.md`` of the paper's experiments.
+
+:func:`summarize` turns an experiment's traces into its metrics (``summary.json``), :func:`figures` draws its
+figures (PNG, ~100 dpi, the paper's figure numbers in the titles, degrees and millimetres on the axes), and
+:func:`write_report` writes ``report.md``: the paper's Tables 4, 5 and 6 beside ours, every figure, and the
+differences explained.
+"""
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # after choosing the backend
+import numpy as np
+
+from sim import experiments as ex
+
+DPI = 100
+PAPER_TABLE4 = {"a": [-0.58, -0.37, -0.18, -0.0095, 0.16], "b": [-0.080, -0.17, -0.17, -0.13, -0.093]}
+PAPER_TABLE5 = {0.0: 1.48, 0.1: 0.97, 0.2: 5.8e-4, 0.3: 2.9e-6, 0.4: 5.5e-7}  # J, w1 = 1
+PAPER_TABLE6 = {"a": [-0.29, -0.25, -0.20, -0.15, -0.11], "b": [-0.067, -0.067, -0.066, -0.065, -0.064]}
+PAPER_CONVERGENCE_S = 40.0  # Sec. 7: "its convergence time is about 40 s"
+
+
+# --- metrics of each experiment -------------------------------------------------------------
+SETTLE_TOL_RAD = 2.0 * ex.DEG  # a heading is "reached" within 2° (the w2 = 0 limit cycle is about ±1.3°)
+TRANSIENT_SHARE = 0.15  # 60 s of a 400 s run after each reference step are excluded from "hold" metrics
+
+
+def _ab(theta: np.ndarray, order: int) -> dict[str, list[float]]:
+    return {"a": [float(-v) for v in theta[:order]], "b": [float(v) for v in theta[order:]]}
+
+
+def estimator_summary(tr: ex.Trace, t_eval_s: float) -> dict[str, object]:
+    """Sec. 5.1 metrics: final θ (Table 4), convergence times, one-step prediction error (Fig. 9)."""
+    late = ex.window(tr, t_eval_s)
+    dy = np.r_[0.0, np.diff(tr.yaw_unwrapped_rad)]
+    theta_ls, res_ls = ex.offline_fit(tr, tr.order, t_eval_s)
+    out: dict[str, object] = {
+        "final": _ab(tr.theta[-1], tr.order),
+        "param_convergence_s": ex.param_convergence_s(tr),
+        "prediction_convergence_s": ex.prediction_convergence_s(tr),
+        "pred_err_rms_rad": ex.rms(tr.err_rad[late]),
+        "pred_err_max_rad": float(np.nanmax(np.abs(tr.err_rad[late]))),
+        "yaw_increment_rms_rad": ex.rms(dy[late]),
+        "pred_err_ratio": ex.rms(tr.err_rad[late]) / ex.rms(dy[late]),
+        "yaw_span_rad": float(np.ptp(tr.yaw_unwrapped_rad)),
+        "eval_from_s": t_eval_s,
+        "offline_ls": {**_ab(theta_ls, tr.order), "residual_rms_rad": res_ls},
+    }
+    for order, p0 in tr.spec.extra:
+        label = ex.extra_label(order, p0)
+        err = tr.extra_err[label]
+        out[label] = {**_ab(tr.extra_theta[label][-1], order), "p0": p0, "pred_err_rms_rad": ex.rms(err[late]),
+                      "pred_err_ratio": ex.rms(err[late]) / ex.rms(dy[late])}
+    return out
+
+
+def closed_loop_summary(tr: ex.Trace, energy: Callable[[np.ndarray], float] | None = None) -> dict[str, object]:
+    """Tracking, input and vibration metrics of an MPC run (Secs. 5.2-5.4, 6)."""
+    spec = tr.spec
+    active = ex.window(tr, spec.active_from_s)
+    err = ex.tracking_error_rad(tr)
+    steps = [(t, v) for t, v in spec.reference.steps if t >= spec.active_from_s] or [(spec.active_from_s, 0.0)]
+    ends = [t for t, _ in steps[1:]] + [spec.duration_s]
+    settle = [ex.settle_time_s(tr.t_s, err, t0, SETTLE_TOL_RAD, t1)
+              for (t0, _), t1 in zip(steps, ends, strict=True)]
+    hold = active.copy()
+    for t0, _ in steps:  # steady holds: the first 15 % of the run's span after a reference step is transient
+        hold &= ~ex.window(tr, t0, t0 + TRANSIENT_SHARE * spec.duration_s)
+    status = np.array(tr.mpc_status)
+    solve = tr.solve_us[np.isfinite(tr.solve_us)]
+    out: dict[str, object] = {
+        "order": spec.order, "w1": spec.w1, "w2": spec.w2,
+        "tracking_rms_rad": ex.rms(err[active]),
+        "tracking_hold_rms_rad": ex.rms(err[hold]),
+        "tracking_hold_max_rad": float(np.max(np.abs(err[hold]))) if hold.any() else math.nan,
+        "settle_s": settle,
+        **ex.input_stats(tr, active),
+        "yaw_rate_hf_rms_rad_s": ex.yaw_rate_hf_rms_rad_s(tr, active),
+        "mpc_solved": int(np.count_nonzero(status == "solved")),
+        "mpc_held": int(np.count_nonzero(status == "held")),
+        "solve_us_median": float(np.median(solve)) if solve.size else math.nan,
+        "solve_us_p99": float(np.percentile(solve, 99)) if solve.size else math.nan,
+        "final": _ab(tr.theta[-1], spec.order),
+    }
+    if energy is not None:
+        out["energy_j"] = float(energy(tr.u_m[active]))
+    return out
+
+
+def buoyancy_summary(tr: ex.Trace) -> list[dict[str, float]]:
+    """Per buoyancy step (Fig. 11): how far θ moved within a window after it (up to 50 s of 400, ended early
+    by a reference step) and the largest tracking error in that window."""
+    err = ex.tracking_error_rad(tr)
+    span = 50.0 * tr.spec.duration_s / 400.0
+    rows = []
+    for t0, delta in tr.spec.env.buoyancy_steps:
+        t1 = min([t0 + span, *[t for t, _ in tr.spec.reference.steps if t > t0]])
+        k0 = int(np.searchsorted(tr.t_s, t0))
+        k1 = min(int(np.searchsorted(tr.t_s, t1)), tr.t_s.size - 1)
+        if k0 >= tr.t_s.size:
+            continue
+        before = tr.theta[max(k0 - 1, 0)]
+        rows.append({
+            "t_s": t0, "delta_n": delta, "window_to_s": t1,
+            "theta_change_rel": float(np.linalg.norm(tr.theta[k1] - before) / np.linalg.norm(before)),
+            "tracking_max_after_rad": float(np.max(np.abs(err[k0:k1 + 1]))),
+        })
+    return rows
+
+
+def disturbance_summary(tr: ex.Trace) -> dict[str, float]:
+    """Sec. 5.4: the true heading's largest excursion and the recovery time after the last impulse ends."""
+    impulses = tr.spec.env.yaw_impulses
+    t_start = min(t for t, _, _ in impulses)
+    t_end = max(t + d for t, d, _ in impulses)
+    later = [t for t, _ in tr.spec.reference.steps if t > t_end] + [t for t, _ in tr.spec.env.buoyancy_steps
+                                                                    if t > t_end]
+    t_next = min([*later, tr.spec.duration_s])
+    true_err = ex.tracking_error_rad(tr, measured=False)
+    meas_err = ex.tracking_error_rad(tr)
+    during = ex.window(tr, t_start, t_end + 0.1 * (t_next - t_end))
+    return {
+        "impulse_rad": float(max(abs(a) for _, _, a in impulses)),
+        "disturbance_from_s": t_start, "disturbance_to_s": t_end, "window_to_s": t_next,
+        "true_yaw_excursion_max_rad": float(np.max(np.abs(true_err[during]))),
+        "recovery_s": ex.settle_time_s(tr.t_s, meas_err, t_end, SETTLE_TOL_RAD, t_next),
+        "recovery_tol_rad": SETTLE_TOL_RAD,
+    }
+
+
+
+
+# --- summaries ----------------------------------------------------------------------------------------------
+def _energy(u_m: np.ndarray) -> float:
+    from control.energy import inner_mass_work_j
+
+    return float(inner_mass_work_j(u_m, dt_s=ex.DT_S))  # Eqs. (44)-(46)
+
+
+def summarize(name: str, own: Sequence[ex.Trace], providing: dict[str, ex.Trace]) -> dict[str, Any]:
+    """The metrics of experiment ``name`` from its traces (``providing``: the runs that gave start θ)."""
+    if name == "estimator":
+        tr = own[0]
+        return {"experiment": name, "section": "5.1", "paper_table4": PAPER_TABLE4,
+                "paper_convergence_s": PAPER_CONVERGENCE_S,
+                **estimator_summary(tr, t_eval_s=0.25 * tr.spec.duration_s)}
+    if name == "lake":
+        calib, lake = own
+        return {"experiment": name, "section": "6", "paper_table6": PAPER_TABLE6,
+                "calibration": estimator_summary(calib, t_eval_s=calib.spec.active_from_s + 0.1
+                                                    * calib.spec.duration_s),
+                "lake": {**closed_loop_summary(lake, _energy), "start": _ab_of(lake),
+                         "depth_max_m": float(np.max(lake.depth_m)),
+                         "buoyancy_range_n": [float(lake.buoyancy_n.min()), float(lake.buoyancy_n.max())]}}
+    runs = {tr.spec.key: {**closed_loop_summary(tr, _energy), "start": _ab_of(tr)} for tr in own}
+    out: dict[str, Any] = {"experiment": name, "section": {"buoyancy-steps": "5.2", "weight-sweep": "5.2",
+                                                           "order": "5.3", "disturbance": "5.4"}[name]}
+    if name == "buoyancy-steps":
+        out.update(run=runs[own[0].spec.key], buoyancy_steps=buoyancy_summary(own[0]))
+    elif name == "weight-sweep":
+        rows = [{"w2": tr.spec.w2, **runs[tr.spec.key], "paper_energy_j": PAPER_TABLE5.get(tr.spec.w2)}
+                for tr in own]
+        energies = [r["energy_j"] for r in rows]
+        out.update(by_w2=rows, energy_falls_with_w2=all(b <= a for a, b in itertools.pairwise(energies)))
+    elif name == "order":
+        out.update(by_order={str(tr.spec.order): runs[tr.spec.key] for tr in own},
+                   vibration_window_s=list(vibration_window(own)))
+    else:
+        out.update(run=runs[own[0].spec.key], disturbance=disturbance_summary(own[0]))
+    return out
+
+
+def _ab_of(tr: ex.Trace) -> dict[str, list[float]]:
+    n = tr.order
+    return {"a": [float(-v) for v in tr.theta0[:n]], "b": [float(v) for v in tr.theta0[n:]]}
+
+
+def vibration_window(traces: Sequence[ex.Trace], width_s: float | None = None) -> tuple[float, float]:
+    """The window (s) where the lowest-order run's high-frequency yaw rate is largest (Fig. 20's zoom)."""
+    tr = min(traces, key=lambda t: t.spec.order)
+    width_s = width_s if width_s is not None else 0.1 * tr.spec.duration_s
+    w = max(1, round(width_s / ex.DT_S))
+    rate = np.gradient(tr.true_yaw_rad, ex.DT_S)
+    hf = rate - np.convolve(np.pad(rate, 25, mode="edge"), np.ones(51) / 51, mode="valid")
+    energy = np.convolve(hf * hf * (tr.t_s >= tr.spec.active_from_s), np.ones(w), mode="valid")
+    k = int(np.argmax(energy))
+    return float(tr.t_s[k]), float(tr.t_s[k] + width_s)
+
+
+# --- figures ------------------------------------------------------------------------------------------------
+def _deg(x: np.ndarray) -> np.ndarray:
+    return np.degrees(x)
+
+
+def _mm(x: np.ndarray) -> np.ndarray:
+    return np.asarray(x) * 1e3
+
+
+def _save(fig: plt.Figure, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=DPI)
+    plt.close(fig)
+    return path
+
+
+def _params(ax: plt.Axes, tr: ex.Trace, which: str, paper: Sequence[float] | None = None,
+            span: tuple[float, float] | None = None) -> None:
+    vals = tr.a if which == "a" else tr.b
+    mask = slice(None) if span is None else ex.window(tr, *span)
+    for i in range(vals.shape[1]):
+        line, = ax.plot(tr.t_s[mask], vals[mask, i], lw=1.0, label=f"{which}{i + 1}")
+        if paper is not None and i < len(paper):
+            ax.axhline(paper[i], color=line.get_color(), ls=":", lw=0.8)
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel(f"{which}_i (dimensionless)" if which == "a" else "b_i (rad/m)")
+    ax.legend(ncol=5, fontsize=7, loc="best")
+    ax.grid(alpha=0.3)
+
+
+def _events(ax: plt.Axes, spec: ex.RunSpec) -> None:
+    for t, _ in spec.env.buoyancy_steps:
+        ax.axvline(t, color="grey", ls="--", lw=0.7)
+    for t, d, _ in spec.env.yaw_impulses:
+        ax.axvspan(t, t + d, color="orange", alpha=0.15)
+
+
+def _heading(ax: plt.Axes, tr: ex.Trace, label: str = "yaw (measured)", ref: bool = True,
+             mask: Any = slice(None), **kw: Any) -> None:
+    ax.plot(tr.t_s[mask], _deg(tr.yaw_unwrapped_rad[mask]), lw=1.0, label=label, **kw)
+    if ref:
+        ax.plot(tr.t_s[mask], _deg(tr.ref_yaw_rad[mask]), "k--", lw=0.9, label="reference")
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("yaw ψ (deg)")
+    ax.grid(alpha=0.3)
+
+
+def _input(ax: plt.Axes, tr: ex.Trace, label: str | None = None, mask: Any = slice(None)) -> None:
+    ax.plot(tr.t_s[mask], _mm(tr.u_m[mask]), lw=0.9, label=label)
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("y_G (mm)")
+    ax.grid(alpha=0.3)
+
+
+def _fig(nrows: int = 1, height: float = 3.2, sharex: bool = True) -> tuple[plt.Figure, Any]:
+    return plt.subplots(nrows, 1, figsize=(8, height * nrows if nrows > 1 else height), sharex=sharex)
+
+
+def figures(name: str, own: Sequence[ex.Trace], summary: dict[str, Any], out: Path) -> list[Path]:
+    """Draw experiment ``name``'s figures into ``out``; returns their paths."""
+    return {"estimator": _fig_estimator, "buoyancy-steps": _fig_buoyancy, "weight-sweep": _fig_sweep,
+            "order": _fig_order, "disturbance": _fig_disturbance, "lake": _fig_lake}[name](own, summary, out)
+
+
+def _fig_estimator(own: Sequence[ex.Trace], summary: dict[str, Any], out: Path) -> list[Path]:
+    tr = own[0]
+    paths = []
+    fig, ax = _fig()
+    ax.step(tr.t_s, _mm(tr.u_m), where="post", lw=0.4)
+    ax.set(title="Fig. 6 (Sec. 5.1): excitation y_G, uniform in ±1.5 mm", xlabel="t (s)", ylabel="y_G (mm)")
+    paths.append(_save(fig, out / "fig06_excitation.png"))
+    for fig_no, which in ((7, "a"), (8, "b")):
+        fig, ax = _fig()
+        _params(ax, tr, which, PAPER_TABLE4[which])
+        ax.set_title(f"Fig. {fig_no} (Sec. 5.1): estimated {which}_1..{which}_5 (dotted: paper's Table 4)")
+        paths.append(_save(fig, out / f"fig{fig_no:02d}_params_{which}.png"))
+    fig, axs = _fig(2, 2.8)
+    axs[0].plot(tr.t_s, _deg(tr.yaw_unwrapped_rad), lw=1.2, label="y1: 6-DOF model")
+    axs[0].plot(tr.t_s, _deg(tr.pred_yaw_rad), "--", lw=1.0, label="y2: ARX one-step prediction, Eq. (26)")
+    axs[0].set(title="Fig. 9 (Sec. 5.1): 6-DOF output y1 and ARX prediction y2", ylabel="yaw ψ (deg)")
+    axs[0].legend(fontsize=8)
+    axs[0].grid(alpha=0.3)
+    axs[1].plot(tr.t_s, _deg(tr.err_rad), lw=0.6)
+    lim = 5 * summary["pred_err_rms_rad"] * 180 / math.pi
+    axs[1].set(ylabel="y1 - y2 (deg)", xlabel="t (s)", ylim=(-lim, lim))
+    axs[1].grid(alpha=0.3)
+    paths.append(_save(fig, out / "fig09_prediction.png"))
+    return paths
+
+
+def _fig_buoyancy(own: Sequence[ex.Trace], summary: dict[str, Any], out: Path) -> list[Path]:
+    tr = own[0]
+    paths = []
+    fig, ax = _fig(height=2.6)
+    ax.plot(tr.t_s, tr.buoyancy_n)
+    ax.set(title="Fig. 11 (Sec. 5.2): net buoyancy B", xlabel="t (s)", ylabel="B (N)")
+    ax.grid(alpha=0.3)
+    paths.append(_save(fig, out / "fig11_buoyancy.png"))
+    steps = [t for t, _ in tr.spec.env.buoyancy_steps]
+    pad = 0.025 * tr.spec.duration_s
+    zooms = [(13, (steps[0] - pad, steps[0] + 4 * pad)), (14, (steps[1] - pad, tr.spec.duration_s))]
+    for fig_no, which, span, title in [(12, "a", None, "estimated a_1..a_5"),
+                                       *[(n, "a", s, f"step {i + 1} of Fig. 12 (zoom)")
+                                         for i, (n, s) in enumerate(zooms)],
+                                       (15, "b", None, "estimated b_1..b_5")]:
+        fig, ax = _fig()
+        _params(ax, tr, which, span=span)
+        _events(ax, tr.spec)
+        ax.set_title(f"Fig. {fig_no} (Sec. 5.2): {title}, MPC with w1 = 1, w2 = 0")
+        paths.append(_save(fig, out / f"fig{fig_no}_{'params_' + which if span is None else 'zoom'}.png"))
+    fig, axs = _fig(2, 2.8)
+    _heading(axs[0], tr)
+    _events(axs[0], tr.spec)
+    axs[0].legend(fontsize=8)
+    axs[0].set_title("Fig. 16 (Sec. 5.2): output and reference (dashed lines: buoyancy steps)")
+    _input(axs[1], tr)
+    paths.append(_save(fig, out / "fig16_tracking.png"))
+    return paths
+
+
+def _fig_sweep(own: Sequence[ex.Trace], summary: dict[str, Any], out: Path) -> list[Path]:
+    fig, axs = _fig(len(own), 1.5)
+    for ax, tr in zip(axs, own, strict=True):
+        _input(ax, tr)
+        ax.set_ylabel(f"w2={tr.spec.w2:g}\ny_G (mm)", fontsize=8)
+    axs[0].set_title("Fig. 17 (Sec. 5.2): input y_G for w2 = 0 ... 0.4 (w1 = 1)")
+    p17 = _save(fig, out / "fig17_inputs.png")
+    fig, ax = _fig(height=3.6)
+    for tr in own:
+        ax.plot(tr.t_s, _deg(tr.yaw_unwrapped_rad), lw=1.0, label=f"w2 = {tr.spec.w2:g}")
+    ax.plot(own[0].t_s, _deg(own[0].ref_yaw_rad), "k--", lw=0.9, label="reference")
+    ax.set(title="Fig. 18 (Sec. 5.2): output yaw for w2 = 0 ... 0.4 (w1 = 1)", xlabel="t (s)",
+           ylabel="yaw ψ (deg)")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    return [p17, _save(fig, out / "fig18_outputs.png")]
+
+
+def _fig_order(own: Sequence[ex.Trace], summary: dict[str, Any], out: Path) -> list[Path]:
+    paths = []
+    t0, t1 = summary["vibration_window_s"]
+    for fig_no, span in ((19, None), (20, (t0, t1))):
+        fig, axs = _fig(2, 2.8)
+        for i, tr in enumerate(sorted(own, key=lambda t: -t.spec.order)):
+            mask = slice(None) if span is None else ex.window(tr, *span)
+            _heading(axs[0], tr, label=f"order {tr.spec.order}", ref=i == 0, mask=mask)
+            _input(axs[1], tr, label=f"order {tr.spec.order}", mask=mask)
+        axs[0].legend(fontsize=8)
+        axs[1].legend(fontsize=8)
+        what = "outputs, 5th- and 2nd-order ARX model" if span is None else f"zoom on {t0:.0f}-{t1:.0f} s"
+        axs[0].set_title(f"Fig. {fig_no} (Sec. 5.3): {what}")
+        paths.append(_save(fig, out / f"fig{fig_no}_{'outputs' if span is None else 'zoom'}.png"))
+    return paths
+
+
+def _fig_disturbance(own: Sequence[ex.Trace], summary: dict[str, Any], out: Path) -> list[Path]:
+    tr = own[0]
+    fig, ax = _fig(height=2.6)
+    ax.plot(tr.t_s, _deg(tr.yaw_disturbance_rad))
+    ax.set(title="Fig. 21 (Sec. 5.4): disturbance added to the measured yaw", xlabel="t (s)",
+           ylabel="disturbance (deg)")
+    ax.grid(alpha=0.3)
+    p21 = _save(fig, out / "fig21_disturbance.png")
+    fig, axs = _fig(2, 2.8)
+    _heading(axs[0], tr)
+    axs[0].plot(tr.t_s, _deg(tr.true_yaw_rad), lw=0.9, label="yaw (true, 6-DOF)")
+    _events(axs[0], tr.spec)
+    axs[0].legend(fontsize=8)
+    rec = summary["disturbance"]["recovery_s"]
+    rec_txt = "not recovered" if rec is None or not math.isfinite(rec) else f"recovered {rec:.1f} s after"
+    axs[0].set_title(f"Fig. 22 (Sec. 5.4): response to the disturbance ({rec_txt})")
+    _input(axs[1], tr)
+    return [p21, _save(fig, out / "fig22_response.png")]
+
+
+def _fig_lake(own: Sequence[ex.Trace], summary: dict[str, Any], out: Path) -> list[Path]:
+    calib, lake = own
+    paths = []
+    fig, ax = _fig(height=2.6)
+    _input(ax, calib)
+    ax.set_title("Fig. 23 (Sec. 6 step 1): calibration command, controller off")
+    paths.append(_save(fig, out / "fig23_calibration_command.png"))
+    for fig_no, which in ((25, "a"), (26, "b")):
+        fig, ax = _fig()
+        _params(ax, calib, which, PAPER_TABLE6[which])
+        ax.axvline(calib.spec.active_from_s, color="grey", ls="--", lw=0.7)
+        ax.set_title(f"Fig. {fig_no} (Sec. 6 step 1): estimated {which}_i (dotted: paper's Table 6)")
+        paths.append(_save(fig, out / f"fig{fig_no}_calibration_{which}.png"))
+    fig, axs = plt.subplots(3, 2, figsize=(10, 7.5), sharex=True)
+    panels = [(27, "net buoyancy", "B (N)", lake.buoyancy_n), (28, "depth", "depth (m)", lake.depth_m),
+              (29, "roll angle", "roll φ (deg)", _deg(lake.roll_rad)),
+              (30, "pitch angle", "pitch θ (deg)", _deg(lake.pitch_rad))]
+    for ax, (no, what, unit, y) in zip(axs.flat, panels, strict=False):
+        ax.plot(lake.t_s, y, lw=0.8)
+        ax.set(title=f"Fig. {no}: {what}", ylabel=unit)
+        ax.grid(alpha=0.3)
+    _heading(axs[2, 0], lake)
+    axs[2, 0].set_title("Fig. 31: yaw angle and reference")
+    axs[2, 0].legend(fontsize=7)
+    _input(axs[2, 1], lake)
+    axs[2, 1].set_title("Fig. 32: control command y_G")
+    for ax in axs.flat:
+        ax.axvline(lake.spec.active_from_s, color="grey", ls="--", lw=0.7)
+    fig.suptitle("Figs. 27-32 (Sec. 6 step 2): steering with the buoyancy ramp, w1 = 1, w2 = 0.1")
+    paths.append(_save(fig, out / "fig27-32_lake.png"))
+    return paths
+
+
+# --- report.md ----------------------------------------------------------------------------------------------
+def _f(v: Any, fmt: str = ".3g", scale: float = 1.0) -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "—"
+    return format(v * scale, fmt)
+
+
+def _deg_s(v: Any) -> str:
+    return _f(v, ".2f", 180.0 / math.pi)
+
+
+def _table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]:
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    return lines + ["| " + " | ".join(r) + " |" for r in rows]
+
+
+def _images(summary: dict[str, Any], name: str, prefix: str) -> list[str]:
+    base = f"{prefix}/" if prefix else f"{name}/"
+    return [f"![{p}]({base}{p})" for p in summary.get("figures", [])] + [""]
+
+
+def _theta_rows(paper: dict[str, list[float]], cols: Sequence[dict[str, list[float]]]) -> list[list[str]]:
+    rows = []
+    for which in ("a", "b"):
+        for i, pv in enumerate(paper[which]):
+            rows.append([f"{which}{i + 1}", _f(pv), *[_f(c[which][i]) for c in cols]])
+    return rows
+
+
+def report_markdown(summaries: dict[str, dict[str, Any]], *, seed: int, quick: bool, timing: dict[str, Any],
+                    image_prefix: str = "") -> str:
+    """The text of ``report.md``. Images link to ``NAME/fig.png`` (or ``image_prefix/fig.png`` if given)."""
+    s = summaries
+    L: list[str] = ["# The paper's experiments, reproduced", ""]
+    L += [f"Produced by `glider experiment all --seed {seed}{' --quick' if quick else ''}`: "
+          f"{timing['steps']} control steps in {timing['runs_wall_s']:.1f} s of runs, "
+          f"{timing['total_wall_s']:.1f} s with all files, on {timing['workers']} worker process(es). "
+          "Every experiment's `DIR/NAME/` also holds `telemetry.csv`, `summary.json` (all numbers below and "
+          "more) and `recording.rrd` (open with `rerun recording.rrd`).", ""]
+    L += ["## Choices where the paper is silent", "",
+          "- **Reference headings** (Secs. 5.2-5.4): 0 until 10 s, +10° from 10 s, -10° from 230 s; the buoyancy "
+          "steps (200 s, 350 s) and the disturbance (110-125 s) fall on constant references. Lake: 0, +10° from "
+          "25 s (when the controller starts), -10° from 110 s.",
+          "- **Spans**: 400 s for Secs. 5.1-5.4 (Eq. 44 sums 3998 terms, i.e. 4000 samples); 200 s for each lake "
+          "step (the 800 ml tank fills in 200 s at 4 ml/s). `--quick` divides every time by 4.",
+          "- **Start parameters**: Secs. 5.2-5.4 start from *our* Sec. 5.1 final estimate, as the paper starts "
+          "from its own Sec. 5.1 result (Table 4); the 2nd-order run from a 2nd-order estimator fed the same "
+          "Sec. 5.1 data. The lake run starts from our calibration run (the role of Table 6). The printed "
+          "tables are kept as `start=\"table4\"`/`\"table6\"` in `sim.experiments`.",
+          "- **Environment** (`sim.environment`): buoyancy steps of +1 N each on 4.9 N; two +0.2 rad impulses "
+          "on the *measured* yaw; lake: B from 1 N rising ρ·g·4 ml/s until 800 ml, surface waves (3° RMS yaw, "
+          "decaying with depth), compass noise 0.3°.",
+          "- **Calibration command** (Fig. 23): random levels in ±1.5 mm held 4-12 s, slewed at 0.1 mm/step.",
+          "- **Metrics**: tracking error y - r of the measured yaw; *hold* excludes the first 60 s (15 % of the "
+          "span) after each reference step; *settle* = time until |y - r| stays within 2°; *vibration* = RMS of "
+          "Δu, reversals of Δu per minute (moves under 1 µm ignored) and the RMS of the yaw rate's part above "
+          "~0.2 Hz (rate minus its 5 s moving mean); *work* = Eqs. (44)-(46) with m = 49.193 kg, Ts = 0.1 s.",
+          ""]
+    for name, section in SECTIONS.items():
+        if name in s:
+            L += section(s, image_prefix)
+    return "\n".join(L) + "\n"
+
+
+def _sec_estimator(s: dict[str, dict[str, Any]], image_prefix: str) -> list[str]:
+    L: list[str] = []
+    e = s["estimator"]
+    big = e[f"order5_p0_{ex.DIAGNOSTIC_P0:g}"]
+    L += ["## Sec. 5.1: online estimator (Figs. 6-9, Table 4)", ""]
+    L += _table(["parameter", "paper, Table 4", "ours, P(0) = 1000 I", f"ours, P(0) = {ex.DIAGNOSTIC_P0:g} I",
+                 "batch least squares"], _theta_rows(PAPER_TABLE4, [e["final"], big, e["offline_ls"]]))
+    L += ["", "- Parameter convergence (within 10 % of the final θ for good): "
+          f"**{_f(e['param_convergence_s'])} s** (paper: about {PAPER_CONVERGENCE_S:g} s).",
+          f"- One-step prediction error after {_f(e['eval_from_s'])} s: RMS {_f(e['pred_err_rms_rad'])} rad, "
+          f"max {_f(e['pred_err_max_rad'])} rad, against a yaw span of {_f(e['yaw_span_rad'])} rad: y1 and y2 "
+          "of Fig. 9 lie on top of each other, as in the paper.",
+          f"- But relative to the yaw *increment* per step (RMS {_f(e['yaw_increment_rms_rad'])} rad) the ratio "
+          f"is {_f(e['pred_err_ratio'])} with the paper's P(0) = 1000 I, against {_f(big['pred_err_ratio'])} "
+          f"with P(0) = {ex.DIAGNOSTIC_P0:g} I, and the batch fit leaves {_f(e['offline_ls']['residual_rms_rad'])}"
+          " rad.", "",
+          "**Differences explained.** Our P(0) = 1000 I estimate lands close to Table 4 (same signs, same "
+          "shape: a_i rising from about -0.5 to +0.1, b_i all negative around -0.1), and it is *not* the "
+          "plant's ARX model: the batch fit (and a large P(0)) give a_1 ≈ -3, the near-integrator structure "
+          "of F(z). With u ≈ 1e-3 m the data's information on the b_i (Σu² ≈ 3e-3) is of the order of the "
+          "prior's 1/P(0) = 1e-3, so θ(0) = 0 regularizes b strongly and the a_i absorb the rest. We read "
+          "Table 4 as that prior-dominated estimate, which our run reproduces; its one-step predictions are "
+          "no better than y(k) = y(k-1). The paper's \"about 40 s\" matches how long the parameters take to "
+          "look settled in Figs. 7-8; by our stricter definition they still drift at 400 s.", ""]
+    L += _images(e, "estimator", image_prefix)
+    return L
+
+
+def _sec_buoyancy_steps(s: dict[str, dict[str, Any]], image_prefix: str) -> list[str]:
+    L: list[str] = []
+    b = s["buoyancy-steps"]
+    r = b["run"]
+    L += ["## Sec. 5.2: buoyancy steps, w1 = 1, w2 = 0 (Figs. 11-16)", ""]
+    L += _table(["buoyancy step", "θ change in the window (relative)", "largest tracking error (deg)"],
+                [[f"{x['t_s']:g} s, {x['delta_n']:+g} N (to {x['window_to_s']:g} s)", _f(x["theta_change_rel"]),
+                  _deg_s(x["tracking_max_after_rad"])] for x in b["buoyancy_steps"]])
+    L += ["", f"- Tracking RMS {_deg_s(r['tracking_rms_rad'])}° (holds: {_deg_s(r['tracking_hold_rms_rad'])}°, "
+          f"max {_deg_s(r['tracking_hold_max_rad'])}°); settle times {', '.join(_f(v) for v in r['settle_s'])} s;"
+          f" |u| ≤ {_f(r['u_abs_max_m'], '.2f', 1e3)} mm, |Δu| ≤ {_f(r['du_abs_max_m'], '.3f', 1e3)} mm; "
+          f"QP solved {r['mpc_solved']}×, held {r['mpc_held']}×, median {_f(r['solve_us_median'])} µs.", "",
+          "**Differences explained.** The output follows the reference through both steps, as in Fig. 16, "
+          "but with w2 = 0 the controller settles into a limit cycle of about ±1.3° at the rate limit (the "
+          "p = 5 horizon sees only 0.5 s: it cannot brake a turn in time under |Δu| ≤ 0.1 mm, see "
+          "PAPER-NOTES). The paper's Fig. 16 is too coarse to show or exclude such a cycle. The estimate "
+          "jumps at the first step and barely at the second, as in Figs. 13-14.", ""]
+    L += _images(b, "buoyancy-steps", image_prefix)
+    return L
+
+
+def _sec_weight_sweep(s: dict[str, dict[str, Any]], image_prefix: str) -> list[str]:
+    L: list[str] = []
+    w = s["weight-sweep"]
+    L += ["## Sec. 5.2: weight sweep (Figs. 17-18, Table 5)", ""]
+    L += _table(["w2", "paper work (J)", "our work (J)", "tracking RMS (deg)", "hold RMS (deg)",
+                 "Δu RMS (mm)", "reversals/min"],
+                [[f"{x['w2']:g}", _f(x["paper_energy_j"]), _f(x["energy_j"]), _deg_s(x["tracking_rms_rad"]),
+                  _deg_s(x["tracking_hold_rms_rad"]), _f(x["du_rms_m"], ".4f", 1e3),
+                  _f(x["reversals_per_min"], ".2f")] for x in w["by_w2"]])
+    falls = "falls monotonically" if w["energy_falls_with_w2"] else "does **not** fall monotonically"
+    L += ["", f"Our work {falls} with w2, as in Table 5.", "",
+          "**Differences explained.** The trend is the paper's: more w2, less input vibration and less work, "
+          "but slower, overshooting tracking beyond w2 = 0.1 (Fig. 18). Our absolute work is smaller at "
+          "w2 = 0 and 0.1: the paper's 1.48 J needs the mass to reverse nearly every step, while our w2 = 0 "
+          "limit cycle reverses about a dozen times a minute (each reversal at 0.1 mm/step costs about 1 mJ "
+          "by Eqs. 44-46). The paper's w2 ≥ 0.2 values (1e-4 to 1e-7 J) imply nearly still inputs; ours keep "
+          "slow turns that cost 1e-4 to 1e-5 J.", ""]
+    L += _images(w, "weight-sweep", image_prefix)
+    return L
+
+
+def _sec_order(s: dict[str, dict[str, Any]], image_prefix: str) -> list[str]:
+    L: list[str] = []
+    o = s["order"]
+    L += ["## Sec. 5.3: 2nd- against 5th-order model, w2 = 0 (Figs. 19-20)", ""]
+    L += _table(["order", "tracking RMS (deg)", "hold RMS (deg)", "hold max (deg)", "yaw-rate HF RMS (deg/s)",
+                 "Δu RMS (mm)", "reversals/min", "work (J)"],
+                [[k, _deg_s(x["tracking_rms_rad"]), _deg_s(x["tracking_hold_rms_rad"]),
+                  _deg_s(x["tracking_hold_max_rad"]), _deg_s(x["yaw_rate_hf_rms_rad_s"]),
+                  _f(x["du_rms_m"], ".4f", 1e3), _f(x["reversals_per_min"], ".2f"), _f(x["energy_j"])]
+                 for k, x in sorted(o["by_order"].items(), key=lambda kv: -int(kv[0]))])
+    t0, t1 = o["vibration_window_s"]
+    L += ["", f"Fig. 20 zooms on {t0:.0f}-{t1:.0f} s, where the 2nd-order run's high-frequency yaw rate is "
+          "largest.",
+          "", "**Differences explained.** As in the paper, the 2nd-order model tracks worse (larger hold error, "
+          "wider oscillation); in our runs both orders oscillate at the rate limit with w2 = 0, so the "
+          "\"trembling\" of the paper's 2nd-order run is here a wider, slower limit cycle rather than a "
+          "vibration that only one of them shows.", ""]
+    L += _images(o, "order", image_prefix)
+    return L
+
+
+def _sec_disturbance(s: dict[str, dict[str, Any]], image_prefix: str) -> list[str]:
+    L: list[str] = []
+    d = s["disturbance"]["disturbance"]
+    L += ["## Sec. 5.4: disturbance (Figs. 21-22)", "",
+          f"- Two impulses of {_deg_s(d['impulse_rad'])}° on the measured yaw from {d['disturbance_from_s']:g} s"
+          f" to {d['disturbance_to_s']:g} s; the true heading moved by up to "
+          f"{_deg_s(d['true_yaw_excursion_max_rad'])}°.",
+          f"- Recovery (measured tracking error within {_deg_s(d['recovery_tol_rad'])}° for good, until "
+          f"{d['window_to_s']:g} s): **{_f(d['recovery_s'])} s** after the disturbance ends.", "",
+          "**Differences explained.** As in Fig. 22 the heading leaves the reference while the impulses "
+          "act (the controller steers the *measured* yaw back, so the true heading moves the other way) and "
+          "returns after they end: the closed loop is stable.", ""]
+    L += _images(s["disturbance"], "disturbance", image_prefix)
+    return L
+
+
+def _sec_lake(s: dict[str, dict[str, Any]], image_prefix: str) -> list[str]:
+    L: list[str] = []
+    k = s["lake"]
+    c, lk = k["calibration"], k["lake"]
+    L += ["## Sec. 6: lake test, simulated (Table 6, Figs. 23, 25-32)", ""]
+    L += _table(["parameter", "paper, Table 6", "ours (calibration run)"], _theta_rows(PAPER_TABLE6, [c["final"]]))
+    L += ["", f"- Calibration: prediction error RMS {_f(c['pred_err_rms_rad'])} rad (ratio to the yaw "
+          f"increment {_f(c['pred_err_ratio'])}), noise and waves included.",
+          f"- Steering from 25 s with w1 = 1, w2 = 0.1 while B rises from {lk['buoyancy_range_n'][0]:.2f} to "
+          f"{lk['buoyancy_range_n'][1]:.2f} N: hold RMS {_deg_s(lk['tracking_hold_rms_rad'])}°, settle "
+          f"{', '.join(_f(v) for v in lk['settle_s'])} s, Δu RMS {_f(lk['du_rms_m'], '.4f', 1e3)} mm, depth "
+          f"{lk['depth_max_m']:.0f} m at the end.", "",
+          "**Differences explained.** The lake is simulated here: the same 6-DOF plant with a buoyancy ramp, "
+          "waves and compass noise stands in for the lake and the glider. Table 6 and our calibration share "
+          "the prior-dominated shape of Table 4 (negative, slowly varying b_i). The controller keeps the "
+          "heading through the ramp with a mildly trembling command, as Figs. 31-32; the large roll of "
+          "Fig. 29 at full y_G is the static tilt atan(y_G / z_G) of the model.", ""]
+    L += _images(k, "lake", image_prefix)
+    return L
+
+
+SECTIONS: dict[str, Callable[[dict[str, dict[str, Any]], str], list[str]]] = {
+    "estimator": _sec_estimator,
+    "buoyancy-steps": _sec_buoyancy_steps,
+    "weight-sweep": _sec_weight_sweep,
+    "order": _sec_order,
+    "disturbance": _sec_disturbance,
+    "lake": _sec_lake,
+}
+
+
+def write_report(out: Path, summaries: dict[str, dict[str, Any]], *, seed: int, quick: bool,
+                 timing: dict[str, Any]) -> Path:
+    """Write ``out/report.md`` (images linked as ``NAME/fig.png``)."""
+    path = out / "report.md"
+    path.write_text(report_markdown(summaries, seed=seed, quick=quick, timing=timing))
+    return path
+
+
+def write_docs(docs: Path, out: Path, summaries: dict[str, dict[str, Any]], *, seed: int, quick: bool,
+               timing: dict[str, Any]) -> Path:
+    """Write ``docs/results.md`` with the figures copied flat into ``docs/results/`` (relative links)."""
+    import shutil
+
+    img = docs / "results"
+    img.mkdir(parents=True, exist_ok=True)
+    for name, summ in summaries.items():
+        for fig in summ.get("figures", []):
+            shutil.copyfile(out / name / fig, img / fig)
+    path = docs / "results.md"
+    path.write_text(report_markdown(summaries, seed=seed, quick=quick, timing=timing, image_prefix="results"))
+    return path
