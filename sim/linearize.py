@@ -11,12 +11,15 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 import scipy.optimize
 import scipy.signal
 
 from sim.dynamics import state_derivative
 from sim.integrate import rk4_interval
 from sim.params import FloatArray, GliderParams
+
+ComplexArray = npt.NDArray[np.complex128]
 
 # Sec. 2.3: the listed state, with R_G = [0.0023, 0, 0.005] m and B = 4.9 N.
 PAPER_EQUILIBRIUM: FloatArray = np.array(
@@ -82,8 +85,8 @@ class Linearization:
     c_min: FloatArray
     order: int
     tf_s: TransferFunction
-    poles_s: FloatArray
-    zeros_s: FloatArray
+    poles_s: ComplexArray
+    zeros_s: ComplexArray
     gain_s: float
     rate_gain_rad_s_per_m: float
     tf_z: TransferFunction
@@ -274,9 +277,9 @@ def linearize(params: GliderParams, state: FloatArray, buoyancy_n: float, y_g_m:
     tfs = _tf_from_ss(am, bm, cm)
     num_s = _trim_leading(tfs.num)
     den_s = _clean(tfs.den)
-    poles = np.linalg.eigvals(am)
+    poles = np.linalg.eigvals(am).astype(np.complex128)
     poles[np.abs(poles) <= _ZERO_RTOL * np.max(np.abs(poles))] = 0.0
-    zeros = np.roots(num_s) if num_s.size > 1 else np.zeros(0)
+    zeros = (np.roots(num_s) if num_s.size > 1 else np.zeros(0)).astype(np.complex128)
     rate_gain = num_s[-1] / den_s[-2] if den_s[-1] == 0.0 else math.nan
     ad, bd, cd, _dd, _ = scipy.signal.cont2discrete((am, bm.reshape(-1, 1), cm.reshape(1, -1), np.zeros((1, 1))),
                                                     dt_s, method="zoh")
@@ -286,7 +289,8 @@ def linearize(params: GliderParams, state: FloatArray, buoyancy_n: float, y_g_m:
         state=x0, buoyancy_n=float(buoyancy_n), y_g_m=float(y_g_m), dt_s=float(dt_s),
         residual=state_derivative(x0, y_g_m, buoyancy_n, params), a_full=a, b_full=b,
         a_min=am, b_min=bm, c_min=cm, order=int(am.shape[0]),
-        tf_s=TransferFunction(num=num_s, den=den_s), poles_s=np.sort_complex(poles),
-        zeros_s=np.sort_complex(zeros), gain_s=float(num_s[0]), rate_gain_rad_s_per_m=float(rate_gain),
+        tf_s=TransferFunction(num=num_s, den=den_s), poles_s=np.sort_complex(poles).astype(np.complex128),
+        zeros_s=np.sort_complex(zeros).astype(np.complex128), gain_s=float(num_s[0]),
+        rate_gain_rad_s_per_m=float(rate_gain),
         tf_z=TransferFunction(num=tfz.num[1:].copy(), den=tfz.den), arx_a=arx_a, arx_b=arx_b,
     )
