@@ -9,6 +9,7 @@ paper's equilibrium, up to ≈ -13 1/s at B = 8.7 N) stays deep inside RK4's sta
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -99,19 +100,21 @@ def rk4_interval_batch(
     states: FloatArray,
     y_g_m: FloatArray,
     buoyancy_n: FloatArray,
-    params: GliderParams,
+    params: GliderParams | Sequence[GliderParams],
     dt_s: float = 0.1,
     t_s: float = 0.0,
     max_step_s: float = DEFAULT_STEP_S,
 ) -> FloatArray:
-    """Advance N gliders (same parameters) over one ZOH interval; the batch form of :func:`rk4_interval`.
+    """Advance N gliders over one ZOH interval together; the batch form of :func:`rk4_interval`.
 
     Parameters
     ----------
     states : (N, 12) array
     y_g_m, buoyancy_n : (N,) arrays, or scalars broadcast to N
         Held inputs per glider (m, N).
-    params, dt_s, t_s, max_step_s
+    params : GliderParams or sequence of N GliderParams
+        One set for a fleet of identical gliders, or one per glider (parameter sweeps).
+    dt_s, t_s, max_step_s
         As :func:`rk4_interval`.
 
     Returns
@@ -136,8 +139,14 @@ def rk4_interval_batch(
             if name == "states":
                 raise NonFiniteStateError(t_s, s0[row], f"initial state of glider {row}")
             raise ValueError(f"{name}[{row}] must be finite, got {arr[row]!r}")
+    if isinstance(params, GliderParams):
+        pv = np.broadcast_to(params.vector, (n, params.vector.size))  # a view: no copy per glider
+    else:
+        if len(params) != n:
+            raise ValueError(f"params must be one GliderParams or {n} of them, got {len(params)}")
+        pv = np.array([p.vector for p in params], dtype=np.float64).reshape(n, -1)
     out = np.empty((n, 12))
-    bad = kernel.rk4_interval_batch(s0, yg, bn, params.vector, float(dt_s), substeps(dt_s, max_step_s), out)
+    bad = kernel.rk4_interval_batch(s0, yg, bn, pv, float(dt_s), substeps(dt_s, max_step_s), out)
     if bad >= 0:
         raise NonFiniteStateError(t_s, out[bad], f"glider {bad}, y_g_m={yg[bad]:.6g}, buoyancy_n={bn[bad]:.6g}")
     return out

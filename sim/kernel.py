@@ -199,11 +199,12 @@ def rk4_interval(s0: FloatArray, y_g: float, buoy: float, pv: FloatArray, dt: fl
 @njit(cache=True)
 def rk4_interval_batch(s0: FloatArray, y_g: FloatArray, buoy: FloatArray, pv: FloatArray, dt: float,
                        n_sub: int, out: FloatArray) -> int:
-    """:func:`rk4_interval` for each row of ``s0`` (N, 12); returns the first non-finite row, or -1."""
+    """:func:`rk4_interval` for each row of ``s0`` (N, 12) with parameter row ``pv[n]`` (N, P; a broadcast
+    view for a fleet of identical gliders); returns the first non-finite row, or -1."""
     bad = -1
     row = np.empty(12)
     for n in range(s0.shape[0]):
-        ok = rk4_interval(s0[n], y_g[n], buoy[n], pv, dt, n_sub, row)
+        ok = rk4_interval(s0[n], y_g[n], buoy[n], pv[n], dt, n_sub, row)
         for i in range(12):
             out[n, i] = row[i]
         if not ok and bad < 0:

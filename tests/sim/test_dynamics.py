@@ -128,7 +128,7 @@ def test_energy_is_conserved_with_water_forces_off(no_added_mass: bool) -> None:
         s = rk4_interval(s, y_g, buoy, p, 0.1, 0.1 * k)
         worst = max(worst, abs(mechanical_energy_j(s, y_g, buoy, p) - e0))
     assert s[2] > 1.0  # it really moved (sank) and exchanged potential for kinetic energy
-    assert worst < 1e-6 * (1.0 + abs(buoy * s[2]))
+    assert worst < 1e-8 * (1.0 + abs(buoy * s[2]))  # observed 4e-10 J against ~11 J exchanged
 
 
 def test_viscous_forces_dissipate_energy() -> None:

@@ -92,6 +92,20 @@ def test_batch_equals_single() -> None:
     assert rk4_interval_batch(np.zeros((0, 12)), np.zeros(0), np.zeros(0), p).shape == (0, 12)
 
 
+def test_batch_with_one_parameter_set_per_glider() -> None:
+    """A parameter sweep over x_G: each row equals the single-glider step with its own parameters."""
+    sweep = [GliderParams(x_g_m=x) for x in (0.0005, 0.0013, 0.0023)]
+    states = np.tile(initial_state_sec51(), (3, 1))
+    for _ in range(10):
+        batch = rk4_interval_batch(states, np.full(3, 0.001), np.full(3, 4.9), sweep)
+        single = np.array([rk4_interval(states[i], 0.001, 4.9, sweep[i]) for i in range(3)])
+        assert np.array_equal(batch, single)
+        states = batch
+    assert len({tuple(row) for row in states}) == 3  # the parameters really differ per row
+    with pytest.raises(ValueError, match="params"):
+        rk4_interval_batch(states, np.zeros(3), np.full(3, 4.9), sweep[:2])
+
+
 def test_non_finite_state_raises_naming_time_and_state() -> None:
     p = GliderParams()
     s = initial_state_sec51()
