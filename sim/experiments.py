@@ -157,6 +157,7 @@ MPC_REFERENCE = Schedule(0.0, ((10.0, 10 * DEG), (230.0, -10 * DEG)))
 LAKE_REFERENCE = Schedule(0.0, ((25.0, 10 * DEG), (110.0, -10 * DEG)))
 SWEEP_W2 = (0.0, 0.1, 0.2, 0.3, 0.4)
 LAKE_ACTIVE_S = 25.0
+NAMES = ("estimator", "buoyancy-steps", "weight-sweep", "order", "disturbance", "lake")
 
 
 def _scaled_env(env: Environment, f: float) -> Environment:

@@ -1,0 +1,47 @@
+"""Runs are reproducible under --seed, in-process or on workers, and differ across seeds."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from server.cli import main
+from server.cli.experiment import run_experiments
+from sim import experiments as ex
+from sim.params import GliderParams
+
+TIMING = ("solve_us_median", "solve_us_p99")
+
+
+def _strip(obj: object) -> object:
+    if isinstance(obj, dict):
+        return {k: _strip(v) for k, v in obj.items() if k not in TIMING}
+    if isinstance(obj, list):
+        return [_strip(v) for v in obj]
+    return obj
+
+
+def test_same_seed_same_results_on_one_or_two_workers(tmp_path: Path, quick_all: tuple[Path, object]) -> None:
+    run_experiments(["disturbance"], tmp_path / "a", seed=0, quick=True, workers=1, progress=False)
+    fixture = json.loads((quick_all[0] / "disturbance" / "summary.json").read_text())
+    mine = json.loads((tmp_path / "a" / "disturbance" / "summary.json").read_text())
+    assert _strip(mine) == _strip(fixture)
+
+
+def test_other_seed_other_excitation(tmp_path: Path, quick_all: tuple[Path, object]) -> None:
+    assert main(["experiment", "estimator", "--quick", "--seed", "7", "--out", str(tmp_path), "--workers", "1",
+                 "--no-progress"]) == 0
+    seven = json.loads((tmp_path / "estimator" / "summary.json").read_text())
+    zero = json.loads((quick_all[0] / "estimator" / "summary.json").read_text())
+    assert seven["seed"] == 7
+    assert seven["final"] != zero["final"]
+
+
+def test_run_is_a_pure_function_of_its_generator() -> None:
+    spec = ex.experiments(quick=True)["lake"][0]
+    a = ex.run(spec, GliderParams(), ex.rng_for(3, spec))
+    b = ex.run(spec, GliderParams(), ex.rng_for(3, spec))
+    np.testing.assert_array_equal(a.u_m, b.u_m)
+    np.testing.assert_array_equal(a.yaw_rad, b.yaw_rad)
+    np.testing.assert_array_equal(a.theta, b.theta)
