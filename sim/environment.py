@@ -60,7 +60,7 @@ class Environment:
     wave_roll_rms_rad: float = 0.0
     wave_period_min_s: float = 2.0
     wave_period_max_s: float = 6.0
-    wave_decay_depth_m: float = 2.0
+    wave_decay_depth_m: float = 1.0
     wave_components: int = 8
     seed: int = 0
     _wave_omega: FloatArray = field(init=False, repr=False, compare=False)
