@@ -1,0 +1,79 @@
+"""server.telemetry_csv: columns derived from the schema, flushed rows, exact round trip, clear errors."""
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import pytest
+
+from server.schema import Estimate, MpcInfo, Telemetry
+from server.telemetry_csv import MAX_ORDER, TelemetryCsvWriter, read_telemetry_csv, rows_to_text, telemetry_columns
+
+
+def _record(seq: int = 0, order: int = 5, horizon: int = 5) -> Telemetry:
+    return Telemetry(
+        glider="sg-042", source="sim", seq=seq, t_s=0.1 * seq, wall_time=1.7e9 + 0.1 * seq, dive="d-1",
+        yaw_rad=0.123456789012345, roll_rad=None, pitch_rad=-0.5, depth_m=3.25, ref_yaw_rad=-3.0,
+        u_m=-0.0012345678901234, mode="auto", w1=1.0, w2=0.1,
+        estimate=Estimate(order=order, a=[0.1 * i for i in range(order)], b=[-1e-3 * i for i in range(order)],
+                          pred_yaw_rad=0.12, err_rad=None, cov_trace=12.5),
+        mpc=MpcInfo(status="solved", solve_us=55.5, iters=7, cost=1e-9,
+                    horizon_u_m=[1e-4 * i for i in range(horizon)], horizon_yaw_rad=[0.01] * horizon),
+    )
+
+
+def test_columns_follow_the_schema() -> None:
+    cols = telemetry_columns()
+    assert len(cols) == len(set(cols))
+    assert cols[:4] == ["glider", "source", "seq", "t_s"]
+    assert "estimate.err_rad" in cols and "counters.cmds_ok" in cols and "mpc.iters" in cols
+    a_cols = [c for c in cols if c.startswith("estimate.a[")]
+    assert a_cols == [f"estimate.a[{i}]" for i in range(1, MAX_ORDER + 1)]
+    assert MAX_ORDER == 10  # the schema's bound on Estimate.order
+    assert [c for c in telemetry_columns(horizon=3) if c.startswith("mpc.horizon_u_m[")] == [
+        "mpc.horizon_u_m[1]", "mpc.horizon_u_m[2]", "mpc.horizon_u_m[3]"]
+    # every scalar leaf of the schema has its column
+    for name in Telemetry.model_fields:
+        if name not in ("estimate", "mpc", "counters"):
+            assert name in cols
+
+
+def test_round_trip_is_exact() -> None:
+    records = [_record(0), _record(1, order=2, horizon=0), _record(2)]
+    back = list(read_telemetry_csv(io.StringIO(rows_to_text(records))))
+    assert back == records
+
+
+def test_each_row_is_flushed(tmp_path: Path) -> None:
+    path = tmp_path / "dive" / "telemetry.csv"
+    writer = TelemetryCsvWriter(path)
+    writer.write(_record(0))
+    writer.write(_record(1))
+    lines = path.read_text().splitlines()          # read while the writer is still open
+    assert len(lines) == 3 and lines[0].split(",") == telemetry_columns()
+    writer.close()
+
+
+def test_too_long_horizon_is_refused_and_nothing_written(tmp_path: Path) -> None:
+    path = tmp_path / "t.csv"
+    with TelemetryCsvWriter(path, horizon=3) as writer:
+        with pytest.raises(ValueError, match=r"mpc.horizon_u_m has 5 values but the CSV has 3"):
+            writer.write(_record(0))
+        writer.write(_record(1, horizon=3))
+    assert [r.seq for r in read_telemetry_csv(path)] == [1]
+
+
+def test_malformed_rows_name_their_line() -> None:
+    text = rows_to_text([_record(0), _record(1)])
+    header, row0, row1 = text.splitlines()
+    cols = header.split(",")
+    cells = row1.split(",")
+    cells[cols.index("estimate.a[2]")] = ""        # a gap inside a[]
+    with pytest.raises(ValueError, match=r"line 3: estimate\.a has a gap"):
+        list(read_telemetry_csv(io.StringIO("\n".join([header, row0, ",".join(cells)]))))
+    cells = row0.split(",")
+    cells[cols.index("yaw_rad")] = "7.5"            # outside (-pi, pi]
+    with pytest.raises(ValueError, match="line 2"):
+        list(read_telemetry_csv(io.StringIO("\n".join([header, ",".join(cells)]))))
+    with pytest.raises(ValueError, match="header lacks"):
+        list(read_telemetry_csv(io.StringIO("glider,seq\nx,1\n")))
