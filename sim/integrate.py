@@ -24,12 +24,18 @@ STATE_NAMES = ("x", "y", "z", "u", "v", "w", "phi", "theta", "psi", "p", "q", "r
 class NonFiniteStateError(FloatingPointError):
     """The integrated state became NaN or infinite; the message names the time and the state."""
 
-    def __init__(self, t_s: float, state: FloatArray, detail: str = "") -> None:
+    def __init__(self, t_s: float, state: FloatArray, detail: str = "", state0: FloatArray | None = None) -> None:
         self.t_s = float(t_s)
         self.state = np.array(state, dtype=np.float64, copy=True)
-        pairs = ", ".join(f"{n}={x:.6g}" for n, x in zip(STATE_NAMES, self.state, strict=True))
+        self.state0 = None if state0 is None else np.array(state0, dtype=np.float64, copy=True)
         extra = f" ({detail})" if detail else ""
-        super().__init__(f"non-finite state in the interval starting at t_s={self.t_s:.6g}{extra}: [{pairs}]")
+        start = "" if self.state0 is None else f"; it started from [{_pairs(self.state0)}]"
+        where = f"non-finite state in the interval starting at t_s={self.t_s:.6g}{extra}"
+        super().__init__(f"{where}: [{_pairs(self.state)}]{start}")
+
+
+def _pairs(state: FloatArray) -> str:
+    return ", ".join(f"{n}={x:.6g}" for n, x in zip(STATE_NAMES, state, strict=True))
 
 
 def substeps(dt_s: float, max_step_s: float = DEFAULT_STEP_S) -> int:
@@ -92,7 +98,7 @@ def rk4_interval(
     out = np.empty(12)
     if not kernel.rk4_interval(s0, float(y_g_m), float(buoyancy_n), params.vector, float(dt_s),
                                substeps(dt_s, max_step_s), out):
-        raise NonFiniteStateError(t_s, out, f"y_g_m={y_g_m:.6g}, buoyancy_n={buoyancy_n:.6g}")
+        raise NonFiniteStateError(t_s, out, f"y_g_m={y_g_m:.6g}, buoyancy_n={buoyancy_n:.6g}", state0=s0)
     return out
 
 
@@ -148,7 +154,8 @@ def rk4_interval_batch(
     out = np.empty((n, 12))
     bad = kernel.rk4_interval_batch(s0, yg, bn, pv, float(dt_s), substeps(dt_s, max_step_s), out)
     if bad >= 0:
-        raise NonFiniteStateError(t_s, out[bad], f"glider {bad}, y_g_m={yg[bad]:.6g}, buoyancy_n={bn[bad]:.6g}")
+        raise NonFiniteStateError(t_s, out[bad], f"glider {bad}, y_g_m={yg[bad]:.6g}, buoyancy_n={bn[bad]:.6g}",
+                                  state0=s0[bad])
     return out
 
 

@@ -112,7 +112,8 @@ def test_non_finite_state_raises_naming_time_and_state() -> None:
     s[3] = 1e160  # V² overflows to inf: the derivative turns NaN inside the interval
     with pytest.raises(NonFiniteStateError, match=re.escape("t_s=12.3")) as info:
         rk4_interval(s, 0.0, 4.9, p, 0.1, t_s=12.3)
-    assert "u=" in str(info.value) and "psi=" in str(info.value)
+    assert "u=" in str(info.value) and "psi=" in str(info.value) and "started from" in str(info.value)
+    assert info.value.state0 is not None and info.value.state0[3] == 1e160
     assert info.value.t_s == 12.3 and info.value.state.shape == (12,)
     assert isinstance(info.value, FloatingPointError)
     bad = initial_state_sec51()
