@@ -1,9 +1,10 @@
 """Compiled (numba) twin of :func:`sim.dynamics.state_derivative` and the RK4 loops of ``sim/integrate.py``.
 
-Scalar code, one equation per block, each citing its number; ``tests/sim/test_kernel.py`` checks it against
-the numpy reference to round-off. The parameters arrive packed as ``GliderParams.vector`` (order:
-``sim.params.PARAM_ORDER``). The generalized mass matrix M_RB(y_G) + M_add depends on y_G only, so its
-inverse is formed once per zero-order-hold interval and reused by every RK4 stage.
+Scalar code, one equation per block, each citing its number; ``tests/sim/test_dynamics.py`` and
+``tests/sim/test_integrate.py`` check it against the numpy reference to round-off. Compiled with
+``nogil=True`` so that gliders stepped in several threads can overlap. The parameters arrive packed as
+``GliderParams.vector`` (order: ``sim.params.PARAM_ORDER``). The generalized mass matrix M_RB(y_G) + M_add
+depends on y_G only, so its inverse is formed once per zero-order-hold interval and reused by every RK4 stage.
 """
 from __future__ import annotations
 
@@ -22,7 +23,7 @@ L11, L22, L26, L33, L35, L44, L55, L66 = 21, 22, 23, 24, 25, 26, 27, 28
 GRAV, XG, ZG = 29, 30, 31
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def mass_matrix_inverse(pv: FloatArray, y_g: float) -> FloatArray:
     """Inverse of M_RB(y_G) + M_add (Eqs. 6, 18) by Gauss-Jordan with partial pivoting (6x6)."""
     m = pv[MASS]
@@ -81,7 +82,7 @@ def mass_matrix_inverse(pv: FloatArray, y_g: float) -> FloatArray:
     return inv
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def derivative(s: FloatArray, y_g: float, buoy: float, pv: FloatArray, minv: FloatArray, out: FloatArray) -> None:
     """Write ẋ of Eqs. (6)-(11) into ``out``; ``minv`` is :func:`mass_matrix_inverse` at the same y_G."""
     u, v, w = s[3], s[4], s[5]
@@ -164,7 +165,7 @@ def derivative(s: FloatArray, y_g: float, buoy: float, pv: FloatArray, minv: Flo
             out[6 + i] = acc
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def rk4_interval(s0: FloatArray, y_g: float, buoy: float, pv: FloatArray, dt: float, n_sub: int,
                  out: FloatArray) -> bool:
     """Classical RK4, ``n_sub`` equal substeps over one ZOH interval of length ``dt`` (s); True if finite."""
@@ -196,7 +197,7 @@ def rk4_interval(s0: FloatArray, y_g: float, buoy: float, pv: FloatArray, dt: fl
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def rk4_interval_batch(s0: FloatArray, y_g: FloatArray, buoy: FloatArray, pv: FloatArray, dt: float,
                        n_sub: int, out: FloatArray) -> int:
     """:func:`rk4_interval` for each row of ``s0`` (N, 12) with parameter row ``pv[n]`` (N, P; a broadcast
@@ -212,7 +213,7 @@ def rk4_interval_batch(s0: FloatArray, y_g: FloatArray, buoy: FloatArray, pv: Fl
     return bad
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def derivative_alloc(s: FloatArray, y_g: float, buoy: float, pv: FloatArray) -> FloatArray:
     """Convenience for tests and the bench baseline: ẋ with a fresh mass-matrix inverse."""
     out = np.empty(12)
