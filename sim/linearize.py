@@ -16,7 +16,7 @@ import scipy.optimize
 import scipy.signal
 
 from sim.dynamics import state_derivative
-from sim.integrate import rk4_interval
+from sim.integrate import NonFiniteStateError, rk4_interval
 from sim.params import FloatArray, GliderParams
 
 ComplexArray = npt.NDArray[np.complex128]
@@ -160,8 +160,11 @@ def trim(params: GliderParams, buoyancy_n: float, y_g_m: float = 0.0) -> FloatAr
     if glide is None:  # fall back on the attractor: simulate from the Sec. 5.1 state
         s = np.zeros(12)
         s[3] = 0.1
-        for k in range(6000):
-            s = rk4_interval(s, 0.0, buoyancy_n, params, 0.1, 0.1 * k)
+        try:
+            for k in range(6000):
+                s = rk4_interval(s, 0.0, buoyancy_n, params, 0.1, 0.1 * k)
+        except NonFiniteStateError as exc:
+            raise ValueError(f"no steady glide found for buoyancy_n={buoyancy_n!r}: {exc}") from exc
         glide = _solve_trim(s[list(_GLIDE_VARS)], params, buoyancy_n, 0.0)
     if glide is None:
         raise ValueError(f"no steady glide found for buoyancy_n={buoyancy_n!r}")
