@@ -34,6 +34,8 @@ import numpy.typing as npt
 import osqp
 from scipy import signal, sparse
 
+from control.qp import kkt_polish
+
 __all__ = ["OSQP_SETTINGS", "Backend", "Mpc", "MpcSettings", "MpcSolution", "MpcWeights", "Predictor"]
 
 FloatArray = npt.NDArray[np.float64]
@@ -41,15 +43,17 @@ Backend = Literal["osqp", "daqp", "cvxpy"]
 
 #: Decision variables are handed to the solvers in millimetres.
 X_SCALE_M = 1e-3
+#: Allowed bound violation of a certified solution, mm (1e-13 m).
+FEAS_TOL_MM = 1e-10
 
-#: OSQP settings for the scaled problem; the tolerances apply to the normalized cost (max diag H = 1, mm).
+#: OSQP settings for the scaled problem (mm, mean diag H = 1). The tolerances need only find the active set:
+#: the answer is then solved exactly by ``control.qp.kkt_polish``.
 OSQP_SETTINGS: dict[str, Any] = {
-    "eps_abs": 1e-9,
-    "eps_rel": 1e-9,
+    "eps_abs": 1e-7,
+    "eps_rel": 1e-7,
     "eps_prim_inf": 1e-10,
     "eps_dual_inf": 1e-10,
-    "polish": False,   # osqp#785: prints on every unconstrained solve; we polish ourselves (control.qp)
-    "polish_refine_iter": 5,
+    "polishing": False,   # osqp#785: prints on every unconstrained solve; we polish ourselves (control.qp)
     "max_iter": 20000,
     "warm_starting": True,
     "verbose": False,
@@ -137,23 +141,21 @@ class MpcSettings:
         return self.horizon if self.blocks is None else len(self.blocks)
 
 
-@dataclass(frozen=True, slots=True)
 class MpcSolution:
-    """Outcome of one MPC step.
+    """Outcome of one MPC step (a light record; the autopilot turns it into an ``MpcReport``).
 
     ``u_m`` is the command to apply (the last command when held); ``z_m`` and ``y_rad`` are the planned inputs
     ``u(k) … u(k+p-1)`` and predicted outputs ``y(k+1) … y(k+p)`` (unwrapped, rad), empty when held.
     ``solve_us`` is the solver's own timing, ``cost`` the value of Eq. (32).
     """
 
-    status: Literal["solved", "held"]
-    u_m: float
-    z_m: tuple[float, ...]
-    y_rad: tuple[float, ...]
-    iters: int | None
-    solve_us: float | None
-    cost: float | None
-    notice: str | None
+    __slots__ = ("cost", "iters", "notice", "solve_us", "status", "u_m", "y_rad", "z_m")
+
+    def __init__(self, status: Literal["solved", "held"], u_m: float, z_m: tuple[float, ...],
+                 y_rad: tuple[float, ...], iters: int | None, solve_us: float | None, cost: float | None,
+                 notice: str | None) -> None:
+        self.status, self.u_m, self.z_m, self.y_rad = status, u_m, z_m, y_rad
+        self.iters, self.solve_us, self.cost, self.notice = iters, solve_us, cost, notice
 
 
 class Predictor:
@@ -221,9 +223,20 @@ class Predictor:
         ext[2 + n:2 + 2 * n] = theta[:n]
         ext[2 + 2 * n:] = theta[n:]
         # Tₐ⁻¹ is lower-triangular Toeplitz: its first column is the impulse response of 1/A(q⁻¹).
-        self._cext[1:] = signal.lfilter(self._impulse[:1], ext[1:2 + n], self._impulse)
-        np.take(self._cext, self._idx_t, out=self._tinv)
-        np.take(ext, self._idx_big, out=self._big)
+        p = self.horizon
+        if p > 24:
+            self._cext[1:] = signal.lfilter(self._impulse[:1], ext[1:2 + n], self._impulse)
+        else:
+            a = ext[2:2 + n].tolist()
+            c = [1.0]
+            for i in range(1, p):
+                acc = 0.0
+                for j in range(1, min(i, n) + 1):
+                    acc -= a[j - 1] * c[i - j]
+                c.append(acc)
+            self._cext[1:] = c
+        self._cext.take(self._idx_t, out=self._tinv)
+        ext.take(self._idx_big, out=self._big)
         np.matmul(self._tinv, self._big, out=self._M)
         np.matmul(self.Phi, past, out=self.y_free)
 
@@ -398,28 +411,30 @@ class Mpc:
         u_prev = float(u_past_m[0])
         self.build(theta, y_now_rad, y_past_rad, u_past_m, ref_rad)
         H, f = self.H, self.f
-        chk = float(np.sum(H)) + float(np.sum(f)) + float(np.sum(self.lo))
-        if not math.isfinite(chk):
+        if not math.isfinite(float(H.sum()) + float(f.sum()) + self.lo[0]):
             return _held(u_prev, "non-finite QP data")
-        scale = float(np.max(np.diagonal(H)))
+        scale = float(H.trace())
         if not scale > 0.0:
             return _held(u_prev, "degenerate QP: zero Hessian")
-        xs = X_SCALE_M
-        np.multiply(H, xs * xs / scale, out=self._Hs)         # mm and normalized cost
-        np.multiply(f, xs / scale, out=self._fs)
-        np.multiply(self.lo, 1.0 / xs, out=self._los)
-        np.multiply(self.hi, 1.0 / xs, out=self._his)
-        ok, xi, iters, solve_us, why = self._backend.solve(self._Hs, self._fs, self._los, self._his)
+        # x = X_SCALE_M ξ (ξ in mm) and the cost divided by trace(H_mm)/m, so that mean diag = 1:
+        # H_ξ = H · m / trace(H),  f_ξ = f · m / (trace(H) · X_SCALE_M)
+        k = self.settings.n_decisions / scale
+        Hs, fs = self._Hs, self._fs
+        np.multiply(H, k, out=Hs)
+        np.multiply(f, k / X_SCALE_M, out=fs)
+        np.multiply(self.lo, 1.0 / X_SCALE_M, out=self._los)
+        np.multiply(self.hi, 1.0 / X_SCALE_M, out=self._his)
+        ok, xi, iters, solve_us, why = self._backend.solve(Hs, fs, self._los, self._his)
         if not ok or xi is None:
             return _held(u_prev, why, iters, solve_us)
-        x = xi * xs
+        x = xi * X_SCALE_M
         z = self.inputs(x)
-        s = self.settings
+        st = self.settings
         u = float(z[0])
-        lo_u = max(-s.u_max_m, u_prev - s.du_max_m)
-        hi_u = min(s.u_max_m, u_prev + s.du_max_m)
-        notice = None
-        if not (lo_u <= u <= hi_u):
+        lo_u = max(-st.u_max_m, u_prev - st.du_max_m)
+        hi_u = min(st.u_max_m, u_prev + st.du_max_m)
+        notice = why
+        if not (lo_u <= u <= hi_u):                          # last guard; exact solutions move by round-off
             clipped = min(max(u, lo_u), hi_u)
             if abs(clipped - u) > 1e-12:
                 notice = f"command clipped by {abs(clipped - u):.3g} m"
@@ -436,7 +451,11 @@ def _held(u_prev: float, why: str | None, iters: int | None = None,
 
 # ---------------------------------------------------------------------- backends
 class _OsqpBackend:
-    """OSQP, set up once with the constant constraint matrix; P, q, l, u are updated each step."""
+    """OSQP, set up once with the constant constraint matrix; P, q, l, u are updated each step (warm start).
+
+    OSQP's answer is finished by ``control.qp.kkt_polish`` (an exact, certified active-set solve); if that
+    fails, OSQP is re-run once with tighter tolerances and polished again; an uncertified answer is a failure.
+    """
 
     def __init__(self, mpc: Mpc) -> None:
         m = mpc.settings.n_decisions
@@ -444,27 +463,39 @@ class _OsqpBackend:
         order = np.lexsort((rows, cols))                      # CSC: column-major upper triangle
         rows, cols = rows[order], cols[order]
         self._flat = (rows * m + cols).astype(np.intp)
-        P0 = sparse.csc_matrix((np.ones(rows.size), (rows, cols)), shape=(m, m))
-        if P0.nnz != rows.size or not np.array_equal(P0.indices, rows):
+        P_init = sparse.csc_matrix((np.where(rows == cols, 1.0, 1e-300), (rows, cols)), shape=(m, m))
+        if P_init.nnz != rows.size or not np.array_equal(P_init.indices, rows):
             raise AssertionError("unexpected CSC layout of P")
         self._px = np.zeros(rows.size)
-        A = sparse.csc_matrix(mpc.A_con)
+        self._A = mpc.A_con
         n_con = mpc.A_con.shape[0]
         self._solver = osqp.OSQP()
-        P_init = sparse.csc_matrix((np.eye(m)[rows, cols] + 0.0, (rows, cols)), shape=(m, m))
-        self._solver.setup(P_init, np.zeros(m), A, -np.ones(n_con), np.ones(n_con), **OSQP_SETTINGS)
+        self._solver.setup(P_init, np.zeros(m), sparse.csc_matrix(mpc.A_con), -np.ones(n_con),
+                           np.ones(n_con), **OSQP_SETTINGS)
 
     def solve(self, H: FloatArray, f: FloatArray, lo: FloatArray,
               hi: FloatArray) -> tuple[bool, FloatArray | None, int | None, float | None, str | None]:
-        np.take(H, self._flat, out=self._px)
+        H.take(self._flat, out=self._px)
         sv = self._solver
         sv.update(q=f, Px=self._px, l=lo, u=hi)
         res = sv.solve(raise_error=False)
         info = res.info
         us = float(info.run_time) * 1e6
-        if info.status_val != 1:                             # 1 = solved (2 = solved inaccurate is a failure)
-            return False, None, int(info.iter), us, f"osqp: {info.status}"
-        return True, res.x, int(info.iter), us, None
+        iters = int(info.iter)
+        if info.status_val not in (1, 2, -2):                # solved, solved inaccurate, max iterations
+            return False, None, iters, us, f"osqp: {info.status}"
+        x = kkt_polish(H, f, self._A, lo, hi, res.x, res.y, feas_tol=FEAS_TOL_MM)
+        if x is None:                                         # retry tighter from this point, once
+            sv.update_settings(eps_abs=1e-11, eps_rel=1e-11)
+            res = sv.solve(raise_error=False)
+            sv.update_settings(eps_abs=OSQP_SETTINGS["eps_abs"], eps_rel=OSQP_SETTINGS["eps_rel"])
+            us += float(res.info.run_time) * 1e6
+            iters += int(res.info.iter)
+            if res.info.status_val in (1, 2, -2):
+                x = kkt_polish(H, f, self._A, lo, hi, res.x, res.y, feas_tol=FEAS_TOL_MM)
+        if x is None:
+            return False, None, iters, us, f"osqp: {info.status}, no certified active set"
+        return True, x, iters, us, None
 
 
 class _DaqpBackend:
@@ -474,15 +505,14 @@ class _DaqpBackend:
         import daqp  # optional dependency, imported only when selected
 
         m = mpc.settings.n_decisions
-        self._daqp = daqp
         self._A = np.ascontiguousarray(mpc.A_con)
         self._model = daqp.Model()
         n_con = self._A.shape[0]
-        self._sense = np.zeros(n_con, dtype=np.int32)
         flag, _ = self._model.setup(np.eye(m), np.zeros(m), self._A, np.ones(n_con), -np.ones(n_con),
-                                    self._sense)
+                                    np.zeros(n_con, dtype=np.int32))
         if flag < 0:
             raise RuntimeError(f"daqp setup failed ({flag})")
+        self._model.settings = {"primal_tol": 1e-12, "dual_tol": 1e-12}
 
     def solve(self, H: FloatArray, f: FloatArray, lo: FloatArray,
               hi: FloatArray) -> tuple[bool, FloatArray | None, int | None, float | None, str | None]:
@@ -494,7 +524,7 @@ class _DaqpBackend:
         us = float(info["solve_time"]) * 1e6
         if exitflag != 1:
             return False, None, int(info["iterations"]), us, f"daqp: exit flag {exitflag}"
-        return True, np.asarray(x, dtype=float), int(info["iterations"]), us, None
+        return True, x, int(info["iterations"]), us, None
 
 
 def _make_backend(name: str, mpc: Mpc) -> Any:

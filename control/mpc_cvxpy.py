@@ -9,6 +9,7 @@ the backend is selected. Inputs are variables in millimetres, for the solver's s
 
 from __future__ import annotations
 
+import warnings
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -22,7 +23,7 @@ __all__ = ["CvxpyBackend", "CvxpyProblem"]
 FloatArray = npt.NDArray[np.float64]
 
 CLARABEL_SETTINGS: dict[str, Any] = {
-    "tol_gap_abs": 1e-12, "tol_gap_rel": 1e-12, "tol_feas": 1e-12, "tol_ktratio": 1e-10,
+    "tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10, "tol_ktratio": 1e-8,
     "max_iter": 200,
 }
 
@@ -97,7 +98,8 @@ class CvxpyProblem:
               wy: float, wd: float) -> tuple[str, FloatArray | None, float | None]:
         """Solve for θ = [-a, b], ``y_past = [y(k) … y(k-n+1)]``, ``u_past = [u(k-1) … u(k-n)]``.
 
-        Returns the status, the planned inputs in m (or None) and the cost of Eq. (32).
+        Returns the status, the planned inputs in m (also for "optimal_inaccurate"; None otherwise) and the
+        cost of Eq. (32).
         """
         n = self.a.size
         self.a.value = -np.asarray(theta[:n], dtype=float)
@@ -107,11 +109,13 @@ class CvxpyProblem:
         self.ref.value = np.full(self.ref.size, float(ref_rad))
         self.wy.value, self.wd.value = float(wy), float(wd)
         try:
-            self.problem.solve(solver=self.cp.CLARABEL, **CLARABEL_SETTINGS)
+            with warnings.catch_warnings():          # "inaccurate" comes back as the status
+                warnings.simplefilter("ignore", UserWarning)
+                self.problem.solve(solver=self.cp.CLARABEL, **CLARABEL_SETTINGS)
         except self.cp.error.SolverError as exc:
             return f"error: {exc}", None, None
         status = str(self.problem.status)
-        if status != self.cp.OPTIMAL or self.u_mm.value is None:
+        if status not in (self.cp.OPTIMAL, self.cp.OPTIMAL_INACCURATE) or self.u_mm.value is None:
             return status, None, None
         return status, 1e-3 * np.asarray(self.u_mm.value, dtype=float), float(self.problem.value) * 1e-4
 
@@ -146,7 +150,7 @@ class CvxpyBackend:
         stats = self._prob.problem.solver_stats
         us = None if stats is None or stats.solve_time is None else float(stats.solve_time) * 1e6
         iters = None if stats is None or stats.num_iters is None else int(stats.num_iters)
-        if z is None:
+        if z is None or status != "optimal":
             return False, None, iters, us, f"cvxpy: {status}"
         x = z if mpc._identity else _blocks_from_inputs(z, mpc)
         return True, x / 1e-3, iters, us, None

@@ -1,0 +1,116 @@
+"""Exact finishing of a small QP from an approximate solution: active-set KKT solve with a certificate.
+
+For ``min ½ xᵀHx + fᵀx  s.t.  lo <= A x <= hi`` with H positive definite, a point that satisfies the KKT
+conditions (stationarity, primal feasibility, multipliers of the right sign, complementarity) is *the* optimum.
+``kkt_polish`` guesses the active set from an approximate primal-dual pair (OSQP's), solves the equality-
+constrained KKT system exactly, and returns the result only if it passes that test. It replaces OSQP's own
+polishing, which prints on every unconstrained solve (osqp#785) and can accept a wrong polished point (osqp#790).
+The tests also use it to turn the cvxpy oracle's answer into an exact reference.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+
+__all__ = ["kkt_polish"]
+
+FloatArray = npt.NDArray[np.float64]
+
+
+def kkt_polish(H: FloatArray, f: FloatArray, A: FloatArray, lo: FloatArray, hi: FloatArray,
+               x: FloatArray, y: FloatArray | None = None, *, feas_tol: float = 1e-10,
+               guess_tol: float = 1e-6) -> FloatArray | None:
+    """Exact KKT point near ``(x, y)``, or None if no guessed active set certifies.
+
+    Parameters
+    ----------
+    H, f : ndarray
+        Positive definite Hessian (m × m) and linear term (m).
+    A, lo, hi : ndarray
+        Constraints ``lo <= A x <= hi`` (rows × m).
+    x : ndarray
+        Approximate primal solution.
+    y : ndarray, optional
+        Approximate multipliers in OSQP's convention (``H x + f + Aᵀ y = 0``; ``y > 0`` at an upper bound,
+        ``y < 0`` at a lower one).
+    feas_tol : float
+        Allowed violation of a bound by the returned point, in the units of ``A x``.
+    guess_tol : float
+        Relative size below which a multiplier or a distance to a bound counts as zero in the guesses.
+
+    Returns
+    -------
+    ndarray or None
+        The certified optimum.
+    """
+    ax = A @ x
+    span = np.maximum(hi - lo, 1e-300)
+    guesses = []
+    if y is not None:
+        # multipliers are gradients: compare them with the cost's own scale, not with each other
+        thr = guess_tol * max(float(np.max(np.abs(f))), 1e-300)
+        guesses.append((y > thr, y < -thr))
+    near_hi = (hi - ax) <= guess_tol * span
+    near_lo = (ax - lo) <= guess_tol * span
+    guesses.append((near_hi, near_lo & ~near_hi))
+    for up, down in guesses:
+        z = _solve_active(H, f, A, lo, hi, up, down, feas_tol)
+        if z is not None:
+            return z
+    return None
+
+
+def _solve_active(H: FloatArray, f: FloatArray, A: FloatArray, lo: FloatArray, hi: FloatArray,
+                  up: npt.NDArray[np.bool_], down: npt.NDArray[np.bool_], feas_tol: float) -> FloatArray | None:
+    m = H.shape[0]
+    act = up | down
+    k = int(np.count_nonzero(act))
+    if k == 0:
+        try:
+            x = -np.linalg.solve(H, f)
+        except np.linalg.LinAlgError:
+            return None
+        lam = np.zeros(0)
+    else:
+        if k > m or np.linalg.matrix_rank(A[act]) < k:
+            act = _independent(A, act)     # dependent active rows (e.g. box and rate bounds meeting)
+            up, down = up & act, down & act
+            k = int(np.count_nonzero(act))
+        Aw = A[act]
+        bw = np.where(up[act], hi[act], lo[act])
+        K = np.zeros((m + k, m + k))
+        K[:m, :m] = H
+        K[:m, m:] = Aw.T
+        K[m:, :m] = Aw
+        rhs = np.concatenate([-f, bw])
+        try:
+            sol = np.linalg.solve(K, rhs)
+        except np.linalg.LinAlgError:
+            return None
+        x, lam = sol[:m], sol[m:]
+    if not np.all(np.isfinite(x)):
+        return None
+    ax = A @ x
+    if np.any(ax > hi + feas_tol) or np.any(ax < lo - feas_tol):
+        return None
+    if k:
+        scale = max(float(np.max(np.abs(f))), float(np.max(np.abs(lam))), 1e-300)
+        if np.any(lam[up[act]] < -1e-9 * scale) or np.any(lam[down[act]] > 1e-9 * scale):
+            return None
+    return x
+
+
+def _independent(A: FloatArray, act: npt.NDArray[np.bool_]) -> npt.NDArray[np.bool_]:
+    """A maximal linearly independent subset of the active rows (greedy, in row order)."""
+    keep = np.zeros_like(act)
+    basis: list[FloatArray] = []
+    for i in np.flatnonzero(act):
+        v = A[i].astype(float).copy()
+        for q in basis:
+            v -= (q @ v) * q
+        nv = float(np.linalg.norm(v))
+        if nv > 1e-9 * float(np.linalg.norm(A[i])):
+            basis.append(v / nv)
+            keep[i] = True
+    return keep

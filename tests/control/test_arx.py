@@ -1,0 +1,72 @@
+"""ARX structure (Eqs. 23-24, 26), the exact ZOH of F(s) and the paper's parameter tables."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from control.arx import (
+    PRINTED_FZ_THETA,
+    TABLE4_THETA,
+    TABLE6_THETA,
+    ArxHistory,
+    ArxModel,
+    paper_fs_zoh,
+    regression_vector,
+)
+
+
+def test_zoh_reproduces_printed_fz_to_its_digits() -> None:
+    m = paper_fs_zoh(0.1)
+    printed = ArxModel.from_theta(PRINTED_FZ_THETA)
+    np.testing.assert_allclose(m.a, printed.a, rtol=0, atol=6e-4)
+    np.testing.assert_allclose(m.b, printed.b, rtol=0, atol=6e-5)
+
+
+def test_zoh_keeps_integrator_apart_from_slow_pole() -> None:
+    poles = np.sort(np.roots(np.r_[1.0, paper_fs_zoh().a]).real)[::-1]
+    assert poles[0] == pytest.approx(1.0, abs=1e-9)
+    assert poles[1] == pytest.approx(np.exp(-0.11029024 * 0.1), abs=1e-6)
+    printed = np.roots(np.r_[1.0, ArxModel.from_theta(PRINTED_FZ_THETA).a])
+    # the rounded print merges them: its two largest poles are both within 2e-3 of 1 (a near-double pole)
+    assert np.sum(np.abs(printed - 1.0) < 2e-3) == 2
+
+
+def test_theta_layout_is_minus_a_then_b() -> None:
+    m = ArxModel(a=(0.1, 0.2), b=(3.0, 4.0))
+    np.testing.assert_array_equal(m.theta, [-0.1, -0.2, 3.0, 4.0])
+    assert ArxModel.from_theta(m.theta) == m
+    with pytest.raises(ValueError):
+        ArxModel(a=(0.1,), b=(1.0, 2.0))
+    with pytest.raises(ValueError):
+        ArxModel.from_theta([1.0, 2.0, 3.0])
+
+
+def test_tables_read_as_b1_to_b5() -> None:
+    t4 = ArxModel.from_theta(TABLE4_THETA)
+    assert t4.a == (-0.58, -0.37, -0.18, -0.0095, 0.16)
+    assert t4.b == (-0.080, -0.17, -0.17, -0.13, -0.093)   # Table 4's "b0..b4"
+    t6 = ArxModel.from_theta(TABLE6_THETA)
+    assert t6.b[0] == -0.067 and t6.a[-1] == -0.11
+
+
+@pytest.mark.parametrize("order", [1, 2, 5, 7])
+def test_regression_vector_predicts_eq23(order: int) -> None:
+    rng = np.random.default_rng(order)
+    m = ArxModel(a=tuple(rng.normal(size=order) * 0.2), b=tuple(rng.normal(size=order)))
+    u = rng.normal(size=40)
+    y = m.simulate(u)
+    hist = ArxHistory(order)
+    for k in range(40):
+        psi = hist.psi
+        ypast = [y[k - i] if k - i >= 0 else 0.0 for i in range(1, order + 1)]
+        upast = [u[k - i] if k - i >= 0 else 0.0 for i in range(1, order + 1)]
+        np.testing.assert_array_equal(psi, regression_vector(ypast, upast))
+        assert psi @ m.theta == pytest.approx(y[k], abs=1e-12)     # Eq. (26) with the true θ
+        hist.push(y[k], u[k])
+
+
+def test_history_fill_pads_with_last_value() -> None:
+    h = ArxHistory(3)
+    h.fill([1.0], [2.0, 3.0])
+    np.testing.assert_array_equal(h.psi, [1, 1, 1, 2, 3, 3])
