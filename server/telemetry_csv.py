@@ -8,7 +8,8 @@ CSV with it. The rules (documented in ``docs/results.md``):
   numbering: ``estimate.a[1]`` .. ``estimate.a[10]`` are a_1..a_n of Eq. (23) (width: the schema's upper bound
   on ``Estimate.order``), ``mpc.horizon_u_m[i]`` is u(k+i-1) of z_k and ``mpc.horizon_yaw_rad[i]`` is y(k+i)
   of Eq. (29) (width: the MPC horizon p, 5 by default). Unused trailing cells of a list are empty;
-- ``None`` is an empty cell; floats are written with ``repr`` (exact round trip); text is CSV-quoted as needed.
+- ``None`` is an empty cell; floats are written as ``str(x)``, Python's shortest exact form (the round trip is
+  exact); text is CSV-quoted as needed.
 
 :class:`TelemetryCsvWriter` writes the header, then one row per record and flushes each row, so a killed
 process loses nothing that was written. :func:`read_telemetry_csv` reads such a file back into validated
@@ -102,17 +103,15 @@ def telemetry_columns(horizon: int = DEFAULT_HORIZON) -> list[str]:
     return cols
 
 
-def _cell(value: object) -> str:
-    if value is None:
-        return ""
+def _cell(value: object) -> object:
+    """A value as the csv module should write it: None -> "" and floats -> ``str`` (= ``repr``, exact) are the
+    module's own conversions; booleans are spelled ``true``/``false``."""
     if isinstance(value, bool):
         return "true" if value else "false"
-    if isinstance(value, float):
-        return repr(value)
-    return str(value)
+    return value
 
 
-def flatten(record: Telemetry, horizon: int = DEFAULT_HORIZON) -> list[str]:
+def flatten(record: Telemetry, horizon: int = DEFAULT_HORIZON) -> list[object]:
     """One CSV row (cells in :func:`telemetry_columns` order) of a Telemetry record.
 
     Raises
@@ -120,7 +119,7 @@ def flatten(record: Telemetry, horizon: int = DEFAULT_HORIZON) -> list[str]:
     ValueError
         If a list is longer than its columns (e.g. an MPC horizon longer than ``horizon``).
     """
-    return _flatten_dict(record.model_dump(), list_widths(horizon))
+    return _flatten(record, list_widths(horizon))
 
 
 @functools.cache
@@ -129,19 +128,19 @@ def _plan(widths: tuple[tuple[str, int], ...]) -> tuple[tuple[tuple[str, ...], i
     return tuple((tuple(path.split(".")), width) for path, width in _walk(Telemetry, "", dict(widths)))
 
 
-def _flatten_dict(data: Mapping[str, Any], widths: Mapping[str, int]) -> list[str]:
-    row: list[str] = []
+def _flatten(record: Telemetry, widths: Mapping[str, int]) -> list[object]:
+    row: list[object] = []
     for parts, width in _plan(tuple(sorted(widths.items()))):
-        value: Any = data
+        value: Any = record
         for part in parts:
-            value = value[part]
+            value = getattr(value, part)
         if width is None:
             row.append(_cell(value))
             continue
         if len(value) > width:
             raise ValueError(f"{'.'.join(parts)} has {len(value)} values but the CSV has {width} columns for it")
-        row.extend(_cell(v) for v in value)
-        row.extend("" for _ in range(width - len(value)))
+        row.extend(value)
+        row.extend([None] * (width - len(value)))
     return row
 
 
@@ -185,17 +184,40 @@ class TelemetryCsvWriter:
         ValueError
             If a list of the record is longer than its columns; nothing is written then.
         """
-        row = _flatten_dict(record.model_dump(), self._widths)
+        row = _flatten(record, self._widths)
         self._csv.writerow(row)
         self._file.flush()
         self.rows += 1
 
     def write_many(self, records: Sequence[Telemetry]) -> None:
         """Append many records (one flush at the end: for batch writers such as the experiments)."""
-        rows = [_flatten_dict(r.model_dump(), self._widths) for r in records]
+        rows = [_flatten(r, self._widths) for r in records]
         self._csv.writerows(rows)
         self._file.flush()
         self.rows += len(rows)
+
+    def write_columns(self, columns: Mapping[str, Sequence[object]]) -> None:
+        """Append rows given column-wise (a batch writer's fast path; one flush at the end).
+
+        ``columns`` maps every column of the header to a sequence of cells (``None`` for an empty cell), all of
+        the same length. The caller owns the values' validity; :func:`read_telemetry_csv` validates them.
+
+        Raises
+        ------
+        ValueError
+            If a column is missing or unknown, or the lengths differ; nothing is written then.
+        """
+        missing = [c for c in self.columns if c not in columns]
+        extra = [c for c in columns if c not in set(self.columns)]
+        if missing or extra:
+            raise ValueError(f"columns do not match the header: missing {missing[:3]}, unknown {extra[:3]}")
+        lengths = {len(v) for v in columns.values()}
+        if len(lengths) > 1:
+            raise ValueError(f"columns differ in length: {sorted(lengths)}")
+        rows = zip(*(columns[c] for c in self.columns), strict=True)
+        self._csv.writerows(rows)
+        self._file.flush()
+        self.rows += lengths.pop() if lengths else 0
 
     def close(self) -> None:
         if self._owns and not self._file.closed:
@@ -229,15 +251,17 @@ def _unflatten(row: Mapping[str, str], widths: Mapping[str, int], line: int) -> 
     return nested
 
 
-def read_telemetry_csv(source: str | Path | TextIO) -> Iterator[Telemetry]:
-    """Read a ``telemetry.csv`` back into validated Telemetry records.
+def read_telemetry_csv(source: str | Path | TextIO, stride: int = 1) -> Iterator[Telemetry]:
+    """Read a ``telemetry.csv`` back into validated Telemetry records (every ``stride``-th row).
 
     The horizon is taken from the header. Raises ``ValueError`` naming the line for a malformed row (a
     missing column, a gap in a list, a value the schema rejects).
     """
+    if stride < 1:
+        raise ValueError(f"stride must be >= 1, got {stride}")
     if isinstance(source, (str, Path)):
         with Path(source).open(newline="", encoding="utf-8") as f:
-            yield from read_telemetry_csv(f)
+            yield from read_telemetry_csv(f, stride)
         return
     reader = csv.DictReader(source)
     header = reader.fieldnames or []
@@ -247,6 +271,8 @@ def read_telemetry_csv(source: str | Path | TextIO) -> Iterator[Telemetry]:
     if missing:
         raise ValueError(f"telemetry.csv header lacks {sorted(missing)[:5]}")
     for line, row in enumerate(reader, start=2):
+        if (line - 2) % stride:
+            continue
         try:
             yield Telemetry.model_validate(_unflatten(row, widths, line))
         except ValueError as exc:  # pydantic's ValidationError is a ValueError

@@ -16,7 +16,7 @@ Examples
 from __future__ import annotations
 
 from collections import defaultdict
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 
 import numpy as np
 import rerun as rr
@@ -99,24 +99,42 @@ class RerunSink:
         for r in records:
             by_glider[r.glider].append(r)
         for glider, recs in by_glider.items():
-            t_s = np.array([r.t_s for r in recs], dtype=np.float64)
-            wall = np.array([r.wall_time for r in recs], dtype=np.float64)
+            scalars = {}
             for signal, get in SCALARS.items():
                 vals = [get(r) for r in recs]
-                keep = np.array([v is not None for v in vals])
-                if keep.any():
-                    data = np.array([v for v in vals if v is not None], dtype=np.float64)
-                    self._send(rerun_path(glider, signal), t_s[keep], wall[keep], data)
+                scalars[signal] = np.array([np.nan if v is None else v for v in vals], dtype=np.float64)
+            vectors = {}
             for signal, getv in VECTORS.items():
                 rows = [getv(r) for r in recs]
                 width = max((len(v) for v in rows), default=0)
-                if width == 0:
-                    continue
                 data = np.full((len(rows), width), np.nan)
                 for i, v in enumerate(rows):
                     data[i, : len(v)] = v
-                self._announce(glider, signal, width)
-                self._send(rerun_path(glider, signal), t_s, wall, data)
+                vectors[signal] = data
+            self.log_columns(glider, np.array([r.t_s for r in recs]), np.array([r.wall_time for r in recs]),
+                             scalars, vectors)
+
+    def log_columns(self, glider: str, t_s: np.ndarray, wall_time: np.ndarray, scalars: Mapping[str, np.ndarray],
+                    vectors: Mapping[str, np.ndarray]) -> None:
+        """Log signals given as arrays over the times ``t_s`` (s) / ``wall_time`` (UNIX s) of one glider.
+
+        ``scalars`` maps a signal of :data:`SCALARS` to an (N,) array (NaN: no value at that time, not logged);
+        ``vectors`` maps a signal of :data:`VECTORS` to an (N, k) array (a NaN row is not logged).
+        """
+        unknown = [s for s in scalars if s not in SCALARS] + [s for s in vectors if s not in VECTORS]
+        if unknown:
+            raise ValueError(f"unknown signals {unknown}")
+        for signal, data in scalars.items():
+            keep = np.isfinite(data)
+            if keep.any():
+                self._send(rerun_path(glider, signal), t_s[keep], wall_time[keep], data[keep])
+        for signal, data in vectors.items():
+            if data.ndim != 2 or data.shape[1] == 0:
+                continue
+            keep = np.isfinite(data).any(axis=1)
+            if keep.any():
+                self._announce(glider, signal, data.shape[1])
+                self._send(rerun_path(glider, signal), t_s[keep], wall_time[keep], data[keep])
 
     def log_texts_batch(self, glider: str, t_s: Sequence[float], wall_time: Sequence[float],
                         texts: Sequence[str], levels: Sequence[str]) -> None:

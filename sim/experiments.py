@@ -372,8 +372,8 @@ def rng_for(seed: int, spec: RunSpec) -> np.random.Generator:
 
 
 def wrapped(values: FloatArray) -> FloatArray:
-    """Wrap each angle to (-π, π] with :func:`control.angles.wrap_pi`."""
-    return np.array([wrap_pi(float(v)) for v in values])
+    """Wrap each angle to (-π, π] with :func:`control.angles.wrap_pi` (NaN stays NaN)."""
+    return np.array([wrap_pi(v) for v in np.asarray(values, dtype=np.float64).tolist()])
 
 
 

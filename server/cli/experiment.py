@@ -16,7 +16,7 @@ import math
 import sys
 import time
 from collections.abc import Callable, Iterable
-from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -27,6 +27,7 @@ HELP = "reproduce the paper's experiments (Secs. 5-6): telemetry.csv, summary.js
 # Kept in step with sim.experiments.NAMES (a test checks it); spelled here so that --help stays fast.
 NAMES = ("estimator", "buoyancy-steps", "weight-sweep", "order", "disturbance", "lake")
 log = logging.getLogger(__name__)
+VALIDATE_STRIDE = 50
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -81,12 +82,9 @@ def run_experiments(names: Iterable[str], out: Path, *, seed: int = 0, quick: bo
     t_start = time.perf_counter()
     epoch = time.time()
     with _Pool(workers) as pool, _bar(sum(s.steps for s in wanted.values()), progress) as bar:
-        traces = _execute(pool, list(wanted.values()), pre, seed, bar)
-        run_wall_s = time.perf_counter() - t_start
-        providing = {k: traces[s.key] for k, s in pre.items() if s.key in traces}
-        jobs = {name: pool.submit(write_experiment, name, [traces[s.key] for s in table[name]],
-                                  providing, out / name, seed, quick, epoch) for name in names}
-        summaries = {name: job.result() for name, job in jobs.items()}
+        summaries, run_wall_s = _pipeline(pool, names, table, pre, list(wanted.values()), seed, bar,
+                                          (out, seed, quick, epoch))
+        run_wall_s -= t_start
     total_wall_s = time.perf_counter() - t_start
     if report:
         from server.report import write_docs, write_report
@@ -111,24 +109,49 @@ def _warm_up() -> None:
     SimulatedGlider().step(0.0)
 
 
-def _execute(pool: _Pool, specs: list[RunSpec], pre: dict[str, RunSpec], seed: int,
-             bar: Any) -> dict[str, Trace]:
-    """Run the providers of start parameters first, then the rest (longest first), on the pool."""
+def _pipeline(pool: _Pool, names: list[str], table: dict[str, tuple[RunSpec, ...]], pre: dict[str, RunSpec],
+              specs: list[RunSpec], seed: int, bar: Any,
+              write_args: tuple[Path, int, bool, float]) -> tuple[dict[str, dict[str, Any]], float]:
+    """Schedule the runs and the writers on the pool as their inputs become ready.
+
+    The providers of start parameters (and runs that need none) go first; the dependent runs follow as soon
+    as the providers are done, longest first; each experiment's files are written as soon as its runs are
+    done. Returns the summaries and the time (``perf_counter``) when the last run finished.
+    """
     from sim import experiments as ex
 
+    out, seed_, quick, epoch = write_args
     traces: dict[str, Trace] = {}
-    provider_keys = {s.key for s in pre.values()}
-    first = [s for s in specs if s.key in provider_keys]
-    rest = sorted((s for s in specs if s.key not in provider_keys), key=lambda s: -s.steps)
-    # Runs that need no provider's estimate can start with the providers.
-    independent = [s for s in rest if s.start not in pre]
-    dependent = [s for s in rest if s.start in pre]
-    for spec, trace in pool.map_runs([*first, *independent], {}, seed, bar):
-        traces[spec.key] = trace
-    finals = {name: ex.final_estimates(traces[p.key]) for name, p in pre.items() if p.key in traces}
-    for spec, trace in pool.map_runs(dependent, finals, seed, bar):
-        traces[spec.key] = trace
-    return traces
+    provider_keys = {p.key for p in pre.values()}
+    first = [s for s in specs if s.key in provider_keys or s.start not in pre]
+    later = [s for s in specs if s not in first]
+    running: dict[Future[Any], RunSpec] = {}
+    writing: dict[str, Future[Any]] = {}
+
+    def launch(batch: list[RunSpec], finals: dict[str, Any]) -> None:
+        for spec in sorted(batch, key=lambda s: -s.steps):
+            running[pool.run(spec, finals, seed, bar)] = spec
+
+    launch(first, {})
+    last_run = time.perf_counter()
+    while running:
+        done, _ = wait(list(running), return_when=FIRST_COMPLETED)
+        for fut in done:
+            spec = running.pop(fut)
+            traces[spec.key] = fut.result()
+            pool.finished(spec, bar)
+        last_run = time.perf_counter()
+        if later and all(k in traces for k in provider_keys if any(s.start in pre and pre[s.start].key == k
+                                                                   for s in later)):
+            finals = {n: ex.final_estimates(traces[p.key]) for n, p in pre.items() if p.key in traces}
+            launch(later, finals)
+            later = []
+        for name in names:
+            if name not in writing and all(s.key in traces for s in table[name]):
+                providing = {k: traces[p.key] for k, p in pre.items() if p.key in traces}
+                writing[name] = pool.submit(write_experiment, name, [traces[s.key] for s in table[name]],
+                                            providing, out / name, seed_, quick, epoch)
+    return {name: writing[name].result() for name in names}, last_run
 
 
 def execute_run(spec: RunSpec, finals: dict[str, Any], seed: int) -> Trace:
@@ -159,21 +182,22 @@ class _Pool:
         fut.set_result(fn(*args))
         return fut
 
-    def map_runs(self, specs: list[RunSpec], finals: dict[str, Any], seed: int,
-                 bar: Any) -> Iterable[tuple[RunSpec, Trace]]:
-        if self._exec is None:
-            from sim import experiments as ex
-            from sim.params import GliderParams
+    def run(self, spec: RunSpec, finals: dict[str, Any], seed: int, bar: Any) -> Future[Any]:
+        """Start one run; in-process runs report their progress step by step."""
+        if self._exec is not None:
+            return self._exec.submit(execute_run, spec, finals, seed)
+        from sim import experiments as ex
+        from sim.params import GliderParams
 
-            for spec in specs:
-                yield spec, ex.run(spec, GliderParams(), ex.rng_for(seed, spec), ex.start_theta(spec, finals),
-                                   progress=bar.update)
-            return
-        futures = [(spec, self._exec.submit(execute_run, spec, finals, seed)) for spec in specs]
-        for spec, fut in futures:
-            trace = fut.result()
+        fut: Future[Any] = Future()
+        fut.set_result(ex.run(spec, GliderParams(), ex.rng_for(seed, spec), ex.start_theta(spec, finals),
+                              progress=bar.update))
+        return fut
+
+    def finished(self, spec: RunSpec, bar: Any) -> None:
+        """A run done on a worker advances the bar by its steps (in-process runs already did)."""
+        if self._exec is not None:
             bar.update(spec.steps)
-            yield spec, trace
 
     def __enter__(self) -> _Pool:
         return self
@@ -204,14 +228,16 @@ def write_experiment(name: str, own: list[Trace], providing: dict[str, Trace], o
                      quick: bool, epoch: float) -> dict[str, Any]:
     """telemetry.csv, recording.rrd, figures and summary.json of one experiment; returns the summary."""
     from server.report import figures, summarize
+    from server.telemetry_csv import TelemetryCsvWriter, read_telemetry_csv
 
     out_dir.mkdir(parents=True, exist_ok=True)
-    records = [r for tr in own for r in trace_records(tr, name, epoch)]
-    from server.telemetry_csv import TelemetryCsvWriter
-
     with TelemetryCsvWriter(out_dir / "telemetry.csv") as writer:
-        writer.write_many(records)
-    write_recording(out_dir / "recording.rrd", name, own, records, seed, epoch)
+        for tr in own:
+            writer.write_columns(trace_columns(tr, name, epoch))
+    # Every 50th row through the schema's validation (the first, the last of a run ...): a cheap guard.
+    checked = sum(1 for _ in read_telemetry_csv(out_dir / "telemetry.csv", stride=VALIDATE_STRIDE))
+    log.debug("%s: %d telemetry rows validated", name, checked)
+    write_recording(out_dir / "recording.rrd", name, own, seed, epoch)
     summary = summarize(name, own, providing)
     summary["figures"] = [p.name for p in figures(name, own, summary, out_dir)]
     summary["seed"], summary["quick"] = seed, quick
@@ -220,38 +246,60 @@ def write_experiment(name: str, own: list[Trace], providing: dict[str, Trace], o
     return summary
 
 
-def trace_records(tr: Trace, experiment: str, epoch: float) -> list[Any]:
-    """The Telemetry records of a run (what a vehicle would have published), ``wall_time`` = epoch + t."""
+def trace_columns(tr: Trace, experiment: str, epoch: float) -> dict[str, list[Any]]:
+    """The telemetry.csv columns of a run: what its vehicle would have published at each step, with
+    ``wall_time`` = epoch + t (a simulated dive at real time). Every column of the header is filled."""
     import numpy as np
 
-    from control.angles import wrap_pi
-    from server.schema import Estimate, MpcInfo, Telemetry
+    from server.telemetry_csv import MAX_ORDER, telemetry_columns
+    from sim.experiments import HORIZON, wrapped
 
-    spec, n = tr.spec, tr.order
-    out = []
+    spec, n, size = tr.spec, tr.order, tr.t_s.size
 
-    def opt(v: float) -> float | None:
-        return float(v) if math.isfinite(v) else None
+    def cells(arr: Any) -> list[Any]:
+        return [None if v != v else v for v in np.asarray(arr, dtype=np.float64).tolist()]  # NaN -> empty
 
-    for k in range(tr.t_s.size):
-        hu, hy = tr.horizon_u_m[k], tr.horizon_yaw_rad[k]
-        out.append(Telemetry(
-            glider=spec.glider, source="sim", seq=k, t_s=float(tr.t_s[k]), wall_time=epoch + float(tr.t_s[k]),
-            dive=f"{experiment}-{spec.key}", yaw_rad=float(tr.yaw_rad[k]), roll_rad=float(tr.roll_rad[k]),
-            pitch_rad=float(tr.pitch_rad[k]), depth_m=float(tr.depth_m[k]), x_m=float(tr.x_m[k]),
-            y_m=float(tr.y_m[k]), speed_m_s=float(tr.speed_m_s[k]), buoyancy_n=float(tr.buoyancy_n[k]),
-            ref_yaw_rad=wrap_pi(float(tr.ref_yaw_rad[k])), u_m=float(tr.u_m[k]), mode=tr.mode[k],
-            w1=spec.w1, w2=spec.w2,
-            estimate=Estimate(order=n, a=[float(-v) for v in tr.theta[k, :n]],
-                              b=[float(v) for v in tr.theta[k, n:]],
-                              pred_yaw_rad=opt(tr.pred_yaw_rad[k]), err_rad=opt(tr.err_rad[k]),
-                              cov_trace=opt(tr.cov_trace[k])),
-            mpc=MpcInfo(status=tr.mpc_status[k], solve_us=opt(tr.solve_us[k]),
-                        iters=None if not np.isfinite(tr.iters[k]) else int(tr.iters[k]), cost=opt(tr.cost[k]),
-                        horizon_u_m=[float(v) for v in hu if np.isfinite(v)],
-                        horizon_yaw_rad=[float(v) for v in hy if np.isfinite(v)]),
-        ))
-    return out
+    def const(v: Any) -> list[Any]:
+        return [v] * size
+
+    nan = np.full(size, np.nan)
+    cols: dict[str, list[Any]] = {
+        "glider": const(spec.glider), "source": const("sim"), "seq": list(range(size)), "t_s": cells(tr.t_s),
+        "wall_time": cells(epoch + tr.t_s), "dive": const(f"{experiment}-{spec.key}"),
+        "yaw_rad": cells(tr.yaw_rad),
+        "roll_rad": cells(tr.roll_rad), "pitch_rad": cells(tr.pitch_rad), "depth_m": cells(tr.depth_m),
+        "x_m": cells(tr.x_m), "y_m": cells(tr.y_m), "speed_m_s": cells(tr.speed_m_s),
+        "buoyancy_n": cells(tr.buoyancy_n), "ref_yaw_rad": cells(wrapped(tr.ref_yaw_rad)), "u_m": cells(tr.u_m),
+        "mode": list(tr.mode), "w1": const(spec.w1), "w2": const(spec.w2), "estimate.order": const(n),
+        "estimate.pred_yaw_rad": cells(wrapped(tr.pred_yaw_rad)), "estimate.err_rad": cells(tr.err_rad),
+        "estimate.cov_trace": cells(tr.cov_trace), "mpc.status": list(tr.mpc_status),
+        "mpc.solve_us": cells(tr.solve_us), "mpc.cost": cells(tr.cost),
+        "mpc.iters": [None if v != v else int(v) for v in tr.iters.tolist()],
+    }
+    for i in range(MAX_ORDER):
+        cols[f"estimate.a[{i + 1}]"] = cells(-tr.theta[:, i] if i < n else nan)
+        cols[f"estimate.b[{i + 1}]"] = cells(tr.theta[:, n + i] if i < n else nan)
+    for i in range(HORIZON):
+        cols[f"mpc.horizon_u_m[{i + 1}]"] = cells(tr.horizon_u_m[:, i])
+        cols[f"mpc.horizon_yaw_rad[{i + 1}]"] = cells(wrapped(tr.horizon_yaw_rad[:, i]))
+    for c in telemetry_columns():
+        cols.setdefault(c, const(0) if c.startswith("counters.") else const(None))  # nothing to count offline
+    return cols
+
+
+def trace_signals(tr: Trace) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The Rerun signals of a run (the entities of :class:`server.viz.RerunSink`), as arrays."""
+    from sim.experiments import wrapped
+
+    n = tr.order
+    scalars = {
+        "yaw_rad": tr.yaw_rad, "ref_yaw_rad": wrapped(tr.ref_yaw_rad),
+        "estimate/pred_yaw_rad": wrapped(tr.pred_yaw_rad), "estimate/err_rad": tr.err_rad,
+        "estimate/cov_trace": tr.cov_trace, "u_m": tr.u_m, "roll_rad": tr.roll_rad,
+        "pitch_rad": tr.pitch_rad, "depth_m": tr.depth_m, "buoyancy_n": tr.buoyancy_n, "speed_m_s": tr.speed_m_s,
+        "x_m": tr.x_m, "y_m": tr.y_m, "mpc/solve_us": tr.solve_us, "mpc/cost": tr.cost,
+    }
+    return scalars, {"estimate/a": -tr.theta[:, :n], "estimate/b": tr.theta[:, n:]}
 
 
 def schedule_notes(spec: RunSpec) -> list[tuple[float, str]]:
@@ -267,7 +315,7 @@ def schedule_notes(spec: RunSpec) -> list[tuple[float, str]]:
     return sorted(n for n in notes if n[0] < spec.duration_s)
 
 
-def write_recording(path: Path, name: str, own: list[Trace], records: list[Any], seed: int, epoch: float) -> None:
+def write_recording(path: Path, name: str, own: list[Trace], seed: int, epoch: float) -> None:
     import rerun as rr
 
     from server.viz import RerunSink, blueprint
@@ -275,8 +323,8 @@ def write_recording(path: Path, name: str, own: list[Trace], records: list[Any],
     rec = rr.RecordingStream("glider_steering", recording_id=f"experiment-{name}-seed{seed}")
     rec.save(path, default_blueprint=blueprint([tr.spec.glider for tr in own]))
     sink = RerunSink(rec)
-    sink.log_telemetry_batch(records)
     for tr in own:
+        sink.log_columns(tr.spec.glider, tr.t_s, epoch + tr.t_s, *trace_signals(tr))
         notes = schedule_notes(tr.spec)
         sink.log_texts_batch(tr.spec.glider, [t for t, _ in notes], [epoch + t for t, _ in notes],
                              [s for _, s in notes], ["INFO"] * len(notes))
