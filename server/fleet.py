@@ -4,10 +4,11 @@
 latest telemetry per glider, fans every message out to WebSocket clients and sends commands, waiting for the
 vehicle's ack. It never imports the vehicle: a simulator, a hardware bridge or a replay look the same.
 
-Threading: Zenoh runs callbacks on its own threads. They only parse the payload and hand the result to the
-asyncio loop with ``loop.call_soon_threadsafe``; all state below is then read and written on the loop thread
-only, so it needs no lock. Each WebSocket client has a bounded queue that drops its oldest message when a slow
-browser falls behind (and counts the drops), so one slow client never delays another or the bus.
+Threading: Zenoh runs callbacks on its own threads. They only copy the payload out and hand it to the asyncio
+loop with ``loop.call_soon_threadsafe`` (one wake-up per burst of messages); parsing, validation and all state
+below live on the loop thread only, so nothing needs a lock and the two threads do not fight over the GIL.
+Each WebSocket client has a bounded queue that drops its oldest message when a slow browser falls behind (and
+counts the drops), so one slow client never delays another or the bus.
 """
 from __future__ import annotations
 
@@ -140,6 +141,8 @@ class FleetView:
         self._clients: set[StreamClient] = set()
         self._pending: dict[str, asyncio.Future[AckEvent]] = {}
         self._declared: list[Any] = []
+        self._inbox: deque[tuple[Any, tuple[Any, ...]]] = deque()  # Zenoh threads -> loop (see _handover)
+        self._wake_pending = False
         self.malformed = 0  # bus messages that failed validation (dropped, counted)
         self.dropped_total = 0  # messages dropped by closed clients, plus live clients' counts in stats()
 
@@ -166,32 +169,32 @@ class FleetView:
 
     # --- Zenoh threads: parse, then hand over to the loop -------------------------------------------------
     def _handover(self, fn: Any, *args: Any) -> None:
-        try:
-            self.loop.call_soon_threadsafe(fn, *args)
-        except RuntimeError:  # the loop is closed: the service is shutting down
-            pass
+        """Queue ``fn(*args)`` for the loop; one ``call_soon_threadsafe`` wakes it for a whole burst.
+
+        A fleet publishing on the same tick delivers its records within a millisecond: waking the loop once per
+        burst (rather than once per record) keeps the loop's self-pipe and scheduling cost per burst, not per
+        glider. ``deque.append``/``popleft`` are atomic; the flag is cleared before draining, so an item
+        appended during a drain either is drained by it or schedules the next one.
+        """
+        self._inbox.append((fn, args))
+        if not self._wake_pending:
+            self._wake_pending = True
+            try:
+                self.loop.call_soon_threadsafe(self._drain_inbox)
+            except RuntimeError:  # the loop is closed: the service is shutting down
+                pass
+
+    def _drain_inbox(self) -> None:
+        self._wake_pending = False
+        while self._inbox:
+            fn, args = self._inbox.popleft()
+            fn(*args)
 
     def _zenoh_telemetry(self, sample: zenoh.Sample) -> None:
-        raw = sample.payload.to_bytes()
-        try:
-            glider = glider_of_key(str(sample.key_expr))
-            tel = Telemetry.model_validate_json(raw)
-            if tel.glider != glider:
-                raise ValueError(f"telemetry of {tel.glider!r} on the key of {glider!r}")
-        except (ValueError, ValidationError) as exc:  # ValidationError is a ValueError; both named for clarity
-            self._handover(self._on_malformed, str(sample.key_expr), str(exc))
-            return
-        self._handover(self._on_telemetry, glider, tel, raw.decode())
+        self._handover(self._on_telemetry_bytes, str(sample.key_expr), sample.payload.to_bytes())
 
     def _zenoh_event(self, sample: zenoh.Sample) -> None:
-        raw = sample.payload.to_bytes()
-        try:
-            glider = glider_of_key(str(sample.key_expr))
-            event = EVENT.validate_json(raw)
-        except (ValueError, ValidationError) as exc:
-            self._handover(self._on_malformed, str(sample.key_expr), str(exc))
-            return
-        self._handover(self._on_event, glider, event, raw.decode())
+        self._handover(self._on_event_bytes, str(sample.key_expr), sample.payload.to_bytes())
 
     def _zenoh_alive(self, sample: zenoh.Sample) -> None:
         try:
@@ -210,6 +213,26 @@ class FleetView:
     def _on_malformed(self, key: str, error: str) -> None:
         self.malformed += 1
         log.warning("dropped a malformed message on %s: %s", key, error.splitlines()[0] if error else "")
+
+    def _on_telemetry_bytes(self, key: str, raw: bytes) -> None:
+        try:
+            glider = glider_of_key(key)
+            tel = Telemetry.model_validate_json(raw)
+            if tel.glider != glider:
+                raise ValueError(f"telemetry of {tel.glider!r} on the key of {glider!r}")
+        except ValueError as exc:  # pydantic's ValidationError is a ValueError
+            self._on_malformed(key, str(exc))
+            return
+        self._on_telemetry(glider, tel, raw.decode())
+
+    def _on_event_bytes(self, key: str, raw: bytes) -> None:
+        try:
+            glider = glider_of_key(key)
+            event = EVENT.validate_json(raw)
+        except ValueError as exc:
+            self._on_malformed(key, str(exc))
+            return
+        self._on_event(glider, event, raw.decode())
 
     def _on_telemetry(self, glider: str, tel: Telemetry, raw: str) -> None:
         st = self._state(glider)

@@ -21,7 +21,9 @@ export class Stream {
       this.lastMessageMs = performance.now();
       let msg;
       try { msg = JSON.parse(ev.data); } catch { return; }
-      this.onMessage(msg);
+      // A frame is one message, or an array of the messages the server had queued.
+      if (Array.isArray(msg)) for (const m of msg) this.onMessage(m);
+      else this.onMessage(msg);
     };
     ws.onclose = () => {
       if (this.closed) return;

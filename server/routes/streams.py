@@ -2,8 +2,10 @@
 
 Read-only (browsers cannot put headers on a WebSocket). Every message is one JSON object
 ``{"kind": "telemetry"|"event"|"alive"|"change"|"tick", "glider": <id or null>, "data": {...}}``; ``data`` of a
-telemetry or event message is the bus payload unchanged. A ``tick`` every ``ws_tick_s`` carries the server time
-and this client's drop count, so a panel can tell "no data" from "disconnected".
+telemetry or event message is the bus payload unchanged. A frame carries one message, or a JSON array of the
+messages that were already queued when it was sent (bursts: a fleet publishing on the same tick). A ``tick``
+every ``ws_tick_s`` carries the server time and this client's drop count, so a panel can tell "no data" from
+"disconnected".
 """
 from __future__ import annotations
 
@@ -14,10 +16,13 @@ import time
 
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 
-from server.fleet import FleetView
+from server.fleet import FleetView, StreamClient
 from server.schema import is_glider_id
 
 router = APIRouter(tags=["streams"])
+
+# Messages already queued go out in one frame (a JSON array): a burst of 100 gliders costs one send, not 100.
+MAX_BATCH = 256
 
 
 async def _drain(ws: WebSocket) -> None:
@@ -25,6 +30,14 @@ async def _drain(ws: WebSocket) -> None:
     with contextlib.suppress(WebSocketDisconnect, RuntimeError):
         while True:
             await ws.receive_text()
+
+
+def _take(client: StreamClient) -> list[str]:
+    """Everything already queued, up to ``MAX_BATCH`` messages, without waiting."""
+    out: list[str] = []
+    while len(out) < MAX_BATCH and not client.queue.empty():
+        out.append(client.queue.get_nowait())
+    return out
 
 
 async def _serve(ws: WebSocket, glider: str | None) -> None:
@@ -36,17 +49,20 @@ async def _serve(ws: WebSocket, glider: str | None) -> None:
     next_tick = time.monotonic() + tick_s
     try:
         while not reader.done():
-            try:
-                text = await asyncio.wait_for(client.queue.get(), max(0.0, next_tick - time.monotonic()))
-            except TimeoutError:
-                text = None
-            if text is None or time.monotonic() >= next_tick:  # the heartbeat, whether data flows or not
+            batch = _take(client)
+            if not batch:
+                try:
+                    batch = [await asyncio.wait_for(client.queue.get(), max(0.0, next_tick - time.monotonic()))]
+                except TimeoutError:
+                    pass
+                batch += _take(client)
+            if time.monotonic() >= next_tick:  # the heartbeat, whether data flows or not
                 next_tick = time.monotonic() + tick_s
                 tick = {"server_time": time.time(), "dropped": client.dropped, "sent": client.sent}
-                await ws.send_text(json.dumps({"kind": "tick", "glider": glider, "data": tick}))
-            if text is not None:
-                await ws.send_text(text)
-                client.sent += 1
+                batch.append(json.dumps({"kind": "tick", "glider": glider, "data": tick}))
+            if batch:
+                await ws.send_text(batch[0] if len(batch) == 1 else "[" + ",".join(batch) + "]")
+                client.sent += len(batch)
     except (WebSocketDisconnect, RuntimeError):
         pass  # the browser went away mid-send
     finally:

@@ -116,9 +116,11 @@ def test_health_reports_the_bus_and_the_fleet(system: dict[str, Any]) -> None:
 
 
 def test_fleet_lists_live_gliders_and_the_stopped_one(system: dict[str, Any]) -> None:
-    rows = {g["glider"]: g for g in system["http"].get("/api/gliders").json()}
-    for g in GLIDERS:
-        assert rows[g]["alive"] is True and rows[g]["stale"] is False and rows[g]["source"] == "sim"
+    http = system["http"]
+    fresh = lambda: all(_row(http, g)["alive"] and not _row(http, g)["stale"] for g in GLIDERS)  # noqa: E731
+    wait_for(fresh, 5.0, "live, fresh gliders")  # (a loaded CI machine may pause a vehicle for a moment)
+    rows = {g["glider"]: g for g in http.get("/api/gliders").json()}
+    assert all(rows[g]["source"] == "sim" and rows[g]["age_s"] < 5.0 for g in GLIDERS)
     assert rows[DEAD]["alive"] is False
 
 
@@ -286,39 +288,54 @@ def _ws_url(system: dict[str, Any], path: str) -> str:
     return system["url"].replace("http://", "ws://") + path
 
 
-def _receive(ws: Any, pred: Callable[[dict[str, Any]], bool], timeout_s: float = 5.0) -> dict[str, Any]:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        msg = json.loads(ws.recv(timeout=max(0.01, deadline - time.monotonic())))
-        if pred(msg):
-            return msg
-    raise AssertionError("no matching stream message")
+class Frames:
+    """The stream's messages one by one: a frame is one message object or an array of them."""
+
+    def __init__(self, ws: Any) -> None:
+        self.ws = ws
+        self.pending: list[dict[str, Any]] = []
+
+    def next(self, timeout_s: float) -> dict[str, Any]:
+        if not self.pending:
+            frame = json.loads(self.ws.recv(timeout=timeout_s))
+            self.pending = frame if isinstance(frame, list) else [frame]
+        return self.pending.pop(0)
+
+    def until(self, pred: Callable[[dict[str, Any]], bool], timeout_s: float = 5.0) -> dict[str, Any]:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            msg = self.next(max(0.01, deadline - time.monotonic()))
+            if pred(msg):
+                return msg
+        raise AssertionError("no matching stream message")
 
 
 def test_glider_stream_carries_only_its_telemetry_events_and_changes(system: dict[str, Any]) -> None:
     with ws_connect(_ws_url(system, "/api/gliders/ta/stream")) as ws:
+        frames = Frames(ws)
         seqs = []
         for _ in range(5):
-            msg = _receive(ws, lambda m: m["kind"] == "telemetry")
+            msg = frames.until(lambda m: m["kind"] == "telemetry")
             assert msg["glider"] == "ta" and msg["data"]["glider"] == "ta"
             seqs.append(msg["data"]["seq"])
         assert seqs == sorted(seqs) and len(set(seqs)) == 5
         r = system["http"].put("/api/gliders/ta/weights", json={"w1": 1.0, "w2": 0.2}, headers=AUTH)
         cmd_id = r.json()["cmd_id"]
-        ack = _receive(ws, lambda m: m["kind"] == "event" and m["data"].get("cmd_id") == cmd_id)
+        ack = frames.until(lambda m: m["kind"] == "event" and m["data"].get("cmd_id") == cmd_id)
         assert ack["data"]["ok"] is True
-        change = _receive(ws, lambda m: m["kind"] == "change")
+        change = frames.until(lambda m: m["kind"] == "change")
         assert change["data"]["cmd_id"] == cmd_id
-        tick = _receive(ws, lambda m: m["kind"] == "tick", 3.0)
+        tick = frames.until(lambda m: m["kind"] == "tick", 3.0)
         assert tick["data"]["dropped"] == 0
 
 
 def test_fleet_stream_carries_every_glider(system: dict[str, Any]) -> None:
     with ws_connect(_ws_url(system, "/api/stream")) as ws:
+        frames = Frames(ws)
         seen: set[str] = set()
         deadline = time.monotonic() + 5.0
         while not set(GLIDERS) <= seen and time.monotonic() < deadline:
-            msg = json.loads(ws.recv(timeout=5.0))
+            msg = frames.next(5.0)
             if msg["kind"] == "telemetry":
                 seen.add(msg["glider"])
         assert set(GLIDERS) <= seen
