@@ -77,7 +77,7 @@ function onTelemetry(tel) {
   $("b-mode").textContent = `mode ${tel.mode}`;
   $("b-mode").className = `badge mode-${tel.mode}`;
   const st = tel.mpc.status;
-  $("b-mpc").textContent = `MPC ${st}${tel.mpc.solve_us != null ? ` · ${(tel.mpc.solve_us / 1e3).toFixed(2)} ms` : ""}`;
+  $("b-mpc").textContent = `MPC ${st}${tel.mpc.solve_us != null ? ` · ${tel.mpc.solve_us.toFixed(0)} µs` : ""}`;
   $("b-mpc").className = `badge mpc-${st}`;
   $("b-seq").textContent = `seq ${tel.seq} · t ${tel.t_s.toFixed(1)} s`;
 }
@@ -115,6 +115,7 @@ async function select(glider) {
     if (state.glider !== glider) return;
     if (detail.config) plots.dtS = detail.config.dt_s;
     for (const rec of hist) addHistoryRow(rec);
+    for (const ev of detail.events || []) addEvent(ev);
   } catch { /* shown by the state pills */ }
 }
 

@@ -38,7 +38,7 @@ function specs(order) {
     { id: "buoy", title: "Net buoyancy", y: "N", series: [line("buoyancy", C.buoy)] },
     { id: "est", title: "Parameter estimates θ̂ = [a, b]", y: "", series: est, wide: true },
     { id: "err", title: "Prediction error y − ŷ", y: "deg", series: [line("error", C.err)] },
-    { id: "solve", title: "QP solve time", y: "ms", wide: true, series: [line("solve", C.solve, { points: { show: true, size: 3 } })] },
+    { id: "solve", title: "QP solve time", y: "µs", wide: true, series: [line("solve", C.solve, { points: { show: true, size: 3 } })] },
   ];
 }
 
@@ -110,7 +110,7 @@ export class Plots {
     b.depth.push(tel.depth_m);
     b.buoy.push(tel.buoyancy_n);
     b.err.push(tel.estimate.err_rad == null ? null : tel.estimate.err_rad * DEG);
-    b.solve.push(tel.mpc.solve_us == null ? null : tel.mpc.solve_us / 1e3);
+    b.solve.push(tel.mpc.solve_us);
     b.est.push([...tel.estimate.a, ...tel.estimate.b]);
     let prev = yaw;
     this.horizon = (tel.mpc.horizon_yaw_rad || []).map((y) => (prev = unwrapNear(y * DEG, prev)));

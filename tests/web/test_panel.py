@@ -1,11 +1,9 @@
 """The control panel in headless Chromium: it loads cleanly, plots live data, and writes through the API."""
 from __future__ import annotations
 
-import os
 import re
 import time
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
 import pytest
@@ -13,8 +11,6 @@ from playwright.sync_api import Page, expect
 
 pytestmark = [pytest.mark.browser, pytest.mark.timeout(120)]
 
-# GLIDER_PANEL_SCREENSHOT=docs/panel.png refreshes the documentation's screenshot from this test.
-SCREENSHOT = os.environ.get("GLIDER_PANEL_SCREENSHOT")
 GLIDER = "wa"  # the service fixture's glider (tests/web/conftest.py)
 TOKEN = "panel-test-token-42"
 
@@ -103,10 +99,6 @@ def test_heading_input_in_degrees_moves_the_reference(page: Page, service: dict[
     heading.press("Enter")
     expect(page.locator("#heading-status")).to_contain_text("acknowledged", timeout=5_000)
     expect(page.locator("#heading-ref")).to_have_text("90.0°", timeout=5_000)
-    if SCREENSHOT:  # let the yaw turn towards the new reference before the picture
-        page.wait_for_timeout(12_000)
-        Path(SCREENSHOT).parent.mkdir(parents=True, exist_ok=True)
-        page.screenshot(path=SCREENSHOT, full_page=True)
 
 
 def test_without_a_token_writes_are_refused_as_unauthorized(page: Page, service: dict[str, Any]) -> None:
