@@ -7,7 +7,6 @@ differences explained.
 """
 from __future__ import annotations
 
-import itertools
 import math
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -19,180 +18,10 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # after choosing the backend
 import numpy as np
 
+from server.experiment_summary import PAPER_CONVERGENCE_S, PAPER_TABLE4, PAPER_TABLE6
 from sim import experiments as ex
 
 DPI = 100
-PAPER_TABLE4 = {"a": [-0.58, -0.37, -0.18, -0.0095, 0.16], "b": [-0.080, -0.17, -0.17, -0.13, -0.093]}
-PAPER_TABLE5 = {0.0: 1.48, 0.1: 0.97, 0.2: 5.8e-4, 0.3: 2.9e-6, 0.4: 5.5e-7}  # J, w1 = 1
-PAPER_TABLE6 = {"a": [-0.29, -0.25, -0.20, -0.15, -0.11], "b": [-0.067, -0.067, -0.066, -0.065, -0.064]}
-PAPER_CONVERGENCE_S = 40.0  # Sec. 7: "its convergence time is about 40 s"
-
-
-# --- metrics of each experiment -------------------------------------------------------------
-SETTLE_TOL_RAD = 2.0 * ex.DEG  # a heading is "reached" within 2° (the w2 = 0 limit cycle is about ±1.3°)
-TRANSIENT_SHARE = 0.15  # 60 s of a 400 s run after each reference step are excluded from "hold" metrics
-
-
-def _ab(theta: np.ndarray, order: int) -> dict[str, list[float]]:
-    return {"a": [float(-v) for v in theta[:order]], "b": [float(v) for v in theta[order:]]}
-
-
-def estimator_summary(tr: ex.Trace, t_eval_s: float) -> dict[str, object]:
-    """Sec. 5.1 metrics: final θ (Table 4), convergence times, one-step prediction error (Fig. 9)."""
-    late = ex.window(tr, t_eval_s)
-    dy = np.r_[0.0, np.diff(tr.yaw_unwrapped_rad)]
-    theta_ls, res_ls = ex.offline_fit(tr, tr.order, t_eval_s)
-    out: dict[str, object] = {
-        "final": _ab(tr.theta[-1], tr.order),
-        "param_convergence_s": ex.param_convergence_s(tr),
-        "prediction_convergence_s": ex.prediction_convergence_s(tr),
-        "pred_err_rms_rad": ex.rms(tr.err_rad[late]),
-        "pred_err_max_rad": float(np.nanmax(np.abs(tr.err_rad[late]))),
-        "yaw_increment_rms_rad": ex.rms(dy[late]),
-        "pred_err_ratio": ex.rms(tr.err_rad[late]) / ex.rms(dy[late]),
-        "yaw_span_rad": float(np.ptp(tr.yaw_unwrapped_rad)),
-        "eval_from_s": t_eval_s,
-        "offline_ls": {**_ab(theta_ls, tr.order), "residual_rms_rad": res_ls},
-    }
-    for order, p0 in tr.spec.extra:
-        label = ex.extra_label(order, p0)
-        err = tr.extra_err[label]
-        out[label] = {**_ab(tr.extra_theta[label][-1], order), "p0": p0, "pred_err_rms_rad": ex.rms(err[late]),
-                      "pred_err_ratio": ex.rms(err[late]) / ex.rms(dy[late])}
-    return out
-
-
-def closed_loop_summary(tr: ex.Trace, energy: Callable[[np.ndarray], float] | None = None) -> dict[str, object]:
-    """Tracking, input and vibration metrics of an MPC run (Secs. 5.2-5.4, 6)."""
-    spec = tr.spec
-    active = ex.window(tr, spec.active_from_s)
-    err = ex.tracking_error_rad(tr)
-    steps = [(t, v) for t, v in spec.reference.steps if t >= spec.active_from_s] or [(spec.active_from_s, 0.0)]
-    ends = [t for t, _ in steps[1:]] + [spec.duration_s]
-    settle = [ex.settle_time_s(tr.t_s, err, t0, SETTLE_TOL_RAD, t1)
-              for (t0, _), t1 in zip(steps, ends, strict=True)]
-    hold = active.copy()
-    for t0, _ in steps:  # steady holds: the first 15 % of the run's span after a reference step is transient
-        hold &= ~ex.window(tr, t0, t0 + TRANSIENT_SHARE * spec.duration_s)
-    status = np.array(tr.mpc_status)
-    solve = tr.solve_us[np.isfinite(tr.solve_us)]
-    out: dict[str, object] = {
-        "order": spec.order, "w1": spec.w1, "w2": spec.w2,
-        "tracking_rms_rad": ex.rms(err[active]),
-        "tracking_hold_rms_rad": ex.rms(err[hold]),
-        "tracking_hold_max_rad": float(np.max(np.abs(err[hold]))) if hold.any() else math.nan,
-        "settle_s": settle,
-        **ex.input_stats(tr, active),
-        "yaw_rate_hf_rms_rad_s": ex.yaw_rate_hf_rms_rad_s(tr, active),
-        "mpc_solved": int(np.count_nonzero(status == "solved")),
-        "mpc_held": int(np.count_nonzero(status == "held")),
-        "solve_us_median": float(np.median(solve)) if solve.size else math.nan,
-        "solve_us_p99": float(np.percentile(solve, 99)) if solve.size else math.nan,
-        "final": _ab(tr.theta[-1], spec.order),
-    }
-    if energy is not None:
-        out["energy_j"] = float(energy(tr.u_m[active]))
-    return out
-
-
-def buoyancy_summary(tr: ex.Trace) -> list[dict[str, float]]:
-    """Per buoyancy step (Fig. 11): how far θ moved within a window after it (up to 50 s of 400, ended early
-    by a reference step) and the largest tracking error in that window."""
-    err = ex.tracking_error_rad(tr)
-    span = 50.0 * tr.spec.duration_s / 400.0
-    rows = []
-    for t0, delta in tr.spec.env.buoyancy_steps:
-        t1 = min([t0 + span, *[t for t, _ in tr.spec.reference.steps if t > t0]])
-        k0 = int(np.searchsorted(tr.t_s, t0))
-        k1 = min(int(np.searchsorted(tr.t_s, t1)), tr.t_s.size - 1)
-        if k0 >= tr.t_s.size:
-            continue
-        before = tr.theta[max(k0 - 1, 0)]
-        rows.append({
-            "t_s": t0, "delta_n": delta, "window_to_s": t1,
-            "theta_change_rel": float(np.linalg.norm(tr.theta[k1] - before) / np.linalg.norm(before)),
-            "tracking_max_after_rad": float(np.max(np.abs(err[k0:k1 + 1]))),
-        })
-    return rows
-
-
-def disturbance_summary(tr: ex.Trace) -> dict[str, float]:
-    """Sec. 5.4: the true heading's largest excursion and the recovery time after the last impulse ends."""
-    impulses = tr.spec.env.yaw_impulses
-    t_start = min(t for t, _, _ in impulses)
-    t_end = max(t + d for t, d, _ in impulses)
-    later = [t for t, _ in tr.spec.reference.steps if t > t_end] + [t for t, _ in tr.spec.env.buoyancy_steps
-                                                                    if t > t_end]
-    t_next = min([*later, tr.spec.duration_s])
-    true_err = ex.tracking_error_rad(tr, measured=False)
-    meas_err = ex.tracking_error_rad(tr)
-    during = ex.window(tr, t_start, t_end + 0.1 * (t_next - t_end))
-    return {
-        "impulse_rad": float(max(abs(a) for _, _, a in impulses)),
-        "disturbance_from_s": t_start, "disturbance_to_s": t_end, "window_to_s": t_next,
-        "true_yaw_excursion_max_rad": float(np.max(np.abs(true_err[during]))),
-        "recovery_s": ex.settle_time_s(tr.t_s, meas_err, t_end, SETTLE_TOL_RAD, t_next),
-        "recovery_tol_rad": SETTLE_TOL_RAD,
-    }
-
-
-
-
-# --- summaries ----------------------------------------------------------------------------------------------
-def _energy(u_m: np.ndarray) -> float:
-    from control.energy import inner_mass_work_j
-
-    return float(inner_mass_work_j(u_m, dt_s=ex.DT_S))  # Eqs. (44)-(46)
-
-
-def summarize(name: str, own: Sequence[ex.Trace], providing: dict[str, ex.Trace]) -> dict[str, Any]:
-    """The metrics of experiment ``name`` from its traces (``providing``: the runs that gave start θ)."""
-    if name == "estimator":
-        tr = own[0]
-        return {"experiment": name, "section": "5.1", "paper_table4": PAPER_TABLE4,
-                "paper_convergence_s": PAPER_CONVERGENCE_S,
-                **estimator_summary(tr, t_eval_s=0.25 * tr.spec.duration_s)}
-    if name == "lake":
-        calib, lake = own
-        return {"experiment": name, "section": "6", "paper_table6": PAPER_TABLE6,
-                "calibration": estimator_summary(calib, t_eval_s=calib.spec.active_from_s + 0.1
-                                                    * calib.spec.duration_s),
-                "lake": {**closed_loop_summary(lake, _energy), "start": _ab_of(lake),
-                         "depth_max_m": float(np.max(lake.depth_m)),
-                         "buoyancy_range_n": [float(lake.buoyancy_n.min()), float(lake.buoyancy_n.max())]}}
-    runs = {tr.spec.key: {**closed_loop_summary(tr, _energy), "start": _ab_of(tr)} for tr in own}
-    out: dict[str, Any] = {"experiment": name, "section": {"buoyancy-steps": "5.2", "weight-sweep": "5.2",
-                                                           "order": "5.3", "disturbance": "5.4"}[name]}
-    if name == "buoyancy-steps":
-        out.update(run=runs[own[0].spec.key], buoyancy_steps=buoyancy_summary(own[0]))
-    elif name == "weight-sweep":
-        rows = [{"w2": tr.spec.w2, **runs[tr.spec.key], "paper_energy_j": PAPER_TABLE5.get(tr.spec.w2)}
-                for tr in own]
-        energies = [r["energy_j"] for r in rows]
-        out.update(by_w2=rows, energy_falls_with_w2=all(b <= a for a, b in itertools.pairwise(energies)))
-    elif name == "order":
-        out.update(by_order={str(tr.spec.order): runs[tr.spec.key] for tr in own},
-                   vibration_window_s=list(vibration_window(own)))
-    else:
-        out.update(run=runs[own[0].spec.key], disturbance=disturbance_summary(own[0]))
-    return out
-
-
-def _ab_of(tr: ex.Trace) -> dict[str, list[float]]:
-    n = tr.order
-    return {"a": [float(-v) for v in tr.theta0[:n]], "b": [float(v) for v in tr.theta0[n:]]}
-
-
-def vibration_window(traces: Sequence[ex.Trace], width_s: float | None = None) -> tuple[float, float]:
-    """The window (s) where the lowest-order run's high-frequency yaw rate is largest (Fig. 20's zoom)."""
-    tr = min(traces, key=lambda t: t.spec.order)
-    width_s = width_s if width_s is not None else 0.1 * tr.spec.duration_s
-    w = max(1, round(width_s / ex.DT_S))
-    rate = np.gradient(tr.true_yaw_rad, ex.DT_S)
-    hf = rate - np.convolve(np.pad(rate, 25, mode="edge"), np.ones(51) / 51, mode="valid")
-    energy = np.convolve(hf * hf * (tr.t_s >= tr.spec.active_from_s), np.ones(w), mode="valid")
-    k = int(np.argmax(energy))
-    return float(tr.t_s[k]), float(tr.t_s[k] + width_s)
 
 
 # --- figures ------------------------------------------------------------------------------------------------
@@ -224,6 +53,8 @@ def _params(ax: plt.Axes, tr: ex.Trace, which: str, paper: Sequence[float] | Non
         line, = ax.plot(tr.t_s[mask], vals[mask, i], lw=1.0, label=f"{which}{i + 1}")
         if paper is not None and i < len(paper):
             ax.axhline(paper[i], color=line.get_color(), ls=":", lw=0.8)
+    if span is not None:
+        ax.set_xlim(*span)
     ax.set_xlabel("t (s)")
     ax.set_ylabel(f"{which}_i (dimensionless)" if which == "a" else "b_i (rad/m)")
     ax.legend(ncol=5, fontsize=7, loc="best")
@@ -489,13 +320,16 @@ def _sec_estimator(s: dict[str, dict[str, Any]], image_prefix: str) -> list[str]
           f"with P(0) = {ex.DIAGNOSTIC_P0:g} I, and the batch fit leaves {_f(e['offline_ls']['residual_rms_rad'])}"
           " rad.", "",
           "**Differences explained.** Our P(0) = 1000 I estimate lands close to Table 4 (same signs, same "
-          "shape: a_i rising from about -0.5 to +0.1, b_i all negative around -0.1), and it is *not* the "
-          "plant's ARX model: the batch fit (and a large P(0)) give a_1 ≈ -3, the near-integrator structure "
-          "of F(z). With u ≈ 1e-3 m the data's information on the b_i (Σu² ≈ 3e-3) is of the order of the "
-          "prior's 1/P(0) = 1e-3, so θ(0) = 0 regularizes b strongly and the a_i absorb the rest. We read "
-          "Table 4 as that prior-dominated estimate, which our run reproduces; its one-step predictions are "
-          "no better than y(k) = y(k-1). The paper's \"about 40 s\" matches how long the parameters take to "
-          "look settled in Figs. 7-8; by our stricter definition they still drift at 400 s.", ""]
+          "shape: a_i rising from about -0.5 to +0.1, b_i all negative around -0.1), and it is *not* the plant's "
+          f"ARX model: a large P(0) and the batch fit give a_1 = {_f(big['a'][0])} and "
+          f"{_f(e['offline_ls']['a'][0])}, the near-integrator structure of F(z). With u ≈ 1e-3 m the data's "
+          "information on the b_i (Σu² ≈ 4000 · (1.5 mm)²/3 = 3e-3 m²) is of the order of the prior's "
+          "1/P(0) = 1e-3, so θ(0) = 0 regularizes b strongly and the a_i absorb the rest. We read Table 4 as that "
+          "prior-dominated estimate, which our run reproduces; its one-step predictions are "
+          + ("no better than" if e["pred_err_ratio"] >= 0.9 else "somewhat better than")
+          + " y(k) = y(k-1). The paper's \"about 40 s\" matches how long the parameters take to look settled in "
+          "Figs. 7-8; by our stricter definition (within 10 % of the final θ) it takes "
+          f"{_f(e['param_convergence_s'])} s, and they still drift slowly at the end (Fig. 7).", ""]
     L += _images(e, "estimator", image_prefix)
     return L
 
@@ -512,13 +346,26 @@ def _sec_buoyancy_steps(s: dict[str, dict[str, Any]], image_prefix: str) -> list
           f"max {_deg_s(r['tracking_hold_max_rad'])}°); settle times {', '.join(_f(v) for v in r['settle_s'])} s;"
           f" |u| ≤ {_f(r['u_abs_max_m'], '.2f', 1e3)} mm, |Δu| ≤ {_f(r['du_abs_max_m'], '.3f', 1e3)} mm; "
           f"QP solved {r['mpc_solved']}×, held {r['mpc_held']}×, median {_f(r['solve_us_median'])} µs.", "",
-          "**Differences explained.** The output follows the reference through both steps, as in Fig. 16, "
-          "but with w2 = 0 the controller settles into a limit cycle of about ±1.3° at the rate limit (the "
-          "p = 5 horizon sees only 0.5 s: it cannot brake a turn in time under |Δu| ≤ 0.1 mm, see "
-          "PAPER-NOTES). The paper's Fig. 16 is too coarse to show or exclude such a cycle. The estimate "
-          "jumps at the first step and barely at the second, as in Figs. 13-14.", ""]
+          "**Differences explained.** The output follows the reference through both buoyancy steps, as in "
+          "Fig. 16, but with w2 = 0 it oscillates about the reference by up to "
+          f"±{_deg_s(r['tracking_hold_max_rad'])}° with Δu at its bound most of the time "
+          f"(Δu RMS {_f(r['du_rms_m'], '.3f', 1e3)} mm of 0.1 mm): the "
+          "p = 5 horizon sees 0.5 s, too short to brake a turn under |Δu| ≤ 0.1 mm, and the start model (our "
+          "Table 4) is a poor one-step predictor (Sec. 5.1 above). The paper's Fig. 16 is too coarse to show or "
+          "exclude such a cycle. " + _steps_text(b["buoyancy_steps"]), ""]
     L += _images(b, "buoyancy-steps", image_prefix)
     return L
+
+
+def _steps_text(steps: list[dict[str, Any]]) -> str:
+    moves = [x["theta_change_rel"] for x in steps]
+    if moves and max(moves) < 0.05:
+        return (f"The estimate barely moves at the steps (relative change {', '.join(_f(m, '.1%') for m in moves)}"
+                " within the windows), unlike the visible jumps of the paper's Figs. 13-14: with λ = 1, P(k) has "
+                "shrunk by then and the closed loop excites little; the model of a near-integrator plant does not "
+                "need to change much for the MPC to keep the heading.")
+    changes = ", ".join(_f(m, ".1%") for m in moves)
+    return f"The estimate responds to the steps (relative change {changes}), as in the paper's Figs. 13-14."
 
 
 def _sec_weight_sweep(s: dict[str, dict[str, Any]], image_prefix: str) -> list[str]:
@@ -530,14 +377,18 @@ def _sec_weight_sweep(s: dict[str, dict[str, Any]], image_prefix: str) -> list[s
                 [[f"{x['w2']:g}", _f(x["paper_energy_j"]), _f(x["energy_j"]), _deg_s(x["tracking_rms_rad"]),
                   _deg_s(x["tracking_hold_rms_rad"]), _f(x["du_rms_m"], ".4f", 1e3),
                   _f(x["reversals_per_min"], ".2f")] for x in w["by_w2"]])
+    rows = w["by_w2"]
     falls = "falls monotonically" if w["energy_falls_with_w2"] else "does **not** fall monotonically"
-    L += ["", f"Our work {falls} with w2, as in Table 5.", "",
-          "**Differences explained.** The trend is the paper's: more w2, less input vibration and less work, "
-          "but slower, overshooting tracking beyond w2 = 0.1 (Fig. 18). Our absolute work is smaller at "
-          "w2 = 0 and 0.1: the paper's 1.48 J needs the mass to reverse nearly every step, while our w2 = 0 "
-          "limit cycle reverses about a dozen times a minute (each reversal at 0.1 mm/step costs about 1 mJ "
-          "by Eqs. 44-46). The paper's w2 ≥ 0.2 values (1e-4 to 1e-7 J) imply nearly still inputs; ours keep "
-          "slow turns that cost 1e-4 to 1e-5 J.", ""]
+    ratios = ", ".join(f"{x['energy_j'] / x['paper_energy_j']:.2g}" for x in rows if x["paper_energy_j"])
+    L += ["", f"Our work {falls} with w2, as in Table 5. Ours / paper's, w2 = 0 ... 0.4: {ratios}.", "",
+          "**Differences explained.** The trend is the paper's: more w2, calmer input and less work, but slower "
+          "tracking with larger overshoot beyond w2 = 0.1 (Fig. 18). The absolute values differ because the work "
+          "of Eqs. (44)-(46) counts *reversals*: a reversal of Δu at the rate limit costs about "
+          "m·(2·0.1 mm)/Ts² · (m/m_l)·0.1 mm ≈ 1 mJ. The paper's 1.48 J at w2 = 0 needs a reversal nearly every "
+          f"step; our w2 = 0 input reverses {_f(rows[0]['reversals_per_min'], '.0f')} times a minute (a slow "
+          "triangle wave, Fig. 17). At w2 ≥ 0.2 the paper's input is practically still (1e-4 ... 1e-7 J), while "
+          "ours still makes the two 20° turns of the reference schedule, whose smooth ramps cost 1e-4 ... 1e-5 J."
+          " The paper's turns (if any) are not stated.", ""]
     L += _images(w, "weight-sweep", image_prefix)
     return L
 
@@ -555,12 +406,22 @@ def _sec_order(s: dict[str, dict[str, Any]], image_prefix: str) -> list[str]:
     t0, t1 = o["vibration_window_s"]
     L += ["", f"Fig. 20 zooms on {t0:.0f}-{t1:.0f} s, where the 2nd-order run's high-frequency yaw rate is "
           "largest.",
-          "", "**Differences explained.** As in the paper, the 2nd-order model tracks worse (larger hold error, "
-          "wider oscillation); in our runs both orders oscillate at the rate limit with w2 = 0, so the "
-          "\"trembling\" of the paper's 2nd-order run is here a wider, slower limit cycle rather than a "
-          "vibration that only one of them shows.", ""]
+          "", "**Differences explained.** " + _order_text(o["by_order"]), ""]
     L += _images(o, "order", image_prefix)
     return L
+
+
+def _order_text(by: dict[str, dict[str, Any]]) -> str:
+    two, five = by["2"], by["5"]
+    worse = two["tracking_hold_rms_rad"] > five["tracking_hold_rms_rad"]
+    verdict = ("As in the paper, the 2nd-order model tracks worse" if worse
+               else "Unlike the paper, the 2nd-order model does not track worse")
+    return (f"{verdict}: hold RMS {_deg_s(two['tracking_hold_rms_rad'])}° against "
+            f"{_deg_s(five['tracking_hold_rms_rad'])}°, hold max {_deg_s(two['tracking_hold_max_rad'])}° against "
+            f"{_deg_s(five['tracking_hold_max_rad'])}°. With w2 = 0 both orders oscillate at the rate limit "
+            "(Fig. 20), so the paper's \"trembling\" of the 2nd-order run appears here as a wider, slower "
+            "oscillation rather than a vibration that only one of them shows; the high-frequency yaw rate is "
+            f"{_deg_s(two['yaw_rate_hf_rms_rad_s'])} against {_deg_s(five['yaw_rate_hf_rms_rad_s'])} deg/s.")
 
 
 def _sec_disturbance(s: dict[str, dict[str, Any]], image_prefix: str) -> list[str]:
@@ -574,7 +435,11 @@ def _sec_disturbance(s: dict[str, dict[str, Any]], image_prefix: str) -> list[st
           f"{d['window_to_s']:g} s): **{_f(d['recovery_s'])} s** after the disturbance ends.", "",
           "**Differences explained.** As in Fig. 22 the heading leaves the reference while the impulses "
           "act (the controller steers the *measured* yaw back, so the true heading moves the other way) and "
-          "returns after they end: the closed loop is stable.", ""]
+          "returns after they end: the closed loop is stable. A side effect the paper does not show: the "
+          "impulses excite the estimator, and over the last quarter of the run the tracking RMS is "
+          f"{_deg_s(s['disturbance']['run']['tracking_last_quarter_rms_rad'])}° here against "
+          + (f"{_deg_s(s['buoyancy-steps']['run']['tracking_last_quarter_rms_rad'])}° in the same run without "
+             "them (Sec. 5.2)." if "buoyancy-steps" in s else "that of Sec. 5.2."), ""]
     L += _images(s["disturbance"], "disturbance", image_prefix)
     return L
 
@@ -593,8 +458,10 @@ def _sec_lake(s: dict[str, dict[str, Any]], image_prefix: str) -> list[str]:
           f"{lk['depth_max_m']:.0f} m at the end.", "",
           "**Differences explained.** The lake is simulated here: the same 6-DOF plant with a buoyancy ramp, "
           "waves and compass noise stands in for the lake and the glider. Table 6 and our calibration share "
-          "the prior-dominated shape of Table 4 (negative, slowly varying b_i). The controller keeps the "
-          "heading through the ramp with a mildly trembling command, as Figs. 31-32; the large roll of "
+          "the prior-dominated shape of Table 4 (negative, slowly varying b_i); the magnitudes of the b_i differ, "
+          "likely because under a dominating prior they scale with the excitation in the data (our held "
+          "±1.5 mm levels at B = 1 N; the paper's Fig. 23 command is not given in numbers). The controller keeps "
+          "the heading through the ramp with a mildly trembling command, as Figs. 31-32; the large roll of "
           "Fig. 29 at full y_G is the static tilt atan(y_G / z_G) of the model.", ""]
     L += _images(k, "lake", image_prefix)
     return L

@@ -227,7 +227,8 @@ def _bar(total: int, enabled: bool) -> Any:
 def write_experiment(name: str, own: list[Trace], providing: dict[str, Trace], out_dir: Path, seed: int,
                      quick: bool, epoch: float) -> dict[str, Any]:
     """telemetry.csv, recording.rrd, figures and summary.json of one experiment; returns the summary."""
-    from server.report import figures, summarize
+    from server.experiment_summary import summarize
+    from server.report import figures
     from server.telemetry_csv import TelemetryCsvWriter, read_telemetry_csv
 
     out_dir.mkdir(parents=True, exist_ok=True)
