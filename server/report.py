@@ -278,6 +278,9 @@ def report_markdown(summaries: dict[str, dict[str, Any]], *, seed: int, quick: b
           f"{timing['total_wall_s']:.1f} s with all files, on {timing['workers']} worker process(es). "
           "Every experiment's `DIR/NAME/` also holds `telemetry.csv`, `summary.json` (all numbers below and "
           "more) and `recording.rrd` (open with `rerun recording.rrd`).", ""]
+    if timing.get("paper_start"):
+        L += ["**Run with `--paper-start`:** the 5th-order MPC runs start from the printed Tables 4 and 6, "
+              "not from our own estimates as described below.", ""]
     L += ["## Choices where the paper is silent", "",
           "- **Reference headings** (Secs. 5.2-5.4): 0 until 10 s, +10° from 10 s, -10° from 230 s; the buoyancy "
           "steps (200 s, 350 s) and the disturbance (110-125 s) fall on constant references. Lake: 0, +10° from "

@@ -5,7 +5,11 @@ excitation, the calibration command of Sec. 6 step 1, or the adaptive MPC), the 
 the weights and the reference schedule. :func:`run` executes it and returns a :class:`Trace`. The named
 experiments of the paper are lists of runs (:func:`experiments`); runs shared by several experiments (the
 Sec. 5.2 run is also the w2 = 0 run of the sweep and the 5th-order run of Sec. 5.3) are the same spec, so a
-caller can execute each once. Metrics are pure functions of traces (:mod:`sim.metrics` style, kept here).
+caller can execute each once. The metric primitives at the end are pure functions of traces.
+
+The MPC runs step the vehicle's own :class:`control.autopilot.Autopilot`. The open-loop runs drive an
+:class:`control.rls.RlsEstimator` directly: the paper's Sec. 5.1 excitation jumps by up to 3 mm per step,
+which the autopilot's manual mode (slewed at the servo's rate limit) would not pass through.
 
 Choices where the paper is silent (documented in ``docs/results.md``):
 
@@ -181,11 +185,13 @@ def _w2_id(w2: float) -> str:
     return f"{w2:.1f}".replace(".", "p")
 
 
-def experiments(quick: bool = False) -> dict[str, tuple[RunSpec, ...]]:
+def experiments(quick: bool = False, paper_start: bool = False) -> dict[str, tuple[RunSpec, ...]]:
     """The named experiments of Secs. 5-6: each one's own runs (its figures and telemetry).
 
     Runs that only supply start parameters (the Sec. 5.1 estimate for Secs. 5.2-5.4) are not listed here but
     in :func:`providers`. ``quick`` divides every time by 4 (durations, schedules, ramps): for tests.
+    ``paper_start`` starts the 5th-order MPC runs from the printed Tables 4 and 6 instead of our own
+    estimates (the 2nd-order run, which has no printed start, keeps ours); their keys end in ``-paper-start``.
     """
     f = 0.25 if quick else 1.0
     pre = providers(quick=False)
@@ -209,7 +215,16 @@ def experiments(quick: bool = False) -> dict[str, tuple[RunSpec, ...]]:
         "disturbance": (sec54,),
         "lake": (pre["calibration"], lake_run),
     }
+    if paper_start:
+        table = {name: tuple(_paper_start(s) for s in runs) for name, runs in table.items()}
     return {name: tuple(_scaled(s, f) for s in runs) for name, runs in table.items()}
+
+
+def _paper_start(spec: RunSpec) -> RunSpec:
+    printed = {"sec51": "table4", "calibration": "table6"}
+    if spec.drive != "mpc" or spec.order != 5 or spec.start not in printed:
+        return spec
+    return dataclasses.replace(spec, key=f"{spec.key}-paper-start", start=printed[spec.start])  # type: ignore[arg-type]
 
 
 def providers(quick: bool = False) -> dict[str, RunSpec]:

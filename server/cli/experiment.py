@@ -37,6 +37,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quick", action="store_true", help="shortened runs (every time divided by 4), for tests")
     parser.add_argument("--workers", type=int, default=2, help="worker processes (default 2; 1 = in-process)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    parser.add_argument("--paper-start", action="store_true",
+                        help="start the MPC runs from the printed Tables 4/6 instead of our own estimates")
     parser.add_argument("--docs", type=Path, default=None,
                         help="with 'all': also write DOCS/results.md and DOCS/results/*.png (relative links)")
 
@@ -52,7 +54,7 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     summaries = run_experiments(names, args.out, seed=args.seed, quick=args.quick, workers=args.workers,
                                 progress=not args.no_progress, report=args.name == "all",
-                                docs=args.docs if args.name == "all" else None)
+                                docs=args.docs if args.name == "all" else None, paper_start=args.paper_start)
     wall = time.perf_counter() - t0
     for name in names:
         print(f"{name}: {args.out / name}")
@@ -65,13 +67,13 @@ def run(args: argparse.Namespace) -> int:
 
 def run_experiments(names: Iterable[str], out: Path, *, seed: int = 0, quick: bool = False, workers: int = 2,
                     progress: bool = True, report: bool = False,
-                    docs: Path | None = None) -> dict[str, dict[str, Any]]:
+                    docs: Path | None = None, paper_start: bool = False) -> dict[str, dict[str, Any]]:
     """Run the named experiments and write their files; returns each one's summary (as in summary.json)."""
     from sim import experiments as ex
 
     _warm_up()
     names = list(names)
-    table = ex.experiments(quick)
+    table = ex.experiments(quick, paper_start=paper_start)
     pre = ex.providers(quick)
     wanted: dict[str, RunSpec] = {}
     for name in names:
@@ -90,7 +92,7 @@ def run_experiments(names: Iterable[str], out: Path, *, seed: int = 0, quick: bo
         from server.report import write_docs, write_report
 
         timing = {"runs_wall_s": run_wall_s, "total_wall_s": total_wall_s, "workers": workers,
-                  "steps": sum(s.steps for s in wanted.values())}
+                  "steps": sum(s.steps for s in wanted.values()), "paper_start": paper_start}
         write_report(out, summaries, seed=seed, quick=quick, timing=timing)
         if docs is not None:
             write_docs(docs, out, summaries, seed=seed, quick=quick, timing=timing)

@@ -45,3 +45,12 @@ def test_run_is_a_pure_function_of_its_generator() -> None:
     np.testing.assert_array_equal(a.u_m, b.u_m)
     np.testing.assert_array_equal(a.yaw_rad, b.yaw_rad)
     np.testing.assert_array_equal(a.theta, b.theta)
+
+
+def test_paper_start_uses_the_printed_tables(tmp_path: Path) -> None:
+    """--paper-start: the Sec. 5.2 run starts from Table 4 as printed (b0..b4 read as b1..b5)."""
+    s = run_experiments(["buoyancy-steps"], tmp_path, quick=True, workers=1, progress=False, paper_start=True)
+    run = s["buoyancy-steps"]["run"]
+    assert run["start"] == {"a": [-0.58, -0.37, -0.18, -0.0095, 0.16], "b": [-0.080, -0.17, -0.17, -0.13, -0.093]}
+    assert s["buoyancy-steps"]["runs"][0]["key"].endswith("-paper-start")
+    assert run["mpc_held"] == 0 and run["du_abs_max_m"] <= 1e-4 * (1 + 1e-9)
