@@ -146,11 +146,13 @@ def open_session(opts: ZenohOptions) -> zenoh.Session:
 
 
 # --- JSON over the bus ----------------------------------------------------------------------------------------
-def declare_json_publisher(session: zenoh.Session, key: str, *, express: bool = True) -> zenoh.Publisher:
+def declare_json_publisher(session: zenoh.Session, key: str, *, express: bool = False) -> zenoh.Publisher:
     """A publisher of JSON payloads on ``key``.
 
-    ``express`` sends each message without waiting to batch it with the next: at 10 Hz per key, batching buys
-    nothing and costs latency.
+    ``express=False`` (the default) lets Zenoh batch messages put in a burst (a fleet's tick puts one record per
+    glider): an idle link still sends at once, so latency does not suffer. Express messages take one batch each,
+    and a burst of them overflows the transmit queue, where the default congestion control (drop, so that a slow
+    network never stalls the control loop) silently loses records.
     """
     return session.declare_publisher(key, encoding=JSON, express=express)
 

@@ -1,0 +1,483 @@
+"""The vehicle runtime: plant + autopilot + bus, stepped on a deadline schedule.
+
+One :class:`Scheduler` thread per process steps every vehicle of the process once per tick (one thread rather
+than one per vehicle: under the GIL, a hundred threads only add switching). Each control step of a vehicle is
+(STYLE.md §7):
+
+1. apply the commands received since the last step (validated by ``schema.parse_command``; each answered by
+   an ack event carrying its ``old -> new`` changes, or ``ok: false`` and the reason),
+2. measure the plant, step the autopilot on the measured yaw, apply its command y_G to the plant,
+3. publish one Telemetry record (``seq`` counts records, without gaps).
+
+Zenoh callbacks only enqueue into a bounded :class:`server.bus.Inbox`: a flood of commands is dropped past the
+bound (and counted), never delaying the control step. The vehicle does not depend on any operator being
+reachable: it keeps steering on its last settings.
+
+Dives: a dive starts when the vehicle is at the surface (depth <= ``surface_m``, or depth unknown) and ends when
+the depth reaches ``max_depth_m``; the plant is then asked to restart from the surface (the simulator jumps back
+up; hardware climbs on its own) and the next dive gets a new id ``<glider>-<UTC start>-<n>``. Both ends are
+``dive`` events; telemetry carries the dive id (``null`` between dives). See docs/interfaces.md.
+"""
+from __future__ import annotations
+
+import itertools
+import logging
+import math
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+import zenoh
+from pydantic import ValidationError
+
+from control.angles import wrap_pi
+from control.arx import TABLE4_THETA
+from control.autopilot import Autopilot, AutopilotConfig, PilotStep, paper_sec52_config
+from server import bus, schema
+from server.plant import Plant, PlantSample, SimPlant, glide_state_for
+from sim.params import GliderParams
+
+log = logging.getLogger(__name__)
+_bad_input = bus.RateLimitedLog(log, interval_s=5.0)
+
+
+# --- time -----------------------------------------------------------------------------------------------------
+class Clock(Protocol):
+    """Monotonic time for the scheduler (injectable, so that tests run ten minutes in milliseconds)."""
+
+    def now(self) -> float:
+        """Seconds on a monotonic scale."""
+        ...
+
+    def sleep_until(self, t: float, stop: threading.Event) -> None:
+        """Return at ``now() >= t``, or earlier once ``stop`` is set."""
+        ...
+
+
+class MonotonicClock:
+    def now(self) -> float:
+        return time.monotonic()
+
+    def sleep_until(self, t: float, stop: threading.Event) -> None:
+        delay = t - time.monotonic()
+        if delay > 0.0:
+            stop.wait(delay)
+
+
+class Scheduler:
+    """Calls ``tick(k, missed)`` for k = 0, 1, 2, ... at deadlines ``t0 + k * period_s``.
+
+    Deadlines are absolute, so lateness never accumulates: a slow tick delays the next one, then the schedule
+    catches up. ``missed`` is true when tick k started more than one period after its deadline. Only when the
+    schedule is hopelessly behind (more than ``resync_after_s``, e.g. after the process was suspended) is it
+    re-anchored at the current time instead of bursting through the backlog (counted in ``resyncs``).
+    ``period_s = 0`` runs as fast as possible.
+    """
+
+    def __init__(self, tick: Callable[[int, bool], None], *, period_s: float, clock: Clock | None = None,
+                 resync_after_s: float = 1.0) -> None:
+        if not (math.isfinite(period_s) and period_s >= 0.0):
+            raise ValueError(f"period_s must be finite and >= 0, got {period_s!r}")
+        self.tick = tick
+        self.period_s = period_s
+        self.clock = clock if clock is not None else MonotonicClock()
+        self.resync_after_s = max(resync_after_s, period_s)
+        self.misses = 0
+        self.resyncs = 0
+        self.ticks = 0
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def run(self, max_ticks: int | None = None) -> None:
+        """Run in the calling thread until :meth:`stop` (or ``max_ticks`` ticks)."""
+        clock, period = self.clock, self.period_s
+        t0 = clock.now()
+        for k in itertools.count():
+            if self._stop.is_set() or (max_ticks is not None and k >= max_ticks):
+                return
+            missed = False
+            if period > 0.0:
+                deadline = t0 + k * period
+                clock.sleep_until(deadline, self._stop)
+                if self._stop.is_set():
+                    return
+                late = clock.now() - deadline
+                if late > self.resync_after_s:
+                    self.resyncs += 1
+                    t0 += late  # drop the backlog: the next deadlines follow from now
+                missed = late > period
+                self.misses += missed
+            self.tick(k, missed)
+            self.ticks = k + 1
+
+    def start(self, name: str = "glider-scheduler") -> None:
+        self._thread = threading.Thread(target=self.run, name=name, daemon=True)
+        self._thread.start()
+
+    def stop(self, timeout_s: float = 10.0) -> None:
+        self._stop.set()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout_s)
+            if self._thread.is_alive():
+                log.error("scheduler thread did not stop within %.1f s", timeout_s)
+
+
+# --- one vehicle ----------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class VehicleOptions:
+    """Runtime bounds of a vehicle (not control tuning: that is the autopilot's ``AutopilotConfig``).
+
+    Parameters
+    ----------
+    max_depth_m
+        A dive ends when the depth reaches this, m.
+    surface_m
+        A new dive starts once the depth is at most this, m.
+    cmd_queue
+        Commands waiting beyond this many are dropped unread (and counted).
+    cmds_per_step
+        At most this many commands are applied per step; the rest wait for the next step.
+    notice_interval_s
+        Solver/estimator/error notices of one kind are published at most once per this wall time, s.
+    """
+
+    max_depth_m: float = 200.0
+    surface_m: float = 1.0
+    cmd_queue: int = 64
+    cmds_per_step: int = 16
+    notice_interval_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not (0.0 <= self.surface_m < self.max_depth_m):
+            raise ValueError(f"need 0 <= surface_m < max_depth_m, got {self.surface_m}, {self.max_depth_m}")
+        if self.cmd_queue < 1 or self.cmds_per_step < 1:
+            raise ValueError("cmd_queue and cmds_per_step must be >= 1")
+
+
+class _Counts:
+    """The running counts published as ``Telemetry.counters``."""
+
+    __slots__ = ("cmds_ok", "cmds_rejected", "deadline_misses", "samples_skipped", "solver_holds")
+
+    def __init__(self) -> None:
+        self.cmds_ok = self.cmds_rejected = self.deadline_misses = self.solver_holds = self.samples_skipped = 0
+
+
+class Vehicle:
+    """One glider on the bus: declares its publishers, command subscriber, config queryable and liveliness
+    token on ``session``; :meth:`step` is called by the scheduler only.
+    """
+
+    def __init__(self, session: zenoh.Session, glider: str, plant: Plant, pilot: Autopilot, *,
+                 options: VehicleOptions | None = None, scenario: str | None = None) -> None:
+        if not schema.is_glider_id(glider):
+            raise ValueError(f"invalid glider id {glider!r}: must match {schema.GLIDER_ID_RE}")
+        self.glider = glider
+        self.plant = plant
+        self.pilot = pilot
+        self.options = options if options is not None else VehicleOptions()
+        self.scenario = scenario
+        self.dt_s = float(pilot.config.dt_s)
+        self.seq = 0
+        self.t_s = 0.0
+        self.counts = _Counts()
+        self.dive: str | None = None
+        self._dives = 0
+        self._last_notice: dict[str, float] = {}
+        self._dropped_reported = 0
+        self._est_skipped = 0
+        self.inbox: bus.Inbox[bytes] = bus.Inbox(self.options.cmd_queue)
+        self._config_json = self._config().model_dump_json()
+        self._closed = False
+        self._telemetry = bus.declare_json_publisher(session, schema.telemetry_key(glider))
+        self._events = session.declare_publisher(schema.event_key(glider), encoding=bus.JSON,
+                                                 priority=zenoh.Priority.DATA_HIGH)
+        self._cmds = session.declare_subscriber(schema.cmd_key(glider), self._on_cmd)
+        self._queryable = session.declare_queryable(schema.config_key(glider), self._on_query)
+        self._token = session.liveliness().declare_token(schema.alive_key(glider))
+
+    # Zenoh callbacks (Zenoh threads): enqueue or answer from an immutable snapshot, nothing else.
+    def _on_cmd(self, sample: zenoh.Sample) -> None:
+        payload = sample.payload
+        raw = payload.to_bytes()[: schema.MAX_COMMAND_BYTES + 1]  # a longer one is refused by its size anyway
+        self.inbox.offer(bytes(raw))
+
+    def _on_query(self, query: zenoh.Query) -> None:
+        query.reply(schema.config_key(self.glider), self._config_json, encoding=bus.JSON)
+
+    # --- the control step ---------------------------------------------------------------------------------
+    def step(self, k: int, missed: bool = False) -> None:
+        """Control step ``k`` (t = k * dt_s): commands, measure, autopilot, apply, publish."""
+        self.t_s = k * self.dt_s
+        self.counts.deadline_misses += missed
+        changed = self._apply_commands()
+        self._report_drops()
+        sample = self.plant.measure()
+        if sample is None:  # no fresh reading: hold the last command, publish nothing (no seq gap)
+            self.counts.samples_skipped += 1
+            self.plant.apply(self.pilot.u_m)
+            return
+        if self.dive is None and (sample.depth_m is None or sample.depth_m <= self.options.surface_m):
+            self._start_dive()
+        pilot_step = self.pilot.step(sample.yaw_rad)
+        self.plant.apply(pilot_step.u_m)
+        self._note(pilot_step)
+        if changed:  # estimator changes apply inside pilot.step: snapshot the config after it
+            self._config_json = self._config().model_dump_json()
+        self._publish(sample, pilot_step)
+        if self.dive is not None and sample.depth_m is not None and sample.depth_m >= self.options.max_depth_m:
+            self._end_dive()
+            self.plant.restart_dive()
+
+    def _publish(self, sample: PlantSample, st: PilotStep) -> None:
+        try:
+            rec = self._telemetry_record(sample, st)
+        except ValidationError as exc:  # e.g. a non-finite reading: say so, keep steering
+            self._notice("error", f"telemetry record {self.seq} not published: {exc.errors()[0]['msg']}")
+            return
+        self._telemetry.put(rec.model_dump_json())
+        self.seq += 1
+
+    def _telemetry_record(self, m: PlantSample, st: PilotStep) -> schema.Telemetry:
+        est, mpc, w = st.estimate, st.mpc, self.pilot.weights
+        c = self.counts
+        return schema.Telemetry(
+            glider=self.glider, source=self.plant.source, seq=self.seq, t_s=self.t_s, wall_time=time.time(),
+            dive=self.dive, yaw_rad=m.yaw_rad, roll_rad=m.roll_rad, pitch_rad=m.pitch_rad, depth_m=m.depth_m,
+            x_m=m.x_m, y_m=m.y_m, speed_m_s=m.speed_m_s, buoyancy_n=m.buoyancy_n,
+            ref_yaw_rad=wrap_pi(st.ref_yaw_rad), u_m=st.u_m, mode=st.mode, w1=w.w1, w2=w.w2,
+            estimate=schema.Estimate(order=est.order, a=_floats(est.a), b=_floats(est.b),
+                                     pred_yaw_rad=est.pred_yaw_rad, err_rad=est.err_rad, cov_trace=est.cov_trace),
+            mpc=schema.MpcInfo(status=mpc.status, solve_us=mpc.solve_us, iters=mpc.iters, cost=mpc.cost,
+                               horizon_u_m=_floats(mpc.horizon_u_m), horizon_yaw_rad=_floats(mpc.horizon_yaw_rad)),
+            counters=schema.Counters(cmds_ok=c.cmds_ok, cmds_rejected=c.cmds_rejected,
+                                     cmds_dropped=self.inbox.dropped, deadline_misses=c.deadline_misses,
+                                     solver_holds=c.solver_holds, samples_skipped=c.samples_skipped),
+        )
+
+    def _note(self, st: PilotStep) -> None:
+        """Count solver holds and skipped samples; pass the autopilot's notices on (rate-limited)."""
+        self.counts.solver_holds += st.mpc.status == "held"
+        skipped = st.estimate.skipped  # the estimator's own running count; a new estimator restarts it at 0
+        self.counts.samples_skipped += skipped - self._est_skipped if skipped >= self._est_skipped else skipped
+        self._est_skipped = skipped
+        if st.mpc.notice:
+            self._notice("solver", st.mpc.notice)
+        if st.estimate.notice:
+            self._notice("estimator", st.estimate.notice)
+
+    # --- commands -----------------------------------------------------------------------------------------
+    def _apply_commands(self) -> bool:
+        changed = False
+        for raw in self.inbox.drain(self.options.cmds_per_step):
+            try:
+                cmd = schema.parse_command(raw, self.glider)
+                changes = self._apply(cmd)
+            except schema.CommandError as exc:
+                self._reject(exc.cmd_id, exc.reason)
+            except ValueError as exc:  # the autopilot refused a value the schema let through
+                self._reject(cmd.id, str(exc))
+            else:
+                self.counts.cmds_ok += 1
+                changed = True
+                self._event(schema.AckEvent(glider=self.glider, t_s=self.t_s, wall_time=time.time(),
+                                            cmd_id=cmd.id, ok=True, changes=changes))
+        return changed
+
+    def _reject(self, cmd_id: str | None, reason: str) -> None:
+        self.counts.cmds_rejected += 1
+        _bad_input.warning(f"{self.glider}:cmd", "%s: command %s refused: %s", self.glider, cmd_id, reason)
+        self._event(schema.AckEvent(glider=self.glider, t_s=self.t_s, wall_time=time.time(), cmd_id=cmd_id,
+                                    ok=False, error=reason))
+
+    def _apply(self, cmd: schema.Command) -> dict[str, schema.Change]:
+        """Apply one valid command to the autopilot; the changes are keyed by VehicleConfig field paths."""
+        p = self.pilot
+        if isinstance(cmd, schema.WeightsCmd):
+            old = p.weights
+            p.set_weights(cmd.w1, cmd.w2)
+            return {"w1": _change(old.w1, cmd.w1), "w2": _change(old.w2, cmd.w2)}
+        if isinstance(cmd, schema.ReferenceCmd):
+            old_ref, new_ref = wrap_pi(p.ref_yaw_rad), wrap_pi(cmd.yaw_rad)
+            p.set_reference(new_ref)
+            return {"ref_yaw_rad": _change(old_ref, new_ref)}
+        if isinstance(cmd, schema.ControllerCmd):
+            old_mode, new_mode = p.mode, ("auto" if cmd.enabled else "off")
+            p.set_mode(new_mode)
+            return {"mode": _change(old_mode, new_mode)}
+        if isinstance(cmd, schema.ManualCmd):
+            old_u, old_mode = p.manual_u_m, p.mode
+            p.set_manual(cmd.u_m)
+            p.set_mode("manual")
+            return {"manual_u_m": _change(old_u, cmd.u_m), "mode": _change(old_mode, "manual")}
+        old_order, old_forgetting = p.order, p.forgetting
+        p.configure_estimator(reset=cmd.reset, order=cmd.order, forgetting=cmd.forgetting)
+        changes: dict[str, schema.Change] = {}
+        if cmd.reset:
+            changes["estimator.reset"] = _change(False, True)
+        if cmd.order is not None:
+            changes["estimator.order"] = _change(old_order, cmd.order)
+        if cmd.forgetting is not None:
+            changes["estimator.forgetting"] = _change(old_forgetting, cmd.forgetting)
+        return changes
+
+    def _report_drops(self) -> None:
+        dropped = self.inbox.dropped
+        if dropped > self._dropped_reported and self._notice(
+                "error", f"command queue full ({self.options.cmd_queue}): {dropped} commands dropped so far"):
+            _bad_input.warning(f"{self.glider}:drop", "%s: command flood, %d dropped", self.glider, dropped)
+            self._dropped_reported = dropped
+
+    # --- events, dives, config ----------------------------------------------------------------------------
+    def _event(self, ev: schema.AckEvent | schema.DiveEvent | schema.NoticeEvent) -> None:
+        self._events.put(ev.model_dump_json())
+
+    def _notice(self, kind: str, detail: str) -> bool:
+        """Publish a notice unless one of this kind went out less than ``notice_interval_s`` ago."""
+        now = time.monotonic()
+        if now - self._last_notice.get(kind, -math.inf) < self.options.notice_interval_s:
+            return False
+        self._last_notice[kind] = now
+        self._event(schema.NoticeEvent(type=kind, glider=self.glider, t_s=self.t_s, wall_time=time.time(),
+                                       detail=detail[:500]))
+        return True
+
+    def _start_dive(self) -> None:
+        self._dives += 1
+        stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
+        self.dive = f"{self.glider}-{stamp}-{self._dives:03d}"
+        self._dive_event("start")
+
+    def _end_dive(self) -> None:
+        self._dive_event("end")
+        self.dive = None
+
+    def _dive_event(self, phase: str) -> None:
+        assert self.dive is not None
+        self._event(schema.DiveEvent(glider=self.glider, t_s=self.t_s, wall_time=time.time(), phase=phase,
+                                     dive=self.dive, source=self.plant.source))
+
+    def _config(self) -> schema.VehicleConfig:
+        p = self.pilot
+        return schema.VehicleConfig(
+            glider=self.glider, source=self.plant.source, dt_s=self.dt_s, horizon=p.config.horizon, mode=p.mode,
+            w1=p.weights.w1, w2=p.weights.w2, ref_yaw_rad=wrap_pi(p.ref_yaw_rad), manual_u_m=p.manual_u_m,
+            estimator=schema.EstimatorConfig(order=p.order, forgetting=p.forgetting, adapting=p.adapting),
+            scenario=self.scenario, max_depth_m=self.options.max_depth_m)
+
+    def close(self) -> None:
+        """End the current dive and withdraw from the bus (the liveliness token goes last)."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            if self.dive is not None:
+                self._end_dive()
+            for entity in (self._cmds, self._queryable, self._telemetry, self._events, self._token):
+                entity.undeclare()
+        except zenoh.ZError as exc:  # the session may already be closed
+            log.debug("%s: undeclare after session close: %s", self.glider, exc)
+        self.plant.close()
+
+
+def _change(old: Any, new: Any) -> schema.Change:
+    return schema.Change(old=old, new=new)
+
+
+def _floats(values: Any) -> list[float]:
+    return [float(v) for v in np.asarray(values, dtype=np.float64).ravel()]
+
+
+# --- a fleet of vehicles in one process -----------------------------------------------------------------------
+def pilot_config(name: str) -> AutopilotConfig:
+    """The autopilot configuration of a simulated vehicle: ``"paper"`` or ``"recommended"``.
+
+    Both start the estimator from Table 4's ARX(5,5) estimate (the paper's Sec. 5.2 start): from theta(0) = 0
+    and no excitation the MPC sees no effect of its input and never moves, so a reference change would do
+    nothing until the estimator had learnt. ``"paper"`` is the paper's p = 5 MPC; ``"recommended"`` is
+    control's longer, move-blocked horizon (better braking, several times the cost per step).
+    """
+    if name == "paper":
+        return paper_sec52_config()
+    if name == "recommended":
+        return AutopilotConfig.recommended(theta0=TABLE4_THETA)
+    raise ValueError(f"unknown pilot {name!r}: choose one of {PILOTS}")
+
+
+PILOTS = ("paper", "recommended")
+
+
+class Fleet:
+    """Vehicles stepped together by one scheduler thread; :meth:`stop` ends their dives and undeclares them."""
+
+    def __init__(self, vehicles: Sequence[Vehicle], *, speed: float, clock: Clock | None = None) -> None:
+        if not vehicles:
+            raise ValueError("a fleet needs at least one vehicle")
+        self.vehicles = tuple(vehicles)
+        self.ids: tuple[str, ...] = tuple(v.glider for v in self.vehicles)
+        dt_s = self.vehicles[0].dt_s
+        self.scheduler = Scheduler(self._tick, period_s=dt_s / speed if speed > 0 else 0.0, clock=clock)
+        self._stopped = False
+
+    def _tick(self, k: int, missed: bool) -> None:
+        for v in self.vehicles:
+            try:
+                v.step(k, missed)
+            except Exception as exc:  # one vehicle's fault must not stop the others
+                _bad_input.warning(f"{v.glider}:step", "%s: step %d failed: %r", v.glider, k, exc)
+                v._notice("error", f"control step {k} failed: {exc!r}")
+
+    def start(self) -> Fleet:
+        self.scheduler.start(name=f"fleet-{self.ids[0]}")
+        return self
+
+    def stop(self) -> None:
+        if self._stopped:
+            return
+        self._stopped = True
+        self.scheduler.stop()
+        for v in self.vehicles:
+            v.close()
+
+    def __enter__(self) -> Fleet:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+def start_fleet(session: zenoh.Session, ids: Sequence[str], *, scenario: str = "calm", speed: float = 1.0,
+                seed: int = 0, options: VehicleOptions | None = None, pilot: str | AutopilotConfig = "paper",
+                clock: Clock | None = None) -> Fleet:
+    """Start simulated gliders ``ids`` on ``session``, stepped in real time x ``speed`` (0: as fast as possible).
+
+    Each glider gets its own sensor-noise stream, spawned from ``seed``; all start in the scenario's steady
+    glide at the surface, heading north (yaw 0, reference 0), with the autopilot ``pilot`` (a name of
+    :func:`pilot_config` or a configuration).
+    """
+    ids = tuple(ids)
+    bad = [g for g in ids if not schema.is_glider_id(g)]
+    if bad or not ids or len(set(ids)) != len(ids):
+        raise ValueError(f"glider ids must be unique and match {schema.GLIDER_ID_RE}, got {list(ids)}")
+    if not (math.isfinite(speed) and speed >= 0.0):
+        raise ValueError(f"speed must be finite and >= 0, got {speed!r}")
+    config = pilot_config(pilot) if isinstance(pilot, str) else pilot
+    params = GliderParams()
+    glide = glide_state_for(scenario, params)  # solved once for the fleet
+    rngs = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(len(ids))]
+    vehicles: list[Vehicle] = []
+    try:
+        for glider, rng in zip(ids, rngs, strict=True):
+            plant = SimPlant(scenario, rng=rng, dt_s=config.dt_s, params=params, glide_state=glide)
+            pilot = Autopilot(config, ref_yaw_rad=0.0)
+            vehicles.append(Vehicle(session, glider, plant, pilot, options=options, scenario=scenario))
+    except Exception:
+        for v in vehicles:
+            v.close()
+        raise
+    log.info("fleet of %d simulated gliders (%s, scenario %s, speed %s)", len(ids), ids[0] if len(ids) == 1
+             else f"{ids[0]}..{ids[-1]}", scenario, speed if speed > 0 else "max")
+    return Fleet(vehicles, speed=speed, clock=clock).start()
