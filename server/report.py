@@ -303,7 +303,29 @@ def report_markdown(summaries: dict[str, dict[str, Any]], *, seed: int, quick: b
     for name, section in SECTIONS.items():
         if name in s:
             L += section(s, image_prefix)
+    L += _files_section(timing)
     return "\n".join(L) + "\n"
+
+
+def _files_section(timing: dict[str, Any]) -> list[str]:
+    from server.telemetry_csv import telemetry_columns
+
+    cols = telemetry_columns()
+    return [
+        "## The files", "",
+        f"- `telemetry.csv`: {len(cols)} columns derived from `server.schema.Telemetry` by "
+        "`server.telemetry_csv.telemetry_columns()` (the same writer the live recorder uses). Scalars by dotted "
+        "path (`yaw_rad`, `estimate.err_rad`, `counters.cmds_ok`); lists as 1-based, paper-numbered columns: "
+        "`estimate.a[1]`..`estimate.a[10]` are a_1..a_n of Eq. (23) (width: the schema's bound on the order; "
+        "unused cells empty), `mpc.horizon_u_m[i]` is u(k+i-1) and `mpc.horizon_yaw_rad[i]` is y(k+i) "
+        "(width p = 5). Empty cell = null. One `glider` per run; `wall_time` = start of the run + t_s.",
+        "- `recording.rrd`: the same signals under `/glider/<run>/...` on the `sim_time` and `wall_time` "
+        "timelines, scheduled changes as text lines under `/glider/<run>/events`, and the default blueprint of "
+        "`server.viz.blueprint` (one tab per run).",
+        "- `summary.json`: every number of this page and the runs' specifications.",
+        f"- Time: {timing['steps']} control steps; runs done after {timing['runs_wall_s']:.1f} s, everything "
+        f"after {timing['total_wall_s']:.1f} s on {timing['workers']} worker(s) (wall clock, a shared 2-core "
+        "machine; see the bench `bench/experiments.py` for a measurement against one worker).", ""]
 
 
 def _sec_estimator(s: dict[str, dict[str, Any]], image_prefix: str) -> list[str]:

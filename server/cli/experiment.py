@@ -174,8 +174,7 @@ class _Pool:
         if workers > 1:
             import multiprocessing
 
-            self._exec = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("fork"),
-                                             initializer=_quiet_worker)
+            self._exec = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("fork"))
 
     def submit(self, fn: Callable[..., Any], *args: Any) -> Future[Any]:
         if self._exec is not None:
@@ -207,15 +206,6 @@ class _Pool:
     def __exit__(self, *exc: object) -> None:
         if self._exec is not None:
             self._exec.shutdown(wait=True, cancel_futures=True)
-
-
-def _quiet_worker() -> None:
-    """A worker has nothing to say on stdout; the QP solver's C library prints notices there."""
-    import os
-
-    devnull = os.open(os.devnull, os.O_WRONLY)
-    os.dup2(devnull, 1)
-    os.close(devnull)
 
 
 def _bar(total: int, enabled: bool) -> Any:
