@@ -165,7 +165,10 @@ def main() -> None:
         out[f"calibration_p0_{p0:g}_pred_rms_rad"] = rms_err
         presets = {
             "paper": AutopilotConfig.paper(theta0=theta, p0=p0),
+            "paper_terminal10": AutopilotConfig.paper(theta0=theta, p0=p0, terminal_weight=10.0),
             "recommended": AutopilotConfig.recommended(theta0=theta, p0=p0),
+            "p200_blocked": AutopilotConfig.recommended(theta0=theta, p0=p0, horizon=200,
+                                                        blocks=(1, 2, 4, 8, 15, 20, 25, 25)),
         }
         for name, cfg in presets.items():
             res = step_run(cfg, args.linear)

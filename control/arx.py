@@ -166,12 +166,10 @@ class ArxHistory:
 
     def push(self, y_rad: float, u_m: float) -> None:
         """Shift in the newest pair: after ``push(y(k), u(k))`` ``psi`` is Ψ(k+1)."""
-        n = self.order
-        y, u = self.y_past, self.u_past
-        y[1:n] = y[0:n - 1]
-        y[0] = y_rad
-        u[1:n] = u[0:n - 1]
-        u[0] = u_m
+        buf = self._buf
+        buf[1:] = buf[:-1]          # shifts both halves; y(k-n) lands in the u(k-1) slot, set next
+        buf[0] = y_rad
+        buf[self.order] = u_m
 
     def fill(self, y_past_rad: npt.ArrayLike, u_past_m: npt.ArrayLike) -> None:
         """Set the whole history (most recent first); shorter sequences are padded with their last value."""

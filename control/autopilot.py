@@ -118,12 +118,17 @@ class AutopilotConfig:
 
     @classmethod
     def recommended(cls, **overrides: object) -> AutopilotConfig:
-        """The paper's model and cost with a horizon long enough to brake a turn under the rate limit.
+        """The paper's model, cost and bounds with a horizon that can see a turn through, and a prior for SI.
 
-        A prediction horizon of 20 s (p = 200) with ramp move blocking (8 blocks covering the first 10 s:
-        the increment Δu is constant within a block) and the DAQP solver; see docs/control.md for the
-        30° step measurement that motivates it. Keyword arguments override fields."""
-        base = cls(horizon=200, blocks=(1, 2, 4, 8, 15, 20, 25, 25), backend="daqp")
+        * prediction horizon 5 s (p = 50) with ramp move blocking: Δu constant over blocks of 1, 2, 4, 8 and
+          15 steps (the first 3 s), held at zero after — five decision variables;
+        * the DAQP solver (exact active-set, fastest here);
+        * P(0) = 1e9 I instead of 1000 I: with u in metres (~1e-3) the paper's prior keeps the b coefficients
+          near θ(0) for minutes.
+
+        In the six-DOF simulator this cuts the overshoot of a 30° step from 3.9° to 1.1° and the settling into
+        ±1° from 89 s to 43 s (docs/control.md). Keyword arguments override fields."""
+        base = cls(horizon=50, blocks=(1, 2, 4, 8, 15), backend="daqp", p0=1e9)
         return dataclasses.replace(base, **overrides)  # type: ignore[arg-type]
 
 
@@ -348,7 +353,7 @@ class Autopilot:
                 sol = self._mpc.solve(est.theta, y, hist.y_past, hist.u_past, ref_u)
             u = sol.u_m
             mrep = MpcReport(sol.status, sol.solve_us, sol.iters, sol.cost, sol.z_m,
-                             tuple(wrap_pi(v) for v in sol.y_rad), sol.notice)
+                             tuple([wrap_pi(v) for v in sol.y_rad]), sol.notice)
         elif mode == "manual":
             du = self._config.du_max_m
             u = u_prev + min(max(self._manual - u_prev, -du), du)
@@ -359,11 +364,11 @@ class Autopilot:
         self._u = u
         hist.push(y, u)
         n = est.order
-        th = est.theta
+        th = est.theta.tolist()
+        pred = est.pred
         erep = EstimateReport(
-            n, tuple((-th[:n]).tolist()), tuple(th[n:].tolist()),
-            None if est.pred is None else wrap_pi(est.pred), est.err, est.cov_trace, est.adapting,
-            est.skipped, est.resets, est.notice)
+            n, tuple([-v for v in th[:n]]), tuple(th[n:]), None if pred is None else wrap_pi(pred), est.err,
+            est.cov_trace, est.adapting, est.skipped, est.resets, est.notice)
         return PilotStep(u, mode, self._ref, erep, mrep)
 
     @staticmethod

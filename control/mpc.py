@@ -220,8 +220,7 @@ class Predictor:
         n = self.order
         ext = self._ext
         np.negative(theta[:n], out=ext[2:2 + n])
-        ext[2 + n:2 + 2 * n] = theta[:n]
-        ext[2 + 2 * n:] = theta[n:]
+        ext[2 + n:] = theta                                   # [-a, b]
         # Tₐ⁻¹ is lower-triangular Toeplitz: its first column is the impulse response of 1/A(q⁻¹).
         p = self.horizon
         if p > 24:
@@ -286,6 +285,7 @@ class Mpc:
         self._Dx = F @ S                                      # Δu = Dx x + d0 u(k-1)  (Eqs. 36, 38)
         self._d0 = F @ s0 - e1
         self._DtD = self._Dx.T @ self._Dx
+        self._tr_dtd = float(np.trace(self._DtD))
         self._Dtd0 = self._Dx.T @ self._d0
         self._box_rows, self._rate_rows = box_rows, rate_rows
         self.A_con = np.vstack([S[box_rows], self._Dx[rate_rows]])      # Eqs. (33)-(34) as l <= A x <= u
@@ -293,21 +293,55 @@ class Mpc:
         self._hi0 = -self._lo0
         self._cu = np.concatenate([s0[box_rows], self._d0[rate_rows]])  # bounds shift by -cu·u(k-1)
         m = s.n_decisions
-        self.H = np.zeros((m, m))
-        self.f = np.zeros(m)
-        self.lo = np.zeros(self.A_con.shape[0])
-        self.hi = np.zeros(self.A_con.shape[0])
+        n_con = self.A_con.shape[0]
+        # the QP is held in solver units: ξ = x / X_SCALE_M (mm), cost divided by trace(H)/m (mean diag 1)
+        self._lo0s = self._lo0 / X_SCALE_M
+        self._hi0s = self._hi0 / X_SCALE_M
+        self._cus = self._cu / X_SCALE_M
+        self._d0d0 = float(self._d0 @ self._d0)
+        self._k = 1.0
+        self._tr = 0.0
+        self._wt2 = 0.0
         self._Gx = self.predictor.G if self._identity else np.zeros((p, m))
-        self._y0 = np.zeros(p)
+        self._y0 = self.predictor.y_free if self._identity else np.zeros(p)
         self._cy = np.zeros(p)
+        self._ybuf = np.zeros(p)
         self._Hs = np.zeros((m, m))
         self._fs = np.zeros(m)
-        self._los = np.zeros_like(self.lo)
-        self._his = np.zeros_like(self.hi)
+        self._tmp_h = np.zeros((m, m))
+        self._tmp_f = np.zeros(m)
+        self._tmp_c = np.zeros(n_con)
+        self._los = self._lo0s.copy()
+        self._his = self._hi0s.copy()
+        rows = np.flatnonzero(self._cus)
+        self._few_rows = None if rows.size > 4 else [
+            (int(r), float(self._lo0s[r]), float(self._hi0s[r]), float(self._cus[r])) for r in rows]
+        self._u_prev = 0.0
+        self._ref = 0.0
         self._backend = _make_backend(s.backend, self)
         # past = [y(k) … y(k-n+1), u(k-1) … u(k-n+1)] for the predictor
         self._past = np.zeros(2 * order - 1)
         self.last_theta = np.zeros(2 * order)
+
+    @property
+    def H(self) -> FloatArray:
+        """Hessian of Eq. (40) at the last ``build``, SI units (a new array)."""
+        return self._Hs / self._k
+
+    @property
+    def f(self) -> FloatArray:
+        """Linear term of Eq. (40) at the last ``build``, SI units (a new array)."""
+        return self._fs * (X_SCALE_M / self._k)
+
+    @property
+    def lo(self) -> FloatArray:
+        """Lower bounds of ``A_con x`` (Eqs. 33-34) at the last ``build``, m (a new array)."""
+        return self._los * X_SCALE_M
+
+    @property
+    def hi(self) -> FloatArray:
+        """Upper bounds of ``A_con x`` (Eqs. 33-34) at the last ``build``, m (a new array)."""
+        return self._his * X_SCALE_M
 
     @property
     def order(self) -> int:
@@ -319,6 +353,7 @@ class Mpc:
         self.predictor = Predictor(order, self.settings.horizon)
         if self._identity:
             self._Gx = self.predictor.G
+            self._y0 = self.predictor.y_free
         self._past = np.zeros(2 * order - 1)
         self.last_theta = np.zeros(2 * order)
 
@@ -343,7 +378,7 @@ class Mpc:
         past[0] = y_now_rad
         past[1:n] = y_past_rad[:n - 1]
         past[n:] = u_past_m[:n - 1]
-        self.last_theta[:] = theta
+        self.last_theta = theta
         self._ref = ref_rad
         u_prev = float(u_past_m[0])
         self._u_prev = u_prev
@@ -353,30 +388,45 @@ class Mpc:
         wy2 = (w.w1 / s.s1_rad) ** 2
         wd2 = (w.w2 / s.s2_m) ** 2
         Gx, y0, cy = self._Gx, self._y0, self._cy
-        if self._identity:
-            y0[:] = pr.y_free
-        else:
+        if not self._identity:
             np.matmul(pr.G, self._S, out=Gx)
             np.matmul(pr.G, self._s0, out=y0)
             y0 *= u_prev
             y0 += pr.y_free
-        np.subtract(y0, ref_rad, out=cy)                      # c_y = Y(x=0) - R = -E₀
-        H, f = self.H, self.f
-        np.matmul(Gx.T, Gx, out=H)
-        H *= wy2
-        H += wd2 * self._DtD
-        np.matmul(Gx.T, cy, out=f)
-        f *= wy2
-        f += (wd2 * u_prev) * self._Dtd0
+        np.subtract(y0, ref_rad, out=cy)                      # c_y = Y(x=0) - R = -E₀ (Eq. 35)
+        # H = w_y² GᵀG + w_Δu² FᵀF (+ terminal), f = w_y² Gᵀ c_y + w_Δu² FᵀF₀ (Eqs. 39-40), scaled by k
+        Hs, fs = self._Hs, self._fs
+        np.matmul(Gx.T, Gx, out=Hs)
+        tr = wy2 * float(Hs.trace()) + wd2 * self._tr_dtd
+        wt2 = 0.0
         if s.terminal_weight > 0.0:
             wt2 = wy2 * s.terminal_weight ** 2
             g = Gx[-1]
-            H += wt2 * np.multiply.outer(g, g)
-            f += (wt2 * cy[-1]) * g
-        np.multiply(self._cu, -u_prev, out=self.lo)
-        self.hi[:] = self.lo
-        self.lo += self._lo0
-        self.hi += self._hi0
+            tr += wt2 * float(g @ g)
+        k = s.n_decisions / tr if tr > 0.0 else math.nan
+        self._k, self._tr = k, tr
+        Hs *= wy2 * k
+        np.multiply(self._DtD, wd2 * k, out=self._tmp_h)
+        Hs += self._tmp_h
+        np.matmul(Gx.T, cy, out=fs)
+        fs *= wy2 * k / X_SCALE_M
+        if u_prev != 0.0:
+            np.multiply(self._Dtd0, wd2 * u_prev * k / X_SCALE_M, out=self._tmp_f)
+            fs += self._tmp_f
+        if wt2 > 0.0:
+            Hs += (wt2 * k) * np.multiply.outer(g, g)
+            fs += (wt2 * k * float(cy[-1]) / X_SCALE_M) * g
+        self._wt2 = wt2
+        # Eqs. (33)-(34): the bounds of rows that involve u(k-1) shift with it (the paper: the first move only)
+        if self._few_rows is not None:
+            los, his = self._los, self._his
+            for r, lo0, hi0, cu in self._few_rows:
+                los[r] = lo0 - cu * u_prev
+                his[r] = hi0 - cu * u_prev
+        else:
+            np.multiply(self._cus, -u_prev, out=self._tmp_c)
+            np.add(self._lo0s, self._tmp_c, out=self._los)
+            np.add(self._hi0s, self._tmp_c, out=self._his)
 
     def cost(self, x: FloatArray) -> float:
         """Value of Eq. (32) (plus the terminal term) for decision ``x`` at the last ``build``."""
@@ -410,21 +460,10 @@ class Mpc:
         """
         u_prev = float(u_past_m[0])
         self.build(theta, y_now_rad, y_past_rad, u_past_m, ref_rad)
-        H, f = self.H, self.f
-        if not math.isfinite(float(H.sum()) + float(f.sum()) + self.lo[0]):
-            return _held(u_prev, "non-finite QP data")
-        scale = float(H.trace())
-        if not scale > 0.0:
-            return _held(u_prev, "degenerate QP: zero Hessian")
-        # x = X_SCALE_M ξ (ξ in mm) and the cost divided by trace(H_mm)/m, so that mean diag = 1:
-        # H_ξ = H · m / trace(H),  f_ξ = f · m / (trace(H) · X_SCALE_M)
-        k = self.settings.n_decisions / scale
-        Hs, fs = self._Hs, self._fs
-        np.multiply(H, k, out=Hs)
-        np.multiply(f, k / X_SCALE_M, out=fs)
-        np.multiply(self.lo, 1.0 / X_SCALE_M, out=self._los)
-        np.multiply(self.hi, 1.0 / X_SCALE_M, out=self._his)
-        ok, xi, iters, solve_us, why = self._backend.solve(Hs, fs, self._los, self._his)
+        k = self._k
+        if not (math.isfinite(k) and math.isfinite(float(self._fs.sum())) and math.isfinite(u_prev)):
+            return _held(u_prev, "degenerate QP: zero Hessian" if self._tr == 0.0 else "non-finite QP data")
+        ok, xi, fval, iters, solve_us, why = self._backend.solve(self._Hs, self._fs, self._los, self._his)
         if not ok or xi is None:
             return _held(u_prev, why, iters, solve_us)
         x = xi * X_SCALE_M
@@ -439,9 +478,17 @@ class Mpc:
             if abs(clipped - u) > 1e-12:
                 notice = f"command clipped by {abs(clipped - u):.3g} m"
             u = clipped
-        y = self.outputs(x)
-        return MpcSolution("solved", u, tuple(z.tolist()), tuple(y.tolist()), iters, solve_us,
-                           self.cost(x), notice)
+        y = self._ybuf
+        np.matmul(self._Gx, x, out=y)
+        y += self._y0
+        # Eq. (32) = xᵀHx + 2fᵀx + c₀ = (2 X²/k) fval + c₀ with fval = ½ξᵀH_ξξ + f_ξᵀξ (Eq. 40)
+        cy = self._cy
+        w = self.weights
+        c0 = (w.w1 / st.s1_rad) ** 2 * float(cy @ cy) + (w.w2 / st.s2_m) ** 2 * u_prev * u_prev * self._d0d0
+        if self._wt2 > 0.0:
+            c0 += self._wt2 * float(cy[-1]) ** 2
+        cost = 2.0 * X_SCALE_M * X_SCALE_M / k * fval + c0
+        return MpcSolution("solved", u, tuple(z.tolist()), tuple(y.tolist()), iters, solve_us, cost, notice)
 
 
 def _held(u_prev: float, why: str | None, iters: int | None = None,
@@ -473,8 +520,8 @@ class _OsqpBackend:
         self._solver.setup(P_init, np.zeros(m), sparse.csc_matrix(mpc.A_con), -np.ones(n_con),
                            np.ones(n_con), **OSQP_SETTINGS)
 
-    def solve(self, H: FloatArray, f: FloatArray, lo: FloatArray,
-              hi: FloatArray) -> tuple[bool, FloatArray | None, int | None, float | None, str | None]:
+    def solve(self, H: FloatArray, f: FloatArray, lo: FloatArray, hi: FloatArray
+              ) -> tuple[bool, FloatArray | None, float, int | None, float | None, str | None]:
         H.take(self._flat, out=self._px)
         sv = self._solver
         sv.update(q=f, Px=self._px, l=lo, u=hi)
@@ -483,7 +530,7 @@ class _OsqpBackend:
         us = float(info.run_time) * 1e6
         iters = int(info.iter)
         if info.status_val not in (1, 2, -2):                # solved, solved inaccurate, max iterations
-            return False, None, iters, us, f"osqp: {info.status}"
+            return False, None, math.nan, iters, us, f"osqp: {info.status}"
         x = kkt_polish(H, f, self._A, lo, hi, res.x, res.y, feas_tol=FEAS_TOL_MM)
         if x is None:                                         # retry tighter from this point, once
             sv.update_settings(eps_abs=1e-11, eps_rel=1e-11)
@@ -494,8 +541,9 @@ class _OsqpBackend:
             if res.info.status_val in (1, 2, -2):
                 x = kkt_polish(H, f, self._A, lo, hi, res.x, res.y, feas_tol=FEAS_TOL_MM)
         if x is None:
-            return False, None, iters, us, f"osqp: {info.status}, no certified active set"
-        return True, x, iters, us, None
+            return False, None, math.nan, iters, us, f"osqp: {info.status}, no certified active set"
+        fval = 0.5 * float(x @ (H @ x)) + float(f @ x)
+        return True, x, fval, iters, us, None
 
 
 class _DaqpBackend:
@@ -514,17 +562,17 @@ class _DaqpBackend:
             raise RuntimeError(f"daqp setup failed ({flag})")
         self._model.settings = {"primal_tol": 1e-12, "dual_tol": 1e-12}
 
-    def solve(self, H: FloatArray, f: FloatArray, lo: FloatArray,
-              hi: FloatArray) -> tuple[bool, FloatArray | None, int | None, float | None, str | None]:
+    def solve(self, H: FloatArray, f: FloatArray, lo: FloatArray, hi: FloatArray
+              ) -> tuple[bool, FloatArray | None, float, int | None, float | None, str | None]:
         md = self._model
         flag = md.update(H=H, f=f, bupper=hi, blower=lo)
         if flag < 0:
-            return False, None, None, None, f"daqp: update failed ({flag})"
-        x, _fval, exitflag, info = md.solve()
+            return False, None, math.nan, None, None, f"daqp: update failed ({flag})"
+        x, fval, exitflag, info = md.solve()
         us = float(info["solve_time"]) * 1e6
         if exitflag != 1:
-            return False, None, int(info["iterations"]), us, f"daqp: exit flag {exitflag}"
-        return True, x, int(info["iterations"]), us, None
+            return False, None, math.nan, int(info["iterations"]), us, f"daqp: exit flag {exitflag}"
+        return True, x, float(fval), int(info["iterations"]), us, None
 
 
 def _make_backend(name: str, mpc: Mpc) -> Any:

@@ -132,8 +132,8 @@ class CvxpyBackend:
         s = self._mpc.settings
         return CvxpyProblem(self._mpc.order, s.horizon, s.u_max_m, s.du_max_m, s.blocks, s.terminal_weight)
 
-    def solve(self, H: FloatArray, f: FloatArray, lo: FloatArray,
-              hi: FloatArray) -> tuple[bool, FloatArray | None, int | None, float | None, str | None]:
+    def solve(self, H: FloatArray, f: FloatArray, lo: FloatArray, hi: FloatArray
+              ) -> tuple[bool, FloatArray | None, float, int | None, float | None, str | None]:
         mpc = self._mpc
         if mpc.order != self._order:
             self._order = mpc.order
@@ -151,9 +151,10 @@ class CvxpyBackend:
         us = None if stats is None or stats.solve_time is None else float(stats.solve_time) * 1e6
         iters = None if stats is None or stats.num_iters is None else int(stats.num_iters)
         if z is None or status != "optimal":
-            return False, None, iters, us, f"cvxpy: {status}"
-        x = z if mpc._identity else _blocks_from_inputs(z, mpc)
-        return True, x / 1e-3, iters, us, None
+            return False, None, float("nan"), iters, us, f"cvxpy: {status}"
+        xi = (z if mpc._identity else _blocks_from_inputs(z, mpc)) / 1e-3
+        fval = 0.5 * float(xi @ (H @ xi)) + float(f @ xi)
+        return True, xi, fval, iters, us, None
 
 
 def _blocks_from_inputs(z: FloatArray, mpc: Mpc) -> FloatArray:

@@ -63,9 +63,21 @@ def kkt_polish(H: FloatArray, f: FloatArray, A: FloatArray, lo: FloatArray, hi: 
 
 def _solve_active(H: FloatArray, f: FloatArray, A: FloatArray, lo: FloatArray, hi: FloatArray,
                   up: npt.NDArray[np.bool_], down: npt.NDArray[np.bool_], feas_tol: float) -> FloatArray | None:
+    x = _kkt_point(H, f, A, lo, hi, up, down, feas_tol)
+    if x is None and int(np.count_nonzero(up | down)) > 1:
+        keep = _independent(A, up | down)      # dependent active rows (e.g. box and rate bounds meeting)
+        x = _kkt_point(H, f, A, lo, hi, up & keep, down & keep, feas_tol)
+    return x
+
+
+def _kkt_point(H: FloatArray, f: FloatArray, A: FloatArray, lo: FloatArray, hi: FloatArray,
+               up: npt.NDArray[np.bool_], down: npt.NDArray[np.bool_], feas_tol: float) -> FloatArray | None:
+    """Solve the equality-constrained KKT system of the active set and test the KKT conditions."""
     m = H.shape[0]
     act = up | down
     k = int(np.count_nonzero(act))
+    if k > m:
+        return None
     if k == 0:
         try:
             x = -np.linalg.solve(H, f)
@@ -73,17 +85,14 @@ def _solve_active(H: FloatArray, f: FloatArray, A: FloatArray, lo: FloatArray, h
             return None
         lam = np.zeros(0)
     else:
-        if k > m or np.linalg.matrix_rank(A[act]) < k:
-            act = _independent(A, act)     # dependent active rows (e.g. box and rate bounds meeting)
-            up, down = up & act, down & act
-            k = int(np.count_nonzero(act))
         Aw = A[act]
-        bw = np.where(up[act], hi[act], lo[act])
         K = np.zeros((m + k, m + k))
         K[:m, :m] = H
         K[:m, m:] = Aw.T
         K[m:, :m] = Aw
-        rhs = np.concatenate([-f, bw])
+        rhs = np.empty(m + k)
+        rhs[:m] = -f
+        rhs[m:] = np.where(up[act], hi[act], lo[act])
         try:
             sol = np.linalg.solve(K, rhs)
         except np.linalg.LinAlgError:

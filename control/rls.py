@@ -110,8 +110,8 @@ class RlsEstimator:
         What the guards did in the last update, else None.
     """
 
-    __slots__ = ("_K", "_S", "_phi", "_since_check", "adapting", "err", "forgetting", "notice", "pred",
-                 "resets", "settings", "skipped", "theta")
+    __slots__ = ("_K", "_S", "_dtheta", "_phi", "_since_check", "_trace", "adapting", "err", "forgetting",
+                 "notice", "pred", "resets", "settings", "skipped", "theta")
 
     def __init__(self, settings: RlsSettings | None = None, *, adapting: bool = True) -> None:
         self.settings = settings if settings is not None else RlsSettings()
@@ -120,6 +120,8 @@ class RlsEstimator:
         self._S: FloatArray = np.zeros((m, m))
         self._phi = np.zeros(m)
         self._K = np.zeros(m)
+        self._dtheta = np.zeros(m)
+        self._trace = 0.0
         self.forgetting = self.settings.forgetting
         self.adapting = adapting
         self.skipped = 0
@@ -143,7 +145,7 @@ class RlsEstimator:
     @property
     def cov_trace(self) -> float:
         """trace(P(k)) = ‖S‖²_F."""
-        return float(np.vdot(self._S, self._S))
+        return self._trace
 
     def reset(self) -> None:
         """Return θ̂ to ``theta0`` (or 0) and P to ``p0 I``; counters are kept."""
@@ -193,7 +195,8 @@ class RlsEstimator:
         alpha = lam + float(phi @ phi)                        # λ + Ψᵀ P Ψ
         np.matmul(S, phi, out=K)
         K *= 1.0 / alpha                                      # Eq. (27): K = P Ψ / (λ + Ψᵀ P Ψ)
-        self.theta += K * err                                 # Eq. (25)
+        np.multiply(K, err, out=self._dtheta)
+        self.theta += self._dtheta                            # Eq. (25)
         K *= 1.0 / (1.0 + math.sqrt(lam / alpha))
         S -= np.multiply.outer(K, phi)                        # Eq. (28) in square-root form
         if lam != 1.0:
@@ -202,7 +205,8 @@ class RlsEstimator:
 
     def _guard(self) -> None:
         tr = float(np.vdot(self._S, self._S))
-        if not math.isfinite(tr) or not math.isfinite(float(np.sum(self.theta))):
+        self._trace = tr
+        if not math.isfinite(tr) or not math.isfinite(float(self.theta.sum())):
             if not np.all(np.isfinite(self.theta)):
                 s = self.settings
                 self.theta[:] = 0.0 if s.theta0 is None else s.theta0
@@ -222,6 +226,7 @@ class RlsEstimator:
         m = self._S.shape[0]
         self._S[:] = 0.0
         self._S[np.arange(m), np.arange(m)] = math.sqrt(self.settings.p0)
+        self._trace = float(np.vdot(self._S, self._S))
         self._since_check = 0
         if notice is not None:
             self.resets += 1

@@ -70,7 +70,9 @@ def test_recommended_preset_closed_loop() -> None:
     ap = Autopilot(AutopilotConfig.recommended(theta0=EXACT), ref_yaw_rad=math.radians(30))
     steps = _run(ap, LinearPlant(), 600)
     _assert_bounds(steps)
-    assert len(steps[-1].mpc.horizon_u_m) == 200
+    assert len(steps[-1].mpc.horizon_u_m) == 50
+    yaw = np.degrees([s.estimate.pred_yaw_rad for s in steps[-50:]])
+    assert np.all(np.abs(yaw - 30.0) < 1.0)
 
 
 def test_weight_change_applies_at_next_step_without_new_solver() -> None:
@@ -206,7 +208,8 @@ def test_presets() -> None:
         0.005, 1e-4, 1.0, 1000.0, None, "osqp")
     assert p.blocks is None and p.terminal_weight == 0.0
     r = AutopilotConfig.recommended()
-    assert r.horizon == 200 and r.blocks is not None and sum(r.blocks) <= r.horizon and r.backend == "daqp"
+    assert r.horizon == 50 and r.blocks is not None and sum(r.blocks) <= r.horizon and r.backend == "daqp"
+    assert r.p0 == 1e9 and r.weights == p.weights and (r.u_max_m, r.du_max_m) == (p.u_max_m, p.du_max_m)
     assert AutopilotConfig.paper(order=2).order == 2
     assert dataclasses.replace(r, backend="osqp").backend == "osqp"
     with pytest.raises(ValueError):

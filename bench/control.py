@@ -1,0 +1,146 @@
+"""Benchmark of one autopilot step (RLS update, QP build, QP solve, reports), in microseconds.
+
+All variants run in the same process on the same closed loop: the paper's configuration (ARX(5,5), p = 5,
+w1 = 1, w2 = 0.1) started from the exact model, on the exact ZOH discretization of the paper's F(s), tracking a
+30° step (rate and position bounds active for the first ~40 s, inactive afterwards). Measured per step with
+``time.perf_counter_ns`` around ``Autopilot.step`` (garbage collection paused while timing):
+
+- ``osqp_*``: the default backend (OSQP, warm-started, finished by the certified KKT polish);
+- ``daqp_*``: the DAQP backend (dual active set);
+- ``cvxpy_*``: the cvxpy backend (Eqs. 30-34 as a DPP problem, Clarabel), fewer steps;
+- ``unconstrained_*``: the same step with the QP replaced by Eq. (43), ``-H⁻¹ f`` (a dense solve), clipped — the
+  floor set by the RLS update, the QP build and Python.
+
+``step_us_median``/``step_us_p99`` are the default backend's. The machine is shared: ``loadavg`` is printed so
+that a slow run can be recognized. The last line printed is one JSON object.
+"""
+
+from __future__ import annotations
+
+import gc
+import json
+import math
+import os
+import pathlib
+import sys
+import time
+
+# Run as ``python bench/control.py``, this file's folder comes first on sys.path and its name would shadow
+# the ``control`` package: drop that folder before importing it.
+_HERE = pathlib.Path(__file__).resolve().parent
+sys.path[:] = [p for p in sys.path if pathlib.Path(p or ".").resolve() != _HERE]
+
+import numpy as np  # noqa: E402
+
+from control.angles import nearest_equivalent  # noqa: E402
+from control.arx import paper_fs_zoh  # noqa: E402
+from control.autopilot import Autopilot, AutopilotConfig  # noqa: E402
+
+N_STEPS = 3000
+N_CVXPY = 300
+WARMUP = 50
+STEP_RAD = math.radians(30.0)
+TARGET_MEDIAN_US = 30.0
+TARGET_SPEEDUP = 50.0
+
+
+class LinearPlant:
+    """y(k) of the exact ZOH of F(s) from the commands held over the previous intervals."""
+
+    def __init__(self) -> None:
+        m = paper_fs_zoh()
+        self.a, self.b = m.a, m.b
+        self.yh = [0.0] * 5
+        self.uh = [0.0] * 5
+
+    @property
+    def y(self) -> float:
+        return self.yh[0]
+
+    def step(self, u: float) -> None:
+        self.uh = [u, *self.uh[:-1]]
+        y = sum(self.b[j] * self.uh[j] for j in range(5)) - sum(self.a[j] * self.yh[j] for j in range(5))
+        self.yh = [y, *self.yh[:-1]]
+
+
+def _stats(ns: list[int]) -> tuple[float, float]:
+    us = np.asarray(ns[WARMUP:], dtype=float) / 1e3
+    return float(np.median(us)), float(np.percentile(us, 99))
+
+
+def time_backend(backend: str, n: int) -> tuple[float, float, int]:
+    """Median and p99 of ``Autopilot.step`` (µs) and the number of steps not "solved"."""
+    theta = tuple(paper_fs_zoh().theta.tolist())
+    ap = Autopilot(AutopilotConfig.paper(theta0=theta, backend=backend), ref_yaw_rad=STEP_RAD)
+    plant = LinearPlant()
+    ns: list[int] = []
+    bad = 0
+    clock = time.perf_counter_ns
+    gc.disable()
+    try:
+        for _ in range(n):
+            y = plant.y
+            t0 = clock()
+            s = ap.step(y)
+            ns.append(clock() - t0)
+            bad += s.mpc.status != "solved"
+            plant.step(s.u_m)
+    finally:
+        gc.enable()
+    med, p99 = _stats(ns)
+    return med, p99, bad
+
+
+def time_unconstrained(n: int) -> tuple[float, float]:
+    """The same step with the QP solved as Eq. (43) and the command clipped (no reports)."""
+    theta = tuple(paper_fs_zoh().theta.tolist())
+    ap = Autopilot(AutopilotConfig.paper(theta0=theta, backend="daqp"), ref_yaw_rad=STEP_RAD)
+    est, hist, mpc = ap._est, ap._hist, ap._mpc          # the autopilot's own parts, driven by hand
+    plant = LinearPlant()
+    ns: list[int] = []
+    u_prev = 0.0
+    hist.fill([0.0], [0.0])
+    clock = time.perf_counter_ns
+    gc.disable()
+    try:
+        for _ in range(n):
+            y = plant.y
+            t0 = clock()
+            est.update(hist.psi, y)
+            mpc.build(est.theta, y, hist.y_past, hist.u_past, nearest_equivalent(STEP_RAD, y))
+            x = -np.linalg.solve(mpc._Hs, mpc._fs)
+            u = min(max(float(x[0]) * 1e-3, u_prev - 1e-4, -0.005), u_prev + 1e-4, 0.005)
+            hist.push(y, u)
+            ns.append(clock() - t0)
+            u_prev = u
+            plant.step(u)
+    finally:
+        gc.enable()
+    return _stats(ns)
+
+
+def main() -> None:
+    out: dict[str, object] = {"loadavg_1min": os.getloadavg()[0], "steps": N_STEPS}
+    osqp_med, osqp_p99, osqp_bad = time_backend("osqp", N_STEPS)
+    daqp_med, daqp_p99, daqp_bad = time_backend("daqp", N_STEPS)
+    unc_med, unc_p99 = time_unconstrained(N_STEPS)
+    cvx_med, cvx_p99, cvx_bad = time_backend("cvxpy", N_CVXPY)
+    out.update({
+        "step_us_median": osqp_med, "step_us_p99": osqp_p99, "backend": "osqp",
+        "osqp_us_median": osqp_med, "osqp_us_p99": osqp_p99, "osqp_not_solved": osqp_bad,
+        "daqp_us_median": daqp_med, "daqp_us_p99": daqp_p99, "daqp_not_solved": daqp_bad,
+        "cvxpy_us_median": cvx_med, "cvxpy_us_p99": cvx_p99, "cvxpy_not_solved": cvx_bad,
+        "unconstrained_us_median": unc_med, "unconstrained_us_p99": unc_p99,
+        "speedup_vs_cvxpy_osqp": cvx_med / osqp_med, "speedup_vs_cvxpy_daqp": cvx_med / daqp_med,
+        "target_median_us": TARGET_MEDIAN_US, "target_speedup": TARGET_SPEEDUP,
+        "osqp_meets_targets": osqp_med <= TARGET_MEDIAN_US and cvx_med / osqp_med >= TARGET_SPEEDUP,
+        "daqp_meets_targets": daqp_med <= TARGET_MEDIAN_US and cvx_med / daqp_med >= TARGET_SPEEDUP,
+        "loadavg_1min_end": os.getloadavg()[0],
+    })
+    for key in ("osqp", "daqp", "unconstrained", "cvxpy"):
+        print(f"{key:14s} median {out[f'{key}_us_median']:9.1f} us   p99 {out[f'{key}_us_p99']:9.1f} us")
+    print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    main()
