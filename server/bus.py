@@ -134,11 +134,17 @@ def zenoh_config(opts: ZenohOptions) -> zenoh.Config:
         conf.insert_json5("connect/endpoints", json.dumps(list(opts.connect)))
     if opts.listen:
         conf.insert_json5("listen/endpoints", json.dumps(list(opts.listen)))
+    if opts.mode == "client" and json.loads(conf.get_json("connect/timeout_ms")) is None:
+        # A client cannot work without its router; by default Zenoh gives up at once. Wait for it instead, so
+        # that a vehicle started before the router does not crash (a config file's timeout_ms wins).
+        conf.insert_json5("connect/timeout_ms", '{"client": -1}')
     return conf
 
 
 def open_session(opts: ZenohOptions) -> zenoh.Session:
     """Open a Zenoh session; close it with ``session.close()`` (or use it as a context manager)."""
+    if opts.mode == "client":
+        log.info("zenoh client: waiting for a router at %s", ", ".join(opts.connect) or "(config file)")
     session = zenoh.open(zenoh_config(opts))
     log.info("zenoh %s session %s (connect=%s, listen=%s, multicast scouting %s)", opts.mode, session.zid(),
              list(opts.connect), list(opts.listen), "on" if opts.scout else "off")

@@ -205,3 +205,21 @@ def test_rate_limited_log_suppresses_and_counts(caplog) -> None:
     assert msgs[0] == "bad command x" and msgs[1] == "another topic"
     assert msgs[2] == "bad command y (9 similar suppressed in the last 0.2 s)"
     assert len(msgs) == 3
+
+
+def test_a_client_started_before_its_router_waits_for_it() -> None:
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    opened: list = []
+    t = threading.Thread(target=lambda: opened.append(bus.open_session(bus.ZenohOptions(mode="client",
+                                                                                        connect=(ep,)))))
+    t.start()
+    time.sleep(0.5)
+    assert not opened  # still waiting: no router yet
+    with bus.open_session(bus.ZenohOptions(mode="router", listen=(ep,))) as router:
+        t.join(20)
+        assert opened, "the client never connected"
+        client = opened[0]
+        try:
+            assert wait_for(lambda: [str(z) for z in client.info.routers_zid()] == [str(router.zid())])
+        finally:
+            client.close()

@@ -1,0 +1,230 @@
+"""``glider sim`` and ``glider router`` as real processes; this test process is the operator on the bus.
+
+Loopback endpoints on free ports, multicast scouting off (the default of server.bus).
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+import numpy as np
+import pytest
+
+from server import bus, schema
+
+pytestmark = pytest.mark.timeout(120)
+
+DT_S = 0.1
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def endpoint() -> str:
+    return f"tcp/127.0.0.1:{free_port()}"
+
+
+def wait_for(cond, timeout_s: float = 30.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if cond():
+            return True
+        time.sleep(0.02)
+    return bool(cond())
+
+
+@contextmanager
+def glider(*args: str) -> Iterator[subprocess.Popen]:
+    """``glider ARGS`` in its own process group, stopped with SIGTERM (as an operator's Ctrl-C would)."""
+    proc = subprocess.Popen([sys.executable, "-m", "server", "--log-level", "WARNING", *args],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    try:
+        yield proc
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGTERM)
+        try:
+            out, _ = proc.communicate(timeout=15)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            out, _ = proc.communicate()
+        assert proc.returncode in (0, -signal.SIGTERM), out
+
+
+class Operator:
+    """A session in this process that collects telemetry and events of every glider."""
+
+    def __init__(self, opts: bus.ZenohOptions) -> None:
+        self.session = bus.open_session(opts)
+        self.telemetry: list[schema.Telemetry] = []
+        self.recv_wall: list[float] = []
+        self.events: list = []
+        self._lock = threading.Lock()
+        self.session.declare_subscriber(schema.ALL_TELEMETRY, self._tel)
+        self.session.declare_subscriber(schema.ALL_EVENTS, self._ev)
+
+    def _tel(self, sample) -> None:
+        rec = schema.Telemetry.model_validate_json(bus.payload_bytes(sample))
+        with self._lock:
+            self.telemetry.append(rec)
+            self.recv_wall.append(time.time())
+
+    def _ev(self, sample) -> None:
+        ev = schema.EVENT.validate_json(bus.payload_bytes(sample))
+        with self._lock:
+            self.events.append(ev)
+
+    def records(self, glider: str) -> list[schema.Telemetry]:
+        with self._lock:
+            return [r for r in self.telemetry if r.glider == glider]
+
+    def ack(self, cmd_id: str) -> schema.AckEvent | None:
+        with self._lock:
+            return next((e for e in self.events if isinstance(e, schema.AckEvent) and e.cmd_id == cmd_id), None)
+
+    def alive(self) -> set[str]:
+        return {schema.glider_of_key(str(r.ok.key_expr))
+                for r in self.session.liveliness().get(schema.ALL_ALIVE, timeout=2.0) if r.ok is not None}
+
+    def close(self) -> None:
+        self.session.close()
+
+
+@pytest.fixture
+def operator_for():
+    ops: list[Operator] = []
+
+    def make(opts: bus.ZenohOptions) -> Operator:
+        ops.append(Operator(opts))
+        return ops[-1]
+
+    yield make
+    for op in ops:
+        op.close()
+
+
+def assert_gapless(recs: list[schema.Telemetry]) -> None:
+    seqs = [r.seq for r in recs]
+    assert seqs == list(range(seqs[0], seqs[0] + len(seqs))), "seq gaps or reordering"
+
+
+def test_a_sim_process_publishes_every_record_in_order_and_obeys_a_weights_command(operator_for) -> None:
+    ep = endpoint()
+    with glider("sim", "--id", "proc-1", "--zenoh-listen", ep):
+        op = operator_for(bus.ZenohOptions(connect=(ep,)))
+        assert wait_for(lambda: len(op.records("proc-1")) >= 5), "no telemetry from the sim process"
+        assert op.alive() == {"proc-1"}
+        n0 = len(op.records("proc-1"))
+        time.sleep(3.0)
+        recs = op.records("proc-1")
+        assert_gapless(recs)
+        new = recs[n0:]
+        wall = np.array([r.wall_time for r in new])
+        rate_hz = (len(new) - 1) / (wall[-1] - wall[0])
+        assert 9.0 < rate_hz < 11.0
+        assert np.allclose(np.diff([r.t_s for r in new]), DT_S)
+        old_w = (recs[-1].w1, recs[-1].w2)
+        op.session.put(schema.cmd_key("proc-1"), json.dumps({"type": "weights", "id": "rt-1", "w1": 3.0,
+                                                              "w2": 0.3}))
+        assert wait_for(lambda: op.ack("rt-1") is not None, 5.0), "no ack"
+        ack = op.ack("rt-1")
+        assert ack.ok and ack.changes["w1"] == schema.Change(old=old_w[0], new=3.0)
+        assert wait_for(lambda: op.records("proc-1")[-1].t_s >= ack.t_s, 5.0)
+        by_t = {round(r.t_s / DT_S): r for r in op.records("proc-1")}
+        k = round(ack.t_s / DT_S)
+        assert (by_t[k - 1].w1, by_t[k - 1].w2) == old_w  # the record before the ack: old weights
+        assert (by_t[k].w1, by_t[k].w2) == (3.0, 0.3)  # the next record after the command: new weights
+        assert by_t[k].counters.cmds_ok == 1
+        cfg = bus.query_config(op.session, "proc-1")
+        assert cfg is not None and (cfg.w1, cfg.w2) == (3.0, 0.3)
+        assert_gapless(op.records("proc-1"))
+
+
+def test_a_flood_of_garbage_leaves_the_control_rate_undisturbed(operator_for) -> None:
+    ep = endpoint()
+    with glider("sim", "--id", "flood", "--zenoh-listen", ep):
+        op = operator_for(bus.ZenohOptions(connect=(ep,)))
+        assert wait_for(lambda: len(op.records("flood")) >= 10)
+        key = schema.cmd_key("flood")
+        garbage = [b"{", b"\xff" * 300, b'{"type":"weights","id":"x","w1":NaN,"w2":1}', b"[]" * 100,
+                   b'{"type":"warp","id":"y"}', b'{"type":"manual","id":"z","u_m":1}', b"x" * 20_000]
+        t_start = time.time()
+        sent = 0
+        while time.time() - t_start < 3.0:  # as fast as this process can put, for 3 s
+            for g in garbage:
+                op.session.put(key, g)
+            sent += len(garbage)
+        t_end = time.time()
+        time.sleep(0.5)
+        op.session.put(key, json.dumps({"type": "reference", "id": "still-there", "yaw_rad": 0.2}))
+        assert wait_for(lambda: op.ack("still-there") is not None, 5.0)
+        assert op.ack("still-there").ok
+        recs = op.records("flood")
+        assert_gapless(recs)
+        during = [r for r in recs if t_start + 0.2 <= r.wall_time <= t_end]
+        wall = np.array([r.wall_time for r in during])
+        assert sent > 1000
+        assert (len(during) - 1) / (wall[-1] - wall[0]) == pytest.approx(10.0, rel=0.1)
+        assert np.diff(wall).max() < 0.35
+        last = recs[-1].counters
+        assert last.cmds_rejected > 50 and last.cmds_dropped > 0
+        assert last.deadline_misses <= 3
+        errors = [e for e in op.events if isinstance(e, schema.NoticeEvent) and e.type == "error"]
+        assert 1 <= len(errors) <= 6  # reported, rate-limited (at most one per second)
+
+
+def test_two_processes_joined_through_glider_router(operator_for) -> None:
+    """The sims and this operator are Zenoh *clients*: they can only reach each other through the router."""
+    ep = endpoint()
+    with glider("router", "--zenoh-listen", ep), \
+            glider("sim", "--id", "ra", "--zenoh-mode", "client", "--zenoh-connect", ep), \
+            glider("sim", "--id", "rb", "--count", "2", "--zenoh-mode", "client", "--zenoh-connect", ep):
+        op = operator_for(bus.ZenohOptions(mode="client", connect=(ep,)))
+        ids = {"ra", "rb-0", "rb-1"}
+        assert wait_for(lambda: {r.glider for r in op.telemetry} == ids), {r.glider for r in op.telemetry}
+        assert wait_for(lambda: op.alive() == ids, 10.0)
+        op.session.put(schema.cmd_key("rb-1"), json.dumps({"type": "controller", "id": "via-router",
+                                                           "enabled": False}))
+        assert wait_for(lambda: op.ack("via-router") is not None, 5.0)
+        ack = op.ack("via-router")
+        assert ack.ok and ack.glider == "rb-1"
+        assert wait_for(lambda: op.records("rb-1")[-1].mode == "off", 5.0)
+        assert op.records("rb-0")[-1].mode == "auto" and op.records("ra")[-1].mode == "auto"
+        for g in ids:
+            assert_gapless(op.records(g))
+
+
+def test_a_fast_fleet_process_runs_far_above_real_time(operator_for) -> None:
+    ep = endpoint()
+    with glider("sim", "--id", "fast", "--count", "2", "--fast", "--zenoh-listen", ep):
+        op = operator_for(bus.ZenohOptions(connect=(ep,)))
+        assert wait_for(lambda: len(op.records("fast-1")) > 100)
+        t0 = time.monotonic()
+        n0 = len(op.records("fast-0"))
+        time.sleep(1.0)
+        rate = (len(op.records("fast-0")) - n0) / (time.monotonic() - t0)
+        assert rate > 100.0  # records per second per glider, ten times real time at the least
+        assert {r.glider for r in op.telemetry} == {"fast-0", "fast-1"}
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    (["--id", "Bad Id"], "invalid glider id"),
+    (["--id", "ok", "--count", "0"], "--count must be >= 1"),
+    (["--id", "ok", "--scenario", "storm"], "unknown scenario"),
+    (["--id", "x" * 31, "--count", "12"], "invalid glider id"),
+])
+def test_sim_refuses_bad_arguments(args: list[str], message: str) -> None:
+    out = subprocess.run([sys.executable, "-m", "server", "sim", *args], capture_output=True, text=True,
+                         timeout=60)
+    assert out.returncode == 2 and message in out.stdout + out.stderr
