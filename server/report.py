@@ -277,7 +277,8 @@ def report_markdown(summaries: dict[str, dict[str, Any]], *, seed: int, quick: b
           f"{timing['steps']} control steps in {timing['runs_wall_s']:.1f} s of runs, "
           f"{timing['total_wall_s']:.1f} s with all files, on {timing['workers']} worker process(es). "
           "Every experiment's `DIR/NAME/` also holds `telemetry.csv`, `summary.json` (all numbers below and "
-          "more) and `recording.rrd` (open with `rerun recording.rrd`).", ""]
+          "more) and `recording.rrd` (open with `rerun recording.rrd`). This page in the repository is "
+          "regenerated with `glider experiment all --out /tmp/exp --docs docs`.", ""]
     if timing.get("paper_start"):
         L += ["**Run with `--paper-start`:** the 5th-order MPC runs start from the printed Tables 4 and 6, "
               "not from our own estimates as described below.", ""]
