@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import signal
 from typing import Any
 
 HELP = "run the operator service (REST, WebSocket, control panel) on an existing Zenoh bus"
@@ -28,7 +29,7 @@ def settings_from_args(args: argparse.Namespace) -> Any:
     from server.settings import Settings
 
     overrides = {k: getattr(args, k) for k in ("host", "port", "token") if getattr(args, k, None) is not None}
-    return Settings(**overrides).with_token()  # type: ignore[arg-type]
+    return Settings(**overrides).with_token()
 
 
 def serve_app(app: Any, settings: Any) -> int:
@@ -54,7 +55,16 @@ def serve_app(app: Any, settings: Any) -> int:
         finally:
             task.cancel()
 
-    asyncio.run(main())
+    # uvicorn shuts down gracefully on SIGINT/SIGTERM, then re-raises the signal to the handler that was there
+    # before it. Absorbing that second delivery lets the caller's cleanup run (vehicles end their dives, the
+    # Zenoh session closes) and the process exit 0.
+    previous = signal.signal(signal.SIGTERM, lambda *_: None)
+    try:
+        asyncio.run(main())
+    except KeyboardInterrupt:  # Ctrl-C, re-raised after the graceful shutdown
+        pass
+    finally:
+        signal.signal(signal.SIGTERM, previous)
     return 0
 
 

@@ -18,7 +18,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from server.fleet import AckTimeout, FleetView
 from server.history import ChangeHistory
 from server.routes.deps import Authorized, FleetDep, HistoryDep, client_label
-from server.routes.gliders import known_glider
+from server.routes.gliders import KnownGlider
 from server.schema import (
     Change,
     ControllerBody,
@@ -59,7 +59,6 @@ class CommandResult(BaseModel):
 async def _command(
     request: Request, fleet: FleetView, history: ChangeHistory, glider: str, cmd: Any
 ) -> CommandResult:
-    known_glider(fleet, glider)
     t0 = time.perf_counter()
     try:
         ack = await fleet.send(glider, cmd)
@@ -78,37 +77,37 @@ async def _command(
 
 
 @router.put("/api/gliders/{glider}/weights", responses=_ERRORS, summary="set the MPC weights w1, w2")
-async def put_weights(glider: str, body: WeightsBody, request: Request, fleet: FleetDep,
+async def put_weights(glider: KnownGlider, body: WeightsBody, request: Request, fleet: FleetDep,
                       history: HistoryDep) -> CommandResult:
-    cmd = WeightsCmd(type="weights", id=fleet.new_cmd_id(), w1=body.w1, w2=body.w2)
+    cmd = WeightsCmd(type="weights", id=fleet.new_cmd_id(), glider=glider, w1=body.w1, w2=body.w2)
     return await _command(request, fleet, history, glider, cmd)
 
 
 @router.put("/api/gliders/{glider}/reference", responses=_ERRORS,
             summary="set the reference heading (heading_deg in [0, 360) or yaw_rad in (-pi, pi])")
-async def put_reference(glider: str, body: ReferenceBody, request: Request, fleet: FleetDep,
+async def put_reference(glider: KnownGlider, body: ReferenceBody, request: Request, fleet: FleetDep,
                         history: HistoryDep) -> CommandResult:
-    cmd = ReferenceCmd(type="reference", id=fleet.new_cmd_id(), yaw_rad=body.to_yaw_rad())
+    cmd = ReferenceCmd(type="reference", id=fleet.new_cmd_id(), glider=glider, yaw_rad=body.to_yaw_rad())
     return await _command(request, fleet, history, glider, cmd)
 
 
 @router.put("/api/gliders/{glider}/controller", responses=_ERRORS, summary="switch the MPC on (auto) or off")
-async def put_controller(glider: str, body: ControllerBody, request: Request, fleet: FleetDep,
+async def put_controller(glider: KnownGlider, body: ControllerBody, request: Request, fleet: FleetDep,
                          history: HistoryDep) -> CommandResult:
-    cmd = ControllerCmd(type="controller", id=fleet.new_cmd_id(), enabled=body.enabled)
+    cmd = ControllerCmd(type="controller", id=fleet.new_cmd_id(), glider=glider, enabled=body.enabled)
     return await _command(request, fleet, history, glider, cmd)
 
 
 @router.put("/api/gliders/{glider}/manual", responses=_ERRORS, summary="command the moving mass y_G directly")
-async def put_manual(glider: str, body: ManualBody, request: Request, fleet: FleetDep,
+async def put_manual(glider: KnownGlider, body: ManualBody, request: Request, fleet: FleetDep,
                      history: HistoryDep) -> CommandResult:
-    cmd = ManualCmd(type="manual", id=fleet.new_cmd_id(), u_m=body.u_m)
+    cmd = ManualCmd(type="manual", id=fleet.new_cmd_id(), glider=glider, u_m=body.u_m)
     return await _command(request, fleet, history, glider, cmd)
 
 
 @router.post("/api/gliders/{glider}/estimator", responses=_ERRORS, summary="reset or reconfigure the estimator")
-async def post_estimator(glider: str, body: EstimatorBody, request: Request, fleet: FleetDep,
+async def post_estimator(glider: KnownGlider, body: EstimatorBody, request: Request, fleet: FleetDep,
                          history: HistoryDep) -> CommandResult:
-    cmd = EstimatorCmd(type="estimator", id=fleet.new_cmd_id(), reset=body.reset, order=body.order,
-                       forgetting=body.forgetting)
+    cmd = EstimatorCmd(type="estimator", id=fleet.new_cmd_id(), glider=glider, reset=body.reset,
+                       order=body.order, forgetting=body.forgetting)
     return await _command(request, fleet, history, glider, cmd)

@@ -2,9 +2,9 @@
 from __future__ import annotations
 
 import time
-from typing import Any
+from typing import Annotated, Any
 
-from fastapi import APIRouter, HTTPException
+from fastapi import APIRouter, Depends, HTTPException
 
 from server.fleet import FleetView, GliderState
 from server.routes.deps import FleetDep
@@ -18,6 +18,15 @@ def known_glider(fleet: FleetView, glider: str) -> GliderState:
     if st is None:
         raise HTTPException(404, f"unknown glider {glider!r}")
     return st
+
+
+def _known(glider: str, fleet: FleetDep) -> str:
+    known_glider(fleet, glider)
+    return glider
+
+
+# A path ``{glider}`` the bus has shown; 404 before anything else (a malformed id can never reach a key).
+KnownGlider = Annotated[str, Depends(_known)]
 
 
 @router.get("/api/gliders", summary="the fleet: one row per glider seen on the bus")

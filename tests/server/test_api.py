@@ -137,6 +137,9 @@ def test_unknown_glider_is_404_for_reads_and_writes(system: dict[str, Any]) -> N
     assert http.get("/api/gliders/nobody").status_code == 404
     r = http.put("/api/gliders/nobody/weights", json={"w1": 1.0, "w2": 0.1}, headers=AUTH)
     assert r.status_code == 404 and "nobody" in r.json()["detail"]
+    for bad in ["Bad%20Id", "x" * 40, "a*"]:  # not even a valid id: never a key on the bus, never a 500
+        assert http.put(f"/api/gliders/{bad}/manual", json={"u_m": 0.0}, headers=AUTH).status_code == 404
+        assert http.get(f"/api/gliders/{bad}").status_code == 404
 
 
 # --- auth -----------------------------------------------------------------------------------------------------
