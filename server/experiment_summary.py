@@ -30,12 +30,12 @@ def _ab(theta: np.ndarray, order: int) -> dict[str, list[float]]:
     return {"a": [float(-v) for v in theta[:order]], "b": [float(v) for v in theta[order:]]}
 
 
-def estimator_summary(tr: ex.Trace, t_eval_s: float) -> dict[str, object]:
+def estimator_summary(tr: ex.Trace, t_eval_s: float) -> dict[str, Any]:
     """Sec. 5.1 metrics: final θ (Table 4), convergence times, one-step prediction error (Fig. 9)."""
     late = ex.window(tr, t_eval_s)
     dy = np.r_[0.0, np.diff(tr.yaw_unwrapped_rad)]
     theta_ls, res_ls = ex.offline_fit(tr, tr.order, t_eval_s)
-    out: dict[str, object] = {
+    out: dict[str, Any] = {
         "final": _ab(tr.theta[-1], tr.order),
         "param_convergence_s": ex.param_convergence_s(tr),
         "prediction_convergence_s": ex.prediction_convergence_s(tr),
@@ -55,7 +55,7 @@ def estimator_summary(tr: ex.Trace, t_eval_s: float) -> dict[str, object]:
     return out
 
 
-def closed_loop_summary(tr: ex.Trace, energy: Callable[[np.ndarray], float] | None = None) -> dict[str, object]:
+def closed_loop_summary(tr: ex.Trace, energy: Callable[[np.ndarray], float] | None = None) -> dict[str, Any]:
     """Tracking, input and vibration metrics of an MPC run (Secs. 5.2-5.4, 6)."""
     spec = tr.spec
     active = ex.window(tr, spec.active_from_s)
@@ -69,7 +69,7 @@ def closed_loop_summary(tr: ex.Trace, energy: Callable[[np.ndarray], float] | No
         hold &= ~ex.window(tr, t0, t0 + TRANSIENT_SHARE * spec.duration_s)
     status = np.array(tr.mpc_status)
     solve = tr.solve_us[np.isfinite(tr.solve_us)]
-    out: dict[str, object] = {
+    out: dict[str, Any] = {
         "order": spec.order, "w1": spec.w1, "w2": spec.w2,
         "tracking_rms_rad": ex.rms(err[active]),
         "tracking_hold_rms_rad": ex.rms(err[hold]),
@@ -159,7 +159,7 @@ def summarize(name: str, own: Sequence[ex.Trace], providing: dict[str, ex.Trace]
     elif name == "weight-sweep":
         rows = [{"w2": tr.spec.w2, **runs[tr.spec.key], "paper_energy_j": PAPER_TABLE5.get(tr.spec.w2)}
                 for tr in own]
-        energies = [r["energy_j"] for r in rows]
+        energies = [float(r["energy_j"]) for r in rows]
         out.update(by_w2=rows, energy_falls_with_w2=all(b <= a for a, b in itertools.pairwise(energies)))
     elif name == "order":
         out.update(by_order={str(tr.spec.order): runs[tr.spec.key] for tr in own},

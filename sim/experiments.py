@@ -308,7 +308,7 @@ def _empty(spec: RunSpec, n: int, theta0: FloatArray | None) -> Trace:
     nan = np.full(n, np.nan)
     m = 2 * spec.order
     return Trace(
-        spec=spec, t_s=np.arange(n) * DT_S, yaw_rad=nan.copy(), yaw_unwrapped_rad=nan.copy(),
+        spec=spec, t_s=np.arange(n, dtype=np.float64) * DT_S, yaw_rad=nan.copy(), yaw_unwrapped_rad=nan.copy(),
         true_yaw_rad=nan.copy(), roll_rad=nan.copy(), pitch_rad=nan.copy(), depth_m=nan.copy(), x_m=nan.copy(),
         y_m=nan.copy(), speed_m_s=nan.copy(), buoyancy_n=nan.copy(), yaw_disturbance_rad=nan.copy(),
         ref_yaw_rad=nan.copy(), u_m=nan.copy(), mode=["off"] * n, theta=np.full((n, m), np.nan),
