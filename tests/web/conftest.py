@@ -84,7 +84,8 @@ def service() -> Iterator[dict[str, Any]]:
             with httpx.Client(base_url=url, timeout=10.0) as http:
                 wait_for(lambda: any(g["glider"] == GLIDER for g in http.get("/api/gliders").json()), 20.0,
                          "the glider on the bus")
-                yield {"url": url, "http": http, "fleet": fleet, "glider": GLIDER, "token": TOKEN}
+                yield {"url": url, "http": http, "fleet": fleet, "server": server, "glider": GLIDER,
+                       "token": TOKEN}
         finally:
             fleet.stop()
             server.should_exit = True

@@ -109,10 +109,15 @@ def test_without_a_token_writes_are_refused_as_unauthorized(page: Page, service:
     expect(page.locator("#controller-status")).to_contain_text("refused (401): not authorized", timeout=5_000)
 
 
-def test_a_vehicle_that_leaves_the_bus_shows_as_gone(page: Page, service: dict[str, Any]) -> None:
+def test_a_vehicle_that_leaves_and_a_service_that_dies_are_shown(page: Page, service: dict[str, Any]) -> None:
+    """The last test of the module: it stops the vehicle, then the service."""
     _open(page, service)
     expect(page.locator("#conn")).to_have_text("live", timeout=10_000)
-    service["fleet"].stop()  # the last test of the module: the vehicle goes away
+    service["fleet"].stop()
     expect(page.locator("#conn")).to_have_text("vehicle gone", timeout=10_000)
     expect(page.locator("#stale-banner")).to_contain_text("left the bus")
     expect(page.locator(f'#fleet-list li[data-glider="{GLIDER}"] .dot.gone')).to_be_visible(timeout=5_000)
+    service["server"].should_exit = True
+    expect(page.locator("#conn")).to_have_text("disconnected — reconnecting", timeout=15_000)
+    expect(page.locator("#stale-banner")).to_contain_text("Disconnected from the service")
+    assert "is-stale" in (page.locator("body").get_attribute("class") or "")
