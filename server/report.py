@@ -376,9 +376,10 @@ def _sec_buoyancy_steps(s: dict[str, dict[str, Any]], image_prefix: str) -> list
           "Fig. 16, but with w2 = 0 it oscillates about the reference by up to "
           f"±{_deg_s(r['tracking_hold_max_rad'])}° with Δu at its bound most of the time "
           f"(Δu RMS {_f(r['du_rms_m'], '.3f', 1e3)} mm of 0.1 mm): the "
-          "p = 5 horizon sees 0.5 s, too short to brake a turn under |Δu| ≤ 0.1 mm, and the start model (our "
-          "Table 4) is a poor one-step predictor (Sec. 5.1 above). The paper's Fig. 16 is too coarse to show or "
-          "exclude such a cycle. " + _steps_text(b["buoyancy_steps"]), ""]
+          "p = 5 horizon sees 0.5 s, too short to brake a turn under |Δu| ≤ 0.1 mm with a model that is a poor "
+          "one-step predictor (our Table 4, Sec. 5.1 above). The model matters most: in Sec. 5.4 below, the same "
+          "run dies out of its cycle once the disturbance has excited a better estimate. The paper's Fig. 16 is "
+          "too coarse to show or exclude such a cycle. " + _steps_text(b["buoyancy_steps"]), ""]
     L += _images(b, "buoyancy-steps", image_prefix)
     return L
 

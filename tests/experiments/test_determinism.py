@@ -5,6 +5,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from server.cli import main
 from server.cli.experiment import run_experiments
@@ -54,3 +55,12 @@ def test_paper_start_uses_the_printed_tables(tmp_path: Path) -> None:
     assert run["start"] == {"a": [-0.58, -0.37, -0.18, -0.0095, 0.16], "b": [-0.080, -0.17, -0.17, -0.13, -0.093]}
     assert s["buoyancy-steps"]["runs"][0]["key"].endswith("-paper-start")
     assert run["mpc_held"] == 0 and run["du_abs_max_m"] <= 1e-4 * (1 + 1e-9)
+
+
+def test_bad_arguments_are_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["experiment", "estimator", "--out", str(tmp_path), "--workers", "0"]) == 2
+    assert "--workers must be >= 1" in capsys.readouterr().err
+    assert main(["experiment", "estimator", "--out", str(tmp_path), "--seed", "-1"]) == 2
+    with pytest.raises(SystemExit):
+        main(["experiment", "no-such-experiment", "--out", str(tmp_path)])
+    assert not any(tmp_path.iterdir())  # nothing written
