@@ -122,7 +122,7 @@ def _pipeline(pool: _Pool, names: list[str], table: dict[str, tuple[RunSpec, ...
     """
     from sim import experiments as ex
 
-    out, seed_, quick, epoch = write_args
+    out, _, quick, epoch = write_args
     traces: dict[str, Trace] = {}
     provider_keys = {p.key for p in pre.values()}
     first = [s for s in specs if s.key in provider_keys or s.start not in pre]
@@ -143,8 +143,7 @@ def _pipeline(pool: _Pool, names: list[str], table: dict[str, tuple[RunSpec, ...
             traces[spec.key] = fut.result()
             pool.finished(spec, bar)
         last_run = time.perf_counter()
-        if later and all(k in traces for k in provider_keys if any(s.start in pre and pre[s.start].key == k
-                                                                   for s in later)):
+        if later and {pre[s.start].key for s in later} <= traces.keys():
             finals = {n: ex.final_estimates(traces[p.key]) for n, p in pre.items() if p.key in traces}
             launch(later, finals)
             later = []
@@ -152,7 +151,7 @@ def _pipeline(pool: _Pool, names: list[str], table: dict[str, tuple[RunSpec, ...
             if name not in writing and all(s.key in traces for s in table[name]):
                 providing = {k: traces[p.key] for k, p in pre.items() if p.key in traces}
                 writing[name] = pool.submit(write_experiment, name, [traces[s.key] for s in table[name]],
-                                            providing, out / name, seed_, quick, epoch)
+                                            providing, out / name, seed, quick, epoch)
     return {name: writing[name].result() for name in names}, last_run
 
 
