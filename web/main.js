@@ -113,7 +113,10 @@ async function select(glider) {
     const [detail, hist] = await Promise.all([getJSON(`/api/gliders/${glider}`),
       getJSON(`/api/gliders/${glider}/history?limit=50`)]);
     if (state.glider !== glider) return;
-    if (detail.config) plots.dtS = detail.config.dt_s;
+    if (detail.config) {
+      plots.dtS = detail.config.dt_s;
+      plots.uMaxMm = detail.config.limits.u_max_m * 1e3;
+    }
     for (const rec of hist) addHistoryRow(rec);
     for (const ev of detail.events || []) addEvent(ev);
   } catch { /* shown by the state pills */ }

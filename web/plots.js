@@ -3,7 +3,7 @@ import uPlot from "/vendor/uplot/uPlot.esm.js";
 
 export const DEG = 180 / Math.PI;
 const WINDOW_S = 60;
-const U_MAX_MM = 5; // hardware limit of y_G, Eq. (33) (server.schema.U_MAX_M)
+const U_MAX_MM = 5; // hardware limit of y_G, Eq. (33) (server.schema.U_MAX_M), until the vehicle's config says
 
 const C = {
   yaw: "#4cc3ff", ref: "#ffb347", horizon: "#c792ea", roll: "#7ee787", pitch: "#79c0ff", depth: "#56d4dd",
@@ -31,7 +31,7 @@ function specs(order) {
       series: [line("yaw", C.yaw), line("ref", C.ref, { dash: [6, 4] }), line("MPC horizon", C.horizon, { width: 2.2 })] },
     { id: "u", title: "y_G command and limits", y: "mm",
       series: [line("y_G", C.u), line("+limit", C.limit, { dash: [3, 3], width: 1 }), line("−limit", C.limit, { dash: [3, 3], width: 1 })],
-      range: [-U_MAX_MM * 1.15, U_MAX_MM * 1.15] },
+      range: "uLimit" },
     { id: "roll", title: "Roll φ", y: "deg", series: [line("roll", C.roll)] },
     { id: "pitch", title: "Pitch θ", y: "deg", series: [line("pitch", C.pitch)] },
     { id: "depth", title: "Depth", y: "m", series: [line("depth", C.depth)], dir: -1 },
@@ -46,7 +46,8 @@ export class Plots {
   constructor(root) {
     this.root = root;
     this.order = 0;
-    this.dtS = 0.1;
+    this.dtS = 0.1; // the vehicle's control period (config.dt_s): spacing of the MPC horizon ahead of now
+    this.uMaxMm = U_MAX_MM; // the vehicle's |y_G| limit (config.limits.u_max_m), mm
     this.charts = new Map();
     this.build(2);
     this.reset();
@@ -78,7 +79,8 @@ export class Plots {
       const opts = {
         width: Math.max(200, box.clientWidth - 16), height: s.tall ? 220 : 150,
         legend: { show: true, live: false }, cursor: { drag: { x: false, y: false } },
-        scales: { x: { time: false }, y: { auto: !s.range, range: s.range, dir: s.dir || 1 } },
+        scales: { x: { time: false }, y: { auto: !s.range, dir: s.dir || 1,
+          range: s.range === "uLimit" ? () => [-this.uMaxMm * 1.15, this.uMaxMm * 1.15] : undefined } },
         axes: [axis("t (s)"), axis(s.y)],
         series: [{ label: "t" }, ...s.series],
       };
@@ -140,7 +142,7 @@ export class Plots {
         const refNow = n ? b.ref[n - 1] : null;
         data = [[...b.t, ...tf], [...b.yaw, ...nulls(p)], [...b.ref, ...new Array(p).fill(refNow)], hz];
       } else if (id === "u") {
-        data = [b.t, b.u, b.t.map(() => U_MAX_MM), b.t.map(() => -U_MAX_MM)];
+        data = [b.t, b.u, b.t.map(() => this.uMaxMm), b.t.map(() => -this.uMaxMm)];
       } else if (id === "est") {
         data = [b.t];
         for (let i = 0; i < 2 * this.order; i++) data.push(b.est.map((v) => v[i] ?? null));
