@@ -1,9 +1,11 @@
 """The control panel in headless Chromium: it loads cleanly, plots live data, and writes through the API."""
 from __future__ import annotations
 
+import json
 import re
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -109,6 +111,40 @@ def test_without_a_token_writes_are_refused_as_unauthorized(page: Page, service:
     expect(page.locator("#controller-status")).to_contain_text("refused (401): not authorized", timeout=5_000)
 
 
+FIXTURES = Path(__file__).resolve().parents[1] / "fixtures"  # the schema's golden JSON (tests/test_schema)
+
+
+def test_panel_modules_handle_the_golden_fixtures(page: Page, service: dict[str, Any]) -> None:
+    """The same golden JSON as the schema tests: a sim record, a bridge record full of nulls, every event."""
+    errors = _open(page, service)
+    telemetry = [json.loads((FIXTURES / f"{name}.json").read_text()) for name in ("telemetry", "telemetry_bridge")]
+    events = json.loads((FIXTURES / "events.json").read_text())
+    out = page.evaluate("""async ([telemetry, events]) => {
+        const { Plots } = await import("/plots.js");
+        const { describeChanges, headingOf } = await import("/controls.js");
+        const { reasonOf } = await import("/api.js");
+        const box = document.createElement("div");
+        document.body.append(box);
+        const plots = new Plots(box);
+        for (const tel of telemetry) plots.push(tel);
+        plots.draw();
+        const acks = events.filter((e) => e.type === "ack").map((e) => describeChanges(e.changes));
+        return {
+          points: box.querySelector("#plot-yaw").dataset.points,
+          plots: box.querySelectorAll(".plot").length,
+          acks, heading270: headingOf(-Math.PI / 2),
+          r422: reasonOf(422, { detail: [{ loc: ["body", "w2"], msg: "Input should be <= 1000" }] }),
+          r409: reasonOf(409, { detail: { error: "moving mass jammed", cmd_id: "x" } }),
+        };
+    }""", [telemetry, events])
+    assert out["points"] == "2" and out["plots"] == 9
+    assert out["acks"][0] == "w1 1 → 2, w2 0.1 → 0.2"
+    assert out["heading270"] == 270
+    assert out["r422"] == "w2: Input should be <= 1000"
+    assert out["r409"] == "moving mass jammed"
+    assert not errors, errors
+
+
 def test_a_vehicle_that_leaves_and_a_service_that_dies_are_shown(page: Page, service: dict[str, Any]) -> None:
     """The last test of the module: it stops the vehicle, then the service."""
     _open(page, service)
@@ -121,3 +157,4 @@ def test_a_vehicle_that_leaves_and_a_service_that_dies_are_shown(page: Page, ser
     expect(page.locator("#conn")).to_have_text("disconnected — reconnecting", timeout=15_000)
     expect(page.locator("#stale-banner")).to_contain_text("Disconnected from the service")
     assert "is-stale" in (page.locator("body").get_attribute("class") or "")
+
