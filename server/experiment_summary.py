@@ -156,6 +156,8 @@ def summarize(name: str, own: Sequence[ex.Trace], providing: dict[str, ex.Trace]
                                                            "order": "5.3", "disturbance": "5.4"}[name]}
     if name == "buoyancy-steps":
         out.update(run=runs[own[0].spec.key], buoyancy_steps=buoyancy_summary(own[0]))
+        if len(own) > 1:  # the same run with AutopilotConfig.recommended (beyond the paper)
+            out.update(recommended=runs[own[1].spec.key])
     elif name == "weight-sweep":
         rows = [{"w2": tr.spec.w2, **runs[tr.spec.key], "paper_energy_j": PAPER_TABLE5.get(tr.spec.w2)}
                 for tr in own]

@@ -148,6 +148,17 @@ def _fig_buoyancy(own: Sequence[ex.Trace], summary: dict[str, Any], out: Path) -
     axs[0].set_title("Fig. 16 (Sec. 5.2): output and reference (dashed lines: buoyancy steps)")
     _input(axs[1], tr)
     paths.append(_save(fig, out / "fig16_tracking.png"))
+    if len(own) > 1:  # beyond the paper: the same run with the autopilot's long-horizon configuration
+        fig, axs = _fig(2, 2.8)
+        _heading(axs[0], own[0], label="p = 5 (the paper)")
+        _heading(axs[0], own[1], label="p = 200, move blocking", ref=False)
+        _events(axs[0], tr.spec)
+        axs[0].legend(fontsize=8)
+        axs[0].set_title("Fig. 16 beside AutopilotConfig.recommended (beyond the paper), w1 = 1, w2 = 0")
+        _input(axs[1], own[0], label="p = 5")
+        _input(axs[1], own[1], label="p = 200")
+        axs[1].legend(fontsize=8)
+        paths.append(_save(fig, out / "fig16b_recommended.png"))
     return paths
 
 
@@ -377,11 +388,22 @@ def _sec_buoyancy_steps(s: dict[str, dict[str, Any]], image_prefix: str) -> list
           f"±{_deg_s(r['tracking_hold_max_rad'])}° with Δu at its bound most of the time "
           f"(Δu RMS {_f(r['du_rms_m'], '.3f', 1e3)} mm of 0.1 mm): the "
           "p = 5 horizon sees 0.5 s, too short to brake a turn under |Δu| ≤ 0.1 mm with a model that is a poor "
-          "one-step predictor (our Table 4, Sec. 5.1 above). The model matters most: in Sec. 5.4 below, the same "
-          "run dies out of its cycle once the disturbance has excited a better estimate. The paper's Fig. 16 is "
+          "one-step predictor (our Table 4, Sec. 5.1 above). " + _recommended_text(b) + "The paper's Fig. 16 is "
           "too coarse to show or exclude such a cycle. " + _steps_text(b["buoyancy_steps"]), ""]
     L += _images(b, "buoyancy-steps", image_prefix)
     return L
+
+
+def _recommended_text(b: dict[str, Any]) -> str:
+    rec = b.get("recommended")
+    if rec is None:
+        return ""
+    run = b["run"]
+    return ("Both matter: from the same start model the autopilot's `recommended` configuration (p = 200 with "
+            f"ramp move blocking) holds the heading with a hold RMS of {_deg_s(rec['tracking_hold_rms_rad'])}° "
+            f"(max {_deg_s(rec['tracking_hold_max_rad'])}°, Δu RMS {_f(rec['du_rms_m'], '.3f', 1e3)} mm) against "
+            f"{_deg_s(run['tracking_hold_rms_rad'])}° at p = 5 (last figure of this section), and in Sec. 5.4 "
+            "below the p = 5 run leaves its cycle once the disturbance has excited a better estimate. ")
 
 
 def _steps_text(steps: list[dict[str, Any]]) -> str:

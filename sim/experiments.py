@@ -82,6 +82,8 @@ class RunSpec:
     Before ``active_from_s`` the estimator does not adapt and the MPC is off (y_G = 0): Sec. 6's first 25 s.
     ``start`` names where θ(0) comes from (``"zero"`` is the paper's Sec. 3 zero vector; ``"sec51"`` and
     ``"calibration"`` are the final estimates of the runs that precede this one, supplied by the caller).
+    ``pilot`` (MPC runs) picks ``AutopilotConfig.paper`` (p = 5, the paper) or ``.recommended`` (p = 200 with
+    move blocking: beyond the paper, to show what the short horizon costs).
     ``extra`` (open-loop runs only) are further estimators (order, P(0) scale p0) fed the same data: order 2
     for Sec. 5.3's start, and a large p0 to show what the paper's P(0) = 1000 I does to the estimate.
     """
@@ -99,6 +101,7 @@ class RunSpec:
     start: Start = "zero"
     amplitude_m: float = 0.0015
     extra: tuple[tuple[int, float], ...] = ()
+    pilot: Literal["paper", "recommended"] = "paper"
 
     @property
     def steps(self) -> int:
@@ -202,6 +205,7 @@ def experiments(quick: bool = False, paper_start: bool = False) -> dict[str, tup
         for w2 in SWEEP_W2
     )
     sec52 = sweep[0]
+    longer = dataclasses.replace(sec52, key="sec52-recommended-w2-0p0", glider="recommended", pilot="recommended")
     second = dataclasses.replace(sec52, key="sec53-mpc-o2-w2-0p0", glider="order-2", order=2)
     dist_env = dataclasses.replace(steps_env, yaw_impulses=disturbance().yaw_impulses)
     sec54 = dataclasses.replace(sec52, key="sec54-disturbance", glider="disturbance", env=dist_env)
@@ -209,7 +213,7 @@ def experiments(quick: bool = False, paper_start: bool = False) -> dict[str, tup
                        active_from_s=LAKE_ACTIVE_S, start="calibration")
     table = {
         "estimator": (pre["sec51"],),
-        "buoyancy-steps": (sec52,),
+        "buoyancy-steps": (sec52, longer),
         "weight-sweep": sweep,
         "order": (sec52, second),
         "disturbance": (sec54,),
@@ -495,8 +499,10 @@ def _mpc_loop(spec: RunSpec, params: GliderParams, rng: np.random.Generator, the
     n = spec.steps
     tr = _empty(spec, n, theta0)
     plant = SimulatedGlider(params, spec.env, rng, dt_s=DT_S)
-    cfg = AutopilotConfig.paper(order=spec.order, horizon=HORIZON, weights=MpcWeights(w1=spec.w1, w2=spec.w2),
-                                theta0=None if theta0 is None else tuple(float(v) for v in theta0))
+    common = {"order": spec.order, "weights": MpcWeights(w1=spec.w1, w2=spec.w2),
+              "theta0": None if theta0 is None else tuple(float(v) for v in theta0)}
+    cfg = (AutopilotConfig.paper(horizon=HORIZON, **common) if spec.pilot == "paper"
+           else AutopilotConfig.recommended(**common))
     pilot = Autopilot(cfg, ref_yaw_rad=spec.reference.at(0.0))
     y_prev: float | None = None
     for k in range(n):
@@ -521,8 +527,8 @@ def _mpc_loop(spec: RunSpec, params: GliderParams, rng: np.random.Generator, the
         tr.iters[k] = np.nan if mpc.iters is None else mpc.iters
         tr.cost[k] = np.nan if mpc.cost is None else mpc.cost
         if mpc.horizon_u_m:
-            tr.horizon_u_m[k] = mpc.horizon_u_m
-            tr.horizon_yaw_rad[k] = [nearest_equivalent(v, y) for v in mpc.horizon_yaw_rad]
+            tr.horizon_u_m[k] = mpc.horizon_u_m[:HORIZON]  # a longer horizon keeps its first p steps
+            tr.horizon_yaw_rad[k] = [nearest_equivalent(v, y) for v in mpc.horizon_yaw_rad[:HORIZON]]
         tr.u_m[k] = st.u_m
         plant.step(st.u_m)
         if progress is not None and (k + 1) % 200 == 0:

@@ -327,7 +327,7 @@ def write_recording(path: Path, name: str, own: list[Trace], seed: int, epoch: f
 def describe_run(spec: RunSpec) -> dict[str, Any]:
     return {
         "key": spec.key, "glider": spec.glider, "duration_s": spec.duration_s, "drive": spec.drive,
-        "order": spec.order, "w1": spec.w1, "w2": spec.w2, "start": spec.start,
+        "order": spec.order, "w1": spec.w1, "w2": spec.w2, "start": spec.start, "pilot": spec.pilot,
         "active_from_s": spec.active_from_s,
         "reference_deg": [[0.0, math.degrees(spec.reference.initial)],
                           *[[t, math.degrees(v)] for t, v in spec.reference.steps]],

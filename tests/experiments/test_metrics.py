@@ -92,3 +92,13 @@ def test_lake_phases(quick_all: tuple[Path, object]) -> None:
     s = _summary(out, "lake")
     assert len(s["calibration"]["final"]["a"]) == 5
     assert s["lake"]["tracking_hold_rms_rad"] < math.radians(10.0)
+
+
+def test_long_horizon_removes_the_limit_cycle(quick_all: tuple[Path, object]) -> None:
+    """Beyond the paper: the autopilot's p = 200 configuration holds the heading far better than p = 5."""
+    s = _summary(quick_all[0], "buoyancy-steps")
+    rec, paper = s["recommended"], s["run"]
+    assert s["runs"][1]["pilot"] == "recommended"
+    assert rec["tracking_hold_rms_rad"] < 0.5 * paper["tracking_hold_rms_rad"]
+    assert rec["du_rms_m"] < paper["du_rms_m"]
+    assert rec["du_abs_max_m"] <= DU_MAX_M * (1 + 1e-9) and rec["u_abs_max_m"] <= U_MAX_M * (1 + 1e-9)
