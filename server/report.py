@@ -307,6 +307,12 @@ def report_markdown(summaries: dict[str, dict[str, Any]], *, seed: int, quick: b
           "on the *measured* yaw; lake: B from 1 N rising ρ·g·4 ml/s until 800 ml, surface waves (3° RMS yaw, "
           "decaying with depth), compass noise 0.3°.",
           "- **Calibration command** (Fig. 23): random levels in ±1.5 mm held 4-12 s, slewed at 0.1 mm/step.",
+          "- **Controller**: the vehicle's own `control.autopilot.Autopilot` with `AutopilotConfig.paper` (ARX "
+          "order 5 or 2, p = 5, s1 = 2π rad, s2 = 0.01 m, |u| ≤ 5 mm, |Δu| ≤ 0.1 mm per step, λ = 1, "
+          "P(0) = 1000 I). Beyond the paper, Sec. 5.2 also shows `AutopilotConfig.recommended` (p = 200 with ramp "
+          "move blocking). The open-loop runs (Sec. 5.1, lake step 1) drive `control.rls.RlsEstimator` directly: "
+          "the Sec. 5.1 excitation jumps up to 3 mm per step, which the autopilot's rate-limited manual mode "
+          "would not pass.",
           "- **Metrics**: tracking error y - r of the measured yaw; *hold* excludes the first 60 s (15 % of the "
           "span) after each reference step; *settle* = time until |y - r| stays within 2°; *vibration* = RMS of "
           "Δu, reversals of Δu per minute (moves under 1 µm ignored) and the RMS of the yaw rate's part above "

@@ -21,7 +21,8 @@ Choices where the paper is silent (documented in ``docs/results.md``):
   initial parameters ... are achieved in Table 4 in Section 5.1"), the lake run from our calibration run
   (Table 6's role); the printed Tables 4 and 6 are the alternative ``start="table4"`` / ``"table6"``;
 - the lake calibration command (Fig. 23, not given numerically): random levels in ±1.5 mm held 4-12 s,
-  moved at the servo's rate limit of 0.1 mm per step.
+  moved at the servo's rate limit of 0.1 mm per step;
+- beyond the paper, the Sec. 5.2 run is repeated with ``AutopilotConfig.recommended`` (``pilot``).
 """
 from __future__ import annotations
 
