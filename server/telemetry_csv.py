@@ -128,7 +128,7 @@ def _plan(widths: tuple[tuple[str, int], ...]) -> tuple[tuple[tuple[str, ...], i
     return tuple((tuple(path.split(".")), width) for path, width in _walk(Telemetry, "", dict(widths)))
 
 
-def _flatten(record: Telemetry, widths: Mapping[str, int]) -> list[object]:
+def _flatten(record: Telemetry, widths: Mapping[str, int], truncate: bool = False) -> list[object]:
     row: list[object] = []
     for parts, width in _plan(tuple(sorted(widths.items()))):
         value: Any = record
@@ -138,7 +138,9 @@ def _flatten(record: Telemetry, widths: Mapping[str, int]) -> list[object]:
             row.append(_cell(value))
             continue
         if len(value) > width:
-            raise ValueError(f"{'.'.join(parts)} has {len(value)} values but the CSV has {width} columns for it")
+            if not truncate:
+                raise ValueError(f"{'.'.join(parts)} has {len(value)} values but the CSV has {width} columns")
+            value = value[:width]
         row.extend(value)
         row.extend([None] * (width - len(value)))
     return row
@@ -153,6 +155,9 @@ class TelemetryCsvWriter:
         A path (opened for writing, parents created, truncated) or an open text stream (not closed by us).
     horizon
         The MPC horizon p: number of ``mpc.horizon_*[i]`` columns.
+    truncate
+        Keep only the first ``horizon`` values of a longer MPC plan instead of refusing the record (a recorder
+        that must not lose rows of a vehicle with a long horizon).
 
     Examples
     --------
@@ -160,8 +165,10 @@ class TelemetryCsvWriter:
     ...     w.write(record)
     """
 
-    def __init__(self, target: str | Path | TextIO, horizon: int = DEFAULT_HORIZON) -> None:
+    def __init__(self, target: str | Path | TextIO, horizon: int = DEFAULT_HORIZON,
+                 truncate: bool = False) -> None:
         self._widths = list_widths(horizon)
+        self._truncate = truncate
         self.columns = telemetry_columns(horizon)
         if isinstance(target, (str, Path)):
             path = Path(target)
@@ -184,14 +191,14 @@ class TelemetryCsvWriter:
         ValueError
             If a list of the record is longer than its columns; nothing is written then.
         """
-        row = _flatten(record, self._widths)
+        row = _flatten(record, self._widths, self._truncate)
         self._csv.writerow(row)
         self._file.flush()
         self.rows += 1
 
     def write_many(self, records: Sequence[Telemetry]) -> None:
         """Append many records (one flush at the end: for batch writers such as the experiments)."""
-        rows = [_flatten(r, self._widths) for r in records]
+        rows = [_flatten(r, self._widths, self._truncate) for r in records]
         self._csv.writerows(rows)
         self._file.flush()
         self.rows += len(rows)

@@ -57,10 +57,14 @@ def test_each_row_is_flushed(tmp_path: Path) -> None:
 def test_too_long_horizon_is_refused_and_nothing_written(tmp_path: Path) -> None:
     path = tmp_path / "t.csv"
     with TelemetryCsvWriter(path, horizon=3) as writer:
-        with pytest.raises(ValueError, match=r"mpc.horizon_u_m has 5 values but the CSV has 3"):
+        with pytest.raises(ValueError, match=r"mpc.horizon_u_m has 5 values but the CSV has 3 columns"):
             writer.write(_record(0))
         writer.write(_record(1, horizon=3))
     assert [r.seq for r in read_telemetry_csv(path)] == [1]
+    with TelemetryCsvWriter(path, horizon=3, truncate=True) as writer:
+        writer.write(_record(0))
+    (back,) = read_telemetry_csv(path)
+    assert back.mpc.horizon_u_m == _record(0).mpc.horizon_u_m[:3]
 
 
 def test_malformed_rows_name_their_line() -> None:
