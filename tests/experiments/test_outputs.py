@@ -68,7 +68,10 @@ def test_rerun_recording_readable(quick_all: tuple[Path, object]) -> None:
     out, _ = quick_all
     for name in NAMES:
         assert (out / name / "recording.rrd").stat().st_size > 10_000
-    store = RrdReader(str(out / "estimator" / "recording.rrd")).stream().collect()
+    reader = RrdReader(str(out / "estimator" / "recording.rrd"))
+    assert [b.application_id for b in reader.blueprints()] == ["glider_steering"]   # the default layout
+    assert [r.recording_id for r in reader.recordings()] == ["experiment-estimator-seed0"]
+    store = reader.stream().collect()
     df = store.reader(index="sim_time", contents="/glider/**", fill_latest_at=False).to_pandas()
     col = "/glider/sec51/yaw_rad:Scalars:scalars"
     assert col in df.columns
