@@ -23,7 +23,7 @@ from fastapi.staticfiles import StaticFiles
 
 from server.fleet import FleetView
 from server.history import ChangeHistory, ChangeRecord
-from server.routes import commands, gliders, health, history, streams
+from server.routes import commands, docs, gliders, health, history, streams
 from server.settings import Settings
 
 log = logging.getLogger(__name__)
@@ -72,6 +72,7 @@ def create_app(settings: Settings, session: zenoh.Session, change_history: Chang
         description="Live telemetry and operator commands for autonomous underwater gliders. "
         "Reads are open; writes need `Authorization: Bearer <token>`.",
         lifespan=lifespan,
+        docs_url=None,  # served by server.routes.docs with local assets
     )
     app.state.settings = settings
     app.state.history = hist
@@ -79,6 +80,7 @@ def create_app(settings: Settings, session: zenoh.Session, change_history: Chang
     app.add_exception_handler(RequestValidationError, _validation_error)  # type: ignore[arg-type]
     for module in (health, gliders, commands, history, streams):
         app.include_router(module.router)
+    app.include_router(docs.swagger_router(app, settings.web_dir))
     _mount_panel(app, settings)
     return app
 

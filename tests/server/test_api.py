@@ -373,7 +373,10 @@ def test_malformed_bus_messages_are_dropped_and_counted(system: dict[str, Any]) 
 # --- docs and the panel ---------------------------------------------------------------------------------------
 def test_openapi_documents_routes_bounds_and_bearer_auth(system: dict[str, Any]) -> None:
     http = system["http"]
-    assert http.get("/docs").status_code == 200
+    page = http.get("/docs")
+    assert page.status_code == 200 and "/vendor/swagger-ui/swagger-ui-bundle.js" in page.text
+    assert "cdn" not in page.text.lower(), "nothing is fetched from outside"
+    assert http.get("/vendor/swagger-ui/swagger-ui-bundle.js").status_code == 200
     spec = http.get("/openapi.json").json()
     for path in ["/api/health", "/api/gliders", "/api/gliders/{glider}", "/api/gliders/{glider}/weights",
                  "/api/gliders/{glider}/reference", "/api/gliders/{glider}/controller",

@@ -27,9 +27,12 @@ def wait_for(cond: Callable[[], Any], timeout_s: float, what: str) -> Any:
 
 
 def _open(page: Page, service: dict[str, Any], token: str | None = TOKEN) -> list[str]:
+    """Open the panel; console errors, page errors and any request off this host are collected."""
     errors: list[str] = []
     page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
     page.on("pageerror", lambda e: errors.append(str(e)))
+    local = ("http://127.0.0.1:", "ws://127.0.0.1:", "data:")
+    page.on("request", lambda r: None if r.url.startswith(local) else errors.append(f"external request {r.url}"))
     page.goto(service["url"] + (f"/#token={token}" if token else "/"))
     expect(page.locator("#glider-name")).to_have_text(GLIDER, timeout=10_000)
     return errors
@@ -142,6 +145,17 @@ def test_panel_modules_handle_the_golden_fixtures(page: Page, service: dict[str,
     assert out["heading270"] == 270
     assert out["r422"] == "w2: Input should be <= 1000"
     assert out["r409"] == "moving mass jammed"
+    assert not errors, errors
+
+
+def test_openapi_page_renders_from_local_assets(page: Page, service: dict[str, Any]) -> None:
+    errors: list[str] = []
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    page.on("request", lambda r: None if r.url.startswith("http://127.0.0.1:") else errors.append(r.url))
+    page.goto(service["url"] + "/docs")
+    expect(page.locator(".swagger-ui .title").first).to_contain_text("Glider steering service", timeout=15_000)
+    expect(page.locator(".opblock-summary-path", has_text="/api/gliders/{glider}/weights").first).to_be_visible()
+    expect(page.locator("button.authorize").first).to_be_visible()
     assert not errors, errors
 
 
