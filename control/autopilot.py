@@ -32,6 +32,7 @@ __all__ = ["Autopilot", "AutopilotConfig", "EstimateReport", "Mode", "MpcReport"
 
 Mode = Literal["auto", "manual", "off"]
 _MODES = ("auto", "manual", "off")
+_TAU = 2.0 * math.pi
 
 
 @dataclass(frozen=True, slots=True)
@@ -352,8 +353,9 @@ class Autopilot:
                 ref_u = nearest_equivalent(self._ref, y)
                 sol = self._mpc.solve(est.theta, y, hist.y_past, hist.u_past, ref_u)
             u = sol.u_m
+            yw = [math.remainder(v, _TAU) for v in sol.y_rad]     # wrap_pi, inlined for speed
             mrep = MpcReport(sol.status, sol.solve_us, sol.iters, sol.cost, sol.z_m,
-                             tuple([wrap_pi(v) for v in sol.y_rad]), sol.notice)
+                             tuple([v if v > -math.pi else math.pi for v in yw]), sol.notice)
         elif mode == "manual":
             du = self._config.du_max_m
             u = u_prev + min(max(self._manual - u_prev, -du), du)

@@ -300,6 +300,8 @@ class Mpc:
         self._cus = self._cu / X_SCALE_M
         self._d0d0 = float(self._d0 @ self._d0)
         self._k = 1.0
+        self._w_seen: MpcWeights | None = None
+        self._wy2 = self._wd2 = 0.0
         self._tr = 0.0
         self._wt2 = 0.0
         self._Gx = self.predictor.G if self._identity else np.zeros((p, m))
@@ -385,8 +387,10 @@ class Mpc:
         pr = self.predictor
         pr.build(theta, past)
         w, s = self.weights, self.settings
-        wy2 = (w.w1 / s.s1_rad) ** 2
-        wd2 = (w.w2 / s.s2_m) ** 2
+        if w is not self._w_seen:                             # weights are immutable: cache their squares
+            self._w_seen = w
+            self._wy2, self._wd2 = (w.w1 / s.s1_rad) ** 2, (w.w2 / s.s2_m) ** 2
+        wy2, wd2 = self._wy2, self._wd2
         Gx, y0, cy = self._Gx, self._y0, self._cy
         if not self._identity:
             np.matmul(pr.G, self._S, out=Gx)
