@@ -325,9 +325,13 @@ class Autopilot:
             ``u_m`` is ``u(k)``, to hold over ``[t_k, t_k + dt)``.
         """
         est, hist = self._est, self._hist
-        finite = isinstance(yaw_rad, int | float) and math.isfinite(yaw_rad)
+        try:
+            yv = float(yaw_rad)                      # numpy scalars of any width are fine
+        except (TypeError, ValueError):
+            yv = math.nan                            # not a number: treated as a missing sample
+        finite = math.isfinite(yv)
         if finite:
-            y = float(yaw_rad) if self._yaw is None else unwrap_next(float(yaw_rad), self._yaw)
+            y = yv if self._yaw is None else unwrap_next(yv, self._yaw)
             if self._seen == 0:
                 hist.fill([y], [self._u])           # assume rest before the first sample ...
                 self._tainted = est.order           # ... but do not learn from that assumption

@@ -193,11 +193,10 @@ class RlsEstimator:
         S, phi, K = self._S, self._phi, self._K
         np.matmul(psi, S, out=phi)                            # φ = Sᵀ Ψ
         alpha = lam + float(phi @ phi)                        # λ + Ψᵀ P Ψ
-        np.matmul(S, phi, out=K)
-        K *= 1.0 / alpha                                      # Eq. (27): K = P Ψ / (λ + Ψᵀ P Ψ)
-        np.multiply(K, err, out=self._dtheta)
+        np.matmul(S, phi, out=K)                              # P Ψ; Eq. (27): K = P Ψ / α
+        np.multiply(K, err / alpha, out=self._dtheta)
         self.theta += self._dtheta                            # Eq. (25)
-        K *= 1.0 / (1.0 + math.sqrt(lam / alpha))
+        K *= 1.0 / (alpha + math.sqrt(lam * alpha))           # K / (1 + sqrt(λ/α))
         S -= np.multiply.outer(K, phi)                        # Eq. (28) in square-root form
         if lam != 1.0:
             S *= 1.0 / math.sqrt(lam)

@@ -160,6 +160,10 @@ def test_non_finite_yaw_holds_and_is_skipped() -> None:
     _run(ap, plant, 3)
     assert ap.theta != theta                   # learning resumes
     assert ap.step(plant.y).estimate.skipped == 1
+    # other numeric types are accepted; a non-number is a missing sample, never an exception
+    assert ap.step(np.float32(plant.y)).mpc.status == "solved"
+    s = ap.step("north")  # type: ignore[arg-type]
+    assert s.mpc.status == "held" and s.estimate.skipped == 2
 
 
 def test_reference_is_wrapped_and_taken_nearest() -> None:
