@@ -10,14 +10,15 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Sequence
 from contextlib import asynccontextmanager
 from typing import Any
 
 import zenoh
-from fastapi import FastAPI, Request
+from fastapi import APIRouter, FastAPI, Request
 from fastapi.encoders import jsonable_encoder
 from fastapi.exceptions import RequestValidationError
+from fastapi.middleware.cors import CORSMiddleware
 from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
 
@@ -31,7 +32,12 @@ log = logging.getLogger(__name__)
 VERSION = "0.1.0"
 
 
-def create_app(settings: Settings, session: zenoh.Session, change_history: ChangeHistory | None = None) -> FastAPI:
+def create_app(
+    settings: Settings,
+    session: zenoh.Session,
+    change_history: ChangeHistory | None = None,
+    routers: Sequence[APIRouter] = (),
+) -> FastAPI:
     """Build the service.
 
     Parameters
@@ -42,6 +48,9 @@ def create_app(settings: Settings, session: zenoh.Session, change_history: Chang
         An open Zenoh session on the fleet's bus; the caller closes it after the app has shut down.
     change_history
         The history to append to (a fresh one by default); pass one to share it with the recorder.
+    routers
+        More routers, included after the built-in ones and before the panel (e.g. the recorder's
+        ``/api/dives*``); their handlers find the fleet view and the history on ``request.app.state``.
     """
     if settings.token is None or not settings.token.get_secret_value():
         raise ValueError("the operator service needs a token: set GLIDER_TOKEN or use Settings.with_token()")
@@ -80,7 +89,11 @@ def create_app(settings: Settings, session: zenoh.Session, change_history: Chang
     app.add_exception_handler(RequestValidationError, _validation_error)  # type: ignore[arg-type]
     for module in (health, gliders, commands, history, streams):
         app.include_router(module.router)
+    for router in routers:
+        app.include_router(router)
     app.include_router(docs.swagger_router(app, settings.web_dir))
+    if settings.cors_origins:  # e.g. the Rerun web viewer's origin, to fetch recordings served here
+        app.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins, allow_methods=["GET"])
     _mount_panel(app, settings)
     return app
 

@@ -29,6 +29,8 @@ class Settings(BaseSettings):
     stale_after_s: float = Field(1.0, gt=0.0, description="telemetry older than this marks a glider stale, s")
     ws_queue: int = Field(256, ge=1, le=100_000, description="per WebSocket client queue; the oldest is dropped")
     ws_tick_s: float = Field(1.0, gt=0.0, description="interval of the stream's heartbeat message, s")
+    cors_origins: list[str] = Field(default_factory=list,
+                                    description="origins allowed to GET from here (e.g. the Rerun web viewer)")
 
     def with_token(self) -> Settings:
         """These settings, with a freshly generated token if none was given."""

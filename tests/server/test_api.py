@@ -19,6 +19,8 @@ import httpx2 as httpx
 import pytest
 import uvicorn
 import zenoh
+from fastapi import APIRouter, Request
+from fastapi.testclient import TestClient
 from websockets.sync.client import connect as ws_connect
 
 from server.app import create_app
@@ -412,3 +414,20 @@ def test_settings_generate_a_secret_token_and_the_app_refuses_none(monkeypatch: 
     assert Settings().with_token().token.get_secret_value() == "from-env"  # type: ignore[union-attr]
     with open_session(ZenohOptions()) as session, pytest.raises(ValueError, match="token"):
         create_app(s, session)
+
+
+def test_more_routers_and_cors_for_the_rerun_viewer() -> None:
+    """Room for the recorder: its routers plug in without touching the app; CORS only for the given origins."""
+    dives = APIRouter()
+
+    @dives.get("/api/dives")
+    def list_dives(request: Request) -> dict[str, int]:
+        return {"history": len(request.app.state.history)}
+
+    viewer = "http://127.0.0.1:9090"
+    settings = Settings(token=TOKEN, cors_origins=[viewer])  # type: ignore[arg-type]
+    with open_session(ZenohOptions()) as session, TestClient(create_app(settings, session, routers=[dives])) as c:
+        r = c.get("/api/dives", headers={"Origin": viewer})
+        assert r.json() == {"history": 0} and r.headers["access-control-allow-origin"] == viewer
+        assert "access-control-allow-origin" not in c.get("/api/dives", headers={"Origin": "http://evil"}).headers
+        assert "/api/dives" in c.get("/openapi.json").json()["paths"]
