@@ -15,7 +15,7 @@ from contextlib import asynccontextmanager
 from typing import Any
 
 import zenoh
-from fastapi import APIRouter, FastAPI, Request
+from fastapi import APIRouter, FastAPI, HTTPException, Request
 from fastapi.encoders import jsonable_encoder
 from fastapi.exceptions import RequestValidationError
 from fastapi.middleware.cors import CORSMiddleware
@@ -92,10 +92,46 @@ def create_app(
     for router in routers:
         app.include_router(router)
     app.include_router(docs.swagger_router(app, settings.web_dir))
+    app.add_middleware(BodyLimit)
     if settings.cors_origins:  # e.g. the Rerun web viewer's origin, to fetch recordings served here
         app.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins, allow_methods=["GET"])
     _mount_panel(app, settings)
     return app
+
+
+MAX_BODY_BYTES = 16 * 1024  # every REST body of the contract is well under 1 KiB
+
+
+class BodyLimit:
+    """ASGI middleware: 413 for an HTTP request body over ``max_bytes`` (declared or streamed).
+
+    FastAPI reads a JSON body before it runs the token dependency, so without this an unauthenticated client
+    could make the service buffer and parse an arbitrarily large body.
+    """
+
+    def __init__(self, app: Any, max_bytes: int = MAX_BODY_BYTES) -> None:
+        self.app, self.max_bytes = app, max_bytes
+
+    async def __call__(self, scope: Any, receive: Any, send: Any) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        declared = dict(scope.get("headers") or []).get(b"content-length")
+        if declared is not None and (not declared.isdigit() or int(declared) > self.max_bytes):
+            refusal = JSONResponse({"detail": f"body over {self.max_bytes} bytes"}, status_code=413)
+            await refusal(scope, receive, send)
+            return
+        seen = 0
+
+        async def limited() -> Any:
+            nonlocal seen
+            message = await receive()
+            seen += len(message.get("body", b""))
+            if seen > self.max_bytes:
+                raise HTTPException(413, f"body over {self.max_bytes} bytes")
+            return message
+
+        await self.app(scope, limited, send)
 
 
 def _json_safe(value: Any) -> Any:

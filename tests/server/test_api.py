@@ -189,6 +189,22 @@ def test_non_finite_and_contradictory_bodies_get_422(system: dict[str, Any]) -> 
     assert r.status_code == 422 and ["body", "order"] in _loc(r)
 
 
+def test_oversized_bodies_are_refused_before_parsing(system: dict[str, Any]) -> None:
+    http = system["http"]
+    big = '{"w1": 1.0, "w2": 0.1, "pad": "' + "x" * 100_000 + '"}'
+    r = http.put("/api/gliders/ta/weights", content=big, headers={"Content-Type": "application/json"})
+    assert r.status_code == 413, "even without a token"
+
+    def chunks() -> Iterator[bytes]:  # no Content-Length: counted as it streams
+        yield b'{"w1": 1.0, "w2": 0.1, "pad": "'
+        for _ in range(20):
+            yield b"x" * 4096
+        yield b'"}'
+
+    r = http.put("/api/gliders/ta/weights", content=chunks(), headers={**AUTH, "Content-Type": "application/json"})
+    assert r.status_code == 413
+
+
 def test_no_ack_within_2_s_is_504(system: dict[str, Any]) -> None:
     t0 = time.monotonic()
     r = system["http"].put(f"/api/gliders/{DEAD}/weights", json={"w1": 1.0, "w2": 0.3}, headers=AUTH)
