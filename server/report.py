@@ -257,6 +257,12 @@ def _f(v: Any, fmt: str = ".3g", scale: float = 1.0) -> str:
     return format(v * scale, fmt)
 
 
+def _pow10(v: float) -> str:
+    """``1e9`` rather than ``1e+09``."""
+    exp = round(math.log10(v))
+    return f"1e{exp}" if math.isclose(v, 10.0**exp) else f"{v:g}"
+
+
 def _deg_s(v: Any) -> str:
     return _f(v, ".2f", 180.0 / math.pi)
 
@@ -350,8 +356,9 @@ def _sec_estimator(s: dict[str, dict[str, Any]], image_prefix: str) -> list[str]
     L: list[str] = []
     e = s["estimator"]
     big = e[f"order5_p0_{ex.DIAGNOSTIC_P0:g}"]
+    p0 = _pow10(ex.DIAGNOSTIC_P0)
     L += ["## Sec. 5.1: online estimator (Figs. 6-9, Table 4)", ""]
-    L += _table(["parameter", "paper, Table 4", "ours, P(0) = 1000 I", f"ours, P(0) = {ex.DIAGNOSTIC_P0:g} I",
+    L += _table(["parameter", "paper, Table 4", "ours, P(0) = 1000 I", f"ours, P(0) = {p0} I",
                  "batch least squares"], _theta_rows(PAPER_TABLE4, [e["final"], big, e["offline_ls"]]))
     L += ["", "- Parameter convergence (within 10 % of the final θ for good): "
           f"**{_f(e['param_convergence_s'])} s** (paper: about {PAPER_CONVERGENCE_S:g} s).",
@@ -360,7 +367,7 @@ def _sec_estimator(s: dict[str, dict[str, Any]], image_prefix: str) -> list[str]
           "of Fig. 9 lie on top of each other, as in the paper.",
           f"- But relative to the yaw *increment* per step (RMS {_f(e['yaw_increment_rms_rad'])} rad) the ratio "
           f"is {_f(e['pred_err_ratio'])} with the paper's P(0) = 1000 I, against {_f(big['pred_err_ratio'])} "
-          f"with P(0) = {ex.DIAGNOSTIC_P0:g} I, and the batch fit leaves {_f(e['offline_ls']['residual_rms_rad'])}"
+          f"with P(0) = {p0} I, and the batch fit leaves {_f(e['offline_ls']['residual_rms_rad'])}"
           " rad.", "",
           "**Differences explained.** Our P(0) = 1000 I estimate lands close to Table 4 (same signs, same "
           "shape: a_i rising from about -0.5 to +0.1, b_i all negative around -0.1), and it is *not* the plant's "
