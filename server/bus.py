@@ -22,7 +22,7 @@ import json
 import logging
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Generic, Literal, TypeVar
 
@@ -207,6 +207,15 @@ class Inbox(Generic[T]):
                 self._dropped += 1
                 return False
             self._items.append(item)
+            return True
+
+    def offer_from(self, make: Callable[[], T]) -> bool:
+        """Like :meth:`offer`, but build the item only if there is room (a flood then costs a counter bump)."""
+        with self._lock:
+            if len(self._items) >= self.capacity:
+                self._dropped += 1
+                return False
+            self._items.append(make())
             return True
 
     def drain(self, max_items: int | None = None) -> list[T]:

@@ -201,9 +201,8 @@ class Vehicle:
 
     # Zenoh callbacks (Zenoh threads): enqueue or answer from an immutable snapshot, nothing else.
     def _on_cmd(self, sample: zenoh.Sample) -> None:
-        payload = sample.payload
-        raw = payload.to_bytes()[: schema.MAX_COMMAND_BYTES + 1]  # a longer one is refused by its size anyway
-        self.inbox.offer(bytes(raw))
+        # Copied only if the queue has room; longer than the limit, only the head is kept: it is refused anyway.
+        self.inbox.offer_from(lambda: bytes(sample.payload.to_bytes()[: schema.MAX_COMMAND_BYTES + 1]))
 
     def _on_query(self, query: zenoh.Query) -> None:
         query.reply(schema.config_key(self.glider), self._config_json, encoding=bus.JSON)
@@ -397,8 +396,8 @@ def pilot_config(name: str) -> AutopilotConfig:
 
     Both start the estimator from Table 4's ARX(5,5) estimate (the paper's Sec. 5.2 start): from theta(0) = 0
     and no excitation the MPC sees no effect of its input and never moves, so a reference change would do
-    nothing until the estimator had learnt. ``"paper"`` is the paper's p = 5 MPC; ``"recommended"`` is
-    control's longer, move-blocked horizon (better braking, several times the cost per step).
+    nothing until the estimator had learnt. ``"recommended"`` (the default of :func:`start_fleet`) is control's
+    longer, move-blocked horizon, which brakes a turn in time; ``"paper"`` is the paper's p = 5 MPC.
     """
     if name == "paper":
         return paper_sec52_config()
@@ -450,7 +449,7 @@ class Fleet:
 
 
 def start_fleet(session: zenoh.Session, ids: Sequence[str], *, scenario: str = "calm", speed: float = 1.0,
-                seed: int = 0, options: VehicleOptions | None = None, pilot: str | AutopilotConfig = "paper",
+                seed: int = 0, options: VehicleOptions | None = None, pilot: str | AutopilotConfig = "recommended",
                 clock: Clock | None = None) -> Fleet:
     """Start simulated gliders ``ids`` on ``session``, stepped in real time x ``speed`` (0: as fast as possible).
 

@@ -17,8 +17,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--speed", type=float, default=1.0, metavar="X",
                         help="simulated seconds per wall second (default 1: real time; 0: as fast as possible)")
     parser.add_argument("--fast", action="store_true", help="as fast as possible (same as --speed 0)")
-    parser.add_argument("--pilot", choices=("paper", "recommended"), default="paper",
-                        help="autopilot: the paper's p = 5 MPC (default) or control's recommended long horizon")
+    parser.add_argument("--pilot", choices=("recommended", "paper"), default="recommended",
+                        help="autopilot: control's recommended preset (default) or the paper's p = 5 MPC")
     parser.add_argument("--seed", type=int, default=0, help="seed of the sensor noise (default 0)")
     parser.add_argument("--max-depth", type=float, default=200.0, metavar="M",
                         help="a dive ends at this depth and the next starts at the surface (default 200 m)")
@@ -41,6 +41,7 @@ def fleet_ids(glider_id: str, count: int) -> list[str]:
 
 
 def run(args: argparse.Namespace) -> int:
+    import gc
     import signal
     import threading
 
@@ -65,6 +66,9 @@ def run(args: argparse.Namespace) -> int:
         except ValueError as exc:
             print(f"glider sim: {exc}")
             return 2
+        # Everything allocated so far (modules, the QPs, the plants) lives as long as the process: keep it out of
+        # the cyclic GC, whose full collections would otherwise stall a 100-glider tick by tens of ms.
+        gc.freeze()
         span = ids[0] if len(ids) == 1 else f"{ids[0]}..{ids[-1]}"
         print(f"glider sim: {len(ids)} glider(s) {span}, scenario {args.scenario}, "
               f"speed {speed if speed > 0 else 'max'}, zenoh {session.zid()}", flush=True)

@@ -165,6 +165,11 @@ def test_inbox_keeps_order_and_drops_past_capacity() -> None:
     assert box.offer(9)
     assert box.drain() == [2, 9]
     assert box.drain() == []
+    made: list[int] = []
+    full: bus.Inbox[int] = bus.Inbox(1)
+    assert full.offer_from(lambda: made.append(1) or 1)
+    assert not full.offer_from(lambda: made.append(2) or 2)
+    assert made == [1] and full.dropped == 1 and full.drain() == [1]  # nothing built for a full inbox
     with pytest.raises(ValueError):
         bus.Inbox(0)
 

@@ -80,7 +80,7 @@ def sessions():
 
 
 def make_vehicle(session, glider: str = "v1", **options) -> Vehicle:
-    config = pilot_config("paper")
+    config = pilot_config("recommended")
     plant = SimPlant("calm", rng=np.random.default_rng(0), dt_s=config.dt_s)
     return Vehicle(session, glider, plant, Autopilot(config, ref_yaw_rad=0.0),
                    options=VehicleOptions(**options), scenario="calm")
@@ -191,9 +191,14 @@ def test_every_command_type_applies(rig) -> None:
     assert cfg.ref_yaw_rad == pytest.approx(4.0 - 2 * math.pi) and cfg.max_depth_m == 200.0
 
 
-def test_the_vehicle_steers_to_a_commanded_heading(rig) -> None:
+@pytest.mark.parametrize("pilot", ["recommended", "paper"])
+def test_the_vehicle_steers_to_a_commanded_heading(sessions, pilot: str) -> None:
     """Closed loop through the bus: simulator + estimator + MPC turn the glider to the new reference."""
-    v, op, col = rig
+    veh_session, op = sessions
+    col = Collector(op)
+    config = pilot_config(pilot)
+    v = Vehicle(veh_session, "steer", SimPlant("calm", rng=np.random.default_rng(0)), Autopilot(config))
+    time.sleep(0.3)
     send(op, v, cmd(type="reference", id="turn", yaw_rad=0.5))
     for k in range(900):
         v.step(k)
@@ -203,6 +208,8 @@ def test_the_vehicle_steers_to_a_commanded_heading(rig) -> None:
     assert {r.mpc.status for r in col.telemetry} == {"solved"}
     u = np.array([r.u_m for r in col.telemetry])
     assert np.abs(np.diff(u)).max() <= schema.DU_MAX_M * (1 + 1e-9)  # Eq. (34) holds on the wire
+    assert len(col.telemetry[-1].mpc.horizon_u_m) == config.horizon
+    v.close()
 
 
 # --- bad input ------------------------------------------------------------------------------------------------

@@ -158,13 +158,18 @@ def test_a_flood_of_garbage_leaves_the_control_rate_undisturbed(operator_for) ->
         assert wait_for(lambda: len(op.records("flood")) >= 10)
         key = schema.cmd_key("flood")
         garbage = [b"{", b"\xff" * 300, b'{"type":"weights","id":"x","w1":NaN,"w2":1}', b"[]" * 100,
-                   b'{"type":"warp","id":"y"}', b'{"type":"manual","id":"z","u_m":1}', b"x" * 20_000]
+                   b'{"type":"warp","id":"y"}', b'{"type":"manual","id":"z","u_m":1}', b"x" * 5000]
+        # 20,000 commands/s for 3 s: thousands of times any operator's rate and far past the queue bound, paced
+        # so that the test measures the vehicle's defences rather than the saturation of a shared 2-core box.
         t_start = time.time()
         sent = 0
-        while time.time() - t_start < 3.0:  # as fast as this process can put, for 3 s
+        while time.time() - t_start < 3.0:
             for g in garbage:
                 op.session.put(key, g)
             sent += len(garbage)
+            ahead = t_start + sent / 20_000 - time.time()
+            if ahead > 0:
+                time.sleep(ahead)
         t_end = time.time()
         time.sleep(0.5)
         op.session.put(key, json.dumps({"type": "reference", "id": "still-there", "yaw_rad": 0.2}))
@@ -174,11 +179,11 @@ def test_a_flood_of_garbage_leaves_the_control_rate_undisturbed(operator_for) ->
         assert_gapless(recs)
         during = [r for r in recs if t_start + 0.2 <= r.wall_time <= t_end]
         wall = np.array([r.wall_time for r in during])
-        assert sent > 1000
+        assert sent > 30_000
         assert (len(during) - 1) / (wall[-1] - wall[0]) == pytest.approx(10.0, rel=0.1)
         assert np.diff(wall).max() < 0.35
         last = recs[-1].counters
-        assert last.cmds_rejected > 50 and last.cmds_dropped > 0
+        assert last.cmds_rejected > 50 and last.cmds_dropped > 10_000
         assert last.deadline_misses <= 3
         errors = [e for e in op.events if isinstance(e, schema.NoticeEvent) and e.type == "error"]
         assert 1 <= len(errors) <= 6  # reported, rate-limited (at most one per second)
@@ -203,6 +208,37 @@ def test_two_processes_joined_through_glider_router(operator_for) -> None:
         assert op.records("rb-0")[-1].mode == "auto" and op.records("ra")[-1].mode == "auto"
         for g in ids:
             assert_gapless(op.records(g))
+
+
+def test_the_vehicle_keeps_steering_on_its_last_settings_without_an_operator(operator_for) -> None:
+    ep = endpoint()
+    with glider("sim", "--id", "alone", "--zenoh-listen", ep):
+        first = operator_for(bus.ZenohOptions(connect=(ep,)))
+        assert wait_for(lambda: len(first.records("alone")) >= 3)
+        first.session.put(schema.cmd_key("alone"), json.dumps({"type": "reference", "id": "set", "yaw_rad": 0.3}))
+        assert wait_for(lambda: first.ack("set") is not None, 5.0)
+        last_seq = first.records("alone")[-1].seq
+        first.close()  # the operator goes away
+        time.sleep(1.5)
+        second = operator_for(bus.ZenohOptions(connect=(ep,)))
+        assert wait_for(lambda: len(second.records("alone")) >= 3)
+        recs = second.records("alone")
+        assert recs[0].seq > last_seq + 10  # it went on stepping while nobody listened
+        assert all(r.ref_yaw_rad == pytest.approx(0.3) and r.mode == "auto" for r in recs)
+        assert 0.0 < recs[0].yaw_rad < recs[-1].yaw_rad  # and it is turning toward the reference it was given
+
+
+def test_speed_runs_simulated_time_faster_than_the_wall(operator_for) -> None:
+    ep = endpoint()
+    with glider("sim", "--id", "quick", "--speed", "5", "--zenoh-listen", ep):
+        op = operator_for(bus.ZenohOptions(connect=(ep,)))
+        assert wait_for(lambda: len(op.records("quick")) >= 10)
+        n0 = len(op.records("quick"))
+        time.sleep(2.0)
+        recs = op.records("quick")[n0:]
+        ratio = (recs[-1].t_s - recs[0].t_s) / (recs[-1].wall_time - recs[0].wall_time)
+        assert ratio == pytest.approx(5.0, rel=0.1)
+        assert_gapless(op.records("quick"))
 
 
 def test_a_fast_fleet_process_runs_far_above_real_time(operator_for) -> None:
