@@ -57,7 +57,7 @@ def _params(ax: plt.Axes, tr: ex.Trace, which: str, paper: Sequence[float] | Non
         ax.set_xlim(*span)
     ax.set_xlabel("t (s)")
     ax.set_ylabel(f"{which}_i (dimensionless)" if which == "a" else "b_i (rad/m)")
-    ax.legend(ncol=5, fontsize=7, loc="best")
+    ax.legend(ncol=5, fontsize=7, loc="upper right")  # fixed corners everywhere: "best" scans every point
     ax.grid(alpha=0.3)
 
 
@@ -111,7 +111,7 @@ def _fig_estimator(own: Sequence[ex.Trace], summary: dict[str, Any], out: Path) 
     axs[0].plot(tr.t_s, _deg(tr.yaw_unwrapped_rad), lw=1.2, label="y1: 6-DOF model")
     axs[0].plot(tr.t_s, _deg(tr.pred_yaw_rad), "--", lw=1.0, label="y2: ARX one-step prediction, Eq. (26)")
     axs[0].set(title="Fig. 9 (Sec. 5.1): 6-DOF output y1 and ARX prediction y2", ylabel="yaw ψ (deg)")
-    axs[0].legend(fontsize=8)
+    axs[0].legend(fontsize=8, loc="lower left")
     axs[0].grid(alpha=0.3)
     axs[1].plot(tr.t_s, _deg(tr.err_rad), lw=0.6)
     lim = 5 * summary["pred_err_rms_rad"] * 180 / math.pi
@@ -144,7 +144,7 @@ def _fig_buoyancy(own: Sequence[ex.Trace], summary: dict[str, Any], out: Path) -
     fig, axs = _fig(2, 2.8)
     _heading(axs[0], tr)
     _events(axs[0], tr.spec)
-    axs[0].legend(fontsize=8)
+    axs[0].legend(fontsize=8, loc="lower left")
     axs[0].set_title("Fig. 16 (Sec. 5.2): output and reference (dashed lines: buoyancy steps)")
     _input(axs[1], tr)
     paths.append(_save(fig, out / "fig16_tracking.png"))
@@ -153,11 +153,11 @@ def _fig_buoyancy(own: Sequence[ex.Trace], summary: dict[str, Any], out: Path) -
         _heading(axs[0], own[0], label="p = 5 (the paper)")
         _heading(axs[0], own[1], label="p = 200, move blocking", ref=False)
         _events(axs[0], tr.spec)
-        axs[0].legend(fontsize=8)
+        axs[0].legend(fontsize=8, loc="lower left")
         axs[0].set_title("Fig. 16 beside AutopilotConfig.recommended (beyond the paper), w1 = 1, w2 = 0")
         _input(axs[1], own[0], label="p = 5")
         _input(axs[1], own[1], label="p = 200")
-        axs[1].legend(fontsize=8)
+        axs[1].legend(fontsize=8, loc="upper left")
         paths.append(_save(fig, out / "fig16b_recommended.png"))
     return paths
 
@@ -175,7 +175,7 @@ def _fig_sweep(own: Sequence[ex.Trace], summary: dict[str, Any], out: Path) -> l
     ax.plot(own[0].t_s, _deg(own[0].ref_yaw_rad), "k--", lw=0.9, label="reference")
     ax.set(title="Fig. 18 (Sec. 5.2): output yaw for w2 = 0 ... 0.4 (w1 = 1)", xlabel="t (s)",
            ylabel="yaw ψ (deg)")
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="lower left")
     ax.grid(alpha=0.3)
     return [p17, _save(fig, out / "fig18_outputs.png")]
 
@@ -189,8 +189,8 @@ def _fig_order(own: Sequence[ex.Trace], summary: dict[str, Any], out: Path) -> l
             mask = slice(None) if span is None else ex.window(tr, *span)
             _heading(axs[0], tr, label=f"order {tr.spec.order}", ref=i == 0, mask=mask)
             _input(axs[1], tr, label=f"order {tr.spec.order}", mask=mask)
-        axs[0].legend(fontsize=8)
-        axs[1].legend(fontsize=8)
+        axs[0].legend(fontsize=8, loc="lower left")
+        axs[1].legend(fontsize=8, loc="upper left")
         what = "outputs, 5th- and 2nd-order ARX model" if span is None else f"zoom on {t0:.0f}-{t1:.0f} s"
         axs[0].set_title(f"Fig. {fig_no} (Sec. 5.3): {what}")
         paths.append(_save(fig, out / f"fig{fig_no}_{'outputs' if span is None else 'zoom'}.png"))
@@ -209,7 +209,7 @@ def _fig_disturbance(own: Sequence[ex.Trace], summary: dict[str, Any], out: Path
     _heading(axs[0], tr)
     axs[0].plot(tr.t_s, _deg(tr.true_yaw_rad), lw=0.9, label="yaw (true, 6-DOF)")
     _events(axs[0], tr.spec)
-    axs[0].legend(fontsize=8)
+    axs[0].legend(fontsize=8, loc="lower left")
     rec = summary["disturbance"]["recovery_s"]
     rec_txt = "not recovered" if rec is None or not math.isfinite(rec) else f"recovered {rec:.1f} s after"
     axs[0].set_title(f"Fig. 22 (Sec. 5.4): response to the disturbance ({rec_txt})")
@@ -240,7 +240,7 @@ def _fig_lake(own: Sequence[ex.Trace], summary: dict[str, Any], out: Path) -> li
         ax.grid(alpha=0.3)
     _heading(axs[2, 0], lake)
     axs[2, 0].set_title("Fig. 31: yaw angle and reference")
-    axs[2, 0].legend(fontsize=7)
+    axs[2, 0].legend(fontsize=7, loc="lower left")
     _input(axs[2, 1], lake)
     axs[2, 1].set_title("Fig. 32: control command y_G")
     for ax in axs.flat:
