@@ -348,8 +348,9 @@ def _files_section(timing: dict[str, Any]) -> list[str]:
         "`server.viz.blueprint` (one tab per run).",
         "- `summary.json`: every number of this page and the runs' specifications.",
         f"- Time: {timing['steps']} control steps; runs done after {timing['runs_wall_s']:.1f} s, everything "
-        f"after {timing['total_wall_s']:.1f} s on {timing['workers']} worker(s) (wall clock, a shared 2-core "
-        "machine; see the bench `bench/experiments.py` for a measurement against one worker).", ""]
+        f"after {timing['total_wall_s']:.1f} s on {timing['workers']} worker(s) (wall clock from the command's "
+        "start, imports included, on a 2-core machine shared with other work; `bench/experiments.py` measures "
+        "one worker against two).", ""]
 
 
 def _sec_estimator(s: dict[str, dict[str, Any]], image_prefix: str) -> list[str]:

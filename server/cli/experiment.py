@@ -69,6 +69,7 @@ def run_experiments(names: Iterable[str], out: Path, *, seed: int = 0, quick: bo
                     progress: bool = True, report: bool = False,
                     docs: Path | None = None, paper_start: bool = False) -> dict[str, dict[str, Any]]:
     """Run the named experiments and write their files; returns each one's summary (as in summary.json)."""
+    t_start = time.perf_counter()  # the imports and the warm-up count too
     from sim import experiments as ex
 
     _warm_up()
@@ -81,7 +82,6 @@ def run_experiments(names: Iterable[str], out: Path, *, seed: int = 0, quick: bo
             wanted[spec.key] = spec
             if spec.start in pre:
                 wanted.setdefault(pre[spec.start].key, pre[spec.start])
-    t_start = time.perf_counter()
     epoch = time.time()
     with _Pool(workers) as pool, _bar(sum(s.steps for s in wanted.values()), progress) as bar:
         summaries, run_wall_s = _pipeline(pool, names, table, pre, list(wanted.values()), seed, bar,
