@@ -3,9 +3,9 @@
 Processes (so that no measurement shares a GIL with what it measures):
 
 * the service: ``glider serve`` (uvicorn + FleetView), listening on a loopback Zenoh endpoint;
-* the bus side, one subprocess each: N gliders publishing schema-valid Telemetry at 10 Hz (records cloned from
-  a real simulated vehicle, ``wall_time`` stamped just before each put); a real simulated vehicle
-  (``server.vehicle.start_fleet``) for the ack round trip; an immediate ack responder;
+* the bus side, one subprocess each: N real simulated vehicles at 10 Hz (``server.vehicle.start_fleet``, which
+  stamps ``wall_time`` as it builds each record, just before the put) plus one more for the ack round trip;
+  and an immediate ack responder;
 * this process: a WebSocket client of ``/api/stream`` (every glider) and, as the **baseline** of the same run, a
   plain Zenoh subscriber of the same telemetry: the service's cost is the WebSocket latency over that.
 
@@ -23,6 +23,7 @@ import asyncio
 import json
 import multiprocessing as mp
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -39,8 +40,13 @@ if sys.path and Path(sys.path[0]).resolve() == ROOT / "bench":
     sys.path[0] = str(ROOT)  # run as a script: bench/sim.py and friends must not shadow the sim package
 TOKEN = "bench-token"
 RATE_HZ = 10.0
-ACK_REAL = "bench-veh"
-ACK_ECHO = "bench-echo"
+ACK_REAL = "ack-veh"
+ACK_ECHO = "ack-echo"
+# wall_time of each bench glider's telemetry in a stream frame (the vehicle dumps glider, source, seq, t_s,
+# wall_time in this order; the service wraps the payload unchanged as {"kind","glider","data"}).
+WS_WALL_TIME = re.compile(r'"kind":"telemetry","glider":"b\d+","data":\{"glider":"b\d+","source":"\w+",'
+                          r'"seq":\d+,"t_s":[-0-9.e+]+,"wall_time":([0-9.e+]+)')
+ZENOH_WALL_TIME = re.compile(rb'"wall_time":([0-9.e+]+)')
 
 
 def free_port() -> int:
@@ -50,45 +56,14 @@ def free_port() -> int:
 
 
 # --- the bus side (one subprocess each) ----------------------------------------------------------------------
-def publisher_side(endpoint: str, n_gliders: int, template: str, ready: Any, done: Any) -> None:
-    """Telemetry of ``n_gliders`` at 10 Hz (clones of a real record, fresh seq and wall_time), until ``done``."""
-    import zenoh
-
-    from server import schema
-    from server.bus import ZenohOptions, open_session
-
-    base = json.loads(template)
-    with open_session(ZenohOptions(connect=(endpoint,))) as session:
-        ids = [f"b{i:03d}" for i in range(n_gliders)]
-        pubs = [session.declare_publisher(schema.telemetry_key(g), encoding=zenoh.Encoding.APPLICATION_JSON,
-                                          express=True) for g in ids]
-        ready.set()
-        period = 1.0 / RATE_HZ
-        t0 = time.monotonic()
-        k = 0
-        while not done.is_set():
-            for g, pub in zip(ids, pubs, strict=True):
-                rec = {**base, "glider": g, "seq": k, "t_s": k * period, "wall_time": time.time()}
-                pub.put(json.dumps(rec))
-            k += 1
-            time.sleep(max(0.0, t0 + k * period - time.monotonic()))
-
-
-def vehicle_side(endpoint: str, templates: Any, ready: Any, done: Any) -> None:
-    """A real simulated vehicle (``start_fleet``); hands one of its telemetry records to the parent."""
-    from server import schema
+def fleet_side(endpoint: str, n_gliders: int, ready: Any, done: Any) -> None:
+    """``n_gliders`` real simulated vehicles ``b000..`` plus ``ack-veh`` (for the acks), until ``done``."""
     from server.bus import ZenohOptions, open_session
     from server.vehicle import start_fleet
 
     with open_session(ZenohOptions(connect=(endpoint,))) as session:
-        got: list[str] = []
-        sub = session.declare_subscriber(schema.telemetry_key(ACK_REAL),
-                                         lambda s: got.append(s.payload.to_string()))
-        fleet = start_fleet(session, [ACK_REAL], scenario="calm", speed=1.0, seed=0)
-        while not got:
-            time.sleep(0.02)
-        sub.undeclare()
-        templates.put(got[-1])
+        fleet = start_fleet(session, [ACK_REAL, *(f"b{i:03d}" for i in range(n_gliders))], scenario="calm",
+                            speed=1.0, seed=0)
         ready.set()
         done.wait()
         fleet.stop()
@@ -139,10 +114,8 @@ async def ws_latencies(url: str, duration_s: float, warmup_s: float) -> list[flo
             except TimeoutError:
                 break
             now = time.time()
-            frame = json.loads(text)
-            for msg in frame if isinstance(frame, list) else [frame]:
-                if msg["kind"] == "telemetry" and msg["glider"].startswith("b") and elapsed > warmup_s:
-                    out.append((now - msg["data"]["wall_time"]) * 1e3)
+            if elapsed > warmup_s:  # a regex, not json.loads: the client must not be what is measured
+                out.extend((now - float(w)) * 1e3 for w in WS_WALL_TIME.findall(text))
     return out
 
 
@@ -173,10 +146,9 @@ def run_case(n_gliders: int, duration_s: float, n_acks: int) -> dict[str, Any]:
     server = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                               start_new_session=True)
     ctx = mp.get_context("spawn")
-    done, pub_done = ctx.Event(), ctx.Event()
-    templates: Any = ctx.Queue()
-    readies = [ctx.Event() for _ in range(3)]
-    sides = [ctx.Process(target=vehicle_side, args=(endpoint, templates, readies[0], done), daemon=True),
+    done = ctx.Event()
+    readies = [ctx.Event() for _ in range(2)]
+    sides = [ctx.Process(target=fleet_side, args=(endpoint, n_gliders, readies[0], done), daemon=True),
              ctx.Process(target=echo_side, args=(endpoint, readies[1], done), daemon=True)]
     base = f"http://127.0.0.1:{port}"
     try:
@@ -189,29 +161,25 @@ def run_case(n_gliders: int, duration_s: float, n_acks: int) -> dict[str, Any]:
                     time.sleep(0.05)
             for p in sides:
                 p.start()
-            template = templates.get(timeout=60)
-            sides.append(ctx.Process(target=publisher_side, args=(endpoint, n_gliders, template, readies[2],
-                                                                  pub_done), daemon=True))
-            sides[-1].start()
             if not all(r.wait(60) for r in readies):
                 raise RuntimeError("the bus side did not start")
             with open_session(ZenohOptions(connect=(endpoint,))) as session:
                 baseline: list[float] = []
                 t_start = time.monotonic()
-                warmup_s = 1.0
+                warmup_s = 2.0  # vehicles start, numba code warms up, streams prime
 
                 def on_tel(sample: Any) -> None:
                     now = time.time()
                     if time.monotonic() - t_start > warmup_s:
-                        baseline.append((now - json.loads(sample.payload.to_bytes())["wall_time"]) * 1e3)
+                        m = ZENOH_WALL_TIME.search(sample.payload.to_bytes())
+                        if m:
+                            baseline.append((now - float(m.group(1))) * 1e3)
 
                 session.declare_subscriber("glider/b$*/telemetry", on_tel)
                 cpu0, wall0 = cpu_s(server.pid), time.monotonic()
                 ws_ms = asyncio.run(ws_latencies(base.replace("http", "ws") + "/api/stream", duration_s, warmup_s))
                 service_cpu = (cpu_s(server.pid) - cpu0) / (time.monotonic() - wall0)
                 zenoh_ms = list(baseline)
-            pub_done.set()  # the ack round trips are measured without the telemetry load
-            sides[-1].join(20)
             for g in (ACK_REAL, ACK_ECHO):
                 deadline = time.monotonic() + 10
                 while not any(r["glider"] == g for r in http.get("/api/gliders").json()):
@@ -238,7 +206,6 @@ def run_case(n_gliders: int, duration_s: float, n_acks: int) -> dict[str, Any]:
         }
     finally:
         done.set()
-        pub_done.set()
         for p in sides:
             if p.is_alive():
                 p.join(20)
@@ -250,7 +217,7 @@ def run_case(n_gliders: int, duration_s: float, n_acks: int) -> dict[str, Any]:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--gliders", default="10,100", help="comma-separated fleet sizes (default 10,100)")
-    parser.add_argument("--duration", type=float, default=8.0, help="seconds of telemetry per fleet size")
+    parser.add_argument("--duration", type=float, default=12.0, help="telemetry seconds per fleet size")
     parser.add_argument("--acks", type=int, default=40, help="weight changes per ack measurement")
     args = parser.parse_args()
     sizes = [int(x) for x in args.gliders.split(",")]

@@ -129,7 +129,7 @@ class FleetView:
         ack_timeout_s: float = 2.0,
         config_timeout_s: float = 1.0,
         stale_after_s: float = 1.0,
-        queue_size: int = 256,
+        queue_size: int = 1024,
     ) -> None:
         self.session = session
         self.loop = loop

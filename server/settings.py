@@ -27,7 +27,7 @@ class Settings(BaseSettings):
     ack_timeout_s: float = Field(2.0, gt=0.0, le=30.0, description="wait for a vehicle's ack before a 504, s")
     config_timeout_s: float = Field(1.0, gt=0.0, le=30.0, description="wait for a config query reply, s")
     stale_after_s: float = Field(1.0, gt=0.0, description="telemetry older than this marks a glider stale, s")
-    ws_queue: int = Field(256, ge=1, le=100_000, description="per WebSocket client queue; the oldest is dropped")
+    ws_queue: int = Field(1024, ge=1, le=100_000, description="per WebSocket client queue; the oldest is dropped")
     ws_tick_s: float = Field(1.0, gt=0.0, description="interval of the stream's heartbeat message, s")
     cors_origins: list[str] = Field(default_factory=list,
                                     description="origins allowed to GET from here (e.g. the Rerun web viewer)")
