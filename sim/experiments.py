@@ -386,6 +386,12 @@ def extra_label(order: int, p0: float) -> str:
     return f"order{order}_p0_{p0:g}"
 
 
+def paper_params() -> GliderParams:
+    """The glider of Secs. 5-6: Tables 1-3 with x_G = 0.0013 m and z_G = 0.005 m (B comes from the run's
+    environment: 4.9 N in Sec. 5.1)."""
+    return GliderParams(x_g_m=0.0013, z_g_m=0.005)
+
+
 def rng_for(seed: int, spec: RunSpec) -> np.random.Generator:
     """The run's generator: a child of ``seed`` keyed by the run, so runs are reproducible in any order."""
     return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(spec.seed_key(),)))

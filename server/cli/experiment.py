@@ -158,9 +158,8 @@ def _pipeline(pool: _Pool, names: list[str], table: dict[str, tuple[RunSpec, ...
 def execute_run(spec: RunSpec, finals: dict[str, Any], seed: int) -> Trace:
     """One run in a worker: its own generator from (seed, run key), θ(0) from ``finals``."""
     from sim import experiments as ex
-    from sim.params import GliderParams
 
-    return ex.run(spec, GliderParams(), ex.rng_for(seed, spec), ex.start_theta(spec, finals))
+    return ex.run(spec, ex.paper_params(), ex.rng_for(seed, spec), ex.start_theta(spec, finals))
 
 
 class _Pool:
@@ -187,10 +186,9 @@ class _Pool:
         if self._exec is not None:
             return self._exec.submit(execute_run, spec, finals, seed)
         from sim import experiments as ex
-        from sim.params import GliderParams
 
         fut: Future[Any] = Future()
-        fut.set_result(ex.run(spec, GliderParams(), ex.rng_for(seed, spec), ex.start_theta(spec, finals),
+        fut.set_result(ex.run(spec, ex.paper_params(), ex.rng_for(seed, spec), ex.start_theta(spec, finals),
                               progress=bar.update))
         return fut
 

@@ -10,7 +10,6 @@ import pytest
 from server.cli import main
 from server.cli.experiment import run_experiments
 from sim import experiments as ex
-from sim.params import GliderParams
 
 TIMING = ("solve_us_median", "solve_us_p99")
 
@@ -41,8 +40,8 @@ def test_other_seed_other_excitation(tmp_path: Path, quick_all: tuple[Path, obje
 
 def test_run_is_a_pure_function_of_its_generator() -> None:
     spec = ex.experiments(quick=True)["lake"][0]
-    a = ex.run(spec, GliderParams(), ex.rng_for(3, spec))
-    b = ex.run(spec, GliderParams(), ex.rng_for(3, spec))
+    a = ex.run(spec, ex.paper_params(), ex.rng_for(3, spec))
+    b = ex.run(spec, ex.paper_params(), ex.rng_for(3, spec))
     np.testing.assert_array_equal(a.u_m, b.u_m)
     np.testing.assert_array_equal(a.yaw_rad, b.yaw_rad)
     np.testing.assert_array_equal(a.theta, b.theta)
