@@ -57,7 +57,14 @@ OSQP_SETTINGS: dict[str, Any] = {
     "max_iter": 20000,
     "warm_starting": True,
     "verbose": False,
+    "scaling": 0,         # the problem is already scaled (mm, mean diag H = 1); Ruiz rescaling on every P update
+                          # cost ~2 µs and bought nothing here
+    "check_termination": 5,
 }
+
+#: The methods and attributes of OSQP's pybind11 solver object (``osqp.OSQP()._solver``, osqp 1.1) that the
+#: backend calls directly; ``_osqp_core`` checks them at set-up and fails loudly if osqp changes them.
+OSQP_CORE_API = ("update_data_vec", "update_data_mat", "solve", "info", "solution")
 
 
 @dataclass(frozen=True, slots=True)
@@ -504,6 +511,15 @@ def _held(u_prev: float, why: str | None, iters: int | None = None,
 class _OsqpBackend:
     """OSQP, set up once with the constant constraint matrix; P, q, l, u are updated each step (warm start).
 
+    Set-up goes through the public ``osqp.OSQP.setup``; the per-step calls go straight to the pybind11 solver
+    object it wraps (``OSQP._solver``, osqp 1.1): its ``update_data_vec``, ``update_data_mat`` and ``solve``.
+    The public ``update``/``solve`` add ~40 µs per step for what this problem does not need (clipping finite
+    bounds to ±OSQP_INFTY, a derivative cache, an info namespace rebuilt from every field, copies of x, y and
+    both certificates). The coupling is pinned (``osqp==1.1.*`` in pyproject.toml), checked at set-up
+    (``_osqp_core``) and tested (tests/control/test_mpc.py::test_osqp_core_api_is_what_the_backend_uses).
+    The arrays passed are contiguous float64 (the binding takes their buffers without a copy; a converted
+    temporary would not outlive the call).
+
     OSQP's answer is finished by ``control.qp.kkt_polish`` (an exact, certified active-set solve); if that
     fails, OSQP is re-run once with tighter tolerances and polished again; an uncertified answer is a failure.
     """
@@ -520,34 +536,58 @@ class _OsqpBackend:
         self._px = np.zeros(rows.size)
         self._A = mpc.A_con
         n_con = mpc.A_con.shape[0]
-        self._solver = osqp.OSQP()
-        self._solver.setup(P_init, np.zeros(m), sparse.csc_matrix(mpc.A_con), -np.ones(n_con),
-                           np.ones(n_con), **OSQP_SETTINGS)
+        self._wrapper = osqp.OSQP()
+        self._wrapper.setup(P_init, np.zeros(m), sparse.csc_matrix(mpc.A_con), -np.ones(n_con),
+                            np.ones(n_con), **OSQP_SETTINGS)
+        self._core = _osqp_core(self._wrapper)
+
+    def _run(self) -> tuple[int, int, float, FloatArray, FloatArray]:
+        core = self._core
+        core.solve()
+        info = core.info
+        sol = core.solution
+        return int(info.status_val), int(info.iter), float(info.run_time) * 1e6, sol.x, sol.y
 
     def solve(self, H: FloatArray, f: FloatArray, lo: FloatArray, hi: FloatArray
               ) -> tuple[bool, FloatArray | None, float, int | None, float | None, str | None]:
         H.take(self._flat, out=self._px)
-        sv = self._solver
-        sv.update(q=f, Px=self._px, l=lo, u=hi)
-        res = sv.solve(raise_error=False)
-        info = res.info
-        us = float(info.run_time) * 1e6
-        iters = int(info.iter)
-        if info.status_val not in (1, 2, -2):                # solved, solved inaccurate, max iterations
-            return False, None, math.nan, iters, us, f"osqp: {info.status}"
-        x = kkt_polish(H, f, self._A, lo, hi, res.x, res.y, feas_tol=FEAS_TOL_MM)
+        core = self._core
+        if core.update_data_vec(f, lo, hi) or core.update_data_mat(self._px, None, None, None):
+            return False, None, math.nan, None, None, "osqp: data update rejected"
+        status, iters, us, x0, y0 = self._run()
+        if status not in (1, 2, 7):                           # solved, solved inaccurate, max iterations
+            return False, None, math.nan, iters, us, f"osqp: {_osqp_status(status)}"
+        x = kkt_polish(H, f, self._A, lo, hi, x0, y0, feas_tol=FEAS_TOL_MM)
         if x is None:                                         # retry tighter from this point, once
-            sv.update_settings(eps_abs=1e-11, eps_rel=1e-11)
-            res = sv.solve(raise_error=False)
-            sv.update_settings(eps_abs=OSQP_SETTINGS["eps_abs"], eps_rel=OSQP_SETTINGS["eps_rel"])
-            us += float(res.info.run_time) * 1e6
-            iters += int(res.info.iter)
-            if res.info.status_val in (1, 2, -2):
-                x = kkt_polish(H, f, self._A, lo, hi, res.x, res.y, feas_tol=FEAS_TOL_MM)
+            self._wrapper.update_settings(eps_abs=1e-11, eps_rel=1e-11)
+            status2, iters2, us2, x0, y0 = self._run()
+            self._wrapper.update_settings(eps_abs=OSQP_SETTINGS["eps_abs"], eps_rel=OSQP_SETTINGS["eps_rel"])
+            us += us2
+            iters += iters2
+            if status2 in (1, 2, 7):
+                x = kkt_polish(H, f, self._A, lo, hi, x0, y0, feas_tol=FEAS_TOL_MM)
         if x is None:
-            return False, None, math.nan, iters, us, f"osqp: {info.status}, no certified active set"
+            return False, None, math.nan, iters, us, f"osqp: {_osqp_status(status)}, no certified active set"
         fval = 0.5 * float(x @ (H @ x)) + float(f @ x)
         return True, x, fval, iters, us, None
+
+
+def _osqp_core(wrapper: Any) -> Any:
+    """The pybind11 solver inside a set-up ``osqp.OSQP`` (osqp 1.1), checked to offer ``OSQP_CORE_API``."""
+    core = getattr(wrapper, "_solver", None)
+    missing = [name for name in OSQP_CORE_API if core is None or not hasattr(core, name)]
+    if missing or not hasattr(core.info, "status_val") or not hasattr(core.solution, "y"):
+        raise RuntimeError(f"osqp {getattr(osqp, '__version__', '?')}: the internal solver API this backend "
+                           f"calls has changed (missing: {missing or 'info/solution fields'}); see "
+                           "control/mpc.py::_OsqpBackend")
+    return core
+
+
+def _osqp_status(status_val: int) -> str:
+    try:
+        return osqp.SolverStatus(status_val).name
+    except ValueError:
+        return f"status {status_val}"
 
 
 class _DaqpBackend:

@@ -256,3 +256,36 @@ def test_mpc_output_respects_bounds(seed: int, w1: float, w2: float, ref_off: fl
         assert abs(sol.u_m - u_past[0]) <= DU_MAX + 1e-15
         if sol.status == "solved":
             _check_bounds(np.asarray(sol.z_m), float(u_past[0]))
+
+
+def test_osqp_core_api_is_what_the_backend_uses() -> None:
+    """The OSQP backend calls osqp 1.1's pybind11 solver (``OSQP._solver``) directly. Pin that coupling: the
+    pinned version, the methods it calls, and that they give the same answer as the public API."""
+    import osqp
+    from scipy import sparse
+
+    from control.mpc import OSQP_CORE_API, OSQP_SETTINGS, _osqp_core
+
+    assert osqp.__version__.startswith("1.1."), osqp.__version__      # pyproject pins osqp==1.1.*
+    P = sparse.csc_matrix(np.array([[2.0, 0.5], [0.0, 1.0]]))
+    A = sparse.csc_matrix(np.eye(2))
+    q, lo, hi = np.array([1.0, -3.0]), np.array([-1.0, -1.0]), np.array([1.0, 1.0])
+    public, direct = osqp.OSQP(), osqp.OSQP()
+    for s in (public, direct):
+        s.setup(P, q, A, lo, hi, **OSQP_SETTINGS)
+    core = _osqp_core(direct)
+    assert all(hasattr(core, name) for name in OSQP_CORE_API)
+    q2, hi2 = np.array([0.5, -2.0]), np.array([1.0, 0.8])
+    px2 = np.array([3.0, 0.2, 1.5])                                   # upper triangle, CSC order
+    public.update(q=q2, l=lo, u=hi2, Px=px2)
+    res = public.solve(raise_error=False)
+    assert core.update_data_vec(q2, lo, hi2) == 0
+    assert core.update_data_mat(px2, None, None, None) == 0
+    assert core.solve() == 0
+    assert core.info.status_val == res.info.status_val == 1
+    np.testing.assert_array_equal(core.solution.x, res.x)
+    np.testing.assert_array_equal(core.solution.y, res.y)
+    assert core.info.iter == res.info.iter and core.info.run_time > 0.0
+    # something else in its place is refused loudly, not used blindly
+    with pytest.raises(RuntimeError, match="internal solver API"):
+        _osqp_core(object())
