@@ -27,6 +27,7 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from functools import partial
 from typing import Any, Protocol
 
 import numpy as np
@@ -189,6 +190,7 @@ class Vehicle:
         self._last_notice: dict[str, float] = {}
         self._dropped_reported = 0
         self._est_skipped = 0
+        self._outbox: list[Callable[[], None]] = []
         self.inbox: bus.Inbox[bytes] = bus.Inbox(self.options.cmd_queue)
         self._config_json = self._config().model_dump_json()
         self._closed = False
@@ -210,6 +212,21 @@ class Vehicle:
     # --- the control step ---------------------------------------------------------------------------------
     def step(self, k: int, missed: bool = False) -> None:
         """Control step ``k`` (t = k * dt_s): commands, measure, autopilot, apply, publish."""
+        self.prepare(k, missed)
+        self.publish()
+
+    def publish(self) -> None:
+        """Put what the last :meth:`prepare` produced (acks, notices, dive events, the record), in order."""
+        out, self._outbox = self._outbox, []
+        for put in out:
+            put()
+
+    def prepare(self, k: int, missed: bool = False) -> None:
+        """Control step ``k`` up to, not including, the puts: a fleet computes all its vehicles first, then
+        publishes all of them, so that on one core Zenoh's sender runs while the control thread sleeps instead
+        of competing with the rest of the tick's computation (100 gliders on one core, measured: p99 put ->
+        subscriber latency 24 ms when each vehicle put its own record, 4-6 ms this way; docs/interfaces.md).
+        """
         self.t_s = k * self.dt_s
         self.counts.deadline_misses += missed
         changed = self._apply_commands()
@@ -226,28 +243,31 @@ class Vehicle:
         self._note(pilot_step)
         if changed:  # estimator changes apply inside pilot.step: snapshot the config after it
             self._config_json = self._config().model_dump_json()
-        self._publish(sample, pilot_step)
+        w = self.pilot.weights
+        self._outbox.append(partial(self._publish, sample, pilot_step, self.t_s, self.dive, w.w1, w.w2))
         if self.dive is not None and sample.depth_m is not None and sample.depth_m >= self.options.max_depth_m:
             self._end_dive()
             self.plant.restart_dive()
 
-    def _publish(self, sample: PlantSample, st: PilotStep) -> None:
+    def _publish(self, sample: PlantSample, st: PilotStep, t_s: float, dive: str | None, w1: float,
+                 w2: float) -> None:
         try:
-            rec = self._telemetry_record(sample, st)
+            rec = self._telemetry_record(sample, st, t_s, dive, w1, w2)
         except ValidationError as exc:  # e.g. a non-finite reading: say so, keep steering
             self._notice("error", f"telemetry record {self.seq} not published: {exc.errors()[0]['msg']}")
+            self.publish()
             return
         self._telemetry.put(rec.model_dump_json())
         self.seq += 1
 
-    def _telemetry_record(self, m: PlantSample, st: PilotStep) -> schema.Telemetry:
-        est, mpc, w = st.estimate, st.mpc, self.pilot.weights
-        c = self.counts
+    def _telemetry_record(self, m: PlantSample, st: PilotStep, t_s: float, dive: str | None, w1: float,
+                          w2: float) -> schema.Telemetry:
+        est, mpc, c = st.estimate, st.mpc, self.counts
         return schema.Telemetry(
-            glider=self.glider, source=self.plant.source, seq=self.seq, t_s=self.t_s, wall_time=time.time(),
-            dive=self.dive, yaw_rad=m.yaw_rad, roll_rad=m.roll_rad, pitch_rad=m.pitch_rad, depth_m=m.depth_m,
+            glider=self.glider, source=self.plant.source, seq=self.seq, t_s=t_s, wall_time=time.time(),
+            dive=dive, yaw_rad=m.yaw_rad, roll_rad=m.roll_rad, pitch_rad=m.pitch_rad, depth_m=m.depth_m,
             x_m=m.x_m, y_m=m.y_m, speed_m_s=m.speed_m_s, buoyancy_n=m.buoyancy_n,
-            ref_yaw_rad=wrap_pi(st.ref_yaw_rad), u_m=st.u_m, mode=st.mode, w1=w.w1, w2=w.w2,
+            ref_yaw_rad=wrap_pi(st.ref_yaw_rad), u_m=st.u_m, mode=st.mode, w1=w1, w2=w2,
             estimate=schema.Estimate(order=est.order, a=_floats(est.a), b=_floats(est.b),
                                      pred_yaw_rad=est.pred_yaw_rad, err_rad=est.err_rad, cov_trace=est.cov_trace),
             mpc=schema.MpcInfo(status=mpc.status, solve_us=mpc.solve_us, iters=mpc.iters, cost=mpc.cost,
@@ -332,7 +352,7 @@ class Vehicle:
 
     # --- events, dives, config ----------------------------------------------------------------------------
     def _event(self, ev: schema.AckEvent | schema.DiveEvent | schema.NoticeEvent) -> None:
-        self._events.put(ev.model_dump_json())
+        self._outbox.append(partial(self._events.put, ev.model_dump_json()))
 
     def _notice(self, kind: str, detail: str) -> bool:
         """Publish a notice unless one of this kind went out less than ``notice_interval_s`` ago."""
@@ -375,6 +395,7 @@ class Vehicle:
         try:
             if self.dive is not None:
                 self._end_dive()
+            self.publish()
             for entity in (self._cmds, self._queryable, self._telemetry, self._events, self._token):
                 entity.undeclare()
         except zenoh.ZError as exc:  # the session may already be closed
@@ -422,12 +443,18 @@ class Fleet:
         self._stopped = False
 
     def _tick(self, k: int, missed: bool) -> None:
+        """Compute every vehicle's step, then publish them all (see :meth:`Vehicle.prepare`)."""
         for v in self.vehicles:
             try:
-                v.step(k, missed)
+                v.prepare(k, missed)
             except Exception as exc:  # one vehicle's fault must not stop the others
                 _bad_input.warning(f"{v.glider}:step", "%s: step %d failed: %r", v.glider, k, exc)
                 v._notice("error", f"control step {k} failed: {exc!r}")
+        for v in self.vehicles:
+            try:
+                v.publish()
+            except zenoh.ZError as exc:
+                _bad_input.warning(f"{v.glider}:put", "%s: put failed: %s", v.glider, exc)
 
     def start(self) -> Fleet:
         self.scheduler.start(name=f"fleet-{self.ids[0]}")
