@@ -179,6 +179,7 @@ def run_case(n_gliders: int, duration_s: float, n_acks: int) -> dict[str, Any]:
                 cpu0, wall0 = cpu_s(server.pid), time.monotonic()
                 ws_ms = asyncio.run(ws_latencies(base.replace("http", "ws") + "/api/stream", duration_s, warmup_s))
                 service_cpu = (cpu_s(server.pid) - cpu0) / (time.monotonic() - wall0)
+                handover_lag = http.get("/api/health").json()["handover_lag_ms_max_60s"]
                 zenoh_ms = list(baseline)
             for g in (ACK_REAL, ACK_ECHO):
                 deadline = time.monotonic() + 10
@@ -202,7 +203,8 @@ def run_case(n_gliders: int, duration_s: float, n_acks: int) -> dict[str, Any]:
             "ack_immediate_ms_p50": pct(echo_client, 50), "ack_immediate_ms_p99": pct(echo_client, 99),
             "ack_immediate_service_ms_p50": pct(echo_service, 50),
             "ws_dropped": health["ws_dropped"], "malformed": health["malformed"],
-            "service_cpu_cores": service_cpu, "load_avg_1min": os.getloadavg()[0], "cpus": os.cpu_count(),
+            "service_cpu_cores": service_cpu, "service_handover_lag_ms_max": handover_lag,
+            "load_avg_1min": os.getloadavg()[0], "cpus": os.cpu_count(),
         }
     finally:
         done.set()

@@ -143,6 +143,8 @@ class FleetView:
         self._declared: list[Any] = []
         self._inbox: deque[tuple[Any, tuple[Any, ...]]] = deque()  # Zenoh threads -> loop (see _handover)
         self._wake_pending = False
+        self._wake_t = 0.0
+        self._lags: deque[list[Any]] = deque(maxlen=60)  # [second, worst hand-over delay in it (ms)]
         self.malformed = 0  # bus messages that failed validation (dropped, counted)
         self.dropped_total = 0  # messages dropped by closed clients, plus live clients' counts in stats()
 
@@ -179,6 +181,7 @@ class FleetView:
         self._inbox.append((fn, args))
         if not self._wake_pending:
             self._wake_pending = True
+            self._wake_t = time.perf_counter()
             try:
                 self.loop.call_soon_threadsafe(self._drain_inbox)
             except RuntimeError:  # the loop is closed: the service is shutting down
@@ -186,6 +189,7 @@ class FleetView:
 
     def _drain_inbox(self) -> None:
         self._wake_pending = False
+        self._note_lag((time.perf_counter() - self._wake_t) * 1e3)
         while self._inbox:
             fn, args = self._inbox.popleft()
             fn(*args)
@@ -204,6 +208,19 @@ class FleetView:
         self._handover(self._on_alive, glider, sample.kind == zenoh.SampleKind.PUT)
 
     # --- loop thread --------------------------------------------------------------------------------------
+    def _note_lag(self, lag_ms: float) -> None:
+        """Keep the worst bus -> loop hand-over delay of each second, for the last minute."""
+        second = int(time.monotonic())
+        if self._lags and self._lags[-1][0] == second:
+            self._lags[-1][1] = max(self._lags[-1][1], lag_ms)
+        else:
+            self._lags.append([second, lag_ms])
+
+    def handover_lag_ms(self) -> float:
+        """The worst delay between a Zenoh callback and the loop running it over the last 60 s, ms."""
+        horizon = int(time.monotonic()) - 60
+        return max((lag for second, lag in self._lags if second > horizon), default=0.0)
+
     def _state(self, glider: str) -> GliderState:
         st = self._gliders.get(glider)
         if st is None:
@@ -341,4 +358,5 @@ class FleetView:
             "ws_dropped": self.dropped_total + sum(c.dropped for c in self._clients),
             "malformed": self.malformed,
             "pending_commands": len(self._pending),
+            "handover_lag_ms_max_60s": round(self.handover_lag_ms(), 3),
         }

@@ -115,6 +115,7 @@ def test_health_reports_the_bus_and_the_fleet(system: dict[str, Any]) -> None:
     assert body["status"] == "ok" and body["bus"]["open"] is True
     assert body["bus"]["peers"], "the vehicle session is a peer of the service's"
     assert body["gliders"] >= 3 and body["alive"] >= 2
+    assert 0.0 < body["handover_lag_ms_max_60s"] < 5000.0, "telemetry flows through the hand-over"
 
 
 def test_fleet_lists_live_gliders_and_the_stopped_one(system: dict[str, Any]) -> None:
