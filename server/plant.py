@@ -8,13 +8,14 @@ same protocol later: ``measure()`` returns the board's latest readings (``None``
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
 import numpy as np
 
 from server.schema import Source
-from sim.environment import SCENARIOS
+from sim.environment import SCENARIOS, Environment
 from sim.linearize import trim
 from sim.params import GliderParams
 from sim.plant import SimulatedGlider
@@ -119,7 +120,7 @@ class SimPlant:
         pass
 
 
-def scenario_factory(scenario: str):
+def scenario_factory(scenario: str) -> Callable[[], Environment]:
     """The environment factory of ``scenario``; ``ValueError`` naming the choices if it is unknown."""
     try:
         return SCENARIOS[scenario]

@@ -119,8 +119,8 @@ class Counters(_Msg):
     """Running counts since the vehicle started; bad input is counted, never fatal."""
 
     cmds_ok: NonNegativeInt = 0
-    cmds_rejected: NonNegativeInt = Field(0, description="refused with an ack (ok: false)")
-    cmds_dropped: NonNegativeInt = Field(0, description="dropped unread: the command queue was full (a flood)")
+    cmds_rejected: NonNegativeInt = Field(default=0, description="refused with an ack (ok: false)")
+    cmds_dropped: NonNegativeInt = Field(default=0, description="dropped unread: the command queue was full (a flood)")
     deadline_misses: NonNegativeInt = 0
     solver_holds: NonNegativeInt = 0
     samples_skipped: NonNegativeInt = 0

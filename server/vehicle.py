@@ -28,7 +28,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import partial
-from typing import Any, Protocol
+from typing import Any, Literal, Protocol
 
 import numpy as np
 import zenoh
@@ -40,6 +40,8 @@ from control.autopilot import Autopilot, AutopilotConfig, PilotStep, paper_sec52
 from server import bus, schema
 from server.plant import Plant, PlantSample, SimPlant, glide_state_for
 from sim.params import GliderParams
+
+NoticeKind = Literal["solver", "estimator", "error"]
 
 log = logging.getLogger(__name__)
 _bad_input = bus.RateLimitedLog(log, interval_s=5.0)
@@ -324,7 +326,8 @@ class Vehicle:
             p.set_reference(new_ref)
             return {"ref_yaw_rad": _change(old_ref, new_ref)}
         if isinstance(cmd, schema.ControllerCmd):
-            old_mode, new_mode = p.mode, ("auto" if cmd.enabled else "off")
+            old_mode = p.mode
+            new_mode: schema.Mode = "auto" if cmd.enabled else "off"
             p.set_mode(new_mode)
             return {"mode": _change(old_mode, new_mode)}
         if isinstance(cmd, schema.ManualCmd):
@@ -354,7 +357,7 @@ class Vehicle:
     def _event(self, ev: schema.AckEvent | schema.DiveEvent | schema.NoticeEvent) -> None:
         self._outbox.append(partial(self._events.put, ev.model_dump_json()))
 
-    def _notice(self, kind: str, detail: str) -> bool:
+    def _notice(self, kind: NoticeKind, detail: str) -> bool:
         """Publish a notice unless one of this kind went out less than ``notice_interval_s`` ago."""
         now = time.monotonic()
         if now - self._last_notice.get(kind, -math.inf) < self.options.notice_interval_s:
@@ -374,7 +377,7 @@ class Vehicle:
         self._dive_event("end")
         self.dive = None
 
-    def _dive_event(self, phase: str) -> None:
+    def _dive_event(self, phase: Literal["start", "end"]) -> None:
         assert self.dive is not None
         self._event(schema.DiveEvent(glider=self.glider, t_s=self.t_s, wall_time=time.time(), phase=phase,
                                      dive=self.dive, source=self.plant.source))
@@ -397,7 +400,7 @@ class Vehicle:
                 self._end_dive()
             self.publish()
             for entity in (self._cmds, self._queryable, self._telemetry, self._events, self._token):
-                entity.undeclare()
+                entity.undeclare()  # type: ignore[no-untyped-call]
         except zenoh.ZError as exc:  # the session may already be closed
             log.debug("%s: undeclare after session close: %s", self.glider, exc)
         self.plant.close()
@@ -498,8 +501,8 @@ def start_fleet(session: zenoh.Session, ids: Sequence[str], *, scenario: str = "
     try:
         for glider, rng in zip(ids, rngs, strict=True):
             plant = SimPlant(scenario, rng=rng, dt_s=config.dt_s, params=params, glide_state=glide)
-            pilot = Autopilot(config, ref_yaw_rad=0.0)
-            vehicles.append(Vehicle(session, glider, plant, pilot, options=options, scenario=scenario))
+            autopilot = Autopilot(config, ref_yaw_rad=0.0)
+            vehicles.append(Vehicle(session, glider, plant, autopilot, options=options, scenario=scenario))
     except Exception:
         for v in vehicles:
             v.close()
