@@ -120,7 +120,7 @@ class Counters(_Msg):
 
     cmds_ok: NonNegativeInt = 0
     cmds_rejected: NonNegativeInt = Field(default=0, description="refused with an ack (ok: false)")
-    cmds_dropped: NonNegativeInt = Field(default=0, description="dropped unread: the command queue was full (a flood)")
+    cmds_dropped: NonNegativeInt = Field(default=0, description="dropped unread: the command queue was full")
     deadline_misses: NonNegativeInt = 0
     solver_holds: NonNegativeInt = 0
     samples_skipped: NonNegativeInt = 0
