@@ -412,12 +412,13 @@ def _recommended_text(b: dict[str, Any]) -> str:
     rec = b.get("recommended")
     if rec is None:
         return ""
-    run = b["run"]
+    run, deg = b["run"], 180.0 / math.pi
+    hold, peak = _f(rec["tracking_hold_rms_rad"], ".2g", deg), _f(rec["tracking_hold_max_rad"], ".2g", deg)
     return ("Both matter: from the same start model the autopilot's `recommended` configuration (p = 200 with "
-            f"ramp move blocking) holds the heading with a hold RMS of {_deg_s(rec['tracking_hold_rms_rad'])}° "
-            f"(max {_deg_s(rec['tracking_hold_max_rad'])}°, Δu RMS {_f(rec['du_rms_m'], '.3f', 1e3)} mm) against "
-            f"{_deg_s(run['tracking_hold_rms_rad'])}° at p = 5 (last figure of this section), and in Sec. 5.4 "
-            "below the p = 5 run leaves its cycle once the disturbance has excited a better estimate. ")
+            f"ramp move blocking) holds the heading with a hold RMS of {hold}° (max {peak}°, Δu RMS "
+            f"{_f(rec['du_rms_m'], '.3f', 1e3)} mm) against {_deg_s(run['tracking_hold_rms_rad'])}° at p = 5 "
+            "(last figure of this section), and in Sec. 5.4 below the p = 5 run leaves its cycle once the "
+            "disturbance has excited a better estimate. ")
 
 
 def _steps_text(steps: list[dict[str, Any]]) -> str:
