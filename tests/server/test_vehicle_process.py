@@ -210,6 +210,17 @@ def test_two_processes_joined_through_glider_router(operator_for) -> None:
             assert_gapless(op.records(g))
 
 
+def test_peer_processes_join_without_a_router(operator_for) -> None:
+    """One sim listens, another connects to it, the operator connects to the first only: it sees both."""
+    ep = endpoint()
+    with glider("sim", "--id", "pa", "--zenoh-listen", ep), glider("sim", "--id", "pb", "--zenoh-connect", ep):
+        op = operator_for(bus.ZenohOptions(connect=(ep,)))
+        assert wait_for(lambda: {r.glider for r in op.telemetry} == {"pa", "pb"}), {r.glider for r in op.telemetry}
+        assert wait_for(lambda: op.alive() == {"pa", "pb"}, 10.0)
+        op.session.put(schema.cmd_key("pb"), json.dumps({"type": "weights", "id": "to-pb", "w1": 2, "w2": 0.2}))
+        assert wait_for(lambda: op.ack("to-pb") is not None, 5.0) and op.ack("to-pb").ok
+
+
 def test_the_vehicle_keeps_steering_on_its_last_settings_without_an_operator(operator_for) -> None:
     ep = endpoint()
     with glider("sim", "--id", "alone", "--zenoh-listen", ep):
