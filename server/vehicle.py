@@ -171,7 +171,8 @@ class _Counts:
 
 class Vehicle:
     """One glider on the bus: declares its publishers, command subscriber, config queryable and liveliness
-    token on ``session``; :meth:`step` is called by the scheduler only.
+    token on ``session``. Only the control thread calls :meth:`prepare` / :meth:`publish` (or :meth:`step`,
+    both at once); the Zenoh callbacks only enqueue commands and answer queries from a snapshot.
     """
 
     def __init__(self, session: zenoh.Session, glider: str, plant: Plant, pilot: Autopilot, *,
