@@ -119,19 +119,22 @@ async def ws_latencies(url: str, duration_s: float, warmup_s: float) -> list[flo
     return out
 
 
-def ack_round_trips(http: Any, glider: str, n: int) -> tuple[list[float], list[float]]:
-    """Client-side and service-reported (``ack_ms``) round trips of ``n`` weight changes, ms."""
-    client_ms, service_ms = [], []
+def ack_round_trips(http: Any, glider: str, n: int) -> tuple[list[float], list[float], int]:
+    """Client-side and service-reported (``ack_ms``) round trips of ``n`` weight changes (ms), and the 504s."""
+    client_ms, service_ms, timeouts = [], [], 0
     rng = np.random.default_rng(0)
     for i in range(n):
         body = {"w1": 1.0, "w2": 0.1 + 0.01 * (i % 7)}
         t0 = time.perf_counter()
         r = http.put(f"/api/gliders/{glider}/weights", json=body, headers={"Authorization": f"Bearer {TOKEN}"})
+        if r.status_code == 504:  # counted, not timed: the 2 s timeout would only measure itself
+            timeouts += 1
+            continue
         client_ms.append((time.perf_counter() - t0) * 1e3)
         r.raise_for_status()
         service_ms.append(r.json()["ack_ms"])
         time.sleep(float(rng.uniform(0.0, 0.1)))  # sample every phase of the vehicle's 0.1 s step
-    return client_ms, service_ms
+    return client_ms, service_ms, timeouts
 
 
 def run_case(n_gliders: int, duration_s: float, n_acks: int) -> dict[str, Any]:
@@ -187,8 +190,8 @@ def run_case(n_gliders: int, duration_s: float, n_acks: int) -> dict[str, Any]:
                     if time.monotonic() > deadline:
                         raise RuntimeError(f"{g} never appeared")
                     time.sleep(0.05)
-            real_client, real_service = ack_round_trips(http, ACK_REAL, n_acks)
-            echo_client, echo_service = ack_round_trips(http, ACK_ECHO, n_acks)
+            real_client, real_service, real_timeouts = ack_round_trips(http, ACK_REAL, n_acks)
+            echo_client, echo_service, echo_timeouts = ack_round_trips(http, ACK_ECHO, n_acks)
             health = http.get("/api/health").json()
         expected = n_gliders * RATE_HZ * (duration_s - warmup_s)
         return {
@@ -202,6 +205,7 @@ def run_case(n_gliders: int, duration_s: float, n_acks: int) -> dict[str, Any]:
             "ack_service_ms_p50": pct(real_service, 50),
             "ack_immediate_ms_p50": pct(echo_client, 50), "ack_immediate_ms_p99": pct(echo_client, 99),
             "ack_immediate_service_ms_p50": pct(echo_service, 50),
+            "ack_timeouts": real_timeouts, "ack_immediate_timeouts": echo_timeouts,
             "ws_dropped": health["ws_dropped"], "malformed": health["malformed"],
             "service_cpu_cores": service_cpu, "service_handover_lag_ms_max": handover_lag,
             "load_avg_1min": os.getloadavg()[0], "cpus": os.cpu_count(),
