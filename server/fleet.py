@@ -24,6 +24,7 @@ from typing import Any
 import zenoh
 from pydantic import ValidationError
 
+from server.bus import RateLimitedLog
 from server.schema import (
     ALL_ALIVE,
     ALL_EVENTS,
@@ -40,6 +41,7 @@ from server.schema import (
 )
 
 log = logging.getLogger(__name__)
+_bad_input = RateLimitedLog(log)  # a flood of garbage on the bus logs once per 5 s per key, with a count
 
 
 class AckTimeout(Exception):
@@ -169,7 +171,7 @@ class FleetView:
             if not fut.done():
                 fut.cancel()
 
-    # --- Zenoh threads: parse, then hand over to the loop -------------------------------------------------
+    # --- Zenoh threads: copy the payload out, hand it over to the loop ----------------------------------
     def _handover(self, fn: Any, *args: Any) -> None:
         """Queue ``fn(*args)`` for the loop; one ``call_soon_threadsafe`` wakes it for a whole burst.
 
@@ -192,7 +194,10 @@ class FleetView:
         self._note_lag((time.perf_counter() - self._wake_t) * 1e3)
         while self._inbox:
             fn, args = self._inbox.popleft()
-            fn(*args)
+            try:
+                fn(*args)
+            except Exception:  # a bug in one handler must not stall the rest of the burst
+                log.exception("handling a bus message failed")
 
     def _zenoh_telemetry(self, sample: zenoh.Sample) -> None:
         self._handover(self._on_telemetry_bytes, str(sample.key_expr), sample.payload.to_bytes())
@@ -229,7 +234,8 @@ class FleetView:
 
     def _on_malformed(self, key: str, error: str) -> None:
         self.malformed += 1
-        log.warning("dropped a malformed message on %s: %s", key, error.splitlines()[0] if error else "")
+        first_line = error.splitlines()[0] if error else ""
+        _bad_input.warning(key, "dropped a malformed message on %s: %s", key, first_line)
 
     def _on_telemetry_bytes(self, key: str, raw: bytes) -> None:
         try:
