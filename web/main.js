@@ -80,6 +80,9 @@ function onTelemetry(tel) {
   $("b-mpc").textContent = `MPC ${st}${tel.mpc.solve_us != null ? ` · ${tel.mpc.solve_us.toFixed(0)} µs` : ""}`;
   $("b-mpc").className = `badge mpc-${st}`;
   $("b-seq").textContent = `seq ${tel.seq} · t ${tel.t_s.toFixed(1)} s`;
+  const c = tel.counters || {};
+  $("b-counters").textContent = `refused ${c.cmds_rejected ?? 0} · misses ${c.deadline_misses ?? 0} · holds ${c.solver_holds ?? 0}`;
+  $("b-counters").className = `badge${c.cmds_rejected || c.deadline_misses || c.solver_holds ? " warn" : ""}`;
 }
 
 function onMessage(msg) {

@@ -55,6 +55,7 @@ def test_panel_loads_cleanly_plots_live_data_and_adopts_the_token(page: Page, se
     assert all(after[p] > before[p] for p in before), (before, after)
     assert page.locator("#plot-yaw canvas").count() == 1
     expect(page.locator("#b-mpc")).to_contain_text(re.compile(r"MPC (solved|held|off)"))
+    expect(page.locator("#b-counters")).to_contain_text(re.compile(r"refused \d+ · misses \d+ · holds \d+"))
     heading = page.locator("#heading-now").inner_text()
     assert heading.endswith("°") and 0.0 <= float(heading[:-1]) < 360.0
     assert not errors, errors
