@@ -118,7 +118,10 @@ def zenoh_options_from_args(args: argparse.Namespace, *, mode: Mode | None = Non
 
 def _file_settings(path: str) -> tuple[Mode | None, bool]:
     """The mode and the multicast switch a Zenoh config file sets explicitly (``get_json`` is null if unset)."""
-    conf = zenoh.Config.from_file(path)
+    try:
+        conf = zenoh.Config.from_file(path)
+    except zenoh.ZError as exc:
+        raise ValueError(f"cannot read zenoh config {path}: {exc}") from None
     mode = json.loads(conf.get_json("mode"))
     if mode is not None and mode not in MODES:
         raise ValueError(f"{path}: zenoh mode must be one of {MODES}, got {mode!r}")

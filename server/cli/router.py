@@ -16,6 +16,8 @@ def run(args: argparse.Namespace) -> int:
     import signal
     import threading
 
+    import zenoh
+
     from server.bus import open_session, zenoh_options_from_args
 
     try:
@@ -26,7 +28,12 @@ def run(args: argparse.Namespace) -> int:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    with open_session(opts) as session:
+    try:
+        session = open_session(opts)
+    except zenoh.ZError as exc:  # e.g. the listen port is taken
+        print(f"glider router: zenoh: {exc}")
+        return 2
+    with session:
         listen = ", ".join(opts.listen) or "Zenoh's default (tcp/[::]:7447)"
         print(f"glider router: {session.zid()} listening on {listen}", flush=True)
         stop.wait()

@@ -45,6 +45,8 @@ def run(args: argparse.Namespace) -> int:
     import signal
     import threading
 
+    import zenoh
+
     from server.bus import open_session, zenoh_options_from_args
     from server.vehicle import VehicleOptions, start_fleet
 
@@ -59,7 +61,12 @@ def run(args: argparse.Namespace) -> int:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    with open_session(zopts) as session:
+    try:
+        session = open_session(zopts)
+    except zenoh.ZError as exc:  # e.g. the listen port is taken
+        print(f"glider sim: zenoh: {exc}")
+        return 2
+    with session:
         try:
             fleet = start_fleet(session, ids, scenario=args.scenario, speed=speed, seed=args.seed, options=options,
                                 pilot=args.pilot)

@@ -270,8 +270,14 @@ def test_a_fast_fleet_process_runs_far_above_real_time(operator_for) -> None:
     (["--id", "ok", "--count", "0"], "--count must be >= 1"),
     (["--id", "ok", "--scenario", "storm"], "unknown scenario"),
     (["--id", "x" * 31, "--count", "12"], "invalid glider id"),
+    (["--id", "ok", "--zenoh-config", "/nonexistent/z.json5"], "cannot read zenoh config"),
+    (["--id", "ok", "--zenoh-listen", "PORT_IN_USE"], "glider sim: zenoh:"),
 ])
 def test_sim_refuses_bad_arguments(args: list[str], message: str) -> None:
-    out = subprocess.run([sys.executable, "-m", "server", "sim", *args], capture_output=True, text=True,
-                         timeout=60)
-    assert out.returncode == 2 and message in out.stdout + out.stderr
+    with socket.socket() as taken:  # a port someone else listens on
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        args = [a.replace("PORT_IN_USE", f"tcp/127.0.0.1:{taken.getsockname()[1]}") for a in args]
+        out = subprocess.run([sys.executable, "-m", "server", "sim", *args], capture_output=True, text=True,
+                             timeout=60)
+    assert out.returncode == 2 and message in out.stdout + out.stderr, out.stdout + out.stderr
