@@ -26,6 +26,7 @@ round-off). On any solver failure the controller holds the last command (the pap
 from __future__ import annotations
 
 import math
+import operator
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -33,8 +34,13 @@ import numpy as np
 import numpy.typing as npt
 import osqp
 from scipy import signal, sparse
+from scipy.linalg import blas
 
-from control.qp import kkt_polish
+from control.qp import kkt_polish, polish_from_multipliers
+
+_dgemm = blas.dgemm
+_dgemv = blas.dgemv
+_ddot = blas.ddot
 
 __all__ = ["OSQP_SETTINGS", "Backend", "Mpc", "MpcSettings", "MpcSolution", "MpcWeights", "Predictor"]
 
@@ -178,73 +184,74 @@ class Predictor:
     Notes
     -----
     ``build(theta, past)`` takes ``θ = [-a, b]`` and ``past = [y(k) … y(k-n+1), u(k-1) … u(k-n+1)]`` and fills
-    ``G`` (p × p) and ``y_free`` (p) in place from precomputed index maps (no per-step allocation but for the
-    inverse-Toeplitz column, computed by ``lfilter``).
+    ``G`` (p × p) and ``y_free`` (p) in place. Eq. (29) stacked over the horizon is
+    ``Tₐ [G | Y_free] = [T_b | Φ past]`` (Tₐ unit lower-triangular Toeplitz in a, T_b lower-triangular Toeplitz
+    in b, Φ = [-A_y | B_u]); ``Tₐ⁻¹`` is lower-triangular Toeplitz too, its first column the impulse response of
+    ``1/A(q⁻¹)`` (a p-term recursion). T_b and Φ are gathered from θ by one precomputed index map into one
+    work array ``W = [T_b | Φ past | Φ]``; ``Φ past`` is one matrix-vector product and ``Tₐ⁻¹ W[:, :p+1]`` one
+    matrix product, written into a Fortran-ordered ``[G | Y_free]`` for the BLAS calls that follow. No per-step
+    allocation but the recursion's short list. (LAPACK's triangular solve would be one call less, but
+    scipy's OpenBLAS runs ``dtrtrs`` multi-threaded even at 5 × 5: a median of 2 µs and a p99 of milliseconds
+    on a loaded machine.)
     """
 
-    __slots__ = ("G", "Phi", "_M", "_big", "_cext", "_ext", "_idx_big", "_idx_t", "_impulse", "_tinv",
+    __slots__ = ("G", "_W", "_cext", "_ext", "_gflat", "_idx", "_idx_t", "_nb", "_out", "_phi", "_tinv",
                  "horizon", "order", "y_free")
 
     def __init__(self, order: int, horizon: int) -> None:
         n, p = order, horizon
         self.order, self.horizon = n, p
-        # ext = [0, 1, a_1..a_n, -a_1..-a_n, b_1..b_n]
-        self._ext = np.zeros(2 + 3 * n)
-        self._ext[1] = 1.0
-        a_at = lambda j: 1 + j             # noqa: E731 - a_0 = 1 at index 1
-        nega_at = lambda j: 1 + n + j      # noqa: E731
-        b_at = lambda j: 1 + 2 * n + j     # noqa: E731
-        idx = np.zeros((p, p + n + n - 1), dtype=np.intp)
+        self._nb = n
+        self._ext = np.zeros(1 + 2 * n)                 # [0, θ_1 … θ_2n]; index 0 is a structural zero
+        cols = p + 1 + 2 * n - 1
+        idx = np.zeros((p, cols), dtype=np.intp)
         for i in range(1, p + 1):
-            for m in range(p):                          # T_b: coefficient of u(k+m)
+            for m in range(p):                          # T_b: coefficient b_{i-m} = θ_{n+i-m} of u(k+m)
                 if 1 <= i - m <= n:
-                    idx[i - 1, m] = b_at(i - m)
-            for q in range(n):                          # -A_y: coefficient of y(k-q)
+                    idx[i - 1, m] = n + i - m
+            for q in range(n):                          # -A_y: coefficient -a_{i+q} = θ_{i+q} of y(k-q)
                 if i + q <= n:
-                    idx[i - 1, p + q] = nega_at(i + q)
-            for q in range(1, n):                       # B_u: coefficient of u(k-q)
+                    idx[i - 1, p + 1 + q] = i + q
+            for q in range(1, n):                       # B_u: coefficient b_{i+q} of u(k-q)
                 if i + q <= n:
-                    idx[i - 1, p + n + q - 1] = b_at(i + q)
-        del a_at
-        self._idx_big = idx
-        self._big = np.zeros(idx.shape)
-        it = np.zeros((p, p), dtype=np.intp)
+                    idx[i - 1, p + n + q] = n + i + q
+        self._idx = idx
+        it = np.zeros((p, p), dtype=np.intp)            # Tₐ⁻¹[i, m] = c_{i-m}, c_0 = 1; index 0 of cext is 0
         for i in range(p):
             for m in range(i + 1):
                 it[i, m] = 1 + i - m
         self._idx_t = it
         self._cext = np.zeros(p + 1)
-        self._impulse = np.zeros(p)
-        self._impulse[0] = 1.0
         self._tinv = np.zeros((p, p))
-        self._M = np.zeros(idx.shape)
-        self.G: FloatArray = self._M[:, :p]
-        self.Phi: FloatArray = self._M[:, p:]
-        self.y_free = np.zeros(p)
+        self._W = np.zeros((p, cols), order="F")        # column blocks are contiguous: BLAS takes them as is
+        self._phi = self._W[:, p + 1:]
+        self._out = np.zeros((p, p + 1), order="F")
+        self.G: FloatArray = self._out[:, :p]
+        self.y_free: FloatArray = self._out[:, p]
+        self._gflat = self._out.reshape(-1, order="F")[:p * p]   # G column by column (a view): ‖G‖² in one call
 
     def build(self, theta: FloatArray, past: FloatArray) -> None:
         """Fill ``G`` and ``y_free`` for ``θ`` and the past data (Eq. 29 stacked over the horizon)."""
-        n = self.order
-        ext = self._ext
-        np.negative(theta[:n], out=ext[2:2 + n])
-        ext[2 + n:] = theta                                   # [-a, b]
-        # Tₐ⁻¹ is lower-triangular Toeplitz: its first column is the impulse response of 1/A(q⁻¹).
-        p = self.horizon
+        n, p = self._nb, self.horizon
+        ext, W = self._ext, self._W
+        ext[1:] = theta
+        ext.take(self._idx, out=W, mode="clip")         # indices are valid: "clip" only avoids a buffer
+        np.matmul(self._phi, past, out=W[:, p])
+        # c = impulse response of 1/A: c_0 = 1, c_i = Σ_j θ_j c_{i-j} (θ_j = -a_j)
         if p > 24:
-            self._cext[1:] = signal.lfilter(self._impulse[:1], ext[1:2 + n], self._impulse)
+            imp = np.zeros(p)
+            imp[0] = 1.0
+            self._cext[1:] = signal.lfilter([1.0], np.r_[1.0, -theta[:n]], imp)
         else:
-            a = ext[2:2 + n].tolist()
-            c = [1.0]
-            for i in range(1, p):
-                acc = 0.0
-                for j in range(1, min(i, n) + 1):
-                    acc -= a[j - 1] * c[i - j]
-                c.append(acc)
-            self._cext[1:] = c
-        self._cext.take(self._idx_t, out=self._tinv)
-        ext.take(self._idx_big, out=self._big)
-        np.matmul(self._tinv, self._big, out=self._M)
-        np.matmul(self.Phi, past, out=self.y_free)
+            ta = theta[:n].tolist()
+            crev = [1.0]                                # c_{i-1}, …, c_0
+            for _ in range(1, p):
+                crev.insert(0, sum(map(operator.mul, ta, crev)))
+            crev.reverse()
+            self._cext[1:] = crev
+        self._cext.take(self._idx_t, out=self._tinv, mode="clip")
+        # [G | Y_free] = Tₐ⁻¹ [T_b | Φ past], in place (tinv is C-ordered: its transpose is the Fortran view)
+        _dgemm(1.0, self._tinv.T, W[:, :p + 1], beta=0.0, c=self._out, trans_a=1, overwrite_c=1)
 
 
 def _parametrization(s: MpcSettings) -> tuple[FloatArray, FloatArray, list[int], list[int]]:
@@ -291,11 +298,11 @@ class Mpc:
         e1[0] = 1.0
         self._Dx = F @ S                                      # Δu = Dx x + d0 u(k-1)  (Eqs. 36, 38)
         self._d0 = F @ s0 - e1
-        self._DtD = self._Dx.T @ self._Dx
+        self._DtD = np.asfortranarray(self._Dx.T @ self._Dx)
         self._tr_dtd = float(np.trace(self._DtD))
         self._Dtd0 = self._Dx.T @ self._d0
         self._box_rows, self._rate_rows = box_rows, rate_rows
-        self.A_con = np.vstack([S[box_rows], self._Dx[rate_rows]])      # Eqs. (33)-(34) as l <= A x <= u
+        self.A_con = np.asfortranarray(np.vstack([S[box_rows], self._Dx[rate_rows]]))  # Eqs. (33)-(34)
         self._lo0 = np.concatenate([np.full(len(box_rows), -s.u_max_m), np.full(len(rate_rows), -s.du_max_m)])
         self._hi0 = -self._lo0
         self._cu = np.concatenate([s0[box_rows], self._d0[rate_rows]])  # bounds shift by -cu·u(k-1)
@@ -311,14 +318,12 @@ class Mpc:
         self._wy2 = self._wd2 = 0.0
         self._tr = 0.0
         self._wt2 = 0.0
-        self._Gx = self.predictor.G if self._identity else np.zeros((p, m))
+        self._Gx = self.predictor.G if self._identity else np.zeros((p, m), order="F")
         self._y0 = self.predictor.y_free if self._identity else np.zeros(p)
         self._cy = np.zeros(p)
         self._ybuf = np.zeros(p)
-        self._Hs = np.zeros((m, m))
+        self._Hs = np.zeros((m, m))                          # replaced by a new array at every build
         self._fs = np.zeros(m)
-        self._tmp_h = np.zeros((m, m))
-        self._tmp_f = np.zeros(m)
         self._tmp_c = np.zeros(n_con)
         self._los = self._lo0s.copy()
         self._his = self._hi0s.copy()
@@ -405,28 +410,23 @@ class Mpc:
             y0 *= u_prev
             y0 += pr.y_free
         np.subtract(y0, ref_rad, out=cy)                      # c_y = Y(x=0) - R = -E₀ (Eq. 35)
-        # H = w_y² GᵀG + w_Δu² FᵀF (+ terminal), f = w_y² Gᵀ c_y + w_Δu² FᵀF₀ (Eqs. 39-40), scaled by k
-        Hs, fs = self._Hs, self._fs
-        np.matmul(Gx.T, Gx, out=Hs)
-        tr = wy2 * float(Hs.trace()) + wd2 * self._tr_dtd
+        # H = w_y² GᵀG + w_Δu² FᵀF (+ terminal), f = w_y² Gᵀ c_y + w_Δu² FᵀF₀ (Eqs. 39-40), scaled by k;
+        # one BLAS call each (dgemm: α GᵀG + β FᵀF; dgemv: α' Gᵀc_y + β' FᵀF₀), new arrays, no temporaries
+        gg = _ddot(pr._gflat, pr._gflat) if self._identity else float(np.vdot(Gx, Gx))
+        tr = wy2 * gg + wd2 * self._tr_dtd
         wt2 = 0.0
         if s.terminal_weight > 0.0:
             wt2 = wy2 * s.terminal_weight ** 2
-            g = Gx[-1]
+            g = np.array(Gx[-1])
             tr += wt2 * float(g @ g)
         k = s.n_decisions / tr if tr > 0.0 else math.nan
         self._k, self._tr = k, tr
-        Hs *= wy2 * k
-        np.multiply(self._DtD, wd2 * k, out=self._tmp_h)
-        Hs += self._tmp_h
-        np.matmul(Gx.T, cy, out=fs)
-        fs *= wy2 * k / X_SCALE_M
-        if u_prev != 0.0:
-            np.multiply(self._Dtd0, wd2 * u_prev * k / X_SCALE_M, out=self._tmp_f)
-            fs += self._tmp_f
+        Hs = _dgemm(wy2 * k, Gx, Gx, beta=wd2 * k, c=self._DtD, trans_a=1)
+        fs = _dgemv(wy2 * k / X_SCALE_M, Gx, cy, beta=wd2 * u_prev * k / X_SCALE_M, y=self._Dtd0, trans=1)
         if wt2 > 0.0:
             Hs += (wt2 * k) * np.multiply.outer(g, g)
             fs += (wt2 * k * float(cy[-1]) / X_SCALE_M) * g
+        self._Hs, self._fs = Hs, fs
         self._wt2 = wt2
         # Eqs. (33)-(34): the bounds of rows that involve u(k-1) shift with it (the paper: the first move only)
         if self._few_rows is not None:
@@ -472,15 +472,18 @@ class Mpc:
         u_prev = float(u_past_m[0])
         self.build(theta, y_now_rad, y_past_rad, u_past_m, ref_rad)
         k = self._k
-        if not (math.isfinite(k) and math.isfinite(float(self._fs.sum())) and math.isfinite(u_prev)):
+        fs = self._fs
+        if not (math.isfinite(k) and math.isfinite(_ddot(fs, fs)) and math.isfinite(u_prev)):
             return _held(u_prev, "degenerate QP: zero Hessian" if self._tr == 0.0 else "non-finite QP data")
-        ok, xi, fval, iters, solve_us, why = self._backend.solve(self._Hs, self._fs, self._los, self._his)
+        ok, xi, fval, iters, solve_us, why = self._backend.solve(self._Hs, fs, self._los, self._his)
         if not ok or xi is None:
             return _held(u_prev, why, iters, solve_us)
-        x = xi * X_SCALE_M
-        z = self.inputs(x)
+        if self._identity:
+            z = [v * X_SCALE_M for v in xi.tolist()]
+        else:
+            z = self.inputs(xi * X_SCALE_M).tolist()
         st = self.settings
-        u = float(z[0])
+        u = z[0]
         lo_u = max(-st.u_max_m, u_prev - st.du_max_m)
         hi_u = min(st.u_max_m, u_prev + st.du_max_m)
         notice = why
@@ -489,17 +492,14 @@ class Mpc:
             if abs(clipped - u) > 1e-12:
                 notice = f"command clipped by {abs(clipped - u):.3g} m"
             u = clipped
-        y = self._ybuf
-        np.matmul(self._Gx, x, out=y)
-        y += self._y0
+        y = _dgemv(X_SCALE_M, self._Gx, xi, beta=1.0, y=self._y0)      # G x + Y(x=0), a new array
         # Eq. (32) = xᵀHx + 2fᵀx + c₀ = (2 X²/k) fval + c₀ with fval = ½ξᵀH_ξξ + f_ξᵀξ (Eq. 40)
         cy = self._cy
-        w = self.weights
-        c0 = (w.w1 / st.s1_rad) ** 2 * float(cy @ cy) + (w.w2 / st.s2_m) ** 2 * u_prev * u_prev * self._d0d0
+        c0 = self._wy2 * _ddot(cy, cy) + self._wd2 * u_prev * u_prev * self._d0d0
         if self._wt2 > 0.0:
             c0 += self._wt2 * float(cy[-1]) ** 2
         cost = 2.0 * X_SCALE_M * X_SCALE_M / k * fval + c0
-        return MpcSolution("solved", u, tuple(z.tolist()), tuple(y.tolist()), iters, solve_us, cost, notice)
+        return MpcSolution("solved", u, tuple(z), tuple(y.tolist()), iters, solve_us, cost, notice)
 
 
 def _held(u_prev: float, why: str | None, iters: int | None = None,
@@ -541,12 +541,18 @@ class _OsqpBackend:
                             np.ones(n_con), **OSQP_SETTINGS)
         self._core = _osqp_core(self._wrapper)
 
-    def _run(self) -> tuple[int, int, float, FloatArray, FloatArray]:
+    def _run(self) -> tuple[int, int, float, FloatArray]:
         core = self._core
         core.solve()
         info = core.info
-        sol = core.solution
-        return int(info.status_val), int(info.iter), float(info.run_time) * 1e6, sol.x, sol.y
+        return int(info.status_val), int(info.iter), info.run_time * 1e6, core.solution.y
+
+    def _finish(self, H: FloatArray, f: FloatArray, lo: FloatArray, hi: FloatArray,
+                y: FloatArray) -> FloatArray | None:
+        x = polish_from_multipliers(H, f, self._A, lo, hi, y, feas_tol=FEAS_TOL_MM)
+        if x is None:                                         # the primal distances guess the active set
+            x = kkt_polish(H, f, self._A, lo, hi, self._core.solution.x, None, feas_tol=FEAS_TOL_MM)
+        return x
 
     def solve(self, H: FloatArray, f: FloatArray, lo: FloatArray, hi: FloatArray
               ) -> tuple[bool, FloatArray | None, float, int | None, float | None, str | None]:
@@ -554,21 +560,21 @@ class _OsqpBackend:
         core = self._core
         if core.update_data_vec(f, lo, hi) or core.update_data_mat(self._px, None, None, None):
             return False, None, math.nan, None, None, "osqp: data update rejected"
-        status, iters, us, x0, y0 = self._run()
+        status, iters, us, y = self._run()
         if status not in (1, 2, 7):                           # solved, solved inaccurate, max iterations
             return False, None, math.nan, iters, us, f"osqp: {_osqp_status(status)}"
-        x = kkt_polish(H, f, self._A, lo, hi, x0, y0, feas_tol=FEAS_TOL_MM)
+        x = self._finish(H, f, lo, hi, y)
         if x is None:                                         # retry tighter from this point, once
             self._wrapper.update_settings(eps_abs=1e-11, eps_rel=1e-11)
-            status2, iters2, us2, x0, y0 = self._run()
+            status2, iters2, us2, y = self._run()
             self._wrapper.update_settings(eps_abs=OSQP_SETTINGS["eps_abs"], eps_rel=OSQP_SETTINGS["eps_rel"])
             us += us2
             iters += iters2
             if status2 in (1, 2, 7):
-                x = kkt_polish(H, f, self._A, lo, hi, x0, y0, feas_tol=FEAS_TOL_MM)
+                x = self._finish(H, f, lo, hi, y)
         if x is None:
             return False, None, math.nan, iters, us, f"osqp: {_osqp_status(status)}, no certified active set"
-        fval = 0.5 * float(x @ (H @ x)) + float(f @ x)
+        fval = 0.5 * _ddot(x, _dgemv(1.0, H, x)) + _ddot(f, x)
         return True, x, fval, iters, us, None
 
 

@@ -33,8 +33,11 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
+from scipy.linalg import blas
 
 __all__ = ["RlsEstimator", "RlsSettings"]
+
+_ddot, _dgemv, _daxpy, _dger, _dscal = blas.ddot, blas.dgemv, blas.daxpy, blas.dger, blas.dscal
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -82,13 +85,13 @@ class RlsSettings:
         if self.trace_max is not None and not (
                 math.isfinite(self.trace_max) and self.trace_max > 2 * self.order * self.p0):
             raise ValueError(f"trace_max must exceed the initial trace {2 * self.order * self.p0}")
+        if not (isinstance(self.check_every, int) and self.check_every >= 1):
+            raise ValueError(f"check_every must be an int >= 1, got {self.check_every!r}")
 
     @property
     def trace_limit(self) -> float:
         """The effective wind-up limit on trace(P)."""
         return self.trace_max if self.trace_max is not None else 1e6 * 2 * self.order * self.p0
-        if self.check_every < 1:
-            raise ValueError(f"check_every must be >= 1, got {self.check_every}")
 
 
 class RlsEstimator:
@@ -110,17 +113,15 @@ class RlsEstimator:
         What the guards did in the last update, else None.
     """
 
-    __slots__ = ("_K", "_S", "_dtheta", "_phi", "_since_check", "_trace", "adapting", "err", "forgetting",
-                 "notice", "pred", "resets", "settings", "skipped", "theta")
+    __slots__ = ("_S", "_s_flat", "_since_check", "_trace", "adapting", "err", "forgetting", "notice", "pred",
+                 "resets", "settings", "skipped", "theta")
 
     def __init__(self, settings: RlsSettings | None = None, *, adapting: bool = True) -> None:
         self.settings = settings if settings is not None else RlsSettings()
         m = 2 * self.settings.order
         self.theta: FloatArray = np.zeros(m)
-        self._S: FloatArray = np.zeros((m, m))
-        self._phi = np.zeros(m)
-        self._K = np.zeros(m)
-        self._dtheta = np.zeros(m)
+        self._S: FloatArray = np.zeros((m, m), order="F")
+        self._s_flat = self._S.reshape(-1, order="F")          # a view: ‖S‖²_F and scaling in one call
         self._trace = 0.0
         self.forgetting = self.settings.forgetting
         self.adapting = adapting
@@ -177,7 +178,7 @@ class RlsEstimator:
         ``adapting``. Non-finite data are skipped (counted in ``skipped``) and leave the estimate untouched.
         """
         self.notice = None
-        pred = float(psi @ self.theta)                        # Eq. (26)
+        pred = _ddot(psi, self.theta)                         # Eq. (26)
         if not (math.isfinite(pred) and math.isfinite(y)):
             self.pred = pred if math.isfinite(pred) else None
             self.err = None
@@ -190,22 +191,24 @@ class RlsEstimator:
         if not self.adapting:
             return
         lam = self.forgetting
-        S, phi, K = self._S, self._phi, self._K
-        np.matmul(psi, S, out=phi)                            # φ = Sᵀ Ψ
-        alpha = lam + float(phi @ phi)                        # λ + Ψᵀ P Ψ
-        np.matmul(S, phi, out=K)                              # P Ψ; Eq. (27): K = P Ψ / α
-        np.multiply(K, err / alpha, out=self._dtheta)
-        self.theta += self._dtheta                            # Eq. (25)
-        K *= 1.0 / (alpha + math.sqrt(lam * alpha))           # K / (1 + sqrt(λ/α))
-        S -= np.multiply.outer(K, phi)                        # Eq. (28) in square-root form
+        S = self._S                                           # Fortran-ordered: BLAS updates it in place
+        phi = _dgemv(1.0, S, psi, trans=1)                    # φ = Sᵀ Ψ
+        alpha = lam + _ddot(phi, phi)                         # λ + Ψᵀ P Ψ
+        K = _dgemv(1.0, S, phi)                               # P Ψ; Eq. (27): K = P Ψ / α
+        theta = self.theta
+        if _daxpy(K, theta, a=err / alpha) is not theta:      # Eq. (25), θ += K e / α in place
+            raise AssertionError("daxpy did not update θ in place")
+        # Eq. (28) in square-root form: S ← S - K φᵀ / (α + sqrt(λα)), a rank-one update in place
+        if _dger(-1.0 / (alpha + math.sqrt(lam * alpha)), K, phi, a=S, overwrite_a=1) is not S:
+            raise AssertionError("dger did not update S in place")
         if lam != 1.0:
-            S *= 1.0 / math.sqrt(lam)
+            _dscal(1.0 / math.sqrt(lam), self._s_flat)
         self._guard()
 
     def _guard(self) -> None:
-        tr = float(np.vdot(self._S, self._S))
+        tr = _ddot(self._s_flat, self._s_flat)               # trace(P) = ‖S‖²_F
         self._trace = tr
-        if not math.isfinite(tr) or not math.isfinite(float(self.theta.sum())):
+        if not (math.isfinite(tr) and math.isfinite(_ddot(self.theta, self.theta))):
             if not np.all(np.isfinite(self.theta)):
                 s = self.settings
                 self.theta[:] = 0.0 if s.theta0 is None else s.theta0
