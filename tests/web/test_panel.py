@@ -50,9 +50,7 @@ def test_panel_loads_cleanly_plots_live_data_and_adopts_the_token(page: Page, se
     expect(page.locator(f'#fleet-list li[data-glider="{GLIDER}"] .dot.live')).to_be_visible()
     page.wait_for_function("Number(document.querySelector('#plot-yaw').dataset.points) >= 5", timeout=10_000)
     before = {p: _points(page, p) for p in ("yaw", "u", "roll", "pitch", "depth", "est", "solve")}
-    page.wait_for_timeout(1500)
-    after = {p: _points(page, p) for p in before}
-    assert all(after[p] > before[p] for p in before), (before, after)
+    wait_for(lambda: all(_points(page, p) >= before[p] + 5 for p in before), 10.0, "every plot to grow")
     assert page.locator("#plot-yaw canvas").count() == 1
     expect(page.locator("#b-mpc")).to_contain_text(re.compile(r"MPC (solved|held|off)"))
     expect(page.locator("#b-counters")).to_contain_text(re.compile(r"refused \d+ · misses \d+ · holds \d+"))
