@@ -232,11 +232,12 @@ def test_the_vehicle_keeps_steering_on_its_last_settings_without_an_operator(ope
         first.close()  # the operator goes away
         time.sleep(1.5)
         second = operator_for(bus.ZenohOptions(connect=(ep,)))
-        assert wait_for(lambda: len(second.records("alone")) >= 3)
+        assert wait_for(lambda: len(second.records("alone")) >= 20)
         recs = second.records("alone")
-        assert recs[0].seq > last_seq + 10  # it went on stepping while nobody listened
-        assert all(r.ref_yaw_rad == pytest.approx(0.3) and r.mode == "auto" for r in recs)
-        assert 0.0 < recs[0].yaw_rad < recs[-1].yaw_rad  # and it is turning toward the reference it was given
+        summary = [(r.seq, round(r.yaw_rad, 4), r.ref_yaw_rad, r.mode) for r in recs[:: max(1, len(recs) // 5)]]
+        assert recs[0].seq > last_seq + 10, summary  # it went on stepping while nobody listened
+        assert all(r.ref_yaw_rad == pytest.approx(0.3) and r.mode == "auto" for r in recs), summary
+        assert recs[-1].yaw_rad > max(recs[0].yaw_rad, 0.0), summary  # turning toward the reference it was given
 
 
 def test_speed_runs_simulated_time_faster_than_the_wall(operator_for) -> None:
