@@ -34,13 +34,16 @@ import numpy as np
 import numpy.typing as npt
 import osqp
 from scipy import signal, sparse
-from scipy.linalg import blas
+from scipy.linalg import blas, lapack
 
-from control.qp import kkt_polish, polish_from_multipliers
+from control.qp import kkt_polish
 
 _dgemm = blas.dgemm
 _dgemv = blas.dgemv
 _ddot = blas.ddot
+_dscal = blas.dscal
+_idamax = blas.idamax
+_dposv = lapack.dposv
 
 __all__ = ["OSQP_SETTINGS", "Backend", "Mpc", "MpcSettings", "MpcSolution", "MpcWeights", "Predictor"]
 
@@ -51,12 +54,13 @@ Backend = Literal["osqp", "daqp", "cvxpy"]
 X_SCALE_M = 1e-3
 #: Allowed bound violation of a certified solution, mm (1e-13 m).
 FEAS_TOL_MM = 1e-10
+#: A multiplier below this fraction of max|f| counts as inactive when the active set is guessed from it.
+GUESS_TOL = 1e-6
 
-#: OSQP settings for the scaled problem (mm, mean diag H = 1). The tolerances need only find the active set:
-#: the answer is then solved exactly by ``control.qp.kkt_polish``.
+#: OSQP settings for the scaled problem (mm, mean diag H = 1).
 OSQP_SETTINGS: dict[str, Any] = {
-    "eps_abs": 1e-7,
-    "eps_rel": 1e-7,
+    "eps_abs": 1e-5,      # OSQP only has to find the active set: the answer is then solved exactly and certified
+    "eps_rel": 1e-5,      # (control.qp); tighter tolerances here cost iterations and certified no more often
     "eps_prim_inf": 1e-10,
     "eps_dual_inf": 1e-10,
     "polishing": False,   # osqp#785: prints on every unconstrained solve; we polish ourselves (control.qp)
@@ -327,9 +331,16 @@ class Mpc:
         self._tmp_c = np.zeros(n_con)
         self._los = self._lo0s.copy()
         self._his = self._hi0s.copy()
+        # Feasibility certificate in one BLAS call: lo - tol <= A x <= hi + tol  <=>  |A_c x - c_c| <= 1, rows
+        # scaled by the half-width plus tolerance (constant: u(k-1) shifts both bounds of a row alike)
+        half = 0.5 * (self._hi0s - self._lo0s) + FEAS_TOL_MM
+        self._A_cert = np.asfortranarray(self.A_con / half[:, None])
+        self._c_cert = np.zeros(n_con)                     # (lo + hi) / 2 / half = -cu u(k-1) / half
+        self._cus_half = self._cus / half
         rows = np.flatnonzero(self._cus)
         self._few_rows = None if rows.size > 4 else [
-            (int(r), float(self._lo0s[r]), float(self._hi0s[r]), float(self._cus[r])) for r in rows]
+            (int(r), float(self._lo0s[r]), float(self._hi0s[r]), float(self._cus[r]), float(self._cus_half[r]))
+            for r in rows]
         self._u_prev = 0.0
         self._ref = 0.0
         self._backend = _make_backend(s.backend, self)
@@ -431,13 +442,16 @@ class Mpc:
         # Eqs. (33)-(34): the bounds of rows that involve u(k-1) shift with it (the paper: the first move only)
         if self._few_rows is not None:
             los, his = self._los, self._his
-            for r, lo0, hi0, cu in self._few_rows:
+            cc = self._c_cert
+            for r, lo0, hi0, cu, cuh in self._few_rows:
                 los[r] = lo0 - cu * u_prev
                 his[r] = hi0 - cu * u_prev
+                cc[r] = -cuh * u_prev
         else:
             np.multiply(self._cus, -u_prev, out=self._tmp_c)
             np.add(self._lo0s, self._tmp_c, out=self._los)
             np.add(self._hi0s, self._tmp_c, out=self._his)
+            np.multiply(self._cus_half, -u_prev, out=self._c_cert)
 
     def cost(self, x: FloatArray) -> float:
         """Value of Eq. (32) (plus the terminal term) for decision ``x`` at the last ``build``."""
@@ -529,7 +543,7 @@ class _OsqpBackend:
         rows, cols = np.triu_indices(m)
         order = np.lexsort((rows, cols))                      # CSC: column-major upper triangle
         rows, cols = rows[order], cols[order]
-        self._flat = (rows * m + cols).astype(np.intp)
+        self._flat = (cols * m + rows).astype(np.intp)        # into H's column-major (Fortran) buffer
         P_init = sparse.csc_matrix((np.where(rows == cols, 1.0, 1e-300), (rows, cols)), shape=(m, m))
         if P_init.nnz != rows.size or not np.array_equal(P_init.indices, rows):
             raise AssertionError("unexpected CSC layout of P")
@@ -540,6 +554,7 @@ class _OsqpBackend:
         self._wrapper.setup(P_init, np.zeros(m), sparse.csc_matrix(mpc.A_con), -np.ones(n_con),
                             np.ones(n_con), **OSQP_SETTINGS)
         self._core = _osqp_core(self._wrapper)
+        self._A_cert, self._c_cert = mpc._A_cert, mpc._c_cert        # updated in place by Mpc.build
 
     def _run(self) -> tuple[int, int, float, FloatArray]:
         core = self._core
@@ -548,22 +563,38 @@ class _OsqpBackend:
         return int(info.status_val), int(info.iter), info.run_time * 1e6, core.solution.y
 
     def _finish(self, H: FloatArray, f: FloatArray, lo: FloatArray, hi: FloatArray,
-                y: FloatArray) -> FloatArray | None:
-        x = polish_from_multipliers(H, f, self._A, lo, hi, y, feas_tol=FEAS_TOL_MM)
-        if x is None:                                         # the primal distances guess the active set
-            x = kkt_polish(H, f, self._A, lo, hi, self._core.solution.x, None, feas_tol=FEAS_TOL_MM)
-        return x
+                y: FloatArray) -> tuple[FloatArray | None, bool]:
+        """The exact optimum on OSQP's active set, certified (None if no guess certifies); True if no bound is
+        active.
+
+        Most steps have no active bound: then OSQP's multipliers are all (relatively) zero, the candidate is
+        Eq. (43), ``-H⁻¹f``, by Cholesky (LAPACK ``dposv``, which reads H's upper triangle), and its certificate
+        is feasibility alone, checked as ``|A_c x - c_c|∞ <= 1`` (rows scaled so that 1 is the bound plus
+        ``FEAS_TOL_MM``): four BLAS/LAPACK calls. Otherwise ``control.qp.kkt_polish`` solves the KKT system of
+        the active set the multipliers (then the primal distances) indicate and tests every KKT condition.
+        """
+        thr = GUESS_TOL * abs(f[_idamax(f)])
+        if abs(y[_idamax(y)]) <= thr:
+            _, x, info = _dposv(H, f)
+            if info == 0:
+                _dscal(-1.0, x)
+                d = _dgemv(1.0, self._A_cert, x, beta=-1.0, y=self._c_cert)
+                if abs(d[_idamax(d)]) <= 1.0 and math.isfinite(_ddot(d, d)):
+                    return x, True
+        x = kkt_polish(H, f, self._A, lo, hi, self._core.solution.x, y, feas_tol=FEAS_TOL_MM,
+                       guess_tol=GUESS_TOL)
+        return x, False
 
     def solve(self, H: FloatArray, f: FloatArray, lo: FloatArray, hi: FloatArray
               ) -> tuple[bool, FloatArray | None, float, int | None, float | None, str | None]:
-        H.take(self._flat, out=self._px)
+        H.T.ravel().take(self._flat, out=self._px, mode="clip")  # H is Fortran-ordered: Hᵀ.ravel() is a view
         core = self._core
         if core.update_data_vec(f, lo, hi) or core.update_data_mat(self._px, None, None, None):
             return False, None, math.nan, None, None, "osqp: data update rejected"
         status, iters, us, y = self._run()
         if status not in (1, 2, 7):                           # solved, solved inaccurate, max iterations
             return False, None, math.nan, iters, us, f"osqp: {_osqp_status(status)}"
-        x = self._finish(H, f, lo, hi, y)
+        x, free = self._finish(H, f, lo, hi, y)
         if x is None:                                         # retry tighter from this point, once
             self._wrapper.update_settings(eps_abs=1e-11, eps_rel=1e-11)
             status2, iters2, us2, y = self._run()
@@ -571,10 +602,11 @@ class _OsqpBackend:
             us += us2
             iters += iters2
             if status2 in (1, 2, 7):
-                x = self._finish(H, f, lo, hi, y)
+                x, free = self._finish(H, f, lo, hi, y)
         if x is None:
             return False, None, math.nan, iters, us, f"osqp: {_osqp_status(status)}, no certified active set"
-        fval = 0.5 * _ddot(x, _dgemv(1.0, H, x)) + _ddot(f, x)
+        # ½xᵀHx + fᵀx; at the unconstrained optimum Hx = -f, so it is ½fᵀx
+        fval = 0.5 * _ddot(f, x) if free else 0.5 * _ddot(x, _dgemv(1.0, H, x)) + _ddot(f, x)
         return True, x, fval, iters, us, None
 
 

@@ -12,42 +12,10 @@ from __future__ import annotations
 
 import numpy as np
 import numpy.typing as npt
-from scipy.linalg import blas, lapack
 
-__all__ = ["kkt_polish", "polish_from_multipliers"]
-
-_dposv = lapack.dposv
-_dgemv = blas.dgemv
+__all__ = ["kkt_polish"]
 
 FloatArray = npt.NDArray[np.float64]
-
-
-def polish_from_multipliers(H: FloatArray, f: FloatArray, A: FloatArray, lo: FloatArray, hi: FloatArray,
-                            y: FloatArray, *, feas_tol: float = 1e-10, guess_tol: float = 1e-6
-                            ) -> FloatArray | None:
-    """Exact KKT point on the active set that the multipliers ``y`` indicate, or None if it does not certify.
-
-    Same test as ``kkt_polish`` with its first guess only. When no multiplier is active (most MPC steps) the
-    candidate is Eq. (43), ``-H⁻¹f``, by a Cholesky solve (LAPACK ``dposv``), and the certificate is its
-    feasibility alone; this path makes four library calls and no numpy temporaries beyond the result.
-    """
-    yl = y.tolist()
-    fl = f.tolist()
-    thr = guess_tol * max(max(fl), -min(fl), 1e-300)
-    if max(yl) <= thr and min(yl) >= -thr:
-        _, x, info = _dposv(H, f)
-        if info != 0:                 # not positive definite (numerically): leave it to the general path
-            return _solve_active(H, f, A, lo, hi, y > np.inf, y < -np.inf, feas_tol)
-        np.negative(x, out=x)
-        return x if _feasible(_dgemv(1.0, A, x), lo, hi, feas_tol) else None   # NaN fails the comparisons
-    return _solve_active(H, f, A, lo, hi, y > thr, y < -thr, feas_tol)
-
-
-def _feasible(ax: FloatArray, lo: FloatArray, hi: FloatArray, tol: float) -> bool:
-    for v, lo_i, hi_i in zip(ax.tolist(), lo.tolist(), hi.tolist(), strict=True):
-        if not (lo_i - tol <= v <= hi_i + tol):
-            return False
-    return True
 
 
 def kkt_polish(H: FloatArray, f: FloatArray, A: FloatArray, lo: FloatArray, hi: FloatArray,
