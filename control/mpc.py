@@ -54,6 +54,9 @@ Backend = Literal["osqp", "daqp", "cvxpy"]
 X_SCALE_M = 1e-3
 #: Allowed bound violation of a certified solution, mm (1e-13 m).
 FEAS_TOL_MM = 1e-10
+# The hot paths call scipy's f2py BLAS/LAPACK wrappers with positional arguments only: keyword parsing
+# doubles the cost of a call at these sizes (0.7 µs instead of 0.4 µs for a 10 × 10 dgemv).
+
 #: A multiplier below this fraction of max|f| counts as inactive when the active set is guessed from it.
 GUESS_TOL = 1e-6
 
@@ -199,7 +202,7 @@ class Predictor:
     on a loaded machine.)
     """
 
-    __slots__ = ("G", "_W", "_cext", "_ext", "_gflat", "_idx", "_idx_t", "_nb", "_out", "_phi", "_tinv",
+    __slots__ = ("G", "_W", "_cext", "_ext", "_gflat", "_idx", "_idx_t", "_nb", "_out", "_phi", "_tinv", "_v",
                  "horizon", "order", "y_free")
 
     def __init__(self, order: int, horizon: int) -> None:
@@ -229,6 +232,7 @@ class Predictor:
         self._tinv = np.zeros((p, p))
         self._W = np.zeros((p, cols), order="F")        # column blocks are contiguous: BLAS takes them as is
         self._phi = self._W[:, p + 1:]
+        self._v = self._W[:, p]
         self._out = np.zeros((p, p + 1), order="F")
         self.G: FloatArray = self._out[:, :p]
         self.y_free: FloatArray = self._out[:, p]
@@ -240,7 +244,7 @@ class Predictor:
         ext, W = self._ext, self._W
         ext[1:] = theta
         ext.take(self._idx, out=W, mode="clip")         # indices are valid: "clip" only avoids a buffer
-        np.matmul(self._phi, past, out=W[:, p])
+        _dgemv(1.0, self._phi, past, 0.0, self._v, 0, 1, 0, 1, 0, 1)   # Φ past, in place (overwrite_y)
         # c = impulse response of 1/A: c_0 = 1, c_i = Σ_j θ_j c_{i-j} (θ_j = -a_j)
         if p > 24:
             imp = np.zeros(p)
@@ -255,7 +259,7 @@ class Predictor:
             self._cext[1:] = crev
         self._cext.take(self._idx_t, out=self._tinv, mode="clip")
         # [G | Y_free] = Tₐ⁻¹ [T_b | Φ past], in place (tinv is C-ordered: its transpose is the Fortran view)
-        _dgemm(1.0, self._tinv.T, W[:, :p + 1], beta=0.0, c=self._out, trans_a=1, overwrite_c=1)
+        _dgemm(1.0, self._tinv.T, W[:, :p + 1], 0.0, self._out, 1, 0, 1)   # trans_a, overwrite_c
 
 
 def _parametrization(s: MpcSettings) -> tuple[FloatArray, FloatArray, list[int], list[int]]:
@@ -432,8 +436,8 @@ class Mpc:
             tr += wt2 * float(g @ g)
         k = s.n_decisions / tr if tr > 0.0 else math.nan
         self._k, self._tr = k, tr
-        Hs = _dgemm(wy2 * k, Gx, Gx, beta=wd2 * k, c=self._DtD, trans_a=1)
-        fs = _dgemv(wy2 * k / X_SCALE_M, Gx, cy, beta=wd2 * u_prev * k / X_SCALE_M, y=self._Dtd0, trans=1)
+        Hs = _dgemm(wy2 * k, Gx, Gx, wd2 * k, self._DtD, 1)                  # trans_a
+        fs = _dgemv(wy2 * k / X_SCALE_M, Gx, cy, wd2 * u_prev * k / X_SCALE_M, self._Dtd0, 0, 1, 0, 1, 1)  # Gᵀ
         if wt2 > 0.0:
             Hs += (wt2 * k) * np.multiply.outer(g, g)
             fs += (wt2 * k * float(cy[-1]) / X_SCALE_M) * g
@@ -506,7 +510,7 @@ class Mpc:
             if abs(clipped - u) > 1e-12:
                 notice = f"command clipped by {abs(clipped - u):.3g} m"
             u = clipped
-        y = _dgemv(X_SCALE_M, self._Gx, xi, beta=1.0, y=self._y0)      # G x + Y(x=0), a new array
+        y = _dgemv(X_SCALE_M, self._Gx, xi, 1.0, self._y0)      # G x + Y(x=0), a new array
         # Eq. (32) = xᵀHx + 2fᵀx + c₀ = (2 X²/k) fval + c₀ with fval = ½ξᵀH_ξξ + f_ξᵀξ (Eq. 40)
         cy = self._cy
         c0 = self._wy2 * _ddot(cy, cy) + self._wd2 * u_prev * u_prev * self._d0d0
@@ -578,7 +582,7 @@ class _OsqpBackend:
             _, x, info = _dposv(H, f)
             if info == 0:
                 _dscal(-1.0, x)
-                d = _dgemv(1.0, self._A_cert, x, beta=-1.0, y=self._c_cert)
+                d = _dgemv(1.0, self._A_cert, x, -1.0, self._c_cert)
                 if abs(d[_idamax(d)]) <= 1.0 and math.isfinite(_ddot(d, d)):
                     return x, True
         x = kkt_polish(H, f, self._A, lo, hi, self._core.solution.x, y, feas_tol=FEAS_TOL_MM,

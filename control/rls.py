@@ -192,14 +192,14 @@ class RlsEstimator:
             return
         lam = self.forgetting
         S = self._S                                           # Fortran-ordered: BLAS updates it in place
-        phi = _dgemv(1.0, S, psi, trans=1)                    # φ = Sᵀ Ψ
+        phi = _dgemv(1.0, S, psi, 0.0, None, 0, 1, 0, 1, 1)  # φ = Sᵀ Ψ (positional: keywords cost 0.3 µs)
         alpha = lam + _ddot(phi, phi)                         # λ + Ψᵀ P Ψ
         K = _dgemv(1.0, S, phi)                               # P Ψ; Eq. (27): K = P Ψ / α
         theta = self.theta
-        if _daxpy(K, theta, a=err / alpha) is not theta:      # Eq. (25), θ += K e / α in place
+        if _daxpy(K, theta, K.shape[0], err / alpha) is not theta:   # Eq. (25), θ += K e / α in place
             raise AssertionError("daxpy did not update θ in place")
         # Eq. (28) in square-root form: S ← S - K φᵀ / (α + sqrt(λα)), a rank-one update in place
-        if _dger(-1.0 / (alpha + math.sqrt(lam * alpha)), K, phi, a=S, overwrite_a=1) is not S:
+        if _dger(-1.0 / (alpha + math.sqrt(lam * alpha)), K, phi, 1, 1, S, 0, 0, 1) is not S:   # overwrite_a
             raise AssertionError("dger did not update S in place")
         if lam != 1.0:
             _dscal(1.0 / math.sqrt(lam), self._s_flat)
