@@ -357,9 +357,9 @@ class Autopilot:
                 ref_u = nearest_equivalent(self._ref, y)
                 sol = self._mpc.solve(est.theta, y, hist.y_past, hist.u_past, ref_u)
             u = sol.u_m
-            yw = [math.remainder(v, _TAU) for v in sol.y_rad]     # wrap_pi, inlined for speed
-            mrep = MpcReport(sol.status, sol.solve_us, sol.iters, sol.cost, sol.z_m,
-                             tuple([v if v > -math.pi else math.pi for v in yw]), sol.notice)
+            # wrap_pi, inlined for speed: remainder is in [-π, π]; -π maps to π
+            yw = tuple([w if (w := math.remainder(v, _TAU)) > -math.pi else math.pi for v in sol.y_rad])
+            mrep = MpcReport(sol.status, sol.solve_us, sol.iters, sol.cost, sol.z_m, yw, sol.notice)
         elif mode == "manual":
             du = self._config.du_max_m
             u = u_prev + min(max(self._manual - u_prev, -du), du)

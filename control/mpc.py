@@ -564,7 +564,7 @@ class _OsqpBackend:
         core = self._core
         core.solve()
         info = core.info
-        return int(info.status_val), int(info.iter), info.run_time * 1e6, core.solution.y
+        return info.status_val, info.iter, info.run_time * 1e6, core.solution.y      # ints from the binding
 
     def _finish(self, H: FloatArray, f: FloatArray, lo: FloatArray, hi: FloatArray,
                 y: FloatArray) -> tuple[FloatArray | None, bool]:

@@ -113,8 +113,8 @@ class RlsEstimator:
         What the guards did in the last update, else None.
     """
 
-    __slots__ = ("_S", "_s_flat", "_since_check", "_trace", "adapting", "err", "forgetting", "notice", "pred",
-                 "resets", "settings", "skipped", "theta")
+    __slots__ = ("_S", "_s_flat", "_since_check", "_trace", "_trace_limit", "adapting", "err", "forgetting",
+                 "notice", "pred", "resets", "settings", "skipped", "theta")
 
     def __init__(self, settings: RlsSettings | None = None, *, adapting: bool = True) -> None:
         self.settings = settings if settings is not None else RlsSettings()
@@ -122,6 +122,7 @@ class RlsEstimator:
         self.theta: FloatArray = np.zeros(m)
         self._S: FloatArray = np.zeros((m, m), order="F")
         self._s_flat = self._S.reshape(-1, order="F")          # a view: ‖S‖²_F and scaling in one call
+        self._trace_limit = self.settings.trace_limit
         self._trace = 0.0
         self.forgetting = self.settings.forgetting
         self.adapting = adapting
@@ -214,8 +215,8 @@ class RlsEstimator:
                 self.theta[:] = 0.0 if s.theta0 is None else s.theta0
             self._reset_cov("covariance reset: non-finite")
             return
-        if tr > self.settings.trace_limit:
-            self._reset_cov(f"covariance reset: trace {tr:.3g} > {self.settings.trace_limit:.3g}")
+        if tr > self._trace_limit:
+            self._reset_cov(f"covariance reset: trace {tr:.3g} > {self._trace_limit:.3g}")
             return
         self._since_check += 1
         if self._since_check >= self.settings.check_every:
