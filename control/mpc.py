@@ -26,14 +26,13 @@ round-off). On any solver failure the controller holds the last command (the pap
 from __future__ import annotations
 
 import math
-import operator
 from dataclasses import dataclass
 from typing import Any, Literal
 
 import numpy as np
 import numpy.typing as npt
 import osqp
-from scipy import signal, sparse
+from scipy import sparse
 from scipy.linalg import blas, lapack
 
 from control.qp import kkt_polish
@@ -42,6 +41,7 @@ _dgemm = blas.dgemm
 _dgemv = blas.dgemv
 _ddot = blas.ddot
 _dscal = blas.dscal
+_dtrsm = blas.dtrsm
 _idamax = blas.idamax
 _dposv = lapack.dposv
 
@@ -193,73 +193,59 @@ class Predictor:
     ``build(theta, past)`` takes ``θ = [-a, b]`` and ``past = [y(k) … y(k-n+1), u(k-1) … u(k-n+1)]`` and fills
     ``G`` (p × p) and ``y_free`` (p) in place. Eq. (29) stacked over the horizon is
     ``Tₐ [G | Y_free] = [T_b | Φ past]`` (Tₐ unit lower-triangular Toeplitz in a, T_b lower-triangular Toeplitz
-    in b, Φ = [-A_y | B_u]); ``Tₐ⁻¹`` is lower-triangular Toeplitz too, its first column the impulse response of
-    ``1/A(q⁻¹)`` (a p-term recursion). T_b and Φ are gathered from θ by one precomputed index map into one
-    work array ``W = [T_b | Φ past | Φ]``; ``Φ past`` is one matrix-vector product and ``Tₐ⁻¹ W[:, :p+1]`` one
-    matrix product, written into a Fortran-ordered ``[G | Y_free]`` for the BLAS calls that follow. No per-step
-    allocation but the recursion's short list. (LAPACK's triangular solve would be one call less, but
-    scipy's OpenBLAS runs ``dtrtrs`` multi-threaded even at 5 × 5: a median of 2 µs and a p99 of milliseconds
-    on a loaded machine.)
+    in b, Φ = [-A_y | B_u]). All three are gathered from θ by one precomputed index map into one Fortran-ordered
+    work array ``W = [T_b | Φ past | Tₐ | Φ]``; one matrix-vector product forms ``Φ past`` and one triangular
+    solve (BLAS ``dtrsm``, unit diagonal) turns the first block into ``[G | Y_free]`` in place: five calls, no
+    allocation. (Not LAPACK ``dtrtrs``: scipy's OpenBLAS runs it multi-threaded even at 5 × 5, a median of 2 µs
+    and a p99 of milliseconds on a loaded machine; BLAS ``dtrsm`` has no such tail.)
     """
 
-    __slots__ = ("G", "_W", "_cext", "_ext", "_gflat", "_idx", "_idx_t", "_nb", "_out", "_phi", "_tinv", "_v",
-                 "horizon", "order", "y_free")
+    __slots__ = ("G", "_W", "_ext", "_gflat", "_idx", "_nb", "_phi", "_rhs", "_ta", "_v", "horizon", "order",
+                 "y_free")
 
     def __init__(self, order: int, horizon: int) -> None:
         n, p = order, horizon
         self.order, self.horizon = n, p
         self._nb = n
-        self._ext = np.zeros(1 + 2 * n)                 # [0, θ_1 … θ_2n]; index 0 is a structural zero
-        cols = p + 1 + 2 * n - 1
+        # ext = [0, θ_1 … θ_2n, a_1 … a_n] with θ = [-a, b]; index 0 is a structural zero
+        self._ext = np.zeros(1 + 3 * n)
+        cols = p + 1 + p + 2 * n - 1
         idx = np.zeros((p, cols), dtype=np.intp)
         for i in range(1, p + 1):
             for m in range(p):                          # T_b: coefficient b_{i-m} = θ_{n+i-m} of u(k+m)
                 if 1 <= i - m <= n:
                     idx[i - 1, m] = n + i - m
+            for q in range(i - 1):                      # Tₐ below its (unit) diagonal: a_{i-1-q} of y(k+q+1)
+                if i - 1 - q <= n:
+                    idx[i - 1, p + 1 + q] = 2 * n + i - 1 - q
             for q in range(n):                          # -A_y: coefficient -a_{i+q} = θ_{i+q} of y(k-q)
                 if i + q <= n:
-                    idx[i - 1, p + 1 + q] = i + q
+                    idx[i - 1, 2 * p + 1 + q] = i + q
             for q in range(1, n):                       # B_u: coefficient b_{i+q} of u(k-q)
                 if i + q <= n:
-                    idx[i - 1, p + n + q] = n + i + q
+                    idx[i - 1, 2 * p + n + q] = n + i + q
         self._idx = idx
-        it = np.zeros((p, p), dtype=np.intp)            # Tₐ⁻¹[i, m] = c_{i-m}, c_0 = 1; index 0 of cext is 0
-        for i in range(p):
-            for m in range(i + 1):
-                it[i, m] = 1 + i - m
-        self._idx_t = it
-        self._cext = np.zeros(p + 1)
-        self._tinv = np.zeros((p, p))
         self._W = np.zeros((p, cols), order="F")        # column blocks are contiguous: BLAS takes them as is
-        self._phi = self._W[:, p + 1:]
-        self._v = self._W[:, p]
-        self._out = np.zeros((p, p + 1), order="F")
-        self.G: FloatArray = self._out[:, :p]
-        self.y_free: FloatArray = self._out[:, p]
-        self._gflat = self._out.reshape(-1, order="F")[:p * p]   # G column by column (a view): ‖G‖² in one call
+        W = self._W
+        self._rhs = W[:, :p + 1]                        # [T_b | Φ past] → [G | Y_free]
+        self._v = W[:, p]
+        self._ta = W[:, p + 1:2 * p + 1]
+        self._phi = W[:, 2 * p + 1:]
+        self.G: FloatArray = W[:, :p]
+        self.y_free: FloatArray = W[:, p]
+        self._gflat = W.reshape(-1, order="F")[:p * p]  # G column by column (a view): ‖G‖² in one call
 
     def build(self, theta: FloatArray, past: FloatArray) -> None:
         """Fill ``G`` and ``y_free`` for ``θ`` and the past data (Eq. 29 stacked over the horizon)."""
-        n, p = self._nb, self.horizon
-        ext, W = self._ext, self._W
-        ext[1:] = theta
-        ext.take(self._idx, out=W, mode="clip")         # indices are valid: "clip" only avoids a buffer
-        _dgemv(1.0, self._phi, past, 0.0, self._v, 0, 1, 0, 1, 0, 1)   # Φ past, in place (overwrite_y)
-        # c = impulse response of 1/A: c_0 = 1, c_i = Σ_j θ_j c_{i-j} (θ_j = -a_j)
-        if p > 24:
-            imp = np.zeros(p)
-            imp[0] = 1.0
-            self._cext[1:] = signal.lfilter([1.0], np.r_[1.0, -theta[:n]], imp)
-        else:
-            ta = theta[:n].tolist()
-            crev = [1.0]                                # c_{i-1}, …, c_0
-            for _ in range(1, p):
-                crev.insert(0, sum(map(operator.mul, ta, crev)))
-            crev.reverse()
-            self._cext[1:] = crev
-        self._cext.take(self._idx_t, out=self._tinv, mode="clip")
-        # [G | Y_free] = Tₐ⁻¹ [T_b | Φ past], in place (tinv is C-ordered: its transpose is the Fortran view)
-        _dgemm(1.0, self._tinv.T, W[:, :p + 1], 0.0, self._out, 1, 0, 1)   # trans_a, overwrite_c
+        n = self._nb
+        ext = self._ext
+        ext[1:1 + 2 * n] = theta
+        np.negative(theta[:n], ext[1 + 2 * n:])
+        ext.take(self._idx, None, self._W, "clip")      # indices are valid: "clip" only avoids a buffer
+        _dgemv(1.0, self._phi, past, 0.0, self._v, 0, 1, 0, 1, 0, 1)      # Φ past, in place (overwrite_y)
+        # Tₐ⁻¹ [T_b | Φ past] in place: side left, lower, no transpose, unit diagonal, overwrite_b
+        if _dtrsm(1.0, self._ta, self._rhs, 0, 1, 0, 1, 1) is not self._rhs:
+            raise AssertionError("dtrsm did not solve in place")
 
 
 def _parametrization(s: MpcSettings) -> tuple[FloatArray, FloatArray, list[int], list[int]]:
