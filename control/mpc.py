@@ -544,13 +544,14 @@ class _OsqpBackend:
         self._wrapper.setup(P_init, np.zeros(m), sparse.csc_matrix(mpc.A_con), -np.ones(n_con),
                             np.ones(n_con), **OSQP_SETTINGS)
         self._core = _osqp_core(self._wrapper)
+        # the binding hands out the same info and solution objects every time (views of the C workspace)
+        self._info, self._solution = self._core.info, self._core.solution
         self._A_cert, self._c_cert = mpc._A_cert, mpc._c_cert        # updated in place by Mpc.build
 
     def _run(self) -> tuple[int, int, float, FloatArray]:
-        core = self._core
-        core.solve()
-        info = core.info
-        return info.status_val, info.iter, info.run_time * 1e6, core.solution.y      # ints from the binding
+        self._core.solve()
+        info = self._info
+        return info.status_val, info.iter, info.run_time * 1e6, self._solution.y      # ints from the binding
 
     def _finish(self, H: FloatArray, f: FloatArray, lo: FloatArray, hi: FloatArray,
                 y: FloatArray) -> tuple[FloatArray | None, bool]:
@@ -571,7 +572,7 @@ class _OsqpBackend:
                 d = _dgemv(1.0, self._A_cert, x, -1.0, self._c_cert)
                 if abs(d[_idamax(d)]) <= 1.0 and math.isfinite(_ddot(d, d)):
                     return x, True
-        x = kkt_polish(H, f, self._A, lo, hi, self._core.solution.x, y, feas_tol=FEAS_TOL_MM,
+        x = kkt_polish(H, f, self._A, lo, hi, self._solution.x, y, feas_tol=FEAS_TOL_MM,
                        guess_tol=GUESS_TOL)
         return x, False
 

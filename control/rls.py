@@ -202,13 +202,19 @@ class RlsEstimator:
         # Eq. (28) in square-root form: S ← S - K φᵀ / (α + sqrt(λα)), a rank-one update in place
         if _dger(-1.0 / (alpha + math.sqrt(lam * alpha)), K, phi, 1, 1, S, 0, 0, 1) is not S:   # overwrite_a
             raise AssertionError("dger did not update S in place")
+        sf = self._s_flat
         if lam != 1.0:
-            _dscal(1.0 / math.sqrt(lam), self._s_flat)
-        self._guard()
-
-    def _guard(self) -> None:
-        tr = _ddot(self._s_flat, self._s_flat)               # trace(P) = ‖S‖²_F
+            _dscal(1.0 / math.sqrt(lam), sf)
+        # guards (inline: this runs every step)
+        tr = _ddot(sf, sf)                                    # trace(P) = ‖S‖²_F
         self._trace = tr
+        if tr <= self._trace_limit and math.isfinite(_ddot(theta, theta)) and \
+                self._since_check < self.settings.check_every - 1:
+            self._since_check += 1
+            return
+        self._guard(tr)
+
+    def _guard(self, tr: float) -> None:
         if not (math.isfinite(tr) and math.isfinite(_ddot(self.theta, self.theta))):
             if not np.all(np.isfinite(self.theta)):
                 s = self.settings

@@ -286,6 +286,7 @@ def test_osqp_core_api_is_what_the_backend_uses() -> None:
     np.testing.assert_array_equal(core.solution.x, res.x)
     np.testing.assert_array_equal(core.solution.y, res.y)
     assert core.info.iter == res.info.iter and core.info.run_time > 0.0
+    assert core.info is core.info and core.solution is core.solution      # the backend caches both
     # something else in its place is refused loudly, not used blindly
     with pytest.raises(RuntimeError, match="internal solver API"):
         _osqp_core(object())
