@@ -8,8 +8,9 @@ w1 = 1, w2 = 0.1) started from the exact model, on the exact ZOH discretization 
 - ``osqp_*``: the default backend (OSQP, warm-started, finished by the certified KKT polish);
 - ``daqp_*``: the DAQP backend (dual active set);
 - ``cvxpy_*``: the cvxpy backend (Eqs. 30-34 as a DPP problem, Clarabel), fewer steps;
-- ``unconstrained_*``: the same step with the QP replaced by Eq. (43), ``-H⁻¹ f`` (a dense solve), clipped — the
-  floor set by the RLS update, the QP build and Python.
+- ``unconstrained_*``: the same RLS update and QP build with the QP replaced by Eq. (43), ``-H⁻¹ f`` (the same
+  Cholesky solve, LAPACK ``dposv``, that certifies OSQP's unconstrained answers), clipped, no reports — the floor
+  set by the estimator, the QP build and Python.
 
 ``step_us_median``/``step_us_p99`` are the default backend's. The machine is shared: ``loadavg`` is printed so
 that a slow run can be recognized. The last line printed is one JSON object.
@@ -31,6 +32,7 @@ _HERE = pathlib.Path(__file__).resolve().parent
 sys.path[:] = [p for p in sys.path if pathlib.Path(p or ".").resolve() != _HERE]
 
 import numpy as np  # noqa: E402
+from scipy.linalg import lapack  # noqa: E402
 
 from control.angles import nearest_equivalent  # noqa: E402
 from control.arx import paper_fs_zoh  # noqa: E402
@@ -108,8 +110,8 @@ def time_unconstrained(n: int) -> tuple[float, float]:
             t0 = clock()
             est.update(hist.psi, y)
             mpc.build(est.theta, y, hist.y_past, hist.u_past, nearest_equivalent(STEP_RAD, y))
-            x = -np.linalg.solve(mpc._Hs, mpc._fs)
-            u = min(max(float(x[0]) * 1e-3, u_prev - 1e-4, -0.005), u_prev + 1e-4, 0.005)
+            x = lapack.dposv(mpc._Hs, mpc._fs)[1]              # H x = f; Eq. (43) is -x
+            u = min(max(-float(x[0]) * 1e-3, u_prev - 1e-4, -0.005), u_prev + 1e-4, 0.005)
             hist.push(y, u)
             ns.append(clock() - t0)
             u_prev = u
@@ -131,6 +133,7 @@ def main() -> None:
         "daqp_us_median": daqp_med, "daqp_us_p99": daqp_p99, "daqp_not_solved": daqp_bad,
         "cvxpy_us_median": cvx_med, "cvxpy_us_p99": cvx_p99, "cvxpy_not_solved": cvx_bad,
         "unconstrained_us_median": unc_med, "unconstrained_us_p99": unc_p99,
+        "speedup_vs_cvxpy": cvx_med / osqp_med,
         "speedup_vs_cvxpy_osqp": cvx_med / osqp_med, "speedup_vs_cvxpy_daqp": cvx_med / daqp_med,
         "target_median_us": TARGET_MEDIAN_US, "target_speedup": TARGET_SPEEDUP,
         "osqp_meets_targets": osqp_med <= TARGET_MEDIAN_US and cvx_med / osqp_med >= TARGET_SPEEDUP,

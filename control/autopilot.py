@@ -369,8 +369,8 @@ class Autopilot:
             mrep = _OFF
         self._u = u
         hist.push(y, u)
-        n = est.order
         th = est.theta.tolist()
+        n = len(th) // 2
         pred = est.pred
         erep = EstimateReport(
             n, tuple([-v for v in th[:n]]), tuple(th[n:]), None if pred is None else wrap_pi(pred), est.err,

@@ -333,6 +333,8 @@ class Mpc:
             for r in rows]
         self._u_prev = 0.0
         self._ref = 0.0
+        self._u_max, self._du_max = float(s.u_max_m), float(s.du_max_m)
+        self._m, self._terminal = m, s.terminal_weight > 0.0
         self._backend = _make_backend(s.backend, self)
         # past = [y(k) … y(k-n+1), u(k-1) … u(k-n+1)] for the predictor
         self._past = np.zeros(2 * order - 1)
@@ -416,11 +418,11 @@ class Mpc:
         gg = _ddot(pr._gflat, pr._gflat) if self._identity else float(np.vdot(Gx, Gx))
         tr = wy2 * gg + wd2 * self._tr_dtd
         wt2 = 0.0
-        if s.terminal_weight > 0.0:
+        if self._terminal:
             wt2 = wy2 * s.terminal_weight ** 2
             g = np.array(Gx[-1])
             tr += wt2 * float(g @ g)
-        k = s.n_decisions / tr if tr > 0.0 else math.nan
+        k = self._m / tr if tr > 0.0 else math.nan
         self._k, self._tr = k, tr
         Hs = _dgemm(wy2 * k, Gx, Gx, wd2 * k, self._DtD, 1)                  # trans_a
         fs = _dgemv(wy2 * k / X_SCALE_M, Gx, cy, wd2 * u_prev * k / X_SCALE_M, self._Dtd0, 0, 1, 0, 1, 1)  # Gᵀ
@@ -473,10 +475,8 @@ class Mpc:
         Returns the command ``u(k)``: the first planned input, clipped into Eqs. (33)-(34) as a last guard; or
         ``u(k-1)`` with status "held" when the data are not finite or the solver fails.
         """
-        u_prev = float(u_past_m[0])
         self.build(theta, y_now_rad, y_past_rad, u_past_m, ref_rad)
-        k = self._k
-        fs = self._fs
+        u_prev, k, fs = self._u_prev, self._k, self._fs
         if not (math.isfinite(k) and math.isfinite(_ddot(fs, fs)) and math.isfinite(u_prev)):
             return _held(u_prev, "degenerate QP: zero Hessian" if self._tr == 0.0 else "non-finite QP data")
         ok, xi, fval, iters, solve_us, why = self._backend.solve(self._Hs, fs, self._los, self._his)
@@ -486,10 +486,10 @@ class Mpc:
             z = [v * X_SCALE_M for v in xi.tolist()]
         else:
             z = self.inputs(xi * X_SCALE_M).tolist()
-        st = self.settings
         u = z[0]
-        lo_u = max(-st.u_max_m, u_prev - st.du_max_m)
-        hi_u = min(st.u_max_m, u_prev + st.du_max_m)
+        u_max, du_max = self._u_max, self._du_max
+        lo_u = max(-u_max, u_prev - du_max)
+        hi_u = min(u_max, u_prev + du_max)
         notice = why
         if not (lo_u <= u <= hi_u):                          # last guard; exact solutions move by round-off
             clipped = min(max(u, lo_u), hi_u)
@@ -578,7 +578,7 @@ class _OsqpBackend:
 
     def solve(self, H: FloatArray, f: FloatArray, lo: FloatArray, hi: FloatArray
               ) -> tuple[bool, FloatArray | None, float, int | None, float | None, str | None]:
-        H.T.ravel().take(self._flat, out=self._px, mode="clip")  # H is Fortran-ordered: Hᵀ.ravel() is a view
+        H.T.ravel().take(self._flat, None, self._px, "clip")  # H is Fortran-ordered: Hᵀ.ravel() is a view
         core = self._core
         if core.update_data_vec(f, lo, hi) or core.update_data_mat(self._px, None, None, None):
             return False, None, math.nan, None, None, "osqp: data update rejected"
