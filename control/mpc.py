@@ -582,7 +582,9 @@ class _OsqpBackend:
         core = self._core
         if core.update_data_vec(f, lo, hi) or core.update_data_mat(self._px, None, None, None):
             return False, None, math.nan, None, None, "osqp: data update rejected"
-        status, iters, us, y = self._run()
+        core.solve()
+        info = self._info
+        status, iters, us, y = info.status_val, info.iter, info.run_time * 1e6, self._solution.y
         if status not in (1, 2, 7):                           # solved, solved inaccurate, max iterations
             return False, None, math.nan, iters, us, f"osqp: {_osqp_status(status)}"
         x, free = self._finish(H, f, lo, hi, y)
