@@ -241,3 +241,28 @@ def test_closed_loop_never_violates_bounds(w1: float, w2: float, ref_deg: float,
     ap.set_mode("auto")
     steps += _run(ap, plant, 40)
     _assert_bounds(steps)
+
+
+def test_reports_are_frozen_dataclasses() -> None:
+    """The reports fill their slots through the slot descriptors (a faster __init__): still frozen dataclasses
+    with every field set, equal to themselves rebuilt by ``dataclasses.replace``."""
+    from control.autopilot import EstimateReport, MpcReport, PilotStep
+
+    ap = Autopilot(AutopilotConfig.paper(theta0=EXACT), ref_yaw_rad=0.2)
+    s = ap.step(0.0)
+    for rep in (s, s.estimate, s.mpc):
+        assert dataclasses.is_dataclass(rep)
+        values = {f.name: getattr(rep, f.name) for f in dataclasses.fields(rep)}
+        assert dataclasses.replace(rep) == rep and type(rep)(**values) == rep
+        assert hash(rep) == hash(type(rep)(**values))
+        with pytest.raises(dataclasses.FrozenInstanceError):
+            setattr(rep, dataclasses.fields(rep)[0].name, None)
+    e = EstimateReport(2, (0.1, 0.2), (0.3, 0.4), 0.5, 0.6, 7.0, False, 8, 9, "n")
+    assert (e.order, e.a, e.b, e.pred_yaw_rad, e.err_rad, e.cov_trace, e.adapting, e.skipped, e.resets,
+            e.notice) == (2, (0.1, 0.2), (0.3, 0.4), 0.5, 0.6, 7.0, False, 8, 9, "n")
+    m = MpcReport("held", 1.0, 2, 3.0, (4.0,), (5.0,), "n")
+    assert (m.status, m.solve_us, m.iters, m.cost, m.horizon_u_m, m.horizon_yaw_rad, m.notice) == (
+        "held", 1.0, 2, 3.0, (4.0,), (5.0,), "n")
+    p = PilotStep(1e-3, "off", 0.1, e, m)
+    assert (p.u_m, p.mode, p.ref_yaw_rad, p.estimate, p.mpc) == (1e-3, "off", 0.1, e, m)
+    assert "EstimateReport(order=2" in repr(e)
