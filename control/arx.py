@@ -153,7 +153,7 @@ class ArxHistory:
         ``n``.
     """
 
-    __slots__ = ("_buf", "order", "psi", "u_past", "y_past")
+    __slots__ = ("_buf", "_dst", "_src", "order", "psi", "u_past", "y_past")
 
     def __init__(self, order: int) -> None:
         if order < 1:
@@ -163,11 +163,12 @@ class ArxHistory:
         self.psi: FloatArray = self._buf
         self.y_past: FloatArray = self._buf[:order]   # y(k-1) … y(k-n) before the push of y(k)
         self.u_past: FloatArray = self._buf[order:]   # u(k-1) … u(k-n)
+        self._dst, self._src = self._buf[1:], self._buf[:-1]   # the shift's views, made once
 
     def push(self, y_rad: float, u_m: float) -> None:
         """Shift in the newest pair: after ``push(y(k), u(k))`` ``psi`` is Ψ(k+1)."""
         buf = self._buf
-        buf[1:] = buf[:-1]          # shifts both halves; y(k-n) lands in the u(k-1) slot, set next
+        self._dst[...] = self._src  # shifts both halves (overlap-safe); y(k-n) lands in the u(k-1) slot, set next
         buf[0] = y_rad
         buf[self.order] = u_m
 

@@ -337,8 +337,12 @@ class Mpc:
         self._m, self._terminal = m, s.terminal_weight > 0.0
         self._backend = _make_backend(s.backend, self)
         # past = [y(k) … y(k-n+1), u(k-1) … u(k-n+1)] for the predictor
-        self._past = np.zeros(2 * order - 1)
+        self._set_past(order)
         self.last_theta = np.zeros(2 * order)
+
+    def _set_past(self, order: int) -> None:
+        self._past = np.zeros(2 * order - 1)
+        self._past_y, self._past_u = self._past[1:order], self._past[order:]
 
     @property
     def H(self) -> FloatArray:
@@ -371,7 +375,7 @@ class Mpc:
         if self._identity:
             self._Gx = self.predictor.G
             self._y0 = self.predictor.y_free
-        self._past = np.zeros(2 * order - 1)
+        self._set_past(order)
         self.last_theta = np.zeros(2 * order)
 
     # ------------------------------------------------------------------ QP data
@@ -391,16 +395,15 @@ class Mpc:
             r(k+i), constant over the horizon, unwrapped, rad.
         """
         n = self.predictor.order
-        past = self._past
-        past[0] = y_now_rad
-        past[1:n] = y_past_rad[:n - 1]
-        past[n:] = u_past_m[:n - 1]
+        self._past[0] = y_now_rad
+        self._past_y[...] = y_past_rad[:n - 1]
+        self._past_u[...] = u_past_m[:n - 1]
         self.last_theta = theta
         self._ref = ref_rad
         u_prev = float(u_past_m[0])
         self._u_prev = u_prev
         pr = self.predictor
-        pr.build(theta, past)
+        pr.build(theta, self._past)
         w, s = self.weights, self.settings
         if w is not self._w_seen:                             # weights are immutable: cache their squares
             self._w_seen = w
