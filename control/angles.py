@@ -73,4 +73,4 @@ def unwrap_next(measured_rad: float, previous_unwrapped_rad: float) -> float:
         The equivalent of ``measured_rad`` nearest to ``previous_unwrapped_rad`` (a jump of more than π between
         two samples, 0.1 s apart, is read as the shorter way round).
     """
-    return nearest_equivalent(measured_rad, previous_unwrapped_rad)
+    return previous_unwrapped_rad + wrap_pi(measured_rad - previous_unwrapped_rad)   # = nearest_equivalent
