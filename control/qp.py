@@ -12,10 +12,13 @@ from __future__ import annotations
 
 import numpy as np
 import numpy.typing as npt
+from scipy.linalg import lapack
 
 __all__ = ["kkt_polish"]
 
 FloatArray = npt.NDArray[np.float64]
+
+_dgesv = lapack.dgesv
 
 
 def kkt_polish(H: FloatArray, f: FloatArray, A: FloatArray, lo: FloatArray, hi: FloatArray,
@@ -44,21 +47,17 @@ def kkt_polish(H: FloatArray, f: FloatArray, A: FloatArray, lo: FloatArray, hi: 
     ndarray or None
         The certified optimum.
     """
-    ax = A @ x
-    span = np.maximum(hi - lo, 1e-300)
-    guesses = []
     if y is not None:
         # multipliers are gradients: compare them with the cost's own scale, not with each other
         thr = guess_tol * max(float(np.max(np.abs(f))), 1e-300)
-        guesses.append((y > thr, y < -thr))
-    near_hi = (hi - ax) <= guess_tol * span
-    near_lo = (ax - lo) <= guess_tol * span
-    guesses.append((near_hi, near_lo & ~near_hi))
-    for up, down in guesses:
-        z = _solve_active(H, f, A, lo, hi, up, down, feas_tol)
+        z = _solve_active(H, f, A, lo, hi, y > thr, y < -thr, feas_tol)
         if z is not None:
             return z
-    return None
+    ax = A @ x                                  # second guess (only when needed): the primal distances
+    span = np.maximum(hi - lo, 1e-300)
+    near_hi = (hi - ax) <= guess_tol * span
+    near_lo = (ax - lo) <= guess_tol * span
+    return _solve_active(H, f, A, lo, hi, near_hi, near_lo & ~near_hi, feas_tol)
 
 
 def _solve_active(H: FloatArray, f: FloatArray, A: FloatArray, lo: FloatArray, hi: FloatArray,
@@ -79,10 +78,10 @@ def _kkt_point(H: FloatArray, f: FloatArray, A: FloatArray, lo: FloatArray, hi: 
     if k > m:
         return None
     if k == 0:
-        try:
-            x = -np.linalg.solve(H, f)
-        except np.linalg.LinAlgError:
+        _, _, x, info = _dgesv(H, f)               # LU with partial pivoting (LAPACK), as numpy's solve
+        if info != 0:
             return None
+        x = -x
         lam = np.zeros(0)
     else:
         Aw = A[act]
@@ -93,9 +92,8 @@ def _kkt_point(H: FloatArray, f: FloatArray, A: FloatArray, lo: FloatArray, hi: 
         rhs = np.empty(m + k)
         rhs[:m] = -f
         rhs[m:] = np.where(up[act], hi[act], lo[act])
-        try:
-            sol = np.linalg.solve(K, rhs)
-        except np.linalg.LinAlgError:
+        _, _, sol, info = _dgesv(K, rhs)
+        if info != 0:                            # exactly singular
             return None
         x, lam = sol[:m], sol[m:]
     if not np.all(np.isfinite(x)):
