@@ -3,7 +3,8 @@
 All variants run in the same process on the same closed loop: the paper's configuration (ARX(5,5), p = 5,
 w1 = 1, w2 = 0.1) started from the exact model, on the exact ZOH discretization of the paper's F(s), tracking a
 30° step (rate and position bounds active for the first ~40 s, inactive afterwards). Measured per step with
-``time.perf_counter_ns`` around ``Autopilot.step`` (garbage collection paused while timing):
+``time.perf_counter_ns`` around ``Autopilot.step`` (garbage collection paused while timing), each variant on a
+fresh autopilot after one untimed warm-up pass of every variant:
 
 - ``osqp_*``: the default backend (OSQP, warm-started, finished by the certified KKT polish);
 - ``daqp_*``: the DAQP backend (dual active set);
@@ -123,6 +124,11 @@ def time_unconstrained(n: int) -> tuple[float, float]:
 
 def main() -> None:
     out: dict[str, object] = {"loadavg_1min": os.getloadavg()[0], "steps": N_STEPS}
+    # one untimed pass of each variant first (imports, caches, CPU clock ramp-up), then the timed passes
+    time_backend("osqp", N_STEPS)
+    time_backend("daqp", N_STEPS)
+    time_unconstrained(N_STEPS)
+    time_backend("cvxpy", N_CVXPY // 3)
     osqp_med, osqp_p99, osqp_bad = time_backend("osqp", N_STEPS)
     daqp_med, daqp_p99, daqp_bad = time_backend("daqp", N_STEPS)
     unc_med, unc_p99 = time_unconstrained(N_STEPS)

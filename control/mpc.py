@@ -200,8 +200,8 @@ class Predictor:
     and a p99 of milliseconds on a loaded machine; BLAS ``dtrsm`` has no such tail.)
     """
 
-    __slots__ = ("G", "_W", "_ext", "_gflat", "_idx", "_nb", "_phi", "_rhs", "_ta", "_v", "horizon", "order",
-                 "y_free")
+    __slots__ = ("G", "_W", "_ext", "_ext_a", "_ext_theta", "_gflat", "_idx", "_nb", "_phi", "_rhs", "_ta", "_v",
+                 "horizon", "order", "y_free")
 
     def __init__(self, order: int, horizon: int) -> None:
         n, p = order, horizon
@@ -209,6 +209,7 @@ class Predictor:
         self._nb = n
         # ext = [0, θ_1 … θ_2n, a_1 … a_n] with θ = [-a, b]; index 0 is a structural zero
         self._ext = np.zeros(1 + 3 * n)
+        self._ext_theta, self._ext_a = self._ext[1:1 + 2 * n], self._ext[1 + 2 * n:]
         cols = p + 1 + p + 2 * n - 1
         idx = np.zeros((p, cols), dtype=np.intp)
         for i in range(1, p + 1):
@@ -237,11 +238,9 @@ class Predictor:
 
     def build(self, theta: FloatArray, past: FloatArray) -> None:
         """Fill ``G`` and ``y_free`` for ``θ`` and the past data (Eq. 29 stacked over the horizon)."""
-        n = self._nb
-        ext = self._ext
-        ext[1:1 + 2 * n] = theta
-        np.negative(theta[:n], ext[1 + 2 * n:])
-        ext.take(self._idx, None, self._W, "clip")      # indices are valid: "clip" only avoids a buffer
+        self._ext_theta[...] = theta
+        np.negative(theta[:self._nb], self._ext_a)
+        self._ext.take(self._idx, None, self._W, "clip")   # indices are valid: "clip" only avoids a buffer
         _dgemv(1.0, self._phi, past, 0.0, self._v, 0, 1, 0, 1, 0, 1)      # Φ past, in place (overwrite_y)
         # Tₐ⁻¹ [T_b | Φ past] in place: side left, lower, no transpose, unit diagonal, overwrite_b
         if _dtrsm(1.0, self._ta, self._rhs, 0, 1, 0, 1, 1) is not self._rhs:
