@@ -18,9 +18,14 @@ per-step increment Δu is held constant over blocks of steps, so a long predicti
 variables. Generally ``z = S x + s₀ u(k-1)``; the paper's case is ``S = I``, ``s₀ = 0``.
 
 Solver numerics: inputs are ~1e-4 m, so the QP is solved in millimetres and with the cost divided by
-``max(diag H)``; OSQP runs with tight tolerances and solution polishing (see ``OSQP_SETTINGS``). The applied
-command is finally clipped into both bounds (a last guard; it never moves an exact solution by more than
-round-off). On any solver failure the controller holds the last command (the paper's rule), reported as "held".
+``trace(H)/m``. OSQP (the default) finds the active set; the answer is then solved exactly on it and certified
+(the KKT conditions, see ``_OsqpBackend._finish`` and ``control.qp``). The applied command is finally clipped
+into both bounds (a last guard; it never moves an exact solution by more than round-off). On any solver failure
+the controller holds the last command (the paper's rule), reported as "held".
+
+Speed (docs/control.md, *Speed*): at p = 5 a step is ~30 library calls, each costing more than its arithmetic,
+so the step path avoids temporaries, calls BLAS/LAPACK through scipy's wrappers with positional arguments, and
+calls OSQP's pybind11 solver directly.
 """
 
 from __future__ import annotations
