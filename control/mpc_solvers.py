@@ -1,0 +1,197 @@
+"""The QP backends of ``control.mpc.Mpc``: OSQP (the default) and DAQP, set up once and updated every step.
+
+Both receive the problem in solver units (decision variables in mm, cost divided by trace(H)/m, ``H``
+Fortran-ordered and symmetric) as ``solve(H, f, lo, hi)`` for ``min ½xᵀHx + fᵀx, lo <= A x <= hi`` and return
+``(ok, x, ½xᵀHx + fᵀx, iterations, solve_us, reason)``. Their answers are exact: OSQP's by certification on the
+active set it finds (here and ``control.qp``), DAQP's by construction (a dual active-set method).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import numpy.typing as npt
+import osqp
+from scipy import sparse
+from scipy.linalg import blas, lapack
+
+from control.qp import kkt_polish
+
+if TYPE_CHECKING:
+    from control.mpc import Mpc
+
+__all__ = ["FEAS_TOL_MM", "GUESS_TOL", "OSQP_CORE_API", "OSQP_SETTINGS", "DaqpBackend", "OsqpBackend"]
+
+FloatArray = npt.NDArray[np.float64]
+
+# scipy's f2py BLAS/LAPACK wrappers are called with positional arguments only: keyword parsing doubles the
+# cost of a call at these sizes.
+_dgemv = blas.dgemv
+_ddot = blas.ddot
+_dscal = blas.dscal
+_idamax = blas.idamax
+_dposv = lapack.dposv
+
+#: Allowed bound violation of a certified solution, mm (1e-13 m).
+FEAS_TOL_MM = 1e-10
+#: A multiplier below this fraction of max|f| counts as inactive when the active set is guessed from it.
+GUESS_TOL = 1e-6
+
+#: OSQP settings for the scaled problem (mm, mean diag H = 1).
+OSQP_SETTINGS: dict[str, Any] = {
+    "eps_abs": 1e-5,      # OSQP only has to find the active set: the answer is then solved exactly and certified
+    "eps_rel": 1e-5,      # (control.qp); tighter tolerances here cost iterations and certified no more often
+    "eps_prim_inf": 1e-10,
+    "eps_dual_inf": 1e-10,
+    "polishing": False,   # osqp#785: prints on every unconstrained solve; we polish ourselves (control.qp)
+    "max_iter": 20000,
+    "warm_starting": True,
+    "verbose": False,
+    "scaling": 0,         # the problem is already scaled (mm, mean diag H = 1); Ruiz rescaling on every P update
+                          # cost ~2 µs and bought nothing here
+    "check_termination": 5,
+}
+
+#: The methods and attributes of OSQP's pybind11 solver object (``osqp.OSQP()._solver``, osqp 1.1) that the
+#: backend calls directly; ``_osqp_core`` checks them at set-up and fails loudly if osqp changes them.
+OSQP_CORE_API = ("update_data_vec", "update_data_mat", "solve", "info", "solution")
+
+
+class OsqpBackend:
+    """OSQP, set up once with the constant constraint matrix; P, q, l, u are updated each step (warm start).
+
+    Set-up goes through the public ``osqp.OSQP.setup``; the per-step calls go straight to the pybind11 solver
+    object it wraps (``OSQP._solver``, osqp 1.1): its ``update_data_vec``, ``update_data_mat`` and ``solve``.
+    The public ``update``/``solve`` add ~40 µs per step for what this problem does not need (clipping finite
+    bounds to ±OSQP_INFTY, a derivative cache, an info namespace rebuilt from every field, copies of x, y and
+    both certificates). The coupling is pinned (``osqp==1.1.*`` in pyproject.toml), checked at set-up
+    (``_osqp_core``) and tested (tests/control/test_mpc.py::test_osqp_core_api_is_what_the_backend_uses).
+    The arrays passed are contiguous float64 (the binding takes their buffers without a copy; a converted
+    temporary would not outlive the call).
+
+    OSQP's answer is finished by ``control.qp.kkt_polish`` (an exact, certified active-set solve); if that
+    fails, OSQP is re-run once with tighter tolerances and polished again; an uncertified answer is a failure.
+    """
+
+    def __init__(self, mpc: Mpc) -> None:
+        m = mpc.settings.n_decisions
+        rows, cols = np.triu_indices(m)
+        order = np.lexsort((rows, cols))                      # CSC: column-major upper triangle
+        rows, cols = rows[order], cols[order]
+        self._flat = (cols * m + rows).astype(np.intp)        # into H's column-major (Fortran) buffer
+        P_init = sparse.csc_matrix((np.where(rows == cols, 1.0, 1e-300), (rows, cols)), shape=(m, m))
+        if P_init.nnz != rows.size or not np.array_equal(P_init.indices, rows):
+            raise AssertionError("unexpected CSC layout of P")
+        self._px = np.zeros(rows.size)
+        self._A = mpc.A_con
+        n_con = mpc.A_con.shape[0]
+        self._wrapper = osqp.OSQP()
+        self._wrapper.setup(P_init, np.zeros(m), sparse.csc_matrix(mpc.A_con), -np.ones(n_con),
+                            np.ones(n_con), **OSQP_SETTINGS)
+        self._core = _osqp_core(self._wrapper)
+        # the binding hands out the same info and solution objects every time (views of the C workspace)
+        self._info, self._solution = self._core.info, self._core.solution
+        self._A_cert, self._c_cert = mpc._A_cert, mpc._c_cert        # updated in place by Mpc.build
+
+    def _run(self) -> tuple[int, int, float, FloatArray]:
+        self._core.solve()
+        info = self._info
+        return info.status_val, info.iter, info.run_time * 1e6, self._solution.y      # ints from the binding
+
+    def _finish(self, H: FloatArray, f: FloatArray, lo: FloatArray, hi: FloatArray,
+                y: FloatArray) -> tuple[FloatArray | None, bool]:
+        """The exact optimum on OSQP's active set, certified (None if no guess certifies); True if no bound is
+        active.
+
+        Most steps have no active bound: then OSQP's multipliers are all (relatively) zero, the candidate is
+        Eq. (43), ``-H⁻¹f``, by Cholesky (LAPACK ``dposv``, which reads H's upper triangle), and its certificate
+        is feasibility alone, checked as ``|A_c x - c_c|∞ <= 1`` (rows scaled so that 1 is the bound plus
+        ``FEAS_TOL_MM``): four BLAS/LAPACK calls. Otherwise ``control.qp.kkt_polish`` solves the KKT system of
+        the active set the multipliers (then the primal distances) indicate and tests every KKT condition.
+        """
+        thr = GUESS_TOL * abs(f[_idamax(f)])
+        if abs(y[_idamax(y)]) <= thr:
+            _, x, info = _dposv(H, f)
+            if info == 0:
+                _dscal(-1.0, x)
+                d = _dgemv(1.0, self._A_cert, x, -1.0, self._c_cert)
+                if abs(d[_idamax(d)]) <= 1.0 and math.isfinite(_ddot(d, d)):
+                    return x, True
+        x = kkt_polish(H, f, self._A, lo, hi, self._solution.x, y, feas_tol=FEAS_TOL_MM,
+                       guess_tol=GUESS_TOL)
+        return x, False
+
+    def solve(self, H: FloatArray, f: FloatArray, lo: FloatArray, hi: FloatArray
+              ) -> tuple[bool, FloatArray | None, float, int | None, float | None, str | None]:
+        H.T.ravel().take(self._flat, None, self._px, "clip")  # H is Fortran-ordered: Hᵀ.ravel() is a view
+        core = self._core
+        if core.update_data_vec(f, lo, hi) or core.update_data_mat(self._px, None, None, None):
+            return False, None, math.nan, None, None, "osqp: data update rejected"
+        core.solve()
+        info = self._info
+        status, iters, us, y = info.status_val, info.iter, info.run_time * 1e6, self._solution.y
+        if status not in (1, 2, 7):                           # solved, solved inaccurate, max iterations
+            return False, None, math.nan, iters, us, f"osqp: {_osqp_status(status)}"
+        x, free = self._finish(H, f, lo, hi, y)
+        if x is None:                                         # retry tighter from this point, once
+            self._wrapper.update_settings(eps_abs=1e-11, eps_rel=1e-11)
+            status2, iters2, us2, y = self._run()
+            self._wrapper.update_settings(eps_abs=OSQP_SETTINGS["eps_abs"], eps_rel=OSQP_SETTINGS["eps_rel"])
+            us += us2
+            iters += iters2
+            if status2 in (1, 2, 7):
+                x, free = self._finish(H, f, lo, hi, y)
+        if x is None:
+            return False, None, math.nan, iters, us, f"osqp: {_osqp_status(status)}, no certified active set"
+        # ½xᵀHx + fᵀx; at the unconstrained optimum Hx = -f, so it is ½fᵀx
+        fval = 0.5 * _ddot(f, x) if free else 0.5 * _ddot(x, _dgemv(1.0, H, x)) + _ddot(f, x)
+        return True, x, fval, iters, us, None
+
+
+def _osqp_core(wrapper: Any) -> Any:
+    """The pybind11 solver inside a set-up ``osqp.OSQP`` (osqp 1.1), checked to offer ``OSQP_CORE_API``."""
+    core = getattr(wrapper, "_solver", None)
+    missing = [name for name in OSQP_CORE_API if core is None or not hasattr(core, name)]
+    if missing or not hasattr(core.info, "status_val") or not hasattr(core.solution, "y"):
+        raise RuntimeError(f"osqp {getattr(osqp, '__version__', '?')}: the internal solver API this backend "
+                           f"calls has changed (missing: {missing or 'info/solution fields'}); see "
+                           "control/mpc_solvers.py::OsqpBackend")
+    return core
+
+
+def _osqp_status(status_val: int) -> str:
+    try:
+        return osqp.SolverStatus(status_val).name
+    except ValueError:
+        return f"status {status_val}"
+
+
+class DaqpBackend:
+    """DAQP, a dual active-set solver (exact to round-off), warm-started from the last active set."""
+
+    def __init__(self, mpc: Mpc) -> None:
+        import daqp  # optional dependency, imported only when selected
+
+        m = mpc.settings.n_decisions
+        self._A = np.ascontiguousarray(mpc.A_con)
+        self._model = daqp.Model()
+        n_con = self._A.shape[0]
+        flag, _ = self._model.setup(np.eye(m), np.zeros(m), self._A, np.ones(n_con), -np.ones(n_con),
+                                    np.zeros(n_con, dtype=np.int32))
+        if flag < 0:
+            raise RuntimeError(f"daqp setup failed ({flag})")
+        self._model.settings = {"primal_tol": 1e-12, "dual_tol": 1e-12}
+
+    def solve(self, H: FloatArray, f: FloatArray, lo: FloatArray, hi: FloatArray
+              ) -> tuple[bool, FloatArray | None, float, int | None, float | None, str | None]:
+        md = self._model
+        flag = md.update(H=H, f=f, bupper=hi, blower=lo)
+        if flag < 0:
+            return False, None, math.nan, None, None, f"daqp: update failed ({flag})"
+        x, fval, exitflag, info = md.solve()
+        us = float(info["solve_time"]) * 1e6
+        if exitflag != 1:
+            return False, None, math.nan, int(info["iterations"]), us, f"daqp: exit flag {exitflag}"
+        return True, x, float(fval), int(info["iterations"]), us, None
