@@ -225,10 +225,11 @@ class Vehicle:
             put()
 
     def prepare(self, k: int, missed: bool = False) -> None:
-        """Control step ``k`` up to, not including, the puts: a fleet computes all its vehicles first, then
-        publishes all of them, so that on one core Zenoh's sender runs while the control thread sleeps instead
-        of competing with the rest of the tick's computation (100 gliders on one core, measured: p99 put ->
-        subscriber latency 24 ms when each vehicle put its own record, 4-6 ms this way; docs/interfaces.md).
+        """Control step ``k`` up to, not including, the puts: a fleet computes (and validates) all its vehicles'
+        records first, then publishes them all in a short burst, so that on one core Zenoh's sender runs while
+        the control thread sleeps instead of competing with the rest of the tick's computation (100 gliders on
+        one core, measured: p99 put -> subscriber latency 24 ms when each vehicle put its own record as it went;
+        docs/interfaces.md).
         """
         self.t_s = k * self.dt_s
         self.counts.deadline_misses += missed
@@ -246,31 +247,29 @@ class Vehicle:
         self._note(pilot_step)
         if changed:  # estimator changes apply inside pilot.step: snapshot the config after it
             self._config_json = self._config().model_dump_json()
-        w = self.pilot.weights
-        self._outbox.append(partial(self._publish, sample, pilot_step, self.t_s, self.dive, w.w1, w.w2))
+        try:
+            rec = self._telemetry_record(sample, pilot_step)
+        except ValidationError as exc:  # e.g. a non-finite reading: say so, keep steering
+            self._notice("error", f"telemetry record {self.seq} not published: {exc.errors()[0]['msg']}")
+        else:
+            self.seq += 1
+            self._outbox.append(partial(self._put_record, rec))
         if self.dive is not None and sample.depth_m is not None and sample.depth_m >= self.options.max_depth_m:
             self._end_dive()
             self.plant.restart_dive()
 
-    def _publish(self, sample: PlantSample, st: PilotStep, t_s: float, dive: str | None, w1: float,
-                 w2: float) -> None:
-        try:
-            rec = self._telemetry_record(sample, st, t_s, dive, w1, w2)
-        except ValidationError as exc:  # e.g. a non-finite reading: say so, keep steering
-            self._notice("error", f"telemetry record {self.seq} not published: {exc.errors()[0]['msg']}")
-            self.publish()
-            return
-        self._telemetry.put(rec.model_dump_json())
-        self.seq += 1
+    def _put_record(self, rec: schema.Telemetry) -> None:
+        """Stamp ``wall_time`` (the put time, for latency) and put; the record was validated in prepare."""
+        self._telemetry.put(rec.model_copy(update={"wall_time": time.time()}).model_dump_json())
 
-    def _telemetry_record(self, m: PlantSample, st: PilotStep, t_s: float, dive: str | None, w1: float,
-                          w2: float) -> schema.Telemetry:
-        est, mpc, c = st.estimate, st.mpc, self.counts
+    def _telemetry_record(self, m: PlantSample, st: PilotStep) -> schema.Telemetry:
+        """The validated record of this step; ``wall_time`` is a placeholder until :meth:`_put_record`."""
+        est, mpc, c, w = st.estimate, st.mpc, self.counts, self.pilot.weights
         return schema.Telemetry(
-            glider=self.glider, source=self.plant.source, seq=self.seq, t_s=t_s, wall_time=time.time(),
-            dive=dive, yaw_rad=m.yaw_rad, roll_rad=m.roll_rad, pitch_rad=m.pitch_rad, depth_m=m.depth_m,
+            glider=self.glider, source=self.plant.source, seq=self.seq, t_s=self.t_s, wall_time=0.0,
+            dive=self.dive, yaw_rad=m.yaw_rad, roll_rad=m.roll_rad, pitch_rad=m.pitch_rad, depth_m=m.depth_m,
             x_m=m.x_m, y_m=m.y_m, speed_m_s=m.speed_m_s, buoyancy_n=m.buoyancy_n,
-            ref_yaw_rad=wrap_pi(st.ref_yaw_rad), u_m=st.u_m, mode=st.mode, w1=w1, w2=w2,
+            ref_yaw_rad=wrap_pi(st.ref_yaw_rad), u_m=st.u_m, mode=st.mode, w1=w.w1, w2=w.w2,
             estimate=schema.Estimate(order=est.order, a=_floats(est.a), b=_floats(est.b),
                                      pred_yaw_rad=est.pred_yaw_rad, err_rad=est.err_rad, cov_trace=est.cov_trace),
             mpc=schema.MpcInfo(status=mpc.status, solve_us=mpc.solve_us, iters=mpc.iters, cost=mpc.cost,
@@ -412,7 +411,8 @@ def _change(old: Any, new: Any) -> schema.Change:
 
 
 def _floats(values: Any) -> list[float]:
-    return [float(v) for v in np.asarray(values, dtype=np.float64).ravel()]
+    out: list[float] = np.asarray(values, dtype=np.float64).ravel().tolist()
+    return out
 
 
 # --- a fleet of vehicles in one process -----------------------------------------------------------------------

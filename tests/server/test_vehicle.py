@@ -276,7 +276,7 @@ def test_liveliness_marks_the_vehicle_alive_until_it_closes(sessions) -> None:
     v.close()
     assert wait_for(lambda: changes[-1] == "DELETE glider/live/alive")
     assert wait_for(lambda: [e.phase for e in col.of_type(schema.DiveEvent)] == ["start", "end"])
-    assert list(op.liveliness().get(schema.alive_key("live"), timeout=1.0)) == []
+    assert wait_for(lambda: list(op.liveliness().get(schema.alive_key("live"), timeout=1.0)) == [])
 
 
 def test_config_query_answers_the_active_configuration(rig) -> None:
@@ -296,9 +296,11 @@ def test_dives_end_at_max_depth_and_restart_at_the_surface(sessions) -> None:
     v = make_vehicle(veh_session, "diver", max_depth_m=2.0, surface_m=0.5)
     time.sleep(0.3)
     try:
-        k = 0
-        while len({e.dive for e in col.of_type(schema.DiveEvent)}) < 3 and k < 2000:
+        k, seen = 0, set()
+        while len(seen) < 3 and k < 2000:  # until the vehicle itself starts its third dive
             v.step(k)
+            if v.dive is not None:
+                seen.add(v.dive)
             k += 1
         assert wait_for(lambda: len(col.telemetry) == k)
     finally:
@@ -334,7 +336,7 @@ def test_a_fleet_steps_all_its_gliders_on_one_thread(sessions) -> None:
     for g in fleet.ids:
         seqs = [r.seq for r in col.telemetry if r.glider == g]
         assert seqs == list(range(len(seqs)))
-    assert list(op.liveliness().get(schema.ALL_ALIVE, timeout=1.0)) == []
+    assert wait_for(lambda: list(op.liveliness().get(schema.ALL_ALIVE, timeout=1.0)) == [])
 
 
 @pytest.mark.parametrize(("ids", "kwargs"), [(["ok", "ok"], {}), (["Bad Id"], {}), ([], {}),
