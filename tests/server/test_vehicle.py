@@ -305,6 +305,7 @@ def test_dives_end_at_max_depth_and_restart_at_the_surface(sessions) -> None:
         assert wait_for(lambda: len(col.telemetry) == k)
     finally:
         v.close()
+    assert wait_for(lambda: len(col.of_type(schema.DiveEvent)) == 6)  # the last end comes from close()
     dives = col.of_type(schema.DiveEvent)
     phases = [(e.phase, e.dive) for e in dives]
     ids = list(dict.fromkeys(e.dive for e in dives))
