@@ -4,7 +4,7 @@ All variants run in the same process on the same closed loop: the paper's config
 w1 = 1, w2 = 0.1) started from the exact model, on the exact ZOH discretization of the paper's F(s), tracking a
 30° step (rate and position bounds active for the first ~40 s, inactive afterwards). Measured per step with
 ``time.perf_counter_ns`` around ``Autopilot.step`` (garbage collection paused while timing), each variant on a
-fresh autopilot after one untimed warm-up pass of every variant:
+fresh autopilot after one untimed warm-up pass of every variant (cvxpy last, see ``main``):
 
 - ``osqp_*``: the default backend (OSQP, warm-started, finished by the certified KKT polish);
 - ``daqp_*``: the DAQP backend (dual active set);
@@ -13,7 +13,9 @@ fresh autopilot after one untimed warm-up pass of every variant:
   Cholesky solve, LAPACK ``dposv``, that certifies OSQP's unconstrained answers), clipped, no reports — the floor
   set by the estimator, the QP build and Python.
 
-``step_us_median``/``step_us_p99`` are the default backend's. The machine is shared: ``loadavg`` is printed so
+Each variant is timed in PASSES passes (fresh autopilot each, variants interleaved); a variant's median is the
+median of its passes' medians, its p99 that of all its steps. ``step_us_median``/``step_us_p99`` are the default
+backend's. The machine is shared: ``loadavg`` is printed so
 that a slow run can be recognized. The last line printed is one JSON object.
 """
 
@@ -41,17 +43,23 @@ from control.autopilot import Autopilot, AutopilotConfig  # noqa: E402
 
 N_STEPS = 3000
 N_CVXPY = 300
+PASSES = 3
 WARMUP = 50
 STEP_RAD = math.radians(30.0)
 TARGET_MEDIAN_US = 30.0
 TARGET_SPEEDUP = 50.0
+# The plant and the start parameters, computed once: scipy's ZOH (a matrix exponential) wakes OpenBLAS's worker
+# threads, which then spin on the other core for ~0.1 s; computed before each timed pass, that spinning would be
+# measured as part of the step (+1-2 µs here, more on a loaded machine).
+PLANT_MODEL = paper_fs_zoh()
+THETA0 = tuple(PLANT_MODEL.theta.tolist())
 
 
 class LinearPlant:
     """y(k) of the exact ZOH of F(s) from the commands held over the previous intervals."""
 
     def __init__(self) -> None:
-        m = paper_fs_zoh()
+        m = PLANT_MODEL
         self.a, self.b = m.a, m.b
         self.yh = [0.0] * 5
         self.uh = [0.0] * 5
@@ -66,15 +74,20 @@ class LinearPlant:
         self.yh = [y, *self.yh[:-1]]
 
 
-def _stats(ns: list[int]) -> tuple[float, float]:
-    us = np.asarray(ns[WARMUP:], dtype=float) / 1e3
-    return float(np.median(us)), float(np.percentile(us, 99))
+def _us(ns: list[int]) -> list[float]:
+    return [v / 1e3 for v in ns[WARMUP:]]
 
 
-def time_backend(backend: str, n: int) -> tuple[float, float, int]:
-    """Median and p99 of ``Autopilot.step`` (µs) and the number of steps not "solved"."""
-    theta = tuple(paper_fs_zoh().theta.tolist())
-    ap = Autopilot(AutopilotConfig.paper(theta0=theta, backend=backend), ref_yaw_rad=STEP_RAD)
+def _stats(passes: list[list[float]]) -> tuple[float, float, list[float]]:
+    """Median of the passes' medians (a pass hit by another engineer's load burst does not decide it), p99 of
+    all steps pooled, and the passes' medians."""
+    medians = [float(np.median(p)) for p in passes]
+    return float(np.median(medians)), float(np.percentile(np.concatenate(passes), 99)), medians
+
+
+def time_backend(backend: str, n: int) -> tuple[list[float], int]:
+    """``Autopilot.step`` times (µs, after the first WARMUP steps) and the number of steps not "solved"."""
+    ap = Autopilot(AutopilotConfig.paper(theta0=THETA0, backend=backend), ref_yaw_rad=STEP_RAD)
     plant = LinearPlant()
     ns: list[int] = []
     bad = 0
@@ -90,14 +103,12 @@ def time_backend(backend: str, n: int) -> tuple[float, float, int]:
             plant.step(s.u_m)
     finally:
         gc.enable()
-    med, p99 = _stats(ns)
-    return med, p99, bad
+    return _us(ns), bad
 
 
-def time_unconstrained(n: int) -> tuple[float, float]:
+def time_unconstrained(n: int) -> list[float]:
     """The same step with the QP solved as Eq. (43) and the command clipped (no reports)."""
-    theta = tuple(paper_fs_zoh().theta.tolist())
-    ap = Autopilot(AutopilotConfig.paper(theta0=theta, backend="daqp"), ref_yaw_rad=STEP_RAD)
+    ap = Autopilot(AutopilotConfig.paper(theta0=THETA0, backend="daqp"), ref_yaw_rad=STEP_RAD)
     est, hist, mpc = ap._est, ap._hist, ap._mpc          # the autopilot's own parts, driven by hand
     plant = LinearPlant()
     ns: list[int] = []
@@ -119,20 +130,36 @@ def time_unconstrained(n: int) -> tuple[float, float]:
             plant.step(u)
     finally:
         gc.enable()
-    return _stats(ns)
+    return _us(ns)
 
 
 def main() -> None:
     out: dict[str, object] = {"loadavg_1min": os.getloadavg()[0], "steps": N_STEPS}
-    # one untimed pass of each variant first (imports, caches, CPU clock ramp-up), then the timed passes
+    time.sleep(0.5)        # let the OpenBLAS workers woken by PLANT_MODEL's ZOH go back to sleep
+    # One untimed pass of each variant first (imports, caches, CPU clock ramp-up), then PASSES timed passes with
+    # the variants interleaved, so that a burst of load from elsewhere hits one pass of one variant. cvxpy comes
+    # last: its solver's larger BLAS calls wake OpenBLAS worker threads, which then spin on the second core for
+    # a while and slow whatever runs next (measured: +8-10 µs on the next OSQP pass).
     time_backend("osqp", N_STEPS)
     time_backend("daqp", N_STEPS)
     time_unconstrained(N_STEPS)
+    runs: dict[str, list[list[float]]] = {"osqp": [], "daqp": [], "unconstrained": [], "cvxpy": []}
+    bad = {"osqp": 0, "daqp": 0, "cvxpy": 0}
+    for _ in range(PASSES):
+        for name in ("osqp", "daqp"):
+            us, b = time_backend(name, N_STEPS)
+            runs[name].append(us)
+            bad[name] += b
+        runs["unconstrained"].append(time_unconstrained(N_STEPS))
     time_backend("cvxpy", N_CVXPY // 3)
-    osqp_med, osqp_p99, osqp_bad = time_backend("osqp", N_STEPS)
-    daqp_med, daqp_p99, daqp_bad = time_backend("daqp", N_STEPS)
-    unc_med, unc_p99 = time_unconstrained(N_STEPS)
-    cvx_med, cvx_p99, cvx_bad = time_backend("cvxpy", N_CVXPY)
+    for _ in range(PASSES):
+        us, b = time_backend("cvxpy", N_CVXPY)
+        runs["cvxpy"].append(us)
+        bad["cvxpy"] += b
+    (osqp_med, osqp_p99, osqp_runs), (daqp_med, daqp_p99, daqp_runs), (unc_med, unc_p99, _), \
+        (cvx_med, cvx_p99, _) = (_stats(runs[k]) for k in ("osqp", "daqp", "unconstrained", "cvxpy"))
+    osqp_bad, daqp_bad, cvx_bad = bad["osqp"], bad["daqp"], bad["cvxpy"]
+    out.update({"passes": PASSES, "osqp_pass_medians": osqp_runs, "daqp_pass_medians": daqp_runs})
     out.update({
         "step_us_median": osqp_med, "step_us_p99": osqp_p99, "backend": "osqp",
         "osqp_us_median": osqp_med, "osqp_us_p99": osqp_p99, "osqp_not_solved": osqp_bad,
