@@ -102,6 +102,8 @@ def test_start_parameters_and_reset() -> None:
         RlsSettings(forgetting=0.0)
     with pytest.raises(ValueError):
         RlsSettings(forgetting=1.01)
+    with pytest.raises(ValueError):                           # was never checked (dead code after a return)
+        RlsSettings(check_every=0)
 
 
 def test_non_finite_samples_are_skipped_and_counted() -> None:
