@@ -23,6 +23,7 @@ from __future__ import annotations
 import itertools
 import logging
 import math
+import os
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -41,6 +42,11 @@ from server import bus, schema
 from server.plant import Plant, PlantSample, SimPlant, glide_state_for
 from sim.params import GliderParams
 
+# In a fleet's publish burst, the control thread yields the CPU after every YIELD_EVERY records, so that on one
+# core Zenoh's sender thread sends what is queued instead of waiting for the whole burst (100 gliders pinned
+# to one core, measured: latency p50 2.0 -> 0.3 ms, p99 4.4-6.6 -> 2.4-4.1 ms; docs/interfaces.md).
+YIELD_EVERY = 10
+_yield_cpu = getattr(os, "sched_yield", lambda: None)
 NoticeKind = Literal["solver", "estimator", "error"]
 
 log = logging.getLogger(__name__)
@@ -454,7 +460,9 @@ class Fleet:
             except Exception as exc:  # one vehicle's fault must not stop the others
                 _bad_input.warning(f"{v.glider}:step", "%s: step %d failed: %r", v.glider, k, exc)
                 v._notice("error", f"control step {k} failed: {exc!r}")
-        for v in self.vehicles:
+        for i, v in enumerate(self.vehicles):
+            if i and i % YIELD_EVERY == 0:
+                _yield_cpu()
             try:
                 v.publish()
             except zenoh.ZError as exc:
