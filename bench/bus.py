@@ -7,11 +7,12 @@ connected over loopback TCP (multicast scouting off). Latency is the subscriber'
 Baseline, measured in the same run: a bare Zenoh publisher process (no simulator, no autopilot, no pydantic)
 putting payloads of the same size on as many keys at 10 Hz; the ratio says what the vehicle runtime adds.
 
-The 1-glider run lasts twice the window (so that its p99 rests on a few hundred records). Also reported:
+The 1-glider run lasts twice the window (so that its p99 rests on a few hundred records), or
+``--drift-seconds`` (600 for the ten-minute drift check). Also reported:
 real-time drift of the 1-glider run (the last record's lag behind its deadline
 ``wall_time[0] + seq * dt``), the CPU share of the 100-glider process (1.0 = one core) and its deadline misses.
 
-    .venv/bin/python bench/bus.py [--seconds S] [--gliders N]
+    .venv/bin/python bench/bus.py [--seconds S] [--gliders N] [--drift-seconds S]
 
 The last line printed is one JSON object.
 """
@@ -170,6 +171,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--seconds", type=float, default=10.0, help="measurement window per run (default 10)")
     parser.add_argument("--gliders", type=int, default=100, help="gliders of the fleet run (default 100)")
+    parser.add_argument("--drift-seconds", type=float, default=None,
+                        help="length of the 1-glider run (default twice --seconds; 600 for the ten-minute check)")
     parser.add_argument("--publisher", nargs=3, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.publisher:
@@ -185,14 +188,15 @@ def main() -> None:
     print(f"fast: {received_per_s:.0f} records/s received ({published_per_s:.0f}/s published, "
           f"{gaps(fast_recs)} lost), {fast['bytes']:.0f} B/record, cpu {fast['cpu']:.2f} core")
 
-    one = run_sim(["--id", "bench-one"], 1, 2 * secs)
+    drift_s = args.drift_seconds or 2 * secs
+    one = run_sim(["--id", "bench-one"], 1, drift_s)
     lat1 = latency_ms(one["recs"])
     seqs = np.array([r.seq for _, r in one["recs"]])
     walls = np.array([r.wall_time for _, r in one["recs"]])
     lag_ms = (walls - (walls[0] + (seqs - seqs[0]) * DT_S)) * 1e3
     print(f"1 glider @10 Hz: latency p50 {pct(lat1, 50)} ms, p99 {pct(lat1, 99)} ms, {len(lat1)} records, "
-          f"{gaps(one['recs'])} lost; drift after {2 * secs:.0f} s: {lag_ms[-1]:.2f} ms "
-          f"(max lag {lag_ms.max():.2f} ms)")
+          f"{gaps(one['recs'])} lost; drift after {drift_s:.0f} s: {lag_ms[-1]:.2f} ms "
+          f"(max lag {lag_ms.max():.2f} ms, {one['recs'][-1][1].counters.deadline_misses} deadline misses)")
 
     fleet = run_sim(["--id", "bf", "--count", str(n)], n, secs)
     latn = latency_ms(fleet["recs"])
@@ -218,6 +222,8 @@ def main() -> None:
         "latency_ms_p50_1": pct(lat1, 50),
         "latency_ms_p99_1": pct(lat1, 99),
         "drift_ms_1": round(float(lag_ms[-1]), 3),
+        "drift_max_lag_ms_1": round(float(lag_ms.max()), 3),
+        "drift_seconds_1": drift_s,
         "baseline_latency_ms_p50": pct(base, 50),
         "baseline_latency_ms_p99": pct(base, 99),
         "p99_ratio_vs_baseline": round(pct(latn, 99) / max(pct(base, 99), 1e-3), 2),
