@@ -18,8 +18,12 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # after choosing the backend
 import numpy as np
 
+from control.autopilot import AutopilotConfig
 from server.experiment_summary import PAPER_CONVERGENCE_S, PAPER_TABLE4, PAPER_TABLE6
 from sim import experiments as ex
+
+# The long-horizon preset shown beside the paper's p = 5, named from the preset itself.
+_REC_P = f"p = {AutopilotConfig.recommended().horizon}"
 
 DPI = 100
 
@@ -151,12 +155,12 @@ def _fig_buoyancy(own: Sequence[ex.Trace], summary: dict[str, Any], out: Path) -
     if len(own) > 1:  # beyond the paper: the same run with the autopilot's long-horizon configuration
         fig, axs = _fig(2, 2.8)
         _heading(axs[0], own[0], label="p = 5 (the paper)")
-        _heading(axs[0], own[1], label="p = 200, move blocking", ref=False)
+        _heading(axs[0], own[1], label=f"{_REC_P}, move blocking", ref=False)
         _events(axs[0], tr.spec)
         axs[0].legend(fontsize=8, loc="lower left")
         axs[0].set_title("Fig. 16 beside AutopilotConfig.recommended (beyond the paper), w1 = 1, w2 = 0")
         _input(axs[1], own[0], label="p = 5")
-        _input(axs[1], own[1], label="p = 200")
+        _input(axs[1], own[1], label=_REC_P)
         axs[1].legend(fontsize=8, loc="upper left")
         paths.append(_save(fig, out / "fig16b_recommended.png"))
     return paths
@@ -315,8 +319,9 @@ def report_markdown(summaries: dict[str, dict[str, Any]], *, seed: int, quick: b
           "- **Calibration command** (Fig. 23): random levels in ±1.5 mm held 4-12 s, slewed at 0.1 mm/step.",
           "- **Controller**: the vehicle's own `control.autopilot.Autopilot` with `AutopilotConfig.paper` (ARX "
           "order 5 or 2, p = 5, s1 = 2π rad, s2 = 0.01 m, |u| ≤ 5 mm, |Δu| ≤ 0.1 mm per step, λ = 1, "
-          "P(0) = 1000 I). Beyond the paper, Sec. 5.2 also shows `AutopilotConfig.recommended` (p = 200 with ramp "
-          "move blocking). The open-loop runs (Sec. 5.1, lake step 1) drive `control.rls.RlsEstimator` directly: "
+          "P(0) = 1000 I). Beyond the paper, Sec. 5.2 also shows `AutopilotConfig.recommended` ("
+          f"{_REC_P} with ramp move blocking). The open-loop runs (Sec. 5.1, lake step 1) drive "
+          "`control.rls.RlsEstimator` directly: "
           "the Sec. 5.1 excitation jumps up to 3 mm per step, which the autopilot's rate-limited manual mode "
           "would not pass.",
           "- **Metrics**: tracking error y - r of the measured yaw; *hold* excludes the first 60 s (15 % of the "
@@ -414,7 +419,7 @@ def _recommended_text(b: dict[str, Any]) -> str:
         return ""
     run, deg = b["run"], 180.0 / math.pi
     hold, peak = _f(rec["tracking_hold_rms_rad"], ".2g", deg), _f(rec["tracking_hold_max_rad"], ".2g", deg)
-    return ("Both matter: from the same start model the autopilot's `recommended` configuration (p = 200 with "
+    return (f"Both matter: from the same start model the autopilot's `recommended` configuration ({_REC_P} with "
             f"ramp move blocking) holds the heading with a hold RMS of {hold}° (max {peak}°, Δu RMS "
             f"{_f(rec['du_rms_m'], '.3f', 1e3)} mm) against {_deg_s(run['tracking_hold_rms_rad'])}° at p = 5 "
             "(last figure of this section), and in Sec. 5.4 below the p = 5 run leaves its cycle once the "

@@ -83,7 +83,7 @@ class RunSpec:
     Before ``active_from_s`` the estimator does not adapt and the MPC is off (y_G = 0): Sec. 6's first 25 s.
     ``start`` names where θ(0) comes from (``"zero"`` is the paper's Sec. 3 zero vector; ``"sec51"`` and
     ``"calibration"`` are the final estimates of the runs that precede this one, supplied by the caller).
-    ``pilot`` (MPC runs) picks ``AutopilotConfig.paper`` (p = 5, the paper) or ``.recommended`` (p = 200 with
+    ``pilot`` (MPC runs) picks ``AutopilotConfig.paper`` (p = 5, the paper) or ``.recommended`` (p = 50 with
     move blocking: beyond the paper, to show what the short horizon costs).
     ``extra`` (open-loop runs only) are further estimators (order, P(0) scale p0) fed the same data: order 2
     for Sec. 5.3's start, and a large p0 to show what the paper's P(0) = 1000 I does to the estimate.

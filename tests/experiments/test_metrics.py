@@ -95,7 +95,7 @@ def test_lake_phases(quick_all: tuple[Path, object]) -> None:
 
 
 def test_long_horizon_removes_the_limit_cycle(quick_all: tuple[Path, object]) -> None:
-    """Beyond the paper: the autopilot's p = 200 configuration holds the heading far better than p = 5."""
+    """Beyond the paper: the recommended (long-horizon) preset holds the heading far better than p = 5."""
     s = _summary(quick_all[0], "buoyancy-steps")
     rec, paper = s["recommended"], s["run"]
     assert s["runs"][1]["pilot"] == "recommended"
