@@ -4,14 +4,18 @@ One :class:`Scheduler` thread per process steps every vehicle of the process onc
 than one per vehicle: under the GIL, a hundred threads only add switching). Each control step of a vehicle is
 (STYLE.md §7):
 
-1. apply the commands received since the last step (validated by ``schema.parse_command``; each answered by
-   an ack event carrying its ``old -> new`` changes, or ``ok: false`` and the reason),
+1. apply, in order, the commands accepted since the last step,
 2. measure the plant, step the autopilot on the measured yaw, apply its command y_G to the plant,
 3. publish one Telemetry record (``seq`` counts records, without gaps).
 
-Zenoh callbacks only enqueue into a bounded :class:`server.bus.Inbox`: a flood of commands is dropped past the
-bound (and counted), never delaying the control step. The vehicle does not depend on any operator being
-reachable: it keeps steering on its last settings.
+Commands are acknowledged on receipt (:mod:`server.command_desk`): the Zenoh callback only copies the bytes
+into a bounded :class:`server.bus.Inbox` (a flood is dropped past the bound, and counted) and rings the
+process's :class:`CommandDesk`, whose thread parses and validates each command against the vehicle's *pending*
+settings (the current ones with every accepted, not yet applied command applied) and puts the ack with its
+``old -> new`` changes at once. The control thread applies the accepted commands at its next step, in order;
+the two share only a short lock around the pending view. At most ``cmds_per_step`` commands are answered per
+control step, so a flood costs a vehicle a bounded amount of parsing. The vehicle does not depend on any
+operator being reachable: it keeps steering on its last settings.
 
 Dives: a dive starts when the vehicle is at the surface (depth <= ``surface_m``, or depth unknown) and ends when
 the depth reaches ``max_depth_m``; the plant is then asked to restart from the surface (the simulator jumps back
@@ -39,6 +43,7 @@ from control.angles import wrap_pi
 from control.arx import TABLE4_THETA
 from control.autopilot import Autopilot, AutopilotConfig, PilotStep, paper_sec52_config
 from server import bus, schema
+from server.command_desk import CommandDesk, PilotSettings, apply_command
 from server.plant import Plant, PlantSample, SimPlant, glide_state_for
 from sim.params import GliderParams
 
@@ -148,7 +153,8 @@ class VehicleOptions:
     cmd_queue
         Commands waiting beyond this many are dropped unread (and counted).
     cmds_per_step
-        At most this many commands are applied per step; the rest wait for the next step.
+        At most this many commands are answered per control step; the rest wait in the queue until the next
+        step renews the budget.
     notice_interval_s
         Solver/estimator/error notices of one kind are published at most once per this wall time, s.
     """
@@ -169,20 +175,26 @@ class VehicleOptions:
 class _Counts:
     """The running counts published as ``Telemetry.counters``."""
 
-    __slots__ = ("cmds_ok", "cmds_rejected", "deadline_misses", "samples_skipped", "solver_holds")
+    __slots__ = ("cmds_failed", "cmds_ok", "cmds_rejected", "deadline_misses", "samples_skipped", "solver_holds")
 
     def __init__(self) -> None:
         self.cmds_ok = self.cmds_rejected = self.deadline_misses = self.solver_holds = self.samples_skipped = 0
+        self.cmds_failed = 0  # accepted (acked ok) but refused when applied: impossible by construction
 
 
 class Vehicle:
     """One glider on the bus: declares its publishers, command subscriber, config queryable and liveliness
     token on ``session``. Only the control thread calls :meth:`prepare` / :meth:`publish` (or :meth:`step`,
-    both at once); the Zenoh callbacks only enqueue commands and answer queries from a snapshot.
+    both at once); only the desk thread calls :meth:`serve_commands`; the Zenoh callbacks only enqueue commands
+    and answer queries from a snapshot.
+
+    ``desk`` is the process's command desk (a fleet passes its own); without one the vehicle starts a desk
+    of its own and stops it in :meth:`close`.
     """
 
     def __init__(self, session: zenoh.Session, glider: str, plant: Plant, pilot: Autopilot, *,
-                 options: VehicleOptions | None = None, scenario: str | None = None) -> None:
+                 options: VehicleOptions | None = None, scenario: str | None = None,
+                 desk: CommandDesk | None = None) -> None:
         if not schema.is_glider_id(glider):
             raise ValueError(f"invalid glider id {glider!r}: must match {schema.GLIDER_ID_RE}")
         self.glider = glider
@@ -201,7 +213,15 @@ class Vehicle:
         self._est_skipped = 0
         self._outbox: list[Callable[[], None]] = []
         self.inbox: bus.Inbox[bytes] = bus.Inbox(self.options.cmd_queue)
-        self._config_json = self._config().model_dump_json()
+        # The pending view, shared by the desk (accepts) and the control thread (applies) under _lock.
+        self._lock = threading.Lock()
+        self._pending = PilotSettings.of(pilot)
+        self._accepted: list[schema.Command] = []
+        self._next_k = 0  # the step that applies what is accepted now
+        self._budget = self.options.cmds_per_step  # commands the desk may still answer before the next step
+        self._config_json = self._config(self._pending).model_dump_json()
+        self._own_desk = desk is None
+        self._desk = desk if desk is not None else CommandDesk(name=f"desk-{glider}").start()
         self._closed = False
         self._telemetry = bus.declare_json_publisher(session, schema.telemetry_key(glider))
         self._events = session.declare_publisher(schema.event_key(glider), encoding=bus.JSON,
@@ -213,7 +233,8 @@ class Vehicle:
     # Zenoh callbacks (Zenoh threads): enqueue or answer from an immutable snapshot, nothing else.
     def _on_cmd(self, sample: zenoh.Sample) -> None:
         # Copied only if the queue has room; longer than the limit, only the head is kept: it is refused anyway.
-        self.inbox.offer_from(lambda: bytes(sample.payload.to_bytes()[: schema.MAX_COMMAND_BYTES + 1]))
+        if self.inbox.offer_from(lambda: bytes(sample.payload.to_bytes()[: schema.MAX_COMMAND_BYTES + 1])):
+            self._desk.ring(self)
 
     def _on_query(self, query: zenoh.Query) -> None:
         query.reply(schema.config_key(self.glider), self._config_json, encoding=bus.JSON)
@@ -239,7 +260,13 @@ class Vehicle:
         """
         self.t_s = k * self.dt_s
         self.counts.deadline_misses += missed
-        changed = self._apply_commands()
+        try:
+            self._compute(k)
+        finally:  # the desk may answer the next cmds_per_step commands (after this step's record was built)
+            self._renew_budget()
+
+    def _compute(self, k: int) -> None:
+        self._apply_accepted(k)
         self._report_drops()
         sample = self.plant.measure()
         if sample is None:  # no fresh reading: hold the last command, publish nothing (no seq gap)
@@ -251,8 +278,6 @@ class Vehicle:
         pilot_step = self.pilot.step(sample.yaw_rad)
         self.plant.apply(pilot_step.u_m)
         self._note(pilot_step)
-        if changed:  # estimator changes apply inside pilot.step: snapshot the config after it
-            self._config_json = self._config().model_dump_json()
         try:
             rec = self._telemetry_record(sample, pilot_step)
         except ValidationError as exc:  # e.g. a non-finite reading: say so, keep steering
@@ -296,61 +321,91 @@ class Vehicle:
         if st.estimate.notice:
             self._notice("estimator", st.estimate.notice)
 
-    # --- commands -----------------------------------------------------------------------------------------
-    def _apply_commands(self) -> bool:
-        changed = False
-        for raw in self.inbox.drain(self.options.cmds_per_step):
+    # --- commands: answered by the desk thread on receipt, applied by the control thread ------------------
+    def serve_commands(self) -> None:
+        """Answer the queued commands this step's budget allows (desk thread; see server.command_desk)."""
+        with self._lock:
+            raws = self.inbox.drain(self._budget)
+            self._budget -= len(raws)
+        for raw in raws:
+            self._answer(raw)
+
+    def _answer(self, raw: bytes) -> None:
+        """Parse, validate against the pending settings, accept and ack one command (desk thread)."""
+        try:
+            cmd = schema.parse_command(raw, self.glider)
+        except schema.CommandError as exc:
+            self._reject(exc.cmd_id, exc.reason)
+            return
+        with self._lock:
+            t_s = self._next_k * self.dt_s
             try:
-                cmd = schema.parse_command(raw, self.glider)
-                changes = self._apply(cmd)
-            except schema.CommandError as exc:
-                self._reject(exc.cmd_id, exc.reason)
-            except ValueError as exc:  # the autopilot refused a value the schema let through
-                self._reject(cmd.id, str(exc))
+                pending, changes = self._pending.after(cmd, self.pilot.config)
+            except ValueError as exc:  # a value the schema lets through but the autopilot would refuse
+                reason: str | None = str(exc)
             else:
+                reason = None
+                self._pending = pending
+                self._accepted.append(cmd)
                 self.counts.cmds_ok += 1
-                changed = True
-                self._event(schema.AckEvent(glider=self.glider, t_s=self.t_s, wall_time=time.time(),
-                                            cmd_id=cmd.id, ok=True, changes=changes))
-        return changed
+                # Before the ack goes out: a config query right after the ack sees the acknowledged settings.
+                self._config_json = self._config(pending).model_dump_json()
+        if reason is not None:
+            self._reject(cmd.id, reason)
+            return
+        self._put_event(schema.AckEvent(glider=self.glider, t_s=t_s, wall_time=time.time(), cmd_id=cmd.id,
+                                        ok=True, changes=changes))
 
     def _reject(self, cmd_id: str | None, reason: str) -> None:
         self.counts.cmds_rejected += 1
         _bad_input.warning(f"{self.glider}:cmd", "%s: command %s refused: %s", self.glider, cmd_id, reason)
-        self._event(schema.AckEvent(glider=self.glider, t_s=self.t_s, wall_time=time.time(), cmd_id=cmd_id,
-                                    ok=False, error=reason))
+        self._put_event(schema.AckEvent(glider=self.glider, t_s=self._next_k * self.dt_s, wall_time=time.time(),
+                                        cmd_id=cmd_id, ok=False, error=reason))
 
-    def _apply(self, cmd: schema.Command) -> dict[str, schema.Change]:
-        """Apply one valid command to the autopilot; the changes are keyed by VehicleConfig field paths."""
-        p = self.pilot
-        if isinstance(cmd, schema.WeightsCmd):
-            old = p.weights
-            p.set_weights(cmd.w1, cmd.w2)
-            return {"w1": _change(old.w1, cmd.w1), "w2": _change(old.w2, cmd.w2)}
-        if isinstance(cmd, schema.ReferenceCmd):
-            old_ref, new_ref = wrap_pi(p.ref_yaw_rad), wrap_pi(cmd.yaw_rad)
-            p.set_reference(new_ref)
-            return {"ref_yaw_rad": _change(old_ref, new_ref)}
-        if isinstance(cmd, schema.ControllerCmd):
-            old_mode = p.mode
-            new_mode: schema.Mode = "auto" if cmd.enabled else "off"
-            p.set_mode(new_mode)
-            return {"mode": _change(old_mode, new_mode)}
-        if isinstance(cmd, schema.ManualCmd):
-            old_u, old_mode = p.manual_u_m, p.mode
-            p.set_manual(cmd.u_m)
-            p.set_mode("manual")
-            return {"manual_u_m": _change(old_u, cmd.u_m), "mode": _change(old_mode, "manual")}
-        old_order, old_forgetting = p.order, p.forgetting
-        p.configure_estimator(reset=cmd.reset, order=cmd.order, forgetting=cmd.forgetting)
-        changes: dict[str, schema.Change] = {}
-        if cmd.reset:
-            changes["estimator.reset"] = _change(False, True)
-        if cmd.order is not None:
-            changes["estimator.order"] = _change(old_order, cmd.order)
-        if cmd.forgetting is not None:
-            changes["estimator.forgetting"] = _change(old_forgetting, cmd.forgetting)
-        return changes
+    def _put_event(self, ev: schema.AckEvent) -> None:
+        """Put an event now (desk thread): acks do not wait for the control step's publish burst."""
+        try:
+            self._events.put(ev.model_dump_json())
+        except zenoh.ZError as exc:  # the vehicle is closing
+            log.debug("%s: ack not put: %s", self.glider, exc)
+
+    def _apply_accepted(self, k: int) -> None:
+        """Apply the commands accepted since the last step, in order (control thread, start of step k)."""
+        with self._lock:
+            batch, self._accepted = self._accepted, []
+            self._next_k = k + 1
+        failed = False
+        for cmd in batch:
+            try:
+                apply_command(self.pilot, cmd)
+            except Exception as exc:  # accepted, so it cannot fail; if it does, say so and keep steering
+                failed = True
+                self.counts.cmds_failed += 1
+                _bad_input.warning(f"{self.glider}:apply", "%s: accepted command %s failed: %r", self.glider,
+                                   cmd.id, exc)
+                self._event(schema.NoticeEvent(type="error", glider=self.glider, t_s=self.t_s,
+                                               wall_time=time.time(),
+                                               detail=f"accepted command {cmd.id} not applied: {exc!r}"[:500]))
+        if failed:
+            self._resync_pending()
+
+    def _resync_pending(self) -> None:
+        """After a failed application: pending = the autopilot's settings plus the commands accepted since."""
+        with self._lock:
+            pending = PilotSettings.of(self.pilot)
+            for cmd in self._accepted:
+                try:
+                    pending, _ = pending.after(cmd, self.pilot.config)
+                except ValueError:  # it will fail again when applied, and be reported then
+                    pass
+            self._pending = pending
+            self._config_json = self._config(pending).model_dump_json()
+
+    def _renew_budget(self) -> None:
+        with self._lock:
+            self._budget = self.options.cmds_per_step
+        if len(self.inbox):
+            self._desk.ring(self)
 
     def _report_drops(self) -> None:
         dropped = self.inbox.dropped
@@ -388,12 +443,13 @@ class Vehicle:
         self._event(schema.DiveEvent(glider=self.glider, t_s=self.t_s, wall_time=time.time(), phase=phase,
                                      dive=self.dive, source=self.plant.source))
 
-    def _config(self) -> schema.VehicleConfig:
+    def _config(self, st: PilotSettings) -> schema.VehicleConfig:
+        """The configuration the queryable answers: the pending (acknowledged) settings ``st``."""
         p = self.pilot
         return schema.VehicleConfig(
-            glider=self.glider, source=self.plant.source, dt_s=self.dt_s, horizon=p.config.horizon, mode=p.mode,
-            w1=p.weights.w1, w2=p.weights.w2, ref_yaw_rad=wrap_pi(p.ref_yaw_rad), manual_u_m=p.manual_u_m,
-            estimator=schema.EstimatorConfig(order=p.order, forgetting=p.forgetting, adapting=p.adapting),
+            glider=self.glider, source=self.plant.source, dt_s=self.dt_s, horizon=p.config.horizon, mode=st.mode,
+            w1=st.weights.w1, w2=st.weights.w2, ref_yaw_rad=st.ref_yaw_rad, manual_u_m=st.manual_u_m,
+            estimator=schema.EstimatorConfig(order=st.order, forgetting=st.forgetting, adapting=p.adapting),
             scenario=self.scenario, max_depth_m=self.options.max_depth_m)
 
     def close(self) -> None:
@@ -401,6 +457,8 @@ class Vehicle:
         if self._closed:
             return
         self._closed = True
+        if self._own_desk:
+            self._desk.stop()
         try:
             if self.dive is not None:
                 self._end_dive()
@@ -410,10 +468,6 @@ class Vehicle:
         except zenoh.ZError as exc:  # the session may already be closed
             log.debug("%s: undeclare after session close: %s", self.glider, exc)
         self.plant.close()
-
-
-def _change(old: Any, new: Any) -> schema.Change:
-    return schema.Change(old=old, new=new)
 
 
 def _floats(values: Any) -> list[float]:
@@ -441,12 +495,17 @@ PILOTS = ("paper", "recommended")
 
 
 class Fleet:
-    """Vehicles stepped together by one scheduler thread; :meth:`stop` ends their dives and undeclares them."""
+    """Vehicles stepped together by one scheduler thread and answered by one command desk (``desk``, which the
+    fleet starts and stops; pass the one the vehicles were built with); :meth:`stop` ends their dives and
+    undeclares them.
+    """
 
-    def __init__(self, vehicles: Sequence[Vehicle], *, speed: float, clock: Clock | None = None) -> None:
+    def __init__(self, vehicles: Sequence[Vehicle], *, speed: float, clock: Clock | None = None,
+                 desk: CommandDesk | None = None) -> None:
         if not vehicles:
             raise ValueError("a fleet needs at least one vehicle")
         self.vehicles = tuple(vehicles)
+        self.desk = desk
         self.ids: tuple[str, ...] = tuple(v.glider for v in self.vehicles)
         dt_s = self.vehicles[0].dt_s
         self.scheduler = Scheduler(self._tick, period_s=dt_s / speed if speed > 0 else 0.0, clock=clock)
@@ -469,6 +528,8 @@ class Fleet:
                 _bad_input.warning(f"{v.glider}:put", "%s: put failed: %s", v.glider, exc)
 
     def start(self) -> Fleet:
+        if self.desk is not None:
+            self.desk.start()
         self.scheduler.start(name=f"fleet-{self.ids[0]}")
         return self
 
@@ -477,6 +538,8 @@ class Fleet:
             return
         self._stopped = True
         self.scheduler.stop()
+        if self.desk is not None:
+            self.desk.stop()
         for v in self.vehicles:
             v.close()
 
@@ -507,15 +570,17 @@ def start_fleet(session: zenoh.Session, ids: Sequence[str], *, scenario: str = "
     glide = glide_state_for(scenario, params)  # solved once for the fleet
     rngs = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(len(ids))]
     vehicles: list[Vehicle] = []
+    desk = CommandDesk(name=f"desk-{ids[0]}")  # one for the fleet; commands that arrive before it starts wait
     try:
         for glider, rng in zip(ids, rngs, strict=True):
             plant = SimPlant(scenario, rng=rng, dt_s=config.dt_s, params=params, glide_state=glide)
             autopilot = Autopilot(config, ref_yaw_rad=0.0)
-            vehicles.append(Vehicle(session, glider, plant, autopilot, options=options, scenario=scenario))
+            vehicles.append(Vehicle(session, glider, plant, autopilot, options=options, scenario=scenario,
+                                    desk=desk))
     except Exception:
         for v in vehicles:
             v.close()
         raise
     log.info("fleet of %d simulated gliders (%s, scenario %s, speed %s)", len(ids), ids[0] if len(ids) == 1
              else f"{ids[0]}..{ids[-1]}", scenario, speed if speed > 0 else "max")
-    return Fleet(vehicles, speed=speed, clock=clock).start()
+    return Fleet(vehicles, speed=speed, clock=clock, desk=desk).start()

@@ -1,7 +1,8 @@
 """server.vehicle on real Zenoh sessions (loopback, multicast off), with the real simulator and autopilot.
 
 The vehicle is stepped by hand here (``Vehicle.step``) so each test controls exactly which step a command
-reaches; the scheduler is tested on its own (test_vehicle_scheduler.py) and end to end in a subprocess
+reaches (commands are answered on receipt by the vehicle's own desk thread and applied at the next step); the
+scheduler is tested on its own (test_vehicle_scheduler.py) and end to end in a subprocess
 (test_vehicle_process.py).
 """
 from __future__ import annotations
@@ -98,12 +99,27 @@ def rig(sessions):
         v.close()
 
 
+def answered(v: Vehicle) -> int:
+    return v.counts.cmds_ok + v.counts.cmds_rejected
+
+
 def send(op, v: Vehicle, *payloads: bytes | str) -> None:
-    """Put raw payloads on the vehicle's cmd key and wait until its inbox holds them all (or dropped them)."""
-    before = len(v.inbox) + v.inbox.dropped
+    """Put raw payloads on the vehicle's cmd key and wait until the vehicle answered them all (ack on receipt)."""
+    before = answered(v)
     for p in payloads:
         op.put(schema.cmd_key(v.glider), p)
-    assert wait_for(lambda: len(v.inbox) + v.inbox.dropped - before == len(payloads))
+    assert wait_for(lambda: answered(v) - before == len(payloads))
+
+
+def flood(op, v: Vehicle, *payloads: bytes | str) -> None:
+    """Put raw payloads and wait until each was answered, is queued or was dropped."""
+    def seen() -> int:
+        return answered(v) + len(v.inbox) + v.inbox.dropped
+
+    before = seen()
+    for p in payloads:
+        op.put(schema.cmd_key(v.glider), p)
+    assert wait_for(lambda: seen() - before == len(payloads))
 
 
 def cmd(**fields) -> str:
@@ -245,18 +261,22 @@ def test_a_flood_is_bounded_dropped_and_counted(sessions) -> None:
     v = make_vehicle(veh_session, cmd_queue=20, cmds_per_step=5)
     time.sleep(0.3)
     try:
-        send(op, v, *[b"garbage %d" % i for i in range(200)])
-        assert len(v.inbox) == 20 and v.inbox.dropped == 180
-        for k in range(5):
-            v.step(k)
-        assert wait_for(lambda: len(col.telemetry) == 5 and len(col.acks()) == 20)
+        # Answered on receipt, but at most cmds_per_step per control step: the first 5 use up this step's budget
+        send(op, v, *[b"first %d" % i for i in range(5)])
+        flood(op, v, *[b"garbage %d" % i for i in range(200)])
+        assert len(v.inbox) == 20 and v.inbox.dropped == 180 and v.counts.cmds_rejected == 5
+        assert wait_for(lambda: len(col.acks()) == 5)
+        for k in range(6):
+            v.step(k)  # each step renews the budget: the desk answers 5 more (until the queue is empty)
+            assert wait_for(lambda k=k: v.counts.cmds_rejected == min(5 * (k + 2), 25))
+        assert wait_for(lambda: len(col.telemetry) == 6 and len(col.acks()) == 25)
         counters = [r.counters for r in col.telemetry]
-        assert [c.cmds_rejected for c in counters] == [5, 10, 15, 20, 20]  # at most cmds_per_step per step
+        assert [c.cmds_rejected for c in counters] == [5, 10, 15, 20, 25, 25]  # at most cmds_per_step per step
         assert {c.cmds_dropped for c in counters} == {180}
         notices = [e for e in col.of_type(schema.NoticeEvent) if e.type == "error"]
         assert len(notices) == 1 and "180 commands dropped" in notices[0].detail  # rate-limited: one, not five
         send(op, v, cmd(type="weights", id="after", w1=3, w2=0.3))  # the queue is usable again
-        v.step(5)
+        v.step(6)
         assert wait_for(lambda: any(a.cmd_id == "after" and a.ok for a in col.acks()))
     finally:
         v.close()

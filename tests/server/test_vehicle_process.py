@@ -185,8 +185,34 @@ def test_a_flood_of_garbage_leaves_the_control_rate_undisturbed(operator_for) ->
         last = recs[-1].counters
         assert last.cmds_rejected > 50 and last.cmds_dropped > 10_000
         assert last.deadline_misses <= 3
+        # Counters right: every refusal was acked (on receipt), at most cmds_per_step (16) per control step.
+        t_ack = op.ack("still-there").t_s
+        assert wait_for(lambda: op.records("flood")[-1].t_s >= t_ack + 5 * DT_S, 5.0)
+        settled = op.records("flood")[-1]
+        with op._lock:
+            refused = [e for e in op.events if isinstance(e, schema.AckEvent) and not e.ok]
+        assert settled.counters.cmds_ok == 1 and len(refused) == settled.counters.cmds_rejected
+        assert settled.counters.cmds_rejected <= 16 * (settled.seq + 1)
+        assert all(e.error for e in refused)
         errors = [e for e in op.events if isinstance(e, schema.NoticeEvent) and e.type == "error"]
         assert 1 <= len(errors) <= 6  # reported, rate-limited (at most one per second)
+
+
+def test_the_glider_command_runs_openblas_on_one_thread() -> None:
+    """server.cli sets OPENBLAS_NUM_THREADS=1 before numpy loads: no OpenBLAS worker threads in the process."""
+    probe = ("import os, {first}numpy; numpy.ones((64, 64)) @ numpy.ones((64, 64)); "
+             "print(len(os.listdir('/proc/self/task')))")
+    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
+
+    def threads(first: str, **extra: str) -> int:
+        out = subprocess.run([sys.executable, "-c", probe.format(first=first)], capture_output=True, text=True,
+                             env={**env, **extra}, timeout=60, check=True)
+        return int(out.stdout.split()[-1])
+
+    assert threads("server.cli, ") == 1
+    if (os.cpu_count() or 1) > 1:  # the probe has teeth: without the setting OpenBLAS starts its workers
+        assert threads("") > 1
+    assert threads("server.cli, ", OPENBLAS_NUM_THREADS="2") == 2  # an explicit setting wins
 
 
 def test_two_processes_joined_through_glider_router(operator_for) -> None:
