@@ -5,6 +5,13 @@ keeps its heavy imports inside ``run`` so that ``glider --help`` stays fast.
 """
 from __future__ import annotations
 
+import os
+
+# Before anything imports numpy: one OpenBLAS thread. Its worker threads spin for ~0.1 s after a larger BLAS
+# call and compete with the vehicles' control step on a small machine (measured); the control problems here are
+# far too small for threaded BLAS to pay. A value set in the environment wins.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 import argparse
 import importlib
 import logging

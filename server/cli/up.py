@@ -25,6 +25,8 @@ def glider_ids(n: int) -> list[str]:
 
 
 def run(args: argparse.Namespace) -> int:
+    import gc
+
     from server.app import create_app
     from server.bus import open_session, zenoh_options_from_args
     from server.cli.serve import serve_app, settings_from_args
@@ -38,6 +40,9 @@ def run(args: argparse.Namespace) -> int:
     with open_session(zenoh_options_from_args(args)) as session:
         fleet = start_fleet(session, glider_ids(args.gliders), scenario=args.scenario, speed=args.speed,
                             seed=args.seed)
+        # As in `glider sim`: what is allocated so far (modules, the QPs, the plants) lives as long as the
+        # process; keep it out of the cyclic GC, whose full collections stalled a 100-glider tick by ~45 ms.
+        gc.freeze()
         try:
             return serve_app(create_app(settings, session), settings)
         finally:
