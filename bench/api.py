@@ -10,19 +10,23 @@ Processes (so that no measurement shares a GIL with what it measures):
   plain Zenoh subscriber of the same telemetry: the service's cost is the WebSocket latency over that.
 
 Latency = receive time - ``wall_time`` of the record (one host, one clock). The ack round trip is measured
-client-side on ``PUT /api/gliders/<id>/weights``: against the real vehicle it includes the wait for the
-vehicle's next control step (commands apply at the next 0.1 s step, DESIGN.md), against the immediate responder
-it is the service + bus path alone.
+client-side on ``PUT /api/gliders/<id>/weights``, end to end through the real vehicles: the vehicle's command
+desk validates and acks a command on receipt (it applies at the next 0.1 s step), so the round trip no longer
+includes the wait for the next step; against the immediate responder it is the service + bus path alone. The
+fleet process runs as ``glider sim`` / ``glider up`` do: one OpenBLAS thread, ``gc.freeze()`` after start.
 
 Run: ``.venv/bin/python bench/api.py [--gliders 10,100] [--duration 8]``; the last line is one JSON object.
 """
 from __future__ import annotations
 
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as server.cli sets it for every glider command
+
 import argparse
 import asyncio
 import json
 import multiprocessing as mp
-import os
 import re
 import signal
 import socket
@@ -58,12 +62,15 @@ def free_port() -> int:
 # --- the bus side (one subprocess each) ----------------------------------------------------------------------
 def fleet_side(endpoint: str, n_gliders: int, ready: Any, done: Any) -> None:
     """``n_gliders`` real simulated vehicles ``b000..`` plus ``ack-veh`` (for the acks), until ``done``."""
+    import gc
+
     from server.bus import ZenohOptions, open_session
     from server.vehicle import start_fleet
 
     with open_session(ZenohOptions(connect=(endpoint,))) as session:
         fleet = start_fleet(session, [ACK_REAL, *(f"b{i:03d}" for i in range(n_gliders))], scenario="calm",
                             speed=1.0, seed=0)
+        gc.freeze()  # as glider sim / glider up do after start_fleet
         ready.set()
         done.wait()
         fleet.stop()
