@@ -260,10 +260,16 @@ class Change(_Msg):
 
 
 class AckEvent(_Msg):
+    """The answer to one command, put when the command arrives (before it is applied).
+
+    ``ok: true``: accepted; it applies at the control step ``t_s`` (the next step), whose record is the first to
+    show it; ``changes`` are old -> new against the vehicle's pending settings. ``ok: false``: refused, ``error``.
+    """
+
     type: Literal["ack"] = "ack"
     glider: GliderId
-    t_s: Finite
-    wall_time: Finite
+    t_s: Finite = Field(description="the control step that applies the command (the next one), s")
+    wall_time: Finite = Field(description="UNIX time the ack was put, s")
     cmd_id: str | None = Field(description="the command's id, null if it had none readable")
     ok: bool
     error: str | None = None

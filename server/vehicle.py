@@ -246,7 +246,8 @@ class Vehicle:
         self.publish()
 
     def publish(self) -> None:
-        """Put what the last :meth:`prepare` produced (acks, notices, dive events, the record), in order."""
+        """Put what the last :meth:`prepare` produced (notices, dive events, the record), in order; acks are
+        not among them (the desk puts those on receipt)."""
         out, self._outbox = self._outbox, []
         for put in out:
             put()
@@ -266,6 +267,7 @@ class Vehicle:
             self._renew_budget()
 
     def _compute(self, k: int) -> None:
+        """Apply the accepted commands, measure, step the autopilot, build the record (see :meth:`prepare`)."""
         self._apply_accepted(k)
         self._report_drops()
         sample = self.plant.measure()
