@@ -9,7 +9,6 @@ from __future__ import annotations
 import asyncio
 import json
 import math
-import socket
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -21,6 +20,7 @@ import uvicorn
 import zenoh
 from fastapi import APIRouter, Request
 from fastapi.testclient import TestClient
+from support import free_port, wait_for
 from websockets.sync.client import connect as ws_connect
 
 from server.app import create_app
@@ -36,22 +36,6 @@ TOKEN = "test-token-0123456789"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
 GLIDERS = ["ta", "tb"]
 DEAD = "tdead"  # a glider whose vehicle is stopped: known to the service, never answers
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def wait_for(cond: Callable[[], Any], timeout_s: float = 10.0, what: str = "condition") -> Any:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = cond()
-        if value:
-            return value
-        time.sleep(0.05)
-    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
 
 
 class ServiceThread:

@@ -6,7 +6,6 @@ import queue
 import re
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -15,17 +14,12 @@ from pathlib import Path
 
 import httpx2 as httpx
 import pytest
+from support import free_port
 
 pytestmark = pytest.mark.timeout(90)
 
 GLIDER = shutil.which("glider") or str(Path(sys.executable).with_name("glider"))
 LINK = re.compile(r"dashboard: (http://127\.0\.0\.1:(\d+)/#token=(\S+))")
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def read_link(proc: subprocess.Popen[str], timeout_s: float = 40.0) -> re.Match[str]:

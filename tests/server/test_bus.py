@@ -4,21 +4,18 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import socket
 import threading
 import time
+from collections.abc import Callable
+from typing import Any
 
 import pytest
+import support
+from support import free_port
 
 from server import bus, schema
 
 pytestmark = pytest.mark.timeout(60)
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def parse(*argv: str) -> argparse.Namespace:
@@ -27,13 +24,8 @@ def parse(*argv: str) -> argparse.Namespace:
     return parser.parse_args(list(argv))
 
 
-def wait_for(cond, timeout_s: float = 5.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if cond():
-            return True
-        time.sleep(0.01)
-    return bool(cond())
+def wait_for(cond: Callable[[], Any], timeout_s: float = 5.0) -> Any:
+    return support.wait_for(cond, timeout_s)
 
 
 # --- options --------------------------------------------------------------------------------------------------

@@ -10,13 +10,16 @@ from __future__ import annotations
 import itertools
 import json
 import math
-import socket
 import threading
 import time
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import pytest
+import support
 import zenoh
+from support import free_port
 
 from control.autopilot import Autopilot
 from server import bus, schema
@@ -26,19 +29,8 @@ from server.vehicle import Vehicle, VehicleOptions, pilot_config, start_fleet
 pytestmark = pytest.mark.timeout(90)
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def wait_for(cond, timeout_s: float = 5.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if cond():
-            return True
-        time.sleep(0.005)
-    return bool(cond())
+def wait_for(cond: Callable[[], Any], timeout_s: float = 5.0) -> Any:
+    return support.wait_for(cond, timeout_s, poll_s=0.005)
 
 
 class Collector:

@@ -12,11 +12,14 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from typing import Any
 
 import numpy as np
 import pytest
+import support
+from support import free_port
 
 from server import bus, schema
 
@@ -25,23 +28,12 @@ pytestmark = pytest.mark.timeout(120)
 DT_S = 0.1
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def endpoint() -> str:
     return f"tcp/127.0.0.1:{free_port()}"
 
 
-def wait_for(cond, timeout_s: float = 30.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if cond():
-            return True
-        time.sleep(0.02)
-    return bool(cond())
+def wait_for(cond: Callable[[], Any], timeout_s: float = 30.0) -> Any:
+    return support.wait_for(cond, timeout_s)
 
 
 @contextmanager

@@ -3,27 +3,17 @@ from __future__ import annotations
 
 import json
 import re
-import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import pytest
 from playwright.sync_api import Page, expect
+from support import wait_for
 
 pytestmark = [pytest.mark.browser, pytest.mark.timeout(120)]
 
 GLIDER = "wa"  # the service fixture's glider (tests/web/conftest.py)
 TOKEN = "panel-test-token-42"
-
-
-def wait_for(cond: Callable[[], Any], timeout_s: float, what: str) -> Any:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if value := cond():
-            return value
-        time.sleep(0.05)
-    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
 
 
 def _open(page: Page, service: dict[str, Any], token: str | None = TOKEN) -> list[str]:
