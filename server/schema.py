@@ -239,7 +239,7 @@ def _id_of(raw: bytes) -> str | None:
     """The ``id`` of a refused command, if the payload is a JSON object with a usable one (for its ack)."""
     try:
         doc = json.loads(raw)
-    except ValueError:  # includes UnicodeDecodeError
+    except (ValueError, RecursionError):  # ValueError includes UnicodeDecodeError; deep nesting recurses
         return None
     cmd_id = doc.get("id") if isinstance(doc, dict) else None
     return cmd_id if isinstance(cmd_id, str) and 0 < len(cmd_id) <= 64 else None

@@ -111,6 +111,8 @@ BAD_COMMANDS = [
     (b'{"type": "weights", "id": "g2", "glider": "Bad Id", "w1": 1, "w2": 1}', "weights.glider", "g2"),
     (b'{"type": "weights", "id": "' + b"x" * 65 + b'", "w1": 1, "w2": 1}', "at most 64", None),
     (b'{"type": "weights", "id": "big", "pad": "' + b"x" * 5000 + b'"}', "exceeds 4096", None),
+    (b"[" * 2000 + b"]" * 2000, "recursion limit exceeded", None),  # deeper than json.loads recurses
+    (b'{"type": "weights", "id": "n1", "w1": ' + b"[" * 1500 + b"]" * 1500 + b', "w2": 1}', "recursion", None),
 ]
 
 
