@@ -130,8 +130,6 @@ def disturbance_summary(tr: ex.Trace) -> dict[str, float]:
     }
 
 
-
-
 def _energy(u_m: np.ndarray) -> float:
     return float(inner_mass_work_j(u_m, dt_s=ex.DT_S))  # Eqs. (44)-(46)
 
@@ -148,10 +146,10 @@ def summarize(name: str, own: Sequence[ex.Trace], providing: dict[str, ex.Trace]
         return {"experiment": name, "section": "6", "paper_table6": PAPER_TABLE6,
                 "calibration": estimator_summary(calib, t_eval_s=calib.spec.active_from_s + 0.1
                                                     * calib.spec.duration_s),
-                "lake": {**closed_loop_summary(lake, _energy), "start": _ab_of(lake),
+                "lake": {**closed_loop_summary(lake, _energy), "start": _ab(lake.theta0, lake.order),
                          "depth_max_m": float(np.max(lake.depth_m)),
                          "buoyancy_range_n": [float(lake.buoyancy_n.min()), float(lake.buoyancy_n.max())]}}
-    runs = {tr.spec.key: {**closed_loop_summary(tr, _energy), "start": _ab_of(tr)} for tr in own}
+    runs = {tr.spec.key: {**closed_loop_summary(tr, _energy), "start": _ab(tr.theta0, tr.order)} for tr in own}
     out: dict[str, Any] = {"experiment": name, "section": {"buoyancy-steps": "5.2", "weight-sweep": "5.2",
                                                            "order": "5.3", "disturbance": "5.4"}[name]}
     if name == "buoyancy-steps":
@@ -169,11 +167,6 @@ def summarize(name: str, own: Sequence[ex.Trace], providing: dict[str, ex.Trace]
     else:
         out.update(run=runs[own[0].spec.key], disturbance=disturbance_summary(own[0]))
     return out
-
-
-def _ab_of(tr: ex.Trace) -> dict[str, list[float]]:
-    n = tr.order
-    return {"a": [float(-v) for v in tr.theta0[:n]], "b": [float(v) for v in tr.theta0[n:]]}
 
 
 def vibration_window(traces: Sequence[ex.Trace], width_s: float | None = None) -> tuple[float, float]:
