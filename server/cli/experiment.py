@@ -155,11 +155,12 @@ def _pipeline(pool: _Pool, names: list[str], table: dict[str, tuple[RunSpec, ...
     return {name: writing[name].result() for name in names}, last_run
 
 
-def execute_run(spec: RunSpec, finals: dict[str, Any], seed: int) -> Trace:
-    """One run in a worker: its own generator from (seed, run key), θ(0) from ``finals``."""
+def execute_run(spec: RunSpec, finals: dict[str, Any], seed: int,
+                progress: Callable[[int], None] | None = None) -> Trace:
+    """One run (in a worker or in-process): its own generator from (seed, run key), θ(0) from ``finals``."""
     from sim import experiments as ex
 
-    return ex.run(spec, ex.paper_params(), ex.rng_for(seed, spec), ex.start_theta(spec, finals))
+    return ex.run(spec, ex.paper_params(), ex.rng_for(seed, spec), ex.start_theta(spec, finals), progress=progress)
 
 
 class _Pool:
@@ -185,12 +186,7 @@ class _Pool:
         """Start one run; in-process runs report their progress step by step."""
         if self._exec is not None:
             return self._exec.submit(execute_run, spec, finals, seed)
-        from sim import experiments as ex
-
-        fut: Future[Any] = Future()
-        fut.set_result(ex.run(spec, ex.paper_params(), ex.rng_for(seed, spec), ex.start_theta(spec, finals),
-                              progress=bar.update))
-        return fut
+        return self.submit(execute_run, spec, finals, seed, bar.update)
 
     def finished(self, spec: RunSpec, bar: Any) -> None:
         """A run done on a worker advances the bar by its steps (in-process runs already did)."""
