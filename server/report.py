@@ -1,8 +1,9 @@
-"""Figures (matplotlib, Agg), summaries and the ``report.md`` of the paper's experiments.
+"""Figures (matplotlib, Agg) and the ``report.md`` of the paper's experiments.
 
-:func:`summarize` turns an experiment's traces into its metrics (``summary.json``), :func:`figures` draws its
-figures (PNG, ~100 dpi, the paper's figure numbers in the titles, degrees and millimetres on the axes), and
-:func:`write_report` writes ``report.md``: the paper's Tables 4, 5 and 6 beside ours, every figure, and the
+:func:`figures` draws an experiment's figures (PNG, ~100 dpi, the paper's figure numbers in the titles, degrees
+and millimetres on the axes) from its traces and the summary that
+:func:`server.experiment_summary.summarize` made of them; :func:`write_report` writes ``report.md`` (and
+:func:`write_docs` ``docs/results.md``): the paper's Tables 4, 5 and 6 beside ours, every figure, and the
 differences explained.
 """
 from __future__ import annotations
