@@ -49,6 +49,7 @@ DEG = math.pi / 180.0
 U_MAX_M = 0.005  # Eq. (33)
 DU_MAX_M = 0.0001  # Eq. (34)
 HORIZON = 5  # p, Sec. 4
+PROGRESS_STEPS = 200  # steps between two progress calls of run()
 PAPER_P0 = 1000.0  # P(0) = 1000 I, Sec. 3
 DIAGNOSTIC_P0 = 1e9  # a P(0) under which the prior no longer dominates the b-coefficients (u is ~1e-3 m)
 
@@ -299,7 +300,7 @@ def run(spec: RunSpec, params: GliderParams, rng: np.random.Generator, theta0: F
     theta0
         Initial θ = [-a, b] of the estimator (length 2·order); ``None`` is the zero vector.
     progress
-        Called with the number of steps done since the last call (every 200 steps and at the end).
+        Called with the number of steps done since the last call (every ``PROGRESS_STEPS`` steps and at the end).
     """
     n = spec.steps
     if spec.drive == "mpc":
@@ -373,12 +374,20 @@ def _open_loop(spec: RunSpec, params: GliderParams, rng: np.random.Generator, th
         tr.ref_yaw_rad[k] = spec.reference.at(float(tr.t_s[k]))
         hist.push(y, u)
         plant.step(u)
-        if progress is not None and (k + 1) % 200 == 0:
-            progress(200)
-    if progress is not None and n % 200:
-        progress(n % 200)
+        _tick(progress, k, n)
     tr.extra_theta, tr.extra_err = theta_x, err_x
     return tr
+
+
+def _tick(progress: Callable[[int], None] | None, k: int, n: int) -> None:
+    """Report step k of n to ``progress``: every ``PROGRESS_STEPS`` steps and, with the remainder, at the last."""
+    if progress is None:
+        return
+    done = k + 1
+    if done % PROGRESS_STEPS == 0:
+        progress(PROGRESS_STEPS)
+    elif done == n:
+        progress(done % PROGRESS_STEPS)
 
 
 def extra_label(order: int, p0: float) -> str:
@@ -538,8 +547,5 @@ def _mpc_loop(spec: RunSpec, params: GliderParams, rng: np.random.Generator, the
             tr.horizon_yaw_rad[k] = [nearest_equivalent(v, y) for v in mpc.horizon_yaw_rad[:HORIZON]]
         tr.u_m[k] = st.u_m
         plant.step(st.u_m)
-        if progress is not None and (k + 1) % 200 == 0:
-            progress(200)
-    if progress is not None and n % 200:
-        progress(n % 200)
+        _tick(progress, k, n)
     return tr
