@@ -1,8 +1,8 @@
 """The vehicle runtime: plant + autopilot + bus, stepped on a deadline schedule.
 
-One :class:`Scheduler` thread per process steps every vehicle of the process once per tick (one thread rather
-than one per vehicle: under the GIL, a hundred threads only add switching). Each control step of a vehicle is
-(STYLE.md §7):
+One :class:`server.scheduler.Scheduler` thread per process steps every vehicle of the process once per tick
+(one thread rather than one per vehicle: under the GIL, a hundred threads only add switching). Each control step
+of a vehicle is (STYLE.md §7):
 
 1. apply, in order, the commands accepted since the last step,
 2. measure the plant, step the autopilot on the measured yaw, apply its command y_G to the plant,
@@ -24,7 +24,6 @@ up; hardware climbs on its own) and the next dive gets a new id ``<glider>-<UTC 
 """
 from __future__ import annotations
 
-import itertools
 import logging
 import math
 import os
@@ -33,7 +32,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import partial
-from typing import Any, Literal, Protocol
+from typing import Any, Literal
 
 import numpy as np
 import zenoh
@@ -45,6 +44,7 @@ from control.autopilot import Autopilot, AutopilotConfig, PilotStep, paper_sec52
 from server import bus, schema
 from server.command_desk import CommandDesk, PilotSettings, apply_command
 from server.plant import Plant, PlantSample, SimPlant, glide_state_for
+from server.scheduler import Clock, Scheduler
 from sim.params import GliderParams
 
 # In a fleet's publish burst, the control thread yields the CPU after every YIELD_EVERY records, so that on one
@@ -56,87 +56,6 @@ NoticeKind = Literal["solver", "estimator", "error"]
 
 log = logging.getLogger(__name__)
 _bad_input = bus.RateLimitedLog(log, interval_s=5.0)
-
-
-# --- time -----------------------------------------------------------------------------------------------------
-class Clock(Protocol):
-    """Monotonic time for the scheduler (injectable, so that tests run ten minutes in milliseconds)."""
-
-    def now(self) -> float:
-        """Seconds on a monotonic scale."""
-        ...
-
-    def sleep_until(self, t: float, stop: threading.Event) -> None:
-        """Return at ``now() >= t``, or earlier once ``stop`` is set."""
-        ...
-
-
-class MonotonicClock:
-    def now(self) -> float:
-        return time.monotonic()
-
-    def sleep_until(self, t: float, stop: threading.Event) -> None:
-        delay = t - time.monotonic()
-        if delay > 0.0:
-            stop.wait(delay)
-
-
-class Scheduler:
-    """Calls ``tick(k, missed)`` for k = 0, 1, 2, ... at deadlines ``t0 + k * period_s``.
-
-    Deadlines are absolute, so lateness never accumulates: a slow tick delays the next one, then the schedule
-    catches up. ``missed`` is true when tick k started more than one period after its deadline. Only when the
-    schedule is hopelessly behind (more than ``resync_after_s``, e.g. after the process was suspended) is it
-    re-anchored at the current time instead of bursting through the backlog (counted in ``resyncs``).
-    ``period_s = 0`` runs as fast as possible.
-    """
-
-    def __init__(self, tick: Callable[[int, bool], None], *, period_s: float, clock: Clock | None = None,
-                 resync_after_s: float = 1.0) -> None:
-        if not (math.isfinite(period_s) and period_s >= 0.0):
-            raise ValueError(f"period_s must be finite and >= 0, got {period_s!r}")
-        self.tick = tick
-        self.period_s = period_s
-        self.clock = clock if clock is not None else MonotonicClock()
-        self.resync_after_s = max(resync_after_s, period_s)
-        self.misses = 0
-        self.resyncs = 0
-        self.ticks = 0
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
-
-    def run(self, max_ticks: int | None = None) -> None:
-        """Run in the calling thread until :meth:`stop` (or ``max_ticks`` ticks)."""
-        clock, period = self.clock, self.period_s
-        t0 = clock.now()
-        for k in itertools.count():
-            if self._stop.is_set() or (max_ticks is not None and k >= max_ticks):
-                return
-            missed = False
-            if period > 0.0:
-                deadline = t0 + k * period
-                clock.sleep_until(deadline, self._stop)
-                if self._stop.is_set():
-                    return
-                late = clock.now() - deadline
-                if late > self.resync_after_s:
-                    self.resyncs += 1
-                    t0 += late  # drop the backlog: the next deadlines follow from now
-                missed = late > period
-                self.misses += missed
-            self.tick(k, missed)
-            self.ticks = k + 1
-
-    def start(self, name: str = "glider-scheduler") -> None:
-        self._thread = threading.Thread(target=self.run, name=name, daemon=True)
-        self._thread.start()
-
-    def stop(self, timeout_s: float = 10.0) -> None:
-        self._stop.set()
-        if self._thread is not None and self._thread is not threading.current_thread():
-            self._thread.join(timeout_s)
-            if self._thread.is_alive():
-                log.error("scheduler thread did not stop within %.1f s", timeout_s)
 
 
 # --- one vehicle ----------------------------------------------------------------------------------------------
