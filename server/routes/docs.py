@@ -1,10 +1,11 @@
 """``GET /docs``: the OpenAPI page, with Swagger UI served from ``web/node_modules`` (nothing from a CDN).
 
 swagger-ui-dist comes from the npm registry with uPlot (``web/package.json``); without ``npm ci`` in ``web/``
-the page falls back to FastAPI's default, which loads Swagger UI from a CDN.
+the page says so and links the OpenAPI schema (FastAPI's default page would load Swagger UI from a CDN).
 """
 from __future__ import annotations
 
+from html import escape
 from pathlib import Path
 
 from fastapi import APIRouter, FastAPI, Request
@@ -27,7 +28,9 @@ def swagger_router(app: FastAPI, web_dir: Path) -> APIRouter:
     def docs(request: Request) -> HTMLResponse:
         openapi_url, title = str(request.app.openapi_url), f"{request.app.title} — API"
         if not local:
-            return get_swagger_ui_html(openapi_url=openapi_url, title=title)
+            return HTMLResponse(f"<!doctype html><title>{escape(title)}</title><p>Swagger UI is not installed: "
+                                f"run <code>npm ci</code> in web/. The schema: <a href=\"{escape(openapi_url)}\">"
+                                f"{escape(openapi_url)}</a></p>")
         return get_swagger_ui_html(openapi_url=openapi_url, title=title,
                                    swagger_js_url=f"{SWAGGER_PREFIX}/swagger-ui-bundle.js",
                                    swagger_css_url=f"{SWAGGER_PREFIX}/swagger-ui.css",
