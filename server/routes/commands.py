@@ -1,6 +1,7 @@
 """Writes: ``PUT .../weights|reference|controller|manual`` and ``POST .../estimator`` (bearer token needed).
 
-Each write becomes one ``server.schema`` Command on ``glider/<id>/cmd`` and answers the vehicle's ack:
+Each write becomes one ``server.schema`` Command on ``glider/<id>/cmd`` and answers the vehicle's ack, which the
+vehicle puts on receipt (the change applies at its next control step, the ack's ``t_s``):
 
 * 200 ``CommandResult`` when the vehicle accepted it (and the change enters the history),
 * 409 ``{"detail": {"error": <the vehicle's reason>, "cmd_id": ...}}`` when the vehicle refused it,
