@@ -86,7 +86,7 @@ export class Controls {
     $("compass").addEventListener("click", (ev) => {
       const box = ev.currentTarget.getBoundingClientRect();
       const x = ev.clientX - (box.left + box.width / 2), y = ev.clientY - (box.top + box.height / 2);
-      const deg = Math.round((((Math.atan2(x, -y) * DEG) % 360) + 360) % 360) % 360;
+      const deg = Math.round(headingOf(Math.atan2(x, -y))) % 360;
       input.value = deg;
       sendHeading(deg);
     });
