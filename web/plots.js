@@ -18,6 +18,9 @@ const axis = (label) => ({
 
 const line = (label, stroke, extra = {}) => ({ label, stroke, width: 1.6, points: { show: false }, ...extra });
 
+/** A chart's pixel size in its card: full width, taller for the `tall` ones. */
+const sizeOf = (box, spec) => ({ width: Math.max(200, box.clientWidth - 16), height: spec.tall ? 220 : 150 });
+
 /** Unwrap `deg` so that it stays within 180° of `near` (plots of angles would jump at ±180° otherwise). */
 const unwrapNear = (deg, near) => deg - 360 * Math.round((deg - near) / 360);
 
@@ -77,7 +80,7 @@ export class Plots {
       box.append(h);
       this.root.append(box);
       const opts = {
-        width: Math.max(200, box.clientWidth - 16), height: s.tall ? 220 : 150,
+        ...sizeOf(box, s),
         legend: { show: true, live: false }, cursor: { drag: { x: false, y: false } },
         scales: { x: { time: false }, y: { auto: !s.range, dir: s.dir || 1,
           range: s.range === "uLimit" ? () => [-this.uMaxMm * 1.15, this.uMaxMm * 1.15] : undefined } },
@@ -91,7 +94,7 @@ export class Plots {
 
   resize() {
     for (const { box, plot, spec } of this.charts.values()) {
-      plot.setSize({ width: Math.max(200, box.clientWidth - 16), height: spec.tall ? 220 : 150 });
+      plot.setSize(sizeOf(box, spec));
     }
   }
 
