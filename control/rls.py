@@ -42,6 +42,12 @@ _ddot, _dgemv, _daxpy, _dger, _dscal = blas.ddot, blas.dgemv, blas.daxpy, blas.d
 FloatArray = npt.NDArray[np.float64]
 
 
+def _check_forgetting(forgetting: float) -> None:
+    """Raise ValueError unless the forgetting factor λ lies in (0, 1]."""
+    if not (0.0 < forgetting <= 1.0):
+        raise ValueError(f"forgetting factor must lie in (0, 1], got {forgetting}")
+
+
 @dataclass(frozen=True, slots=True)
 class RlsSettings:
     """Settings of the estimator.
@@ -74,8 +80,7 @@ class RlsSettings:
             raise ValueError(f"order must be an int >= 1, got {self.order!r}")
         if not (math.isfinite(self.p0) and self.p0 > 0.0):
             raise ValueError(f"p0 must be finite and > 0, got {self.p0}")
-        if not (0.0 < self.forgetting <= 1.0):
-            raise ValueError(f"forgetting factor must lie in (0, 1], got {self.forgetting}")
+        _check_forgetting(self.forgetting)
         if self.theta0 is not None:
             if len(self.theta0) != 2 * self.order:
                 raise ValueError(f"theta0 needs {2 * self.order} values for order {self.order}, "
@@ -151,14 +156,12 @@ class RlsEstimator:
 
     def reset(self) -> None:
         """Return θ̂ to ``theta0`` (or 0) and P to ``p0 I``; counters are kept."""
-        s = self.settings
-        self.theta[:] = 0.0 if s.theta0 is None else s.theta0
+        self._reset_theta()
         self._reset_cov()
 
     def set_forgetting(self, forgetting: float) -> None:
         """Change λ ∈ (0, 1]; applies at the next update."""
-        if not (0.0 < forgetting <= 1.0):
-            raise ValueError(f"forgetting factor must lie in (0, 1], got {forgetting}")
+        _check_forgetting(forgetting)
         self.forgetting = float(forgetting)
 
     def predict(self, psi: FloatArray) -> float:
@@ -168,7 +171,7 @@ class RlsEstimator:
     def observe(self, psi: FloatArray, y: float) -> None:
         """Compute the prediction and its error for ``y(k)`` without learning from it (not counted)."""
         self.notice = None
-        pred = float(psi @ self.theta)
+        pred = self.predict(psi)
         self.pred = pred if math.isfinite(pred) else None
         self.err = y - pred if (math.isfinite(pred) and math.isfinite(y)) else None
 
@@ -217,8 +220,7 @@ class RlsEstimator:
     def _guard(self, tr: float) -> None:
         if not (math.isfinite(tr) and math.isfinite(_ddot(self.theta, self.theta))):
             if not np.all(np.isfinite(self.theta)):
-                s = self.settings
-                self.theta[:] = 0.0 if s.theta0 is None else s.theta0
+                self._reset_theta()
             self._reset_cov("covariance reset: non-finite")
             return
         if tr > self._trace_limit:
@@ -230,6 +232,10 @@ class RlsEstimator:
             sv = np.linalg.svd(self._S, compute_uv=False)
             if not sv[-1] > 1e-15 * sv[0]:
                 self._reset_cov(f"covariance reset: not positive definite (cond(S) {sv[0] / sv[-1]:.3g})")
+
+    def _reset_theta(self) -> None:
+        s = self.settings
+        self.theta[:] = 0.0 if s.theta0 is None else s.theta0
 
     def _reset_cov(self, notice: str | None = None) -> None:
         m = self._S.shape[0]
