@@ -21,6 +21,7 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
+from numpy.typing import ArrayLike
 
 from server.schema import AckEvent, DiveEvent, Event, NoticeEvent, Telemetry, rerun_path
 
@@ -84,8 +85,7 @@ class RerunSink:
 
     def log_event(self, event: Event) -> None:
         """Log one event (ack, dive start/end, notice) as a text line under ``/glider/<id>/events``."""
-        self._set_time(event.t_s, event.wall_time)
-        self.rec.log(rerun_path(event.glider, EVENTS), rr.TextLog(describe(event), level=_LEVEL[event.type]))
+        self.log_text(event.glider, event.t_s, event.wall_time, describe(event), _LEVEL[event.type])
 
     def log_text(self, glider: str, t_s: float, wall_time: float, text: str, level: str = "INFO") -> None:
         """Log a free text line (e.g. an experiment's scheduled change) on the glider's event log."""
@@ -141,12 +141,8 @@ class RerunSink:
         """Log many event lines at once (column-wise)."""
         if not texts:
             return
-        self.rec.send_columns(
-            rerun_path(glider, EVENTS),
-            indexes=[rr.TimeColumn(SIM_TIME, duration=np.asarray(t_s, dtype=np.float64)),
-                     rr.TimeColumn(WALL_TIME, timestamp=np.asarray(wall_time, dtype=np.float64))],
-            columns=rr.TextLog.columns(text=list(texts), level=list(levels)),
-        )
+        self.rec.send_columns(rerun_path(glider, EVENTS), indexes=_time_columns(t_s, wall_time),
+                              columns=rr.TextLog.columns(text=list(texts), level=list(levels)))
 
     # --- internals ------------------------------------------------------------------------------------------
     def _set_time(self, t_s: float, wall_time: float) -> None:
@@ -154,11 +150,7 @@ class RerunSink:
         self.rec.set_time(WALL_TIME, timestamp=float(wall_time))
 
     def _send(self, path: str, t_s: np.ndarray, wall: np.ndarray, data: np.ndarray) -> None:
-        self.rec.send_columns(
-            path,
-            indexes=[rr.TimeColumn(SIM_TIME, duration=t_s), rr.TimeColumn(WALL_TIME, timestamp=wall)],
-            columns=rr.Scalars.columns(scalars=data),
-        )
+        self.rec.send_columns(path, indexes=_time_columns(t_s, wall), columns=rr.Scalars.columns(scalars=data))
 
     def _announce(self, glider: str, signal: str, count: int) -> None:
         """Name the series of a vector signal (a1..an) once per glider and whenever n changes."""
@@ -168,6 +160,12 @@ class RerunSink:
         letter = signal.rsplit("/", 1)[-1]
         names = [f"{letter}{i}" for i in range(1, count + 1)]
         self.rec.log(rerun_path(glider, signal), rr.SeriesLines(names=names), static=True)
+
+
+def _time_columns(t_s: ArrayLike, wall_time: ArrayLike) -> list[rr.TimeColumn]:
+    """The two timelines of a column-wise send: ``sim_time`` (durations, s) and ``wall_time`` (UNIX s)."""
+    return [rr.TimeColumn(SIM_TIME, duration=np.asarray(t_s, dtype=np.float64)),
+            rr.TimeColumn(WALL_TIME, timestamp=np.asarray(wall_time, dtype=np.float64))]
 
 
 def describe(event: Event) -> str:
