@@ -128,8 +128,9 @@ class AutopilotConfig:
         * P(0) = 1e9 I instead of 1000 I: with u in metres (~1e-3) the paper's prior keeps the b coefficients
           near θ(0) for minutes.
 
-        In the six-DOF simulator this cuts the overshoot of a 30° step from 3.9° to 1.1° and the settling into
-        ±1° from 89 s to 43 s (docs/control.md). Keyword arguments override fields."""
+        In the six-DOF simulator (30° step after a calibration, docs/control.md) the horizon alone, with the
+        paper's P(0) in both, cuts the overshoot from 3.9° to 1.1° and the settling into ±1° from 89 s to 43 s;
+        the preset as a whole (P(0) = 1e9) reaches 0.36° and 35.6 s. Keyword arguments override fields."""
         base = cls(horizon=50, blocks=(1, 2, 4, 8, 15), backend="daqp", p0=1e9)
         return dataclasses.replace(base, **overrides)  # type: ignore[arg-type]
 
