@@ -48,6 +48,10 @@ class AckTimeout(Exception):
     """The vehicle did not answer a command within the ack timeout."""
 
 
+# The latest telemetry's fields in a fleet row (``GliderState.summary``), in this order.
+_SUMMARY_FIELDS = ("source", "seq", "mode", "yaw_rad", "ref_yaw_rad", "depth_m", "w1", "w2")
+
+
 @dataclass
 class GliderState:
     """What the service knows of one glider (mutated on the loop thread only)."""
@@ -72,14 +76,7 @@ class GliderState:
             "alive": self.alive,
             "stale": age is None or age > stale_after_s,
             "age_s": age,
-            "source": tel.source if tel else None,
-            "seq": tel.seq if tel else None,
-            "mode": tel.mode if tel else None,
-            "yaw_rad": tel.yaw_rad if tel else None,
-            "ref_yaw_rad": tel.ref_yaw_rad if tel else None,
-            "depth_m": tel.depth_m if tel else None,
-            "w1": tel.w1 if tel else None,
-            "w2": tel.w2 if tel else None,
+            **{name: getattr(tel, name) if tel else None for name in _SUMMARY_FIELDS},
             "mpc_status": tel.mpc.status if tel else None,
         }
 
