@@ -4,7 +4,7 @@ from __future__ import annotations
 import secrets
 from typing import Annotated
 
-from fastapi import Depends, HTTPException, Request, WebSocket
+from fastapi import Depends, HTTPException, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 from server.fleet import FleetView
@@ -15,10 +15,6 @@ _bearer = HTTPBearer(auto_error=False, description="the service's write token (G
 
 def fleet(request: Request) -> FleetView:
     return request.app.state.fleet  # type: ignore[no-any-return]
-
-
-def ws_fleet(websocket: WebSocket) -> FleetView:
-    return websocket.app.state.fleet  # type: ignore[no-any-return]
 
 
 def history(request: Request) -> ChangeHistory:
