@@ -205,7 +205,7 @@ def run_case(n_gliders: int, duration_s: float, n_acks: int) -> dict[str, Any]:
             "gliders": n_gliders, "rate_hz": RATE_HZ,
             "ws_messages": len(ws_ms), "ws_expected": int(expected),
             "ws_latency_ms_p50": pct(ws_ms, 50), "ws_latency_ms_p99": pct(ws_ms, 99),
-            "ws_latency_ms_max": max(ws_ms),
+            "ws_latency_ms_max": max(ws_ms, default=float("nan")),
             "zenoh_baseline_ms_p50": pct(zenoh_ms, 50), "zenoh_baseline_ms_p99": pct(zenoh_ms, 99),
             "ws_over_baseline_p50": pct(ws_ms, 50) / pct(zenoh_ms, 50),
             "ack_ms_p50": pct(real_client, 50), "ack_ms_p99": pct(real_client, 99),
