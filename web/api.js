@@ -14,6 +14,10 @@ export function adoptToken() {
 
 export const hasToken = () => !!sessionStorage.getItem(TOKEN_KEY);
 
+/** `/api/gliders/<id>` (or `/api/gliders/<id>/<rest>`), the id URL-encoded. */
+export const gliderPath = (glider, rest = "") =>
+  `/api/gliders/${encodeURIComponent(glider)}${rest ? `/${rest}` : ""}`;
+
 /** A readable reason out of an error response of the service (422 names the field). */
 export function reasonOf(status, body) {
   const d = body && body.detail;

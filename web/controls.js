@@ -1,7 +1,7 @@
 // Operator controls: weights, heading (with a compass), controller on/off, manual y_G, estimator.
 // Values are sent only on slider release or Enter (never per keystroke); each write shows "pending", then
 // "acknowledged old -> new" or "refused: reason" from the service.
-import { send } from "./api.js";
+import { gliderPath, send } from "./api.js";
 import { DEG } from "./plots.js";
 
 const $ = (id) => document.getElementById(id);
@@ -38,7 +38,7 @@ export class Controls {
   async write(statusEl, method, path, body, pendingText) {
     if (!this.glider) return;
     setStatus(statusEl, "pending", `${pendingText} — pending…`);
-    const r = await send(method, `/api/gliders/${this.glider}/${path}`, body);
+    const r = await send(method, gliderPath(this.glider, path), body);
     if (r.ok) setStatus(statusEl, "ok", `acknowledged: ${describeChanges(r.body.changes)} (${r.body.ack_ms.toFixed(1)} ms)`);
     else setStatus(statusEl, "bad", `refused (${r.status || "offline"}): ${r.reason}`);
     return r;

@@ -1,5 +1,5 @@
 // The control panel: fleet list (polled), one glider's live stream, plots, controls, history and events.
-import { adoptToken, getJSON, hasToken } from "./api.js";
+import { adoptToken, getJSON, gliderPath, hasToken } from "./api.js";
 import { Controls, describeChanges, headingOf } from "./controls.js";
 import { Plots } from "./plots.js";
 import { Stream } from "./stream.js";
@@ -108,13 +108,13 @@ async function select(glider) {
   $("history-body").replaceChildren();
   $("events").replaceChildren();
   if (state.stream) state.stream.close();
-  state.stream = new Stream(`/api/gliders/${encodeURIComponent(glider)}/stream`, onMessage, (s) => {
+  state.stream = new Stream(gliderPath(glider, "stream"), onMessage, (s) => {
     state.streamOpen = s === "open";
     refreshState();
   });
   try {
-    const [detail, hist] = await Promise.all([getJSON(`/api/gliders/${glider}`),
-      getJSON(`/api/gliders/${glider}/history?limit=50`)]);
+    const [detail, hist] = await Promise.all([getJSON(gliderPath(glider)),
+      getJSON(gliderPath(glider, "history?limit=50"))]);
     if (state.glider !== glider) return;
     if (detail.config) {
       plots.dtS = detail.config.dt_s;
