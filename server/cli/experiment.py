@@ -85,7 +85,7 @@ def run_experiments(names: Iterable[str], out: Path, *, seed: int = 0, quick: bo
     epoch = time.time()
     with _Pool(workers) as pool, _bar(sum(s.steps for s in wanted.values()), progress) as bar:
         summaries, run_wall_s = _pipeline(pool, names, table, pre, list(wanted.values()), seed, bar,
-                                          (out, seed, quick, epoch))
+                                          (out, quick, epoch))
         run_wall_s -= t_start
     total_wall_s = time.perf_counter() - t_start
     if report:
@@ -113,7 +113,7 @@ def _warm_up() -> None:
 
 def _pipeline(pool: _Pool, names: list[str], table: dict[str, tuple[RunSpec, ...]], pre: dict[str, RunSpec],
               specs: list[RunSpec], seed: int, bar: Any,
-              write_args: tuple[Path, int, bool, float]) -> tuple[dict[str, dict[str, Any]], float]:
+              write_args: tuple[Path, bool, float]) -> tuple[dict[str, dict[str, Any]], float]:
     """Schedule the runs and the writers on the pool as their inputs become ready.
 
     The providers of start parameters (and runs that need none) go first; the dependent runs follow as soon
@@ -122,7 +122,7 @@ def _pipeline(pool: _Pool, names: list[str], table: dict[str, tuple[RunSpec, ...
     """
     from sim import experiments as ex
 
-    out, _, quick, epoch = write_args
+    out, quick, epoch = write_args
     traces: dict[str, Trace] = {}
     provider_keys = {p.key for p in pre.values()}
     first = [s for s in specs if s.key in provider_keys or s.start not in pre]
