@@ -268,8 +268,8 @@ def _pow10(v: float) -> str:
     return f"1e{exp}" if math.isclose(v, 10.0**exp) else f"{v:g}"
 
 
-def _deg_s(v: Any) -> str:
-    return _f(v, ".2f", 180.0 / math.pi)
+def _deg_s(v: Any, fmt: str = ".2f") -> str:
+    return _f(v, fmt, 180.0 / math.pi)
 
 
 def _table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]:
@@ -418,8 +418,8 @@ def _recommended_text(b: dict[str, Any]) -> str:
     rec = b.get("recommended")
     if rec is None:
         return ""
-    run, deg = b["run"], 180.0 / math.pi
-    hold, peak = _f(rec["tracking_hold_rms_rad"], ".2g", deg), _f(rec["tracking_hold_max_rad"], ".2g", deg)
+    run = b["run"]
+    hold, peak = _deg_s(rec["tracking_hold_rms_rad"], ".2g"), _deg_s(rec["tracking_hold_max_rad"], ".2g")
     return (f"Both matter: from the same start model the autopilot's `recommended` configuration ({_REC_P} with "
             f"ramp move blocking) holds the heading with a hold RMS of {hold}° (max {peak}°, Δu RMS "
             f"{_f(rec['du_rms_m'], '.3f', 1e3)} mm) against {_deg_s(run['tracking_hold_rms_rad'])}° at p = 5 "
