@@ -28,9 +28,9 @@ function renderFleet(rows) {
     const live = g.alive && !g.stale ? "live" : g.alive ? "stale" : "gone";
     li.title = `${live}${g.age_s != null ? `, last telemetry ${g.age_s.toFixed(1)} s ago` : ""}`;
     const hd = g.yaw_rad != null ? `${headingOf(g.yaw_rad).toFixed(0)}°` : "—";
-    li.innerHTML = `<span class="dot ${live}"></span><span class="gid"></span>` +
-      `<span class="gmeta">${g.mode ?? "—"} · ${hd}</span>`;
+    li.innerHTML = `<span class="dot ${live}"></span><span class="gid"></span><span class="gmeta"></span>`;
     li.querySelector(".gid").textContent = g.glider;
+    li.querySelector(".gmeta").textContent = `${g.mode ?? "—"} · ${hd}`;
     li.addEventListener("click", () => select(g.glider));
     return li;
   }));
