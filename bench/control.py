@@ -38,7 +38,7 @@ import numpy as np  # noqa: E402
 from scipy.linalg import lapack  # noqa: E402
 
 from control.angles import nearest_equivalent  # noqa: E402
-from control.arx import paper_fs_zoh  # noqa: E402
+from control.arx import ArxPlant, paper_fs_zoh  # noqa: E402
 from control.autopilot import Autopilot, AutopilotConfig  # noqa: E402
 
 N_STEPS = 3000
@@ -55,25 +55,6 @@ PLANT_MODEL = paper_fs_zoh()
 THETA0 = tuple(PLANT_MODEL.theta.tolist())
 
 
-class LinearPlant:
-    """y(k) of the exact ZOH of F(s) from the commands held over the previous intervals."""
-
-    def __init__(self) -> None:
-        m = PLANT_MODEL
-        self.a, self.b = m.a, m.b
-        self.yh = [0.0] * 5
-        self.uh = [0.0] * 5
-
-    @property
-    def y(self) -> float:
-        return self.yh[0]
-
-    def step(self, u: float) -> None:
-        self.uh = [u, *self.uh[:-1]]
-        y = sum(self.b[j] * self.uh[j] for j in range(5)) - sum(self.a[j] * self.yh[j] for j in range(5))
-        self.yh = [y, *self.yh[:-1]]
-
-
 def _us(ns: list[int]) -> list[float]:
     return [v / 1e3 for v in ns[WARMUP:]]
 
@@ -88,14 +69,14 @@ def _stats(passes: list[list[float]]) -> tuple[float, float, list[float]]:
 def time_backend(backend: str, n: int) -> tuple[list[float], int]:
     """``Autopilot.step`` times (µs, after the first WARMUP steps) and the number of steps not "solved"."""
     ap = Autopilot(AutopilotConfig.paper(theta0=THETA0, backend=backend), ref_yaw_rad=STEP_RAD)
-    plant = LinearPlant()
+    plant = ArxPlant(PLANT_MODEL)
     ns: list[int] = []
     bad = 0
     clock = time.perf_counter_ns
     gc.disable()
     try:
         for _ in range(n):
-            y = plant.y
+            y = plant.yaw_rad
             t0 = clock()
             s = ap.step(y)
             ns.append(clock() - t0)
@@ -110,7 +91,7 @@ def time_unconstrained(n: int) -> list[float]:
     """The same step with the QP solved as Eq. (43) and the command clipped (no reports)."""
     ap = Autopilot(AutopilotConfig.paper(theta0=THETA0, backend="daqp"), ref_yaw_rad=STEP_RAD)
     est, hist, mpc = ap._est, ap._hist, ap._mpc          # the autopilot's own parts, driven by hand
-    plant = LinearPlant()
+    plant = ArxPlant(PLANT_MODEL)
     ns: list[int] = []
     u_prev = 0.0
     hist.fill([0.0], [0.0])
@@ -118,7 +99,7 @@ def time_unconstrained(n: int) -> list[float]:
     gc.disable()
     try:
         for _ in range(n):
-            y = plant.y
+            y = plant.yaw_rad
             t0 = clock()
             est.update(hist.psi, y)
             mpc.build(est.theta, y, hist.y_past, hist.u_past, nearest_equivalent(STEP_RAD, y))

@@ -28,7 +28,7 @@ sys.path[:] = [p for p in sys.path if pathlib.Path(p or ".").resolve() != _HERE]
 import numpy as np  # noqa: E402
 
 from control.angles import unwrap_next  # noqa: E402
-from control.arx import ArxHistory, paper_fs_zoh  # noqa: E402
+from control.arx import ArxHistory, ArxPlant, paper_fs_zoh  # noqa: E402
 from control.autopilot import Autopilot, AutopilotConfig  # noqa: E402
 from control.energy import inner_mass_work_j  # noqa: E402
 from control.rls import RlsEstimator, RlsSettings  # noqa: E402
@@ -40,24 +40,14 @@ STEP_DEG = 30.0
 DT_S = 0.1
 
 
-class LinearPlant:
-    """The exact ZOH discretization of the paper's F(s) as a plant, with the SimulatedGlider interface."""
+class LinearPlant(ArxPlant):
+    """The exact ZOH discretization of the paper's F(s) as a plant, with the SimPlant interface."""
 
     def __init__(self) -> None:
-        self.m = paper_fs_zoh(DT_S)
-        self.yh = [0.0] * 5
-        self.uh = [0.0] * 5
-        self.y = 0.0
+        super().__init__(paper_fs_zoh(DT_S))
 
     def measure_yaw(self) -> float:
-        return self.y
-
-    def step(self, u: float) -> None:
-        m = self.m
-        self.uh = [u, *self.uh[:-1]]
-        y = sum(m.b[j] * self.uh[j] for j in range(5)) - sum(m.a[j] * self.yh[j] for j in range(5))
-        self.yh = [y, *self.yh[:-1]]
-        self.y = y
+        return self.yaw_rad
 
 
 class SimPlant:

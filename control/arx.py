@@ -26,6 +26,7 @@ __all__ = [
     "TABLE6_THETA",
     "ArxHistory",
     "ArxModel",
+    "ArxPlant",
     "paper_fs_zoh",
     "regression_vector",
 ]
@@ -97,7 +98,7 @@ class ArxModel:
 
     def simulate(self, u_m: npt.ArrayLike, y0_rad: npt.ArrayLike | None = None,
                  u0_m: npt.ArrayLike | None = None) -> FloatArray:
-        """Run Eq. (23) forward, a plain reference loop (tests and the linear test plant use it).
+        """Run Eq. (23) forward over a given input sequence, a plain reference loop (tests use it).
 
         Parameters
         ----------
@@ -122,6 +123,37 @@ class ArxModel:
             yp = [y, *yp[:-1]]
             up = [float(u[k]), *up[:-1]]
         return out
+
+
+class ArxPlant:
+    """Eq. (23) as a plant advanced one interval at a time: the linear test plant of the tests and benches.
+
+    Parameters
+    ----------
+    model : ArxModel
+        The plant (e.g. ``paper_fs_zoh()``).
+    y0_rad : float
+        Output at rest before the first step, rad (all past outputs; past inputs are zero).
+    """
+
+    __slots__ = ("_uh", "_yh", "model")
+
+    def __init__(self, model: ArxModel, y0_rad: float = 0.0) -> None:
+        self.model = model
+        self._yh = [float(y0_rad)] * model.order   # y(k), y(k-1), … most recent first
+        self._uh = [0.0] * model.order             # u(k-1), u(k-2), …
+
+    @property
+    def yaw_rad(self) -> float:
+        """The current output y(k), rad."""
+        return self._yh[0]
+
+    def step(self, u_m: float) -> None:
+        """Hold ``u(k) = u_m`` (m) over the interval; afterwards ``yaw_rad`` is y(k+1) of Eq. (23)."""
+        a, b, n = self.model.a, self.model.b, self.model.order
+        self._uh = [u_m, *self._uh[:-1]]
+        y = sum(b[j] * self._uh[j] for j in range(n)) - sum(a[j] * self._yh[j] for j in range(n))
+        self._yh = [y, *self._yh[:-1]]
 
 
 def regression_vector(y_past_rad: npt.ArrayLike, u_past_m: npt.ArrayLike) -> FloatArray:

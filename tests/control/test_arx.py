@@ -11,6 +11,7 @@ from control.arx import (
     TABLE6_THETA,
     ArxHistory,
     ArxModel,
+    ArxPlant,
     paper_fs_zoh,
     regression_vector,
 )
@@ -64,6 +65,26 @@ def test_regression_vector_predicts_eq23(order: int) -> None:
         np.testing.assert_array_equal(psi, regression_vector(ypast, upast))
         assert psi @ m.theta == pytest.approx(y[k], abs=1e-12)     # Eq. (26) with the true θ
         hist.push(y[k], u[k])
+
+
+@pytest.mark.parametrize("order", [1, 2, 5])
+def test_plant_steps_through_what_simulate_runs(order: int) -> None:
+    rng = np.random.default_rng(10 + order)
+    m = ArxModel(a=tuple(rng.normal(size=order) * 0.2), b=tuple(rng.normal(size=order)))
+    u = rng.normal(size=40)
+    plant = ArxPlant(m)
+    seen = []
+    for uk in u:
+        seen.append(plant.yaw_rad)      # y(k), before u(k) is held
+        plant.step(float(uk))
+    np.testing.assert_array_equal(seen, m.simulate(u))
+
+
+def test_plant_starts_at_rest_at_y0() -> None:
+    plant = ArxPlant(paper_fs_zoh(), y0_rad=0.2)
+    for _ in range(20):
+        plant.step(0.0)
+    assert plant.yaw_rad == pytest.approx(0.2, abs=1e-12)   # F(z) has a pole at 1: a held output stays
 
 
 def test_history_fill_pads_with_last_value() -> None:

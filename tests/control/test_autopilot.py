@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from control.arx import TABLE4_THETA, paper_fs_zoh
+from control.arx import TABLE4_THETA, ArxPlant, paper_fs_zoh
 from control.autopilot import Autopilot, AutopilotConfig
 from control.mpc import MpcWeights
 
@@ -19,28 +19,10 @@ PLANT = paper_fs_zoh()
 EXACT = tuple(PLANT.theta.tolist())
 
 
-class LinearPlant:
-    """Exact ZOH of the paper's F(s): y(k) from u(k-1) …"""
-
-    def __init__(self, y0: float = 0.0) -> None:
-        self.yh = [y0] * 5
-        self.uh = [0.0] * 5
-
-    @property
-    def y(self) -> float:
-        return self.yh[0]
-
-    def step(self, u: float) -> None:
-        a, b = PLANT.a, PLANT.b
-        self.uh = [u, *self.uh[:-1]]
-        y = sum(b[j] * self.uh[j] for j in range(5)) - sum(a[j] * self.yh[j] for j in range(5))
-        self.yh = [y, *self.yh[:-1]]
-
-
-def _run(ap: Autopilot, plant: LinearPlant, n: int) -> list:
+def _run(ap: Autopilot, plant: ArxPlant, n: int) -> list:
     out = []
     for _ in range(n):
-        s = ap.step(plant.y)
+        s = ap.step(plant.yaw_rad)
         plant.step(s.u_m)
         out.append(s)
     return out
@@ -55,7 +37,7 @@ def _assert_bounds(steps: list, u0: float = 0.0) -> None:
 @pytest.mark.parametrize("backend", ["osqp", "daqp"])
 def test_closed_loop_30deg_step_respects_bounds_and_tracks(backend: str) -> None:
     ap = Autopilot(AutopilotConfig.paper(theta0=EXACT, backend=backend), ref_yaw_rad=math.radians(30))
-    steps = _run(ap, LinearPlant(), 1500)
+    steps = _run(ap, ArxPlant(PLANT), 1500)
     _assert_bounds(steps)
     assert all(s.mpc.status == "solved" for s in steps)
     yaw = np.degrees([s.estimate.pred_yaw_rad for s in steps[-50:]])
@@ -68,7 +50,7 @@ def test_closed_loop_30deg_step_respects_bounds_and_tracks(backend: str) -> None
 
 def test_recommended_preset_closed_loop() -> None:
     ap = Autopilot(AutopilotConfig.recommended(theta0=EXACT), ref_yaw_rad=math.radians(30))
-    steps = _run(ap, LinearPlant(), 600)
+    steps = _run(ap, ArxPlant(PLANT), 600)
     _assert_bounds(steps)
     assert len(steps[-1].mpc.horizon_u_m) == 50
     yaw = np.degrees([s.estimate.pred_yaw_rad for s in steps[-50:]])
@@ -78,16 +60,16 @@ def test_recommended_preset_closed_loop() -> None:
 def test_weight_change_applies_at_next_step_without_new_solver() -> None:
     cfg = AutopilotConfig.paper(theta0=EXACT)
     a, b = Autopilot(cfg, math.radians(0.5)), Autopilot(cfg, math.radians(0.5))
-    pa, pb = LinearPlant(), LinearPlant()
+    pa, pb = ArxPlant(PLANT), ArxPlant(PLANT)
     for _ in range(30):
-        sa, sb = a.step(pa.y), b.step(pb.y)
+        sa, sb = a.step(pa.yaw_rad), b.step(pb.yaw_rad)
         assert sa.u_m == sb.u_m
         pa.step(sa.u_m)
         pb.step(sb.u_m)
     solver = a._mpc._backend
     a.set_weights(1.0, 5.0)
     assert a.weights == MpcWeights(1.0, 5.0)
-    sa, sb = a.step(pa.y), b.step(pb.y)
+    sa, sb = a.step(pa.yaw_rad), b.step(pb.yaw_rad)
     assert abs(sb.u_m - sb.mpc.horizon_u_m[0]) < 1e-15 and abs(sb.u_m) < 0.9 * U_MAX   # not saturated
     assert abs(sa.u_m - sb.u_m) > 1e-7
     assert a._mpc._backend is solver
@@ -100,7 +82,7 @@ def test_weight_change_applies_at_next_step_without_new_solver() -> None:
 
 def test_manual_slews_at_rate_limit_and_off_holds() -> None:
     ap = Autopilot(AutopilotConfig.paper(theta0=EXACT))
-    plant = LinearPlant()
+    plant = ArxPlant(PLANT)
     ap.set_manual(0.00125)
     assert ap.mode == "manual" and ap.manual_u_m == 0.00125
     steps = _run(ap, plant, 20)
@@ -121,21 +103,21 @@ def test_manual_slews_at_rate_limit_and_off_holds() -> None:
     assert ap.mode == "off"
     # back to auto: the first move is counted against the last applied command
     ap.set_mode("auto")
-    s = ap.step(plant.y)
+    s = ap.step(plant.yaw_rad)
     assert abs(s.u_m - 0.00125) <= DU_MAX * (1 + 1e-12) and s.mpc.status == "solved"
 
 
 def test_estimator_runs_with_mpc_off() -> None:
     """The paper's calibration phase: MPC off, the estimator learns from the applied commands."""
     ap = Autopilot(AutopilotConfig.paper(p0=1e9))
-    plant = LinearPlant()
+    plant = ArxPlant(PLANT)
     rng = np.random.default_rng(4)
     theta0 = np.array(ap.theta)
     errs = []
     for k in range(600):
         if k % 15 == 0:
             ap.set_manual(float(rng.uniform(-1.5e-3, 1.5e-3)))
-        s = ap.step(plant.y)
+        s = ap.step(plant.yaw_rad)
         plant.step(s.u_m)
         if s.estimate.err_rad is not None:
             errs.append(abs(s.estimate.err_rad))
@@ -146,7 +128,7 @@ def test_estimator_runs_with_mpc_off() -> None:
 
 def test_non_finite_yaw_holds_and_is_skipped() -> None:
     ap = Autopilot(AutopilotConfig.paper(theta0=EXACT), ref_yaw_rad=0.3)
-    plant = LinearPlant()
+    plant = ArxPlant(PLANT)
     _run(ap, plant, 30)
     u_before = ap.u_m
     s = ap.step(math.nan)
@@ -159,9 +141,9 @@ def test_non_finite_yaw_holds_and_is_skipped() -> None:
     assert ap.theta == theta
     _run(ap, plant, 3)
     assert ap.theta != theta                   # learning resumes
-    assert ap.step(plant.y).estimate.skipped == 1
+    assert ap.step(plant.yaw_rad).estimate.skipped == 1
     # other numeric types are accepted; a non-number is a missing sample, never an exception
-    assert ap.step(np.float32(plant.y)).mpc.status == "solved"
+    assert ap.step(np.float32(plant.yaw_rad)).mpc.status == "solved"
     s = ap.step("north")  # type: ignore[arg-type]
     assert s.mpc.status == "held" and s.estimate.skipped == 2
 
@@ -184,7 +166,7 @@ def test_reference_is_wrapped_and_taken_nearest() -> None:
 
 def test_configure_estimator_order_forgetting_adapting_reset() -> None:
     ap = Autopilot(AutopilotConfig.paper(theta0=TABLE4_THETA))
-    plant = LinearPlant()
+    plant = ArxPlant(PLANT)
     _run(ap, plant, 20)
     solver = ap._mpc._backend
     ap.configure_estimator(order=2, forgetting=0.99)
@@ -234,7 +216,7 @@ def test_closed_loop_never_violates_bounds(w1: float, w2: float, ref_deg: float,
                                            switch: int, backend: str) -> None:
     ap = Autopilot(AutopilotConfig.paper(theta0=EXACT, weights=MpcWeights(w1, w2), backend=backend),
                    ref_yaw_rad=math.radians(ref_deg))
-    plant = LinearPlant(y0=0.2)
+    plant = ArxPlant(PLANT, y0_rad=0.2)
     steps = _run(ap, plant, switch)
     ap.set_manual(manual_mm * 1e-3)
     steps += _run(ap, plant, 10)
