@@ -46,7 +46,6 @@ from sim.plant import SimulatedGlider
 
 DT_S = 0.1  # control interval (s), Sec. 5.1
 DEG = math.pi / 180.0
-U_MAX_M = 0.005  # Eq. (33)
 DU_MAX_M = 0.0001  # Eq. (34)
 HORIZON = 5  # p, Sec. 4
 PROGRESS_STEPS = 200  # steps between two progress calls of run()
