@@ -309,6 +309,11 @@ def run(spec: RunSpec, params: GliderParams, rng: np.random.Generator, theta0: F
     return _open_loop(spec, params, rng, theta0, drive, progress)
 
 
+def _as_tuple(theta0: FloatArray | None) -> tuple[float, ...] | None:
+    """θ(0) as the settings take it (a tuple of floats), None kept."""
+    return None if theta0 is None else tuple(float(v) for v in theta0)
+
+
 def _empty(spec: RunSpec, n: int, theta0: FloatArray | None) -> Trace:
     nan = np.full(n, np.nan)
     m = 2 * spec.order
@@ -344,7 +349,7 @@ def _open_loop(spec: RunSpec, params: GliderParams, rng: np.random.Generator, th
     tr = _empty(spec, n, theta0)
     plant = SimulatedGlider(params, spec.env, rng, dt_s=DT_S)
     main = RlsEstimator(RlsSettings(order=spec.order,
-                                    theta0=None if theta0 is None else tuple(float(v) for v in theta0)))
+                                    theta0=_as_tuple(theta0)))
     hist = ArxHistory(spec.order)
     extras = [(extra_label(o, p0), RlsEstimator(RlsSettings(order=o, p0=p0, trace_max=max(1e10, 1e3 * p0))),
                ArxHistory(o)) for o, p0 in spec.extra]
@@ -515,7 +520,7 @@ def _mpc_loop(spec: RunSpec, params: GliderParams, rng: np.random.Generator, the
     tr = _empty(spec, n, theta0)
     plant = SimulatedGlider(params, spec.env, rng, dt_s=DT_S)
     common = {"order": spec.order, "weights": MpcWeights(w1=spec.w1, w2=spec.w2),
-              "theta0": None if theta0 is None else tuple(float(v) for v in theta0)}
+              "theta0": _as_tuple(theta0)}
     cfg = (AutopilotConfig.paper(horizon=HORIZON, **common) if spec.pilot == "paper"
            else AutopilotConfig.recommended(**common))
     pilot = Autopilot(cfg, ref_yaw_rad=spec.reference.at(0.0))
