@@ -278,16 +278,14 @@ class Mpc:
         self._DtD = np.asfortranarray(self._Dx.T @ self._Dx)
         self._tr_dtd = float(np.trace(self._DtD))
         self._Dtd0 = self._Dx.T @ self._d0
-        self._box_rows, self._rate_rows = box_rows, rate_rows
         self.A_con = np.asfortranarray(np.vstack([S[box_rows], self._Dx[rate_rows]]))  # Eqs. (33)-(34)
-        self._lo0 = np.concatenate([np.full(len(box_rows), -s.u_max_m), np.full(len(rate_rows), -s.du_max_m)])
-        self._hi0 = -self._lo0
+        lo0 = np.concatenate([np.full(len(box_rows), -s.u_max_m), np.full(len(rate_rows), -s.du_max_m)])
         self._cu = np.concatenate([s0[box_rows], self._d0[rate_rows]])  # bounds shift by -cu·u(k-1)
         m = s.n_decisions
         n_con = self.A_con.shape[0]
         # the QP is held in solver units: ξ = x / X_SCALE_M (mm), cost divided by trace(H)/m (mean diag 1)
-        self._lo0s = self._lo0 / X_SCALE_M
-        self._hi0s = self._hi0 / X_SCALE_M
+        self._lo0s = lo0 / X_SCALE_M
+        self._hi0s = -lo0 / X_SCALE_M
         self._cus = self._cu / X_SCALE_M
         self._d0d0 = float(self._d0 @ self._d0)
         self._k = 1.0
@@ -298,7 +296,6 @@ class Mpc:
         self._Gx = self.predictor.G if self._identity else np.zeros((p, m), order="F")
         self._y0 = self.predictor.y_free if self._identity else np.zeros(p)
         self._cy = np.zeros(p)
-        self._ybuf = np.zeros(p)
         self._Hs = np.zeros((m, m))                          # replaced by a new array at every build
         self._fs = np.zeros(m)
         self._tmp_c = np.zeros(n_con)
