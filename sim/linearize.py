@@ -15,6 +15,7 @@ import numpy.typing as npt
 import scipy.optimize
 import scipy.signal
 
+from control.arx import FS_DEN, FS_NUM
 from sim.dynamics import state_derivative
 from sim.integrate import NonFiniteStateError, rk4_interval
 from sim.params import FloatArray, GliderParams
@@ -95,10 +96,9 @@ class Linearization:
 
 
 def paper_tf_s() -> tuple[FloatArray, FloatArray]:
-    """The paper's printed F(s) of Eq. (21) as (num, den), highest power first (rad/m)."""
-    num = np.array([-25.38, -253.2, -140.6, -2.998])
-    den = np.array([1.0, 12.55, 27.34, 13.69, 1.194, 0.0])
-    return num, den
+    """The paper's printed F(s) of Eq. (21) as (num, den), highest power first (rad/m): new arrays of
+    ``control.arx.FS_NUM`` and ``FS_DEN``, where the coefficients are written once."""
+    return np.array(FS_NUM), np.array(FS_DEN)
 
 
 def paper_tf_z() -> tuple[FloatArray, FloatArray]:
