@@ -15,7 +15,14 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import argparse
 import importlib
 import logging
+import threading
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    import zenoh
+
+    from server.bus import ZenohOptions
 
 # subcommand -> module under server.cli (a module per command keeps each one small and owned).
 COMMANDS: dict[str, str] = {
@@ -51,3 +58,27 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     return int(args._run(args))
+
+
+# --- shared by the long-running subcommands (sim, router) ------------------------------------------------------
+def stop_on_signals() -> threading.Event:
+    """An event that SIGINT or SIGTERM sets, so that the subcommand shuts down in order instead of dying."""
+    import signal
+
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    return stop
+
+
+def open_bus(command: str, opts: ZenohOptions) -> zenoh.Session | None:
+    """``server.bus.open_session(opts)``, or ``None`` after printing why not (e.g. the listen port is taken)."""
+    import zenoh
+
+    from server.bus import open_session
+
+    try:
+        return open_session(opts)
+    except zenoh.ZError as exc:
+        print(f"glider {command}: zenoh: {exc}")
+        return None

@@ -13,25 +13,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import signal
-    import threading
-
-    import zenoh
-
-    from server.bus import open_session, zenoh_options_from_args
+    from server.bus import zenoh_options_from_args
+    from server.cli import open_bus, stop_on_signals
 
     try:
         opts = zenoh_options_from_args(args, mode="router")
     except ValueError as exc:
         print(f"glider router: {exc}")
         return 2
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
-    try:
-        session = open_session(opts)
-    except zenoh.ZError as exc:  # e.g. the listen port is taken
-        print(f"glider router: zenoh: {exc}")
+    stop = stop_on_signals()
+    session = open_bus("router", opts)
+    if session is None:
         return 2
     with session:
         listen = ", ".join(opts.listen) or "Zenoh's default (tcp/[::]:7447)"

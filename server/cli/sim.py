@@ -42,12 +42,9 @@ def fleet_ids(glider_id: str, count: int) -> list[str]:
 
 def run(args: argparse.Namespace) -> int:
     import gc
-    import signal
-    import threading
 
-    import zenoh
-
-    from server.bus import open_session, zenoh_options_from_args
+    from server.bus import zenoh_options_from_args
+    from server.cli import open_bus, stop_on_signals
     from server.vehicle import VehicleOptions, start_fleet
 
     try:
@@ -58,13 +55,9 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"glider sim: {exc}")
         return 2
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
-    try:
-        session = open_session(zopts)
-    except zenoh.ZError as exc:  # e.g. the listen port is taken
-        print(f"glider sim: zenoh: {exc}")
+    stop = stop_on_signals()
+    session = open_bus("sim", zopts)
+    if session is None:
         return 2
     with session:
         try:
