@@ -205,12 +205,7 @@ class Inbox(Generic[T]):
 
     def offer(self, item: T) -> bool:
         """Enqueue ``item``; ``False`` (and counted as dropped) if the inbox is full."""
-        with self._lock:
-            if len(self._items) >= self.capacity:
-                self._dropped += 1
-                return False
-            self._items.append(item)
-            return True
+        return self.offer_from(lambda: item)
 
     def offer_from(self, make: Callable[[], T]) -> bool:
         """Like :meth:`offer`, but build the item only if there is room (a flood then costs a counter bump)."""
