@@ -166,6 +166,12 @@ class _Cmd(_Msg):
     glider: GliderId | None = Field(None, description="the addressee; if given it must be the key's glider")
 
 
+def _check_weight_pair(w1: float, w2: float) -> None:
+    """Refuse w1 = w2 = 0 (the one pair both weight messages forbid beyond each weight's own range)."""
+    if w1 == 0.0 and w2 == 0.0:
+        raise ValueError("w1 and w2 cannot both be 0: the cost of Eq. (32) would vanish")
+
+
 class WeightsCmd(_Cmd):
     type: Literal["weights"]
     w1: Weight
@@ -173,8 +179,7 @@ class WeightsCmd(_Cmd):
 
     @model_validator(mode="after")
     def _not_both_zero(self) -> WeightsCmd:
-        if self.w1 == 0.0 and self.w2 == 0.0:
-            raise ValueError("w1 and w2 cannot both be 0: the cost of Eq. (32) would vanish")
+        _check_weight_pair(self.w1, self.w2)
         return self
 
 
@@ -335,8 +340,7 @@ class WeightsBody(_Msg):
 
     @model_validator(mode="after")
     def _not_both_zero(self) -> WeightsBody:
-        if self.w1 == 0.0 and self.w2 == 0.0:
-            raise ValueError("w1 and w2 cannot both be 0: the cost of Eq. (32) would vanish")
+        _check_weight_pair(self.w1, self.w2)
         return self
 
 
