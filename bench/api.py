@@ -3,9 +3,9 @@
 Processes (so that no measurement shares a GIL with what it measures):
 
 * the service: ``glider serve`` (uvicorn + FleetView), listening on a loopback Zenoh endpoint;
-* the bus side, one subprocess each: N real simulated vehicles at 10 Hz (``server.vehicle.start_fleet``, which
-  stamps ``wall_time`` as it builds each record, just before the put) plus one more for the ack round trip;
-  and an immediate ack responder;
+* the bus side, one subprocess each: N real simulated vehicles at 10 Hz
+  (``server.vehicle.runtime.start_fleet``, which stamps ``wall_time`` as it builds each record, just before the
+  put) plus one more for the ack round trip; and an immediate ack responder;
 * this process: a WebSocket client of ``/api/stream`` (every glider) and, as the **baseline** of the same run, a
   plain Zenoh subscriber of the same telemetry: the service's cost is the WebSocket latency over that.
 
@@ -65,7 +65,7 @@ def fleet_side(endpoint: str, n_gliders: int, ready: Any, done: Any) -> None:
     import gc
 
     from server.bus import ZenohOptions, open_session
-    from server.vehicle import start_fleet
+    from server.vehicle.runtime import start_fleet
 
     with open_session(ZenohOptions(connect=(endpoint,))) as session:
         fleet = start_fleet(session, [ACK_REAL, *(f"b{i:03d}" for i in range(n_gliders))], scenario="calm",

@@ -89,7 +89,7 @@ def run_experiments(names: Iterable[str], out: Path, *, seed: int = 0, quick: bo
         run_wall_s -= t_start
     total_wall_s = time.perf_counter() - t_start
     if report:
-        from server.report import write_docs, write_report
+        from server.experiments.report import write_docs, write_report
 
         timing = {"runs_wall_s": run_wall_s, "total_wall_s": total_wall_s, "workers": workers,
                   "steps": sum(s.steps for s in wanted.values()), "paper_start": paper_start}
@@ -103,9 +103,10 @@ def _warm_up() -> None:
     """Import the writers and load the compiled plant kernel once, before the workers are forked."""
     import rerun  # noqa: F401
 
-    import server.report
-    import server.telemetry_csv
-    import server.viz  # noqa: F401
+    import server.experiments.figures
+    import server.experiments.report
+    import server.records.rerun_sink
+    import server.records.telemetry_csv  # noqa: F401
     from sim.plant import SimulatedGlider
 
     SimulatedGlider().step(0.0)
@@ -212,9 +213,9 @@ def _bar(total: int, enabled: bool) -> Any:
 def write_experiment(name: str, own: list[Trace], providing: dict[str, Trace], out_dir: Path, seed: int,
                      quick: bool, epoch: float) -> dict[str, Any]:
     """telemetry.csv, recording.rrd, figures and summary.json of one experiment; returns the summary."""
-    from server.experiment_summary import summarize
-    from server.report import figures
-    from server.telemetry_csv import TelemetryCsvWriter, read_telemetry_csv
+    from server.experiments.figures import figures
+    from server.experiments.summary import summarize
+    from server.records.telemetry_csv import TelemetryCsvWriter, read_telemetry_csv
 
     out_dir.mkdir(parents=True, exist_ok=True)
     with TelemetryCsvWriter(out_dir / "telemetry.csv") as writer:
@@ -237,7 +238,7 @@ def trace_columns(tr: Trace, experiment: str, epoch: float) -> dict[str, list[An
     ``wall_time`` = epoch + t (a simulated dive at real time). Every column of the header is filled."""
     import numpy as np
 
-    from server.telemetry_csv import MAX_ORDER, telemetry_columns
+    from server.records.telemetry_csv import MAX_ORDER, telemetry_columns
     from sim.experiments import HORIZON, wrapped
 
     spec, n, size = tr.spec, tr.order, tr.t_s.size
@@ -274,7 +275,7 @@ def trace_columns(tr: Trace, experiment: str, epoch: float) -> dict[str, list[An
 
 
 def trace_signals(tr: Trace) -> tuple[dict[str, Any], dict[str, Any]]:
-    """The Rerun signals of a run (the entities of :class:`server.viz.RerunSink`), as arrays."""
+    """The Rerun signals of a run (the entities of :class:`server.records.rerun_sink.RerunSink`), as arrays."""
     from sim.experiments import wrapped
 
     n = tr.order
@@ -304,7 +305,7 @@ def schedule_notes(spec: RunSpec) -> list[tuple[float, str]]:
 def write_recording(path: Path, name: str, own: list[Trace], seed: int, epoch: float) -> None:
     import rerun as rr
 
-    from server.viz import RerunSink, blueprint
+    from server.records.rerun_sink import RerunSink, blueprint
 
     rec = rr.RecordingStream("glider_steering", recording_id=f"experiment-{name}-seed{seed}")
     rec.save(path, default_blueprint=blueprint([tr.spec.glider for tr in own]))

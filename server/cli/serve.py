@@ -26,7 +26,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def settings_from_args(args: argparse.Namespace) -> Any:
     """``Settings`` from the environment, overridden by the options given, with a token (generated if need be)."""
-    from server.settings import Settings
+    from server.service.settings import Settings
 
     overrides = {k: getattr(args, k) for k in ("host", "port", "token") if getattr(args, k, None) is not None}
     return Settings(**overrides).with_token()
@@ -69,8 +69,8 @@ def serve_app(app: Any, settings: Any) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
-    from server.app import create_app
     from server.bus import open_session, zenoh_options_from_args
+    from server.service.app import create_app
 
     settings = settings_from_args(args)
     with open_session(zenoh_options_from_args(args)) as session:

@@ -45,7 +45,7 @@ def run(args: argparse.Namespace) -> int:
 
     from server.bus import zenoh_options_from_args
     from server.cli import open_bus, stop_on_signals
-    from server.vehicle import VehicleOptions, start_fleet
+    from server.vehicle.runtime import VehicleOptions, start_fleet
 
     try:
         ids = fleet_ids(args.glider_id, args.count)

@@ -27,10 +27,10 @@ def glider_ids(n: int) -> list[str]:
 def run(args: argparse.Namespace) -> int:
     import gc
 
-    from server.app import create_app
     from server.bus import open_session, zenoh_options_from_args
     from server.cli.serve import serve_app, settings_from_args
-    from server.vehicle import start_fleet
+    from server.service.app import create_app
+    from server.vehicle.runtime import start_fleet
 
     if not 1 <= args.gliders <= 1000:
         raise SystemExit("--gliders must be within 1..1000")

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from server.cli.experiment import NAMES
-from server.telemetry_csv import read_telemetry_csv, telemetry_columns
+from server.records.telemetry_csv import read_telemetry_csv, telemetry_columns
 from sim import experiments as ex
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"

@@ -1,8 +1,8 @@
 """The operator service's REST and WebSocket API against a real uvicorn server and real vehicles on Zenoh.
 
 One module-scoped system: a service session listening on a free loopback port, a vehicle session connected to
-it running simulated gliders (``server.vehicle.start_fleet``), and the app served by uvicorn on another free
-port. Every route is exercised over HTTP/WebSocket, with the auth and validation cases.
+it running simulated gliders (``server.vehicle.runtime.start_fleet``), and the app served by uvicorn on another
+free port. Every route is exercised over HTTP/WebSocket, with the auth and validation cases.
 """
 from __future__ import annotations
 
@@ -23,12 +23,12 @@ from fastapi.testclient import TestClient
 from support import free_port, wait_for
 from websockets.sync.client import connect as ws_connect
 
-from server.app import create_app
 from server.bus import ZenohOptions, open_session
-from server.fleet import StreamClient
-from server.history import ChangeHistory
 from server.schema import U_MAX_M, WEIGHT_MAX, AckEvent, alive_key, cmd_key, event_key, telemetry_key
-from server.settings import Settings
+from server.service.app import create_app
+from server.service.fleet import StreamClient
+from server.service.history import ChangeHistory
+from server.service.settings import Settings
 
 pytestmark = pytest.mark.timeout(90)
 
@@ -59,7 +59,7 @@ class ServiceThread:
 
 @pytest.fixture(scope="module")
 def system() -> Iterator[dict[str, Any]]:
-    from server.vehicle import start_fleet  # the real vehicle: only the tests and `glider up` import it
+    from server.vehicle.runtime import start_fleet  # the real vehicle: only the tests and `glider up` import it
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     with open_session(ZenohOptions(listen=(endpoint,))) as service_bus, \

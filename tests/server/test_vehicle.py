@@ -1,4 +1,4 @@
-"""server.vehicle on real Zenoh sessions (loopback, multicast off), with the real simulator and autopilot.
+"""server.vehicle.runtime on real Zenoh sessions (loopback, multicast off), with the real simulator and autopilot.
 
 The vehicle is stepped by hand here (``Vehicle.step``) so each test controls exactly which step a command
 reaches (commands are answered on receipt by the vehicle's own desk thread and applied at the next step); the
@@ -23,8 +23,8 @@ from support import free_port
 
 from control.autopilot import Autopilot
 from server import bus, schema
-from server.plant import SimPlant
-from server.vehicle import Vehicle, VehicleOptions, pilot_config, start_fleet
+from server.vehicle.plant import SimPlant
+from server.vehicle.runtime import Vehicle, VehicleOptions, pilot_config, start_fleet
 
 pytestmark = pytest.mark.timeout(90)
 

@@ -1,4 +1,5 @@
-"""Commands acknowledged on receipt and applied at the next control step (server.command_desk, server.vehicle).
+"""Commands acknowledged on receipt and applied at the next control step (server.vehicle.command_desk,
+server.vehicle.runtime).
 
 A real fleet (``start_fleet``) on real Zenoh sessions, driven by a gated clock: the scheduler thread parks
 before every tick until the test lets it run, so "the ack arrived before the next control step" is a fact the
@@ -16,8 +17,8 @@ from test_vehicle import Collector, make_vehicle, sessions, wait_for  # noqa: F4
 from control.autopilot import Autopilot, AutopilotConfig
 from control.mpc import MpcWeights
 from server import bus, schema
-from server.command_desk import PilotSettings
-from server.vehicle import Fleet, VehicleOptions, start_fleet
+from server.vehicle.command_desk import PilotSettings
+from server.vehicle.runtime import Fleet, VehicleOptions, start_fleet
 
 pytestmark = pytest.mark.timeout(90)
 

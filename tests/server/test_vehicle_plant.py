@@ -1,4 +1,5 @@
-"""server.plant: the simulator behind the Plant protocol (the real sim.plant.SimulatedGlider underneath)."""
+"""server.vehicle.plant: the simulator behind the Plant protocol (the real sim.plant.SimulatedGlider
+underneath)."""
 from __future__ import annotations
 
 import math
@@ -6,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from server.plant import Plant, PlantSample, SimPlant
+from server.vehicle.plant import Plant, PlantSample, SimPlant
 
 
 def run(plant: SimPlant, steps: int, u_m: float = 0.0) -> PlantSample:

@@ -1,4 +1,4 @@
-"""server.scheduler.Scheduler on an injected clock: ten minutes of deadlines in well under a second."""
+"""server.vehicle.scheduler.Scheduler on an injected clock: ten minutes of deadlines in well under a second."""
 from __future__ import annotations
 
 import threading
@@ -7,7 +7,7 @@ import time
 import numpy as np
 import pytest
 
-from server.scheduler import MonotonicClock, Scheduler
+from server.vehicle.scheduler import MonotonicClock, Scheduler
 
 pytestmark = pytest.mark.timeout(60)
 

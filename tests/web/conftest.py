@@ -1,8 +1,8 @@
 """Browser tests of the control panel: headless Debian Chromium (pytest-playwright) against a real service.
 
 The service runs under uvicorn on a free loopback port, on a Zenoh session that a real simulated vehicle
-(``server.vehicle.start_fleet``) joins over loopback TCP. Without ``/usr/bin/chromium`` the browser tests fail
-when ``CI`` is set and are skipped otherwise.
+(``server.vehicle.runtime.start_fleet``) joins over loopback TCP. Without ``/usr/bin/chromium`` the browser tests
+fail when ``CI`` is set and are skipped otherwise.
 """
 from __future__ import annotations
 
@@ -18,9 +18,9 @@ import pytest
 import uvicorn
 from support import free_port, wait_for
 
-from server.app import create_app
 from server.bus import ZenohOptions, open_session
-from server.settings import Settings
+from server.service.app import create_app
+from server.service.settings import Settings
 
 CHROMIUM = Path("/usr/bin/chromium")
 CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
@@ -50,7 +50,7 @@ def browser_context_args(browser_context_args: dict[str, Any]) -> dict[str, Any]
 @pytest.fixture(scope="module")
 def service() -> Iterator[dict[str, Any]]:
     """The service on a free port and one real simulated glider ``wa`` on the bus."""
-    from server.vehicle import start_fleet  # the real vehicle: only the tests and `glider up` import it
+    from server.vehicle.runtime import start_fleet  # the real vehicle: only the tests and `glider up` import it
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     port = free_port()

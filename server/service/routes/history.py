@@ -5,8 +5,8 @@ from typing import Annotated
 
 from fastapi import APIRouter, Query
 
-from server.history import ChangeRecord
-from server.routes.deps import HistoryDep
+from server.service.history import ChangeRecord
+from server.service.routes.deps import HistoryDep
 
 router = APIRouter(tags=["history"])
 

@@ -1,8 +1,8 @@
 """What the vehicle loop steers: the :class:`Plant` protocol, and :class:`SimPlant`, the simulator behind it.
 
-The vehicle loop (``server.vehicle``) only ever calls ``measure()`` then ``apply(u_m)`` once per control step,
-and ``restart_dive()`` when a dive reached its maximum depth. The serial bridge to real hardware implements the
-same protocol later: ``measure()`` returns the board's latest readings (``None`` for what it cannot know, or
+The vehicle loop (``server.vehicle.runtime``) only ever calls ``measure()`` then ``apply(u_m)`` once per control
+step, and ``restart_dive()`` when a dive reached its maximum depth. The serial bridge to real hardware implements
+the same protocol later: ``measure()`` returns the board's latest readings (``None`` for what it cannot know, or
 ``None`` for the whole sample when no fresh reading arrived this step) and ``apply()`` sends the y_G command.
 """
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""server.telemetry_csv: columns derived from the schema, flushed rows, exact round trip, clear errors."""
+"""server.records.telemetry_csv: columns derived from the schema, flushed rows, exact round trip, clear errors."""
 from __future__ import annotations
 
 import io
@@ -6,8 +6,14 @@ from pathlib import Path
 
 import pytest
 
+from server.records.telemetry_csv import (
+    MAX_ORDER,
+    TelemetryCsvWriter,
+    read_telemetry_csv,
+    rows_to_text,
+    telemetry_columns,
+)
 from server.schema import Estimate, MpcInfo, Telemetry
-from server.telemetry_csv import MAX_ORDER, TelemetryCsvWriter, read_telemetry_csv, rows_to_text, telemetry_columns
 
 
 def _record(seq: int = 0, order: int = 5, horizon: int = 5) -> Telemetry:

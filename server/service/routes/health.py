@@ -5,7 +5,7 @@ from typing import Any
 
 from fastapi import APIRouter
 
-from server.routes.deps import FleetDep, HistoryDep
+from server.service.routes.deps import FleetDep, HistoryDep
 
 router = APIRouter(tags=["health"])
 

@@ -1,6 +1,6 @@
 """Deadline scheduling: call a tick function at ``t0 + k * period_s`` on an injectable monotonic clock.
 
-The vehicle runtime (:mod:`server.vehicle`) runs one :class:`Scheduler` thread per process, stepping every
+The vehicle runtime (:mod:`server.vehicle.runtime`) runs one :class:`Scheduler` thread per process, stepping every
 vehicle of the fleet once per tick; tests drive it with a fake :class:`Clock`. See docs/interfaces.md
 (Deadline scheduling).
 """

@@ -6,8 +6,8 @@ from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, HTTPException
 
-from server.fleet import FleetView, GliderState
-from server.routes.deps import FleetDep
+from server.service.fleet import FleetView, GliderState
+from server.service.routes.deps import FleetDep
 
 router = APIRouter(tags=["gliders"])
 

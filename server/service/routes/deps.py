@@ -7,8 +7,8 @@ from typing import Annotated
 from fastapi import Depends, HTTPException, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
-from server.fleet import FleetView
-from server.history import ChangeHistory
+from server.service.fleet import FleetView
+from server.service.history import ChangeHistory
 
 _bearer = HTTPBearer(auto_error=False, description="the service's write token (GLIDER_TOKEN or printed at start)")
 

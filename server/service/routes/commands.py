@@ -16,10 +16,6 @@ from typing import Any
 from fastapi import APIRouter, HTTPException, Request
 from pydantic import BaseModel, ConfigDict, Field
 
-from server.fleet import AckTimeout, FleetView
-from server.history import ChangeHistory
-from server.routes.deps import Authorized, FleetDep, HistoryDep, client_label
-from server.routes.gliders import KnownGlider
 from server.schema import (
     Change,
     ControllerBody,
@@ -33,6 +29,10 @@ from server.schema import (
     WeightsBody,
     WeightsCmd,
 )
+from server.service.fleet import AckTimeout, FleetView
+from server.service.history import ChangeHistory
+from server.service.routes.deps import Authorized, FleetDep, HistoryDep, client_label
+from server.service.routes.gliders import KnownGlider
 
 router = APIRouter(tags=["commands"], dependencies=[Authorized])
 

@@ -22,10 +22,10 @@ from fastapi.middleware.cors import CORSMiddleware
 from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
 
-from server.fleet import FleetView
-from server.history import ChangeHistory, ChangeRecord
-from server.routes import commands, docs, gliders, health, history, streams
-from server.settings import Settings
+from server.service.fleet import FleetView
+from server.service.history import ChangeHistory, ChangeRecord
+from server.service.routes import commands, docs, gliders, health, history, streams
+from server.service.settings import Settings
 
 log = logging.getLogger(__name__)
 
@@ -81,7 +81,7 @@ def create_app(
         description="Live telemetry and operator commands for autonomous underwater gliders. "
         "Reads are open; writes need `Authorization: Bearer <token>`.",
         lifespan=lifespan,
-        docs_url=None,  # served by server.routes.docs with local assets
+        docs_url=None,  # served by server.service.routes.docs with local assets
     )
     app.state.settings = settings
     app.state.history = hist

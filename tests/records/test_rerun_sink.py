@@ -1,4 +1,5 @@
-"""server.viz: the Rerun sink writes readable recordings with the schema's entity paths and a blueprint."""
+"""server.records.rerun_sink: the Rerun sink writes readable recordings with the schema's entity paths and a
+blueprint."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -9,8 +10,8 @@ import pytest
 import rerun as rr
 import rerun.blueprint as rrb
 
+from server.records.rerun_sink import RerunSink, blueprint, describe
 from server.schema import AckEvent, Change, Estimate, MpcInfo, NoticeEvent, Telemetry
-from server.viz import RerunSink, blueprint, describe
 
 
 def _record(seq: int, glider: str = "sg-1") -> Telemetry:

@@ -1,6 +1,6 @@
 """The vehicle runtime: plant + autopilot + bus, stepped on a deadline schedule.
 
-One :class:`server.scheduler.Scheduler` thread per process steps every vehicle of the process once per tick
+One :class:`server.vehicle.scheduler.Scheduler` thread per process steps every vehicle of the process once per tick
 (one thread rather than one per vehicle: under the GIL, a hundred threads only add switching). Each control step
 of a vehicle is (STYLE.md §7):
 
@@ -8,7 +8,7 @@ of a vehicle is (STYLE.md §7):
 2. measure the plant, step the autopilot on the measured yaw, apply its command y_G to the plant,
 3. publish one Telemetry record (``seq`` counts records, without gaps).
 
-Commands are acknowledged on receipt (:mod:`server.command_desk`): the Zenoh callback only copies the bytes
+Commands are acknowledged on receipt (:mod:`server.vehicle.command_desk`): the Zenoh callback only copies the bytes
 into a bounded :class:`server.bus.Inbox` (a flood is dropped past the bound, and counted) and rings the
 process's :class:`CommandDesk`, whose thread parses and validates each command against the vehicle's *pending*
 settings (the current ones with every accepted, not yet applied command applied) and puts the ack with its
@@ -42,9 +42,9 @@ from control.angles import wrap_pi
 from control.arx import TABLE4_THETA
 from control.autopilot import Autopilot, AutopilotConfig, PilotStep, paper_sec52_config
 from server import bus, schema
-from server.command_desk import CommandDesk, PilotSettings, apply_command
-from server.plant import Plant, PlantSample, SimPlant, glide_state_for
-from server.scheduler import Clock, Scheduler
+from server.vehicle.command_desk import CommandDesk, PilotSettings, apply_command
+from server.vehicle.plant import Plant, PlantSample, SimPlant, glide_state_for
+from server.vehicle.scheduler import Clock, Scheduler
 from sim.params import GliderParams
 
 # In a fleet's publish burst, the control thread yields the CPU after every YIELD_EVERY records, so that on one
@@ -244,7 +244,7 @@ class Vehicle:
 
     # --- commands: answered by the desk thread on receipt, applied by the control thread ------------------
     def serve_commands(self) -> None:
-        """Answer the queued commands this step's budget allows (desk thread; see server.command_desk)."""
+        """Answer the queued commands this step's budget allows (desk thread; see server.vehicle.command_desk)."""
         with self._lock:
             raws = self.inbox.drain(self._budget)
             self._budget -= len(raws)

@@ -16,8 +16,8 @@ import time
 
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 
-from server.fleet import FleetView, StreamClient
 from server.schema import is_glider_id
+from server.service.fleet import FleetView, StreamClient
 
 router = APIRouter(tags=["streams"])
 

@@ -16,6 +16,7 @@ import numpy as np
 
 from control.energy import inner_mass_work_j
 from sim import experiments as ex
+from sim import metrics as mx
 
 PAPER_TABLE4 = {"a": [-0.58, -0.37, -0.18, -0.0095, 0.16], "b": [-0.080, -0.17, -0.17, -0.13, -0.093]}
 PAPER_TABLE5 = {0.0: 1.48, 0.1: 0.97, 0.2: 5.8e-4, 0.3: 2.9e-6, 0.4: 5.5e-7}  # J, w1 = 1
@@ -32,17 +33,17 @@ def _ab(theta: np.ndarray, order: int) -> dict[str, list[float]]:
 
 def estimator_summary(tr: ex.Trace, t_eval_s: float) -> dict[str, Any]:
     """Sec. 5.1 metrics: final θ (Table 4), convergence times, one-step prediction error (Fig. 9)."""
-    late = ex.window(tr, t_eval_s)
+    late = mx.window(tr, t_eval_s)
     dy = np.r_[0.0, np.diff(tr.yaw_unwrapped_rad)]
-    theta_ls, res_ls = ex.offline_fit(tr, tr.order, t_eval_s)
+    theta_ls, res_ls = mx.offline_fit(tr, tr.order, t_eval_s)
     out: dict[str, Any] = {
         "final": _ab(tr.theta[-1], tr.order),
-        "param_convergence_s": ex.param_convergence_s(tr),
-        "prediction_convergence_s": ex.prediction_convergence_s(tr),
-        "pred_err_rms_rad": ex.rms(tr.err_rad[late]),
+        "param_convergence_s": mx.param_convergence_s(tr),
+        "prediction_convergence_s": mx.prediction_convergence_s(tr),
+        "pred_err_rms_rad": mx.rms(tr.err_rad[late]),
         "pred_err_max_rad": float(np.nanmax(np.abs(tr.err_rad[late]))),
-        "yaw_increment_rms_rad": ex.rms(dy[late]),
-        "pred_err_ratio": ex.rms(tr.err_rad[late]) / ex.rms(dy[late]),
+        "yaw_increment_rms_rad": mx.rms(dy[late]),
+        "pred_err_ratio": mx.rms(tr.err_rad[late]) / mx.rms(dy[late]),
         "yaw_span_rad": float(np.ptp(tr.yaw_unwrapped_rad)),
         "eval_from_s": t_eval_s,
         "offline_ls": {**_ab(theta_ls, tr.order), "residual_rms_rad": res_ls},
@@ -50,34 +51,34 @@ def estimator_summary(tr: ex.Trace, t_eval_s: float) -> dict[str, Any]:
     for order, p0 in tr.spec.extra:
         label = ex.extra_label(order, p0)
         err = tr.extra_err[label]
-        out[label] = {**_ab(tr.extra_theta[label][-1], order), "p0": p0, "pred_err_rms_rad": ex.rms(err[late]),
-                      "pred_err_ratio": ex.rms(err[late]) / ex.rms(dy[late])}
+        out[label] = {**_ab(tr.extra_theta[label][-1], order), "p0": p0, "pred_err_rms_rad": mx.rms(err[late]),
+                      "pred_err_ratio": mx.rms(err[late]) / mx.rms(dy[late])}
     return out
 
 
 def closed_loop_summary(tr: ex.Trace, energy: Callable[[np.ndarray], float] | None = None) -> dict[str, Any]:
     """Tracking, input and vibration metrics of an MPC run (Secs. 5.2-5.4, 6)."""
     spec = tr.spec
-    active = ex.window(tr, spec.active_from_s)
-    err = ex.tracking_error_rad(tr)
+    active = mx.window(tr, spec.active_from_s)
+    err = mx.tracking_error_rad(tr)
     steps = [(t, v) for t, v in spec.reference.steps if t >= spec.active_from_s] or [(spec.active_from_s, 0.0)]
     ends = [t for t, _ in steps[1:]] + [spec.duration_s]
-    settle = [ex.settle_time_s(tr.t_s, err, t0, SETTLE_TOL_RAD, t1)
+    settle = [mx.settle_time_s(tr.t_s, err, t0, SETTLE_TOL_RAD, t1)
               for (t0, _), t1 in zip(steps, ends, strict=True)]
     hold = active.copy()
     for t0, _ in steps:  # steady holds: the first 15 % of the run's span after a reference step is transient
-        hold &= ~ex.window(tr, t0, t0 + TRANSIENT_SHARE * spec.duration_s)
+        hold &= ~mx.window(tr, t0, t0 + TRANSIENT_SHARE * spec.duration_s)
     status = np.array(tr.mpc_status)
     solve = tr.solve_us[np.isfinite(tr.solve_us)]
     out: dict[str, Any] = {
         "order": spec.order, "w1": spec.w1, "w2": spec.w2,
-        "tracking_rms_rad": ex.rms(err[active]),
-        "tracking_hold_rms_rad": ex.rms(err[hold]),
+        "tracking_rms_rad": mx.rms(err[active]),
+        "tracking_hold_rms_rad": mx.rms(err[hold]),
         "tracking_hold_max_rad": float(np.max(np.abs(err[hold]))) if hold.any() else math.nan,
-        "tracking_last_quarter_rms_rad": ex.rms(err[ex.window(tr, 0.75 * spec.duration_s)]),
+        "tracking_last_quarter_rms_rad": mx.rms(err[mx.window(tr, 0.75 * spec.duration_s)]),
         "settle_s": settle,
-        **ex.input_stats(tr, active),
-        "yaw_rate_hf_rms_rad_s": ex.yaw_rate_hf_rms_rad_s(tr, active),
+        **mx.input_stats(tr, active),
+        "yaw_rate_hf_rms_rad_s": mx.yaw_rate_hf_rms_rad_s(tr, active),
         "mpc_solved": int(np.count_nonzero(status == "solved")),
         "mpc_held": int(np.count_nonzero(status == "held")),
         "solve_us_median": float(np.median(solve)) if solve.size else math.nan,
@@ -92,7 +93,7 @@ def closed_loop_summary(tr: ex.Trace, energy: Callable[[np.ndarray], float] | No
 def buoyancy_summary(tr: ex.Trace) -> list[dict[str, float]]:
     """Per buoyancy step (Fig. 11): how far θ moved within a window after it (up to 50 s of 400, ended early
     by a reference step) and the largest tracking error in that window."""
-    err = ex.tracking_error_rad(tr)
+    err = mx.tracking_error_rad(tr)
     span = 50.0 * tr.spec.duration_s / 400.0
     rows = []
     for t0, delta in tr.spec.env.buoyancy_steps:
@@ -118,14 +119,14 @@ def disturbance_summary(tr: ex.Trace) -> dict[str, float]:
     later = [t for t, _ in tr.spec.reference.steps if t > t_end] + [t for t, _ in tr.spec.env.buoyancy_steps
                                                                     if t > t_end]
     t_next = min([*later, tr.spec.duration_s])
-    true_err = ex.tracking_error_rad(tr, measured=False)
-    meas_err = ex.tracking_error_rad(tr)
-    during = ex.window(tr, t_start, t_end + 0.1 * (t_next - t_end))
+    true_err = mx.tracking_error_rad(tr, measured=False)
+    meas_err = mx.tracking_error_rad(tr)
+    during = mx.window(tr, t_start, t_end + 0.1 * (t_next - t_end))
     return {
         "impulse_rad": float(max(abs(a) for _, _, a in impulses)),
         "disturbance_from_s": t_start, "disturbance_to_s": t_end, "window_to_s": t_next,
         "true_yaw_excursion_max_rad": float(np.max(np.abs(true_err[during]))),
-        "recovery_s": ex.settle_time_s(tr.t_s, meas_err, t_end, SETTLE_TOL_RAD, t_next),
+        "recovery_s": mx.settle_time_s(tr.t_s, meas_err, t_end, SETTLE_TOL_RAD, t_next),
         "recovery_tol_rad": SETTLE_TOL_RAD,
     }
 

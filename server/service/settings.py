@@ -12,7 +12,7 @@ from pathlib import Path
 from pydantic import Field, SecretStr
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
-DEFAULT_WEB_DIR = Path(__file__).resolve().parents[1] / "web"
+DEFAULT_WEB_DIR = Path(__file__).resolve().parents[2] / "web"
 
 
 class Settings(BaseSettings):

@@ -1,0 +1,109 @@
+"""Metrics of the experiments' runs: pure functions of a :class:`sim.experiments.Trace` (or of its arrays).
+
+Tracking (RMS, settling time), estimator convergence (of θ̂ and of the one-step prediction), input vibration
+(Δu, reversals, the yaw rate's high-frequency part of Sec. 5.3) and an offline least-squares fit of Eq. (23)
+as the reference for the online estimate.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from control.angles import wrap_pi
+from sim.experiments import DT_S, Trace
+from sim.params import FloatArray
+
+
+def rms(x: FloatArray) -> float:
+    x = np.asarray(x, dtype=np.float64)
+    x = x[np.isfinite(x)]
+    return float(np.sqrt(np.mean(x * x))) if x.size else math.nan
+
+
+def window(tr: Trace, t0_s: float, t1_s: float = math.inf) -> np.ndarray:
+    """Boolean mask of the steps with t0_s <= t < t1_s."""
+    return (tr.t_s >= t0_s) & (tr.t_s < t1_s)
+
+
+def tracking_error_rad(tr: Trace, measured: bool = True) -> FloatArray:
+    """y - r (rad) at each step, of the measured yaw (what the controller sees) or the true 6-DOF yaw."""
+    y = tr.yaw_unwrapped_rad if measured else tr.true_yaw_rad
+    return np.array([wrap_pi(float(v)) for v in y - tr.ref_yaw_rad])
+
+
+def settle_time_s(t_s: FloatArray, err: FloatArray, t_from_s: float, tol: float,
+                  t_to_s: float = math.inf) -> float:
+    """Time after ``t_from_s`` until |err| <= tol for good (up to ``t_to_s``); NaN if it never settles."""
+    mask = (t_s >= t_from_s) & (t_s < t_to_s)
+    ts, e = t_s[mask], np.abs(err[mask])
+    if ts.size == 0 or e[-1] > tol:
+        return math.nan
+    outside = np.nonzero(e > tol)[0]
+    return 0.0 if outside.size == 0 else float(ts[outside[-1]] + DT_S - t_from_s)
+
+
+def param_convergence_s(tr: Trace, rel_tol: float = 0.1) -> float:
+    """Earliest t after which ||θ(t) - θ_final|| <= rel_tol ||θ_final|| for the rest of the run."""
+    final = tr.theta[-1]
+    dist = np.linalg.norm(tr.theta - final, axis=1) / max(float(np.linalg.norm(final)), 1e-300)
+    outside = np.nonzero(dist > rel_tol)[0]
+    return 0.0 if outside.size == 0 else float(tr.t_s[min(outside[-1] + 1, tr.t_s.size - 1)])
+
+
+def prediction_convergence_s(tr: Trace, ratio: float = 1.0, window_s: float = 5.0) -> float:
+    """Earliest t after which the one-step prediction error's RMS over every ``window_s`` window stays below
+    ``ratio`` times the RMS of the yaw increment Δy in that window (ratio 1: better than "y(k) = y(k-1)")."""
+    w = max(1, round(window_s / DT_S))
+    e2 = np.nan_to_num(tr.err_rad) ** 2
+    dy2 = np.r_[0.0, np.diff(tr.yaw_unwrapped_rad)] ** 2
+    ker = np.ones(w) / w
+    e_rms = np.sqrt(np.convolve(e2, ker, mode="valid"))
+    dy_rms = np.sqrt(np.convolve(dy2, ker, mode="valid"))
+    bad = np.nonzero(e_rms > ratio * dy_rms)[0]
+    if bad.size == 0:
+        return 0.0
+    if bad[-1] == e_rms.size - 1:
+        return math.nan
+    return float(tr.t_s[bad[-1] + w])
+
+
+def input_stats(tr: Trace, mask: np.ndarray | None = None) -> dict[str, float]:
+    """|u| and |Δu| extremes and the vibration measures of the input over ``mask`` (default: all).
+
+    ``du_rms_m``: RMS of Δu(k) = u(k) - u(k-1); ``reversals_per_min``: sign changes of Δu per minute, moves
+    under 1 µm ignored (a still mass does not reverse).
+    """
+    u = tr.u_m if mask is None else tr.u_m[mask]
+    du = np.diff(u)
+    moving = du[np.abs(du) > 1e-6]
+    reversals = int(np.count_nonzero(np.diff(np.sign(moving)) != 0)) if moving.size > 1 else 0
+    minutes = max(u.size * DT_S / 60.0, 1e-9)
+    return {
+        "u_abs_max_m": float(np.max(np.abs(u))) if u.size else math.nan,
+        "du_abs_max_m": float(np.max(np.abs(du))) if du.size else 0.0,
+        "du_rms_m": rms(du),
+        "reversals_per_min": reversals / minutes,
+    }
+
+
+def yaw_rate_hf_rms_rad_s(tr: Trace, mask: np.ndarray | None = None, cutoff_s: float = 5.0) -> float:
+    """RMS (rad/s) of the high-frequency part of the true yaw rate: r minus its centred ``cutoff_s`` moving
+    mean (periods shorter than about ``cutoff_s`` s): the "trembling" of Sec. 5.3."""
+    rate = np.gradient(tr.true_yaw_rad, DT_S)
+    w = max(1, round(cutoff_s / DT_S)) | 1
+    pad = np.pad(rate, w // 2, mode="edge")
+    smooth = np.convolve(pad, np.ones(w) / w, mode="valid")
+    hf = rate - smooth
+    return rms(hf if mask is None else hf[mask])
+
+
+def offline_fit(tr: Trace, order: int, t0_s: float) -> tuple[FloatArray, float]:
+    """Batch least-squares θ of Eq. (23) on the run's data from ``t0_s`` on, and its residual RMS (rad):
+    the best an ARX model of that order can do on the same data (a reference for the online estimate)."""
+    y, u = tr.yaw_unwrapped_rad, tr.u_m
+    k0 = max(order, round(t0_s / DT_S))
+    rows = [np.r_[y[k - 1::-1][:order], u[k - 1::-1][:order]] for k in range(k0, y.size)]
+    phi, target = np.array(rows), y[k0:]
+    theta, *_ = np.linalg.lstsq(phi, target, rcond=None)
+    return theta, rms(target - phi @ theta)
