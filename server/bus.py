@@ -4,6 +4,10 @@ Every process of the system opens its session through :func:`open_session` with 
 from the command line by :func:`add_zenoh_arguments` / :func:`zenoh_options_from_args`. Options apply on top of an
 optional Zenoh configuration file (``--zenoh-config``); the command line wins over the file.
 
+A secured bus (``docs/operations.md``) adds user/password authentication: ``--zenoh-user NAME`` with
+``--zenoh-password-file FILE`` (the password is read from a file, never from the command line, and never logged),
+and TLS or mTLS and the router's access control through a configuration file (templates in ``deploy/zenoh/``).
+
 Multicast scouting is **off** unless asked for, with ``--zenoh-scout`` or with
 ``scouting: {multicast: {enabled: true}}`` in the configuration file (Zenoh's own default is on; ours is off).
 Sessions find each other through explicit ``--zenoh-connect`` / ``--zenoh-listen`` endpoints, a router, or gossip
@@ -20,6 +24,8 @@ import argparse
 import collections
 import json
 import logging
+import os
+import stat
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -57,6 +63,9 @@ class ZenohOptions:
         A Zenoh JSON5 configuration file; the fields above override its values.
     scout
         Enable multicast scouting (off by default, see the module docstring).
+    user, password_file
+        Zenoh user/password authentication (``transport/auth/usrpwd``): the user name, and a file holding the
+        password (its first line). Both or neither.
     """
 
     mode: Mode = "peer"
@@ -64,6 +73,8 @@ class ZenohOptions:
     listen: tuple[str, ...] = ()
     config_file: str | None = None
     scout: bool = False
+    user: str | None = None
+    password_file: str | None = None
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -71,6 +82,10 @@ class ZenohOptions:
         for ep in (*self.connect, *self.listen):
             if not isinstance(ep, str) or "/" not in ep:
                 raise ValueError(f"zenoh endpoint must look like 'tcp/HOST:PORT', got {ep!r}")
+        if (self.user is None) != (self.password_file is None):
+            raise ValueError("--zenoh-user and --zenoh-password-file go together")
+        if self.user is not None and not self.user.strip():
+            raise ValueError("--zenoh-user must not be empty")
 
 
 def add_zenoh_arguments(parser: argparse.ArgumentParser, *, with_mode: bool = True) -> None:
@@ -87,6 +102,10 @@ def add_zenoh_arguments(parser: argparse.ArgumentParser, *, with_mode: bool = Tr
                    help="Zenoh JSON5 configuration file; the other --zenoh-* options override it")
     g.add_argument("--zenoh-scout", action="store_true",
                    help="enable multicast scouting (off by default: use explicit endpoints or a router)")
+    g.add_argument("--zenoh-user", default=None, metavar="NAME",
+                   help="user name for Zenoh user/password authentication (with --zenoh-password-file)")
+    g.add_argument("--zenoh-password-file", default=None, metavar="FILE",
+                   help="file whose first line is the Zenoh password (mode 600; never on the command line)")
     if with_mode:
         g.add_argument("--zenoh-mode", choices=("peer", "client"), default=None,
                        help="peer (default, or the config file's mode) or client (everything through a router)")
@@ -107,12 +126,17 @@ def zenoh_options_from_args(args: argparse.Namespace, *, mode: Mode | None = Non
     """
     config_file = getattr(args, "zenoh_config", None)
     file_mode, file_scout = _file_settings(config_file) if config_file else (None, False)
+    password_file = getattr(args, "zenoh_password_file", None)
+    if password_file is not None:
+        read_password(password_file)  # refuse a missing or weak password now, with the other option errors
     return ZenohOptions(
         mode=mode or getattr(args, "zenoh_mode", None) or file_mode or "peer",
         connect=_endpoints(getattr(args, "zenoh_connect", ())),
         listen=_endpoints(getattr(args, "zenoh_listen", ())),
         config_file=config_file,
         scout=bool(getattr(args, "zenoh_scout", False)) or file_scout,
+        user=getattr(args, "zenoh_user", None),
+        password_file=password_file,
     )
 
 
@@ -141,7 +165,29 @@ def zenoh_config(opts: ZenohOptions) -> zenoh.Config:
         # A client cannot work without its router; by default Zenoh gives up at once. Wait for it instead, so
         # that a vehicle started before the router does not crash (a config file's timeout_ms wins).
         conf.insert_json5("connect/timeout_ms", '{"client": -1}')
+    if opts.user is not None and opts.password_file is not None:
+        password = read_password(opts.password_file)
+        conf.insert_json5("transport/auth/usrpwd/user", json.dumps(opts.user))
+        conf.insert_json5("transport/auth/usrpwd/password", json.dumps(password))
     return conf
+
+
+MIN_PASSWORD_CHARS = 16
+
+
+def read_password(path: str) -> str:
+    """The first line of ``path``, stripped; refuses a missing, empty or short password (no weak secret)."""
+    try:
+        with open(path, encoding="utf-8") as f:
+            password = f.readline().strip()
+        mode = os.stat(path).st_mode
+    except OSError as exc:
+        raise ValueError(f"cannot read the zenoh password file {path}: {exc.strerror}") from None
+    if len(password) < MIN_PASSWORD_CHARS:
+        raise ValueError(f"the zenoh password in {path} is shorter than {MIN_PASSWORD_CHARS} characters")
+    if mode & (stat.S_IRWXG | stat.S_IRWXO):
+        log.warning("zenoh password file %s is readable by others (chmod 600 it)", path)
+    return password
 
 
 def open_session(opts: ZenohOptions) -> zenoh.Session:
@@ -149,8 +195,9 @@ def open_session(opts: ZenohOptions) -> zenoh.Session:
     if opts.mode == "client":
         log.info("zenoh client: waiting for a router at %s", ", ".join(opts.connect) or "(config file)")
     session = zenoh.open(zenoh_config(opts))
-    log.info("zenoh %s session %s (connect=%s, listen=%s, multicast scouting %s)", opts.mode, session.zid(),
-             list(opts.connect), list(opts.listen), "on" if opts.scout else "off")
+    log.info("zenoh %s session %s (connect=%s, listen=%s, multicast scouting %s%s)", opts.mode, session.zid(),
+             list(opts.connect), list(opts.listen), "on" if opts.scout else "off",
+             f", user {opts.user}" if opts.user else "")
     return session
 
 

@@ -73,5 +73,10 @@ def run(args: argparse.Namespace) -> int:
     from server.service.app import create_app
 
     settings = settings_from_args(args)
-    with open_session(zenoh_options_from_args(args)) as session:
+    try:
+        zopts = zenoh_options_from_args(args)
+    except ValueError as exc:
+        print(f"glider serve: {exc}")
+        return 2
+    with open_session(zopts) as session:
         return serve_app(create_app(settings, session), settings)

@@ -37,7 +37,12 @@ def run(args: argparse.Namespace) -> int:
     settings = settings_from_args(args)
     # One session shared by the vehicles and the service: they still talk only over the bus (local delivery),
     # so splitting them into `glider sim` and `glider serve` processes changes no code.
-    with open_session(zenoh_options_from_args(args)) as session:
+    try:
+        zopts = zenoh_options_from_args(args)
+    except ValueError as exc:
+        print(f"glider up: {exc}")
+        return 2
+    with open_session(zopts) as session:
         fleet = start_fleet(session, glider_ids(args.gliders), scenario=args.scenario, speed=args.speed,
                             seed=args.seed)
         # As in `glider sim`: what is allocated so far (modules, the QPs, the plants) lives as long as the
