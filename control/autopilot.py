@@ -62,8 +62,8 @@ class AutopilotConfig:
         Initial θ = [-a, b] (e.g. ``control.arx.TABLE4_THETA``); None is zero.
     adapting : bool
         Whether the estimator updates θ̂.
-    backend : {"osqp", "daqp", "cvxpy"}
-        QP solver.
+    backend : {"daqp", "osqp"}
+        QP solver (both exact; DAQP, the default, is faster here).
     mode : {"auto", "manual", "off"}
         Initial mode.
     blocks : tuple of int or None
@@ -84,7 +84,7 @@ class AutopilotConfig:
     p0: float = 1000.0
     theta0: tuple[float, ...] | None = None
     adapting: bool = True
-    backend: Backend = "osqp"
+    backend: Backend = "daqp"
     mode: Mode = "auto"
     blocks: tuple[int, ...] | None = None
     terminal_weight: float = 0.0
@@ -115,7 +115,7 @@ class AutopilotConfig:
     def paper(cls, **overrides: object) -> AutopilotConfig:
         """The paper's configuration: ARX(5,5), p = 5, w1 = 1, w2 = 0.1, s1 = 2π rad, s2 = 0.01 m,
         |u| <= 5 mm, |Δu| <= 0.1 mm, λ = 1, P(0) = 1000 I, θ(0) = 0 (pass ``theta0=TABLE4_THETA`` for the
-        Sec. 5.2 start), OSQP. Keyword arguments override fields."""
+        Sec. 5.2 start), DAQP (the paper names no solver). Keyword arguments override fields."""
         return dataclasses.replace(cls(), **overrides)  # type: ignore[arg-type]
 
     @classmethod
@@ -124,14 +124,13 @@ class AutopilotConfig:
 
         * prediction horizon 5 s (p = 50) with ramp move blocking: Δu constant over blocks of 1, 2, 4, 8 and
           15 steps (the first 3 s), held at zero after — five decision variables;
-        * the DAQP solver (exact active-set, fastest here);
         * P(0) = 1e9 I instead of 1000 I: with u in metres (~1e-3) the paper's prior keeps the b coefficients
           near θ(0) for minutes.
 
         In the six-DOF simulator (30° step after a calibration, docs/control.md) the horizon alone, with the
         paper's P(0) in both, cuts the overshoot from 3.9° to 1.1° and the settling into ±1° from 89 s to 43 s;
         the preset as a whole (P(0) = 1e9) reaches 0.36° and 35.6 s. Keyword arguments override fields."""
-        base = cls(horizon=50, blocks=(1, 2, 4, 8, 15), backend="daqp", p0=1e9)
+        base = cls(horizon=50, blocks=(1, 2, 4, 8, 15), p0=1e9)
         return dataclasses.replace(base, **overrides)  # type: ignore[arg-type]
 
 

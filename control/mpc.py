@@ -18,44 +18,47 @@ per-step increment Δu is held constant over blocks of steps, so a long predicti
 variables. Generally ``z = S x + s₀ u(k-1)``; the paper's case is ``S = I``, ``s₀ = 0``.
 
 Solver numerics: inputs are ~1e-4 m, so the QP is solved in millimetres and with the cost divided by
-``trace(H)/m``. OSQP (the default) finds the active set; the answer is then solved exactly on it and certified
-(the KKT conditions, see ``control.mpc_solvers`` and ``control.qp``). The applied command is finally clipped
-into both bounds (a last guard; it never moves an exact solution by more than round-off). On any solver failure
-the controller holds the last command (the paper's rule), reported as "held".
+``trace(H)/m``. DAQP (the default) is a dual active-set method, exact to round-off; OSQP finds the active set and
+its answer is then solved exactly on it and certified (the KKT conditions, see ``control.mpc_solvers`` and
+``control.qp``). A backend that gives up (or raises) is followed by an exact primal active-set solve from the
+feasible point "hold u(k-1)" (``control.qp.active_set``), so a hold means the problem could not be solved: no
+feasible point (|u(k-1)| beyond the bounds), non-finite data, or the fallback failing too. Then the controller
+holds the last command (the paper's rule), reported as "held" with the reason. The applied command is finally
+clipped into both bounds (a last guard; it never moves an exact solution by more than round-off). The reported
+cost is Eq. (32) summed from its residuals (never the expanded quadratic form, which cancels to a negative
+number when the optimum is near zero).
 
 Speed (docs/control.md, *Speed*): at p = 5 a step is ~30 library calls, each costing more than its arithmetic,
 so the step path avoids temporaries, calls BLAS/LAPACK through scipy's wrappers with positional arguments, and
 calls OSQP's pybind11 solver directly.
+
+cvxpy is not a backend (docs/control.md, *Backends*): its answers are not exact at these scales. The cvxpy
+formulation of Eqs. (29)-(34) lives in the tests (tests/cvxpy_mpc.py), the benchmark's baseline.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
 from scipy.linalg import blas
 
-from control.mpc_solvers import (  # noqa: F401 - OSQP_CORE_API, OSQP_SETTINGS, _osqp_core re-exported
-    FEAS_TOL_MM,
-    OSQP_CORE_API,
-    OSQP_SETTINGS,
-    DaqpBackend,
-    OsqpBackend,
-    _osqp_core,
-)
+from control.mpc_solvers import FEAS_TOL_MM, OSQP_SETTINGS, DaqpBackend, OsqpBackend, QpShape
+from control.qp import active_set
 
 _dgemm = blas.dgemm
 _dgemv = blas.dgemv
 _ddot = blas.ddot
 _dtrsm = blas.dtrsm
 
-__all__ = ["OSQP_SETTINGS", "Backend", "Mpc", "MpcSettings", "MpcSolution", "MpcWeights", "Predictor"]
+__all__ = ["BACKENDS", "OSQP_SETTINGS", "Backend", "Mpc", "MpcSettings", "MpcSolution", "MpcWeights", "Predictor"]
 
 FloatArray = npt.NDArray[np.float64]
-Backend = Literal["osqp", "daqp", "cvxpy"]
+Backend = Literal["daqp", "osqp"]
+BACKENDS: tuple[Backend, ...] = ("daqp", "osqp")
 
 #: Decision variables are handed to the solvers in millimetres.
 X_SCALE_M = 1e-3
@@ -109,8 +112,8 @@ class MpcSettings:
         horizon) must not exceed ``horizon``; Δu = 0 afterwards. None is the paper: one free u per step.
     terminal_weight : float
         Extra weight on ``y(k+p)``, a multiple of ``w1/s1`` (0 is the paper).
-    backend : {"osqp", "daqp", "cvxpy"}
-        QP solver.
+    backend : {"daqp", "osqp"}
+        QP solver (both exact; DAQP is faster here, docs/control.md). "cvxpy" is no longer offered.
     """
 
     horizon: int = 5
@@ -120,7 +123,7 @@ class MpcSettings:
     du_max_m: float = 1e-4
     blocks: tuple[int, ...] | None = None
     terminal_weight: float = 0.0
-    backend: Backend = "osqp"
+    backend: Backend = "daqp"
 
     def __post_init__(self) -> None:
         if not (isinstance(self.horizon, int) and self.horizon >= 1):
@@ -136,8 +139,11 @@ class MpcSettings:
                 raise ValueError(f"blocks sum to {sum(self.blocks)} > horizon {self.horizon}")
         if not (math.isfinite(self.terminal_weight) and self.terminal_weight >= 0.0):
             raise ValueError(f"terminal_weight must be finite and >= 0, got {self.terminal_weight}")
-        if self.backend not in ("osqp", "daqp", "cvxpy"):
-            raise ValueError(f"unknown backend {self.backend!r}")
+        if self.backend == "cvxpy":
+            raise ValueError("backend 'cvxpy' is not offered: at these scales its answers are not exact "
+                             "(docs/control.md, Backends); use 'daqp' (default) or 'osqp'")
+        if self.backend not in BACKENDS:
+            raise ValueError(f"unknown backend {self.backend!r}: choose one of {BACKENDS}")
 
     @property
     def n_decisions(self) -> int:
@@ -287,7 +293,6 @@ class Mpc:
         self._lo0s = lo0 / X_SCALE_M
         self._hi0s = -lo0 / X_SCALE_M
         self._cus = self._cu / X_SCALE_M
-        self._d0d0 = float(self._d0 @ self._d0)
         self._k = 1.0
         self._w_seen: MpcWeights | None = None
         self._wy2 = self._wd2 = 0.0
@@ -315,7 +320,7 @@ class Mpc:
         self._ref = 0.0
         self._u_max, self._du_max = float(s.u_max_m), float(s.du_max_m)
         self._m, self._terminal = m, s.terminal_weight > 0.0
-        self._backend = _make_backend(s.backend, self)
+        self._backend = _make_backend(s.backend, QpShape(m, self.A_con, self._A_cert, self._c_cert))
         # past = [y(k) … y(k-n+1), u(k-1) … u(k-n+1)] for the predictor
         self._set_past(order)
         self.last_theta = np.zeros(2 * order)
@@ -456,15 +461,31 @@ class Mpc:
         """Build and solve the QP of step k; see ``build`` for the arguments.
 
         Returns the command ``u(k)``: the first planned input, clipped into Eqs. (33)-(34) as a last guard; or
-        ``u(k-1)`` with status "held" when the data are not finite or the solver fails.
+        ``u(k-1)`` with status "held" and the reason in ``notice`` when the problem could not be solved
+        (non-finite data, no feasible point, the backend and the exact fallback both failing). Never raises:
+        an exception inside the step is a hold with a notice naming it.
         """
+        u_prev = float(u_past_m[0]) if len(u_past_m) else math.nan
+        try:
+            return self._solve(theta, y_now_rad, y_past_rad, u_past_m, ref_rad)
+        except Exception as exc:  # the step must hold, whatever went wrong inside it
+            return _held(u_prev, f"mpc step failed: {type(exc).__name__}: {exc}")
+
+    def _solve(self, theta: FloatArray, y_now_rad: float, y_past_rad: FloatArray, u_past_m: FloatArray,
+               ref_rad: float) -> MpcSolution:
         self.build(theta, y_now_rad, y_past_rad, u_past_m, ref_rad)
-        u_prev, k, fs = self._u_prev, self._k, self._fs
-        if not (math.isfinite(k) and math.isfinite(_ddot(fs, fs)) and math.isfinite(u_prev)):
-            return _held(u_prev, "degenerate QP: zero Hessian" if self._tr == 0.0 else "non-finite QP data")
-        ok, xi, fval, iters, solve_us, why = self._backend.solve(self._Hs, fs, self._los, self._his)
+        u_prev, k, fs, tr = self._u_prev, self._k, self._fs, self._tr
+        if not (math.isfinite(tr) and tr > 0.0 and math.isfinite(_ddot(fs, fs)) and math.isfinite(u_prev)):
+            return _held(u_prev, "degenerate QP: zero Hessian" if tr == 0.0 else "non-finite QP data")
+        try:
+            ok, xi, iters, solve_us, why = self._backend.solve(self._Hs, fs, self._los, self._his)
+        except Exception as exc:  # e.g. a solver's own arithmetic on absurd data: try the exact fallback
+            ok, xi, iters, solve_us, why = False, None, None, None, f"{self.settings.backend}: {exc!r}"
         if not ok or xi is None:
-            return _held(u_prev, why, iters, solve_us)
+            xi = self._fallback()
+            if xi is None:
+                return _held(u_prev, f"{why}; exact fallback: {self._fallback_why()}", iters, solve_us)
+            why = f"{why}; solved by the exact fallback"
         if self._identity:
             z = [v * X_SCALE_M for v in xi.tolist()]
         else:
@@ -480,13 +501,40 @@ class Mpc:
                 notice = f"command clipped by {abs(clipped - u):.3g} m"
             u = clipped
         y = _dgemv(X_SCALE_M, self._Gx, xi, 1.0, self._y0)      # G x + Y(x=0), a new array
-        # Eq. (32) = xᵀHx + 2fᵀx + c₀ = (2 X²/k) fval + c₀ with fval = ½ξᵀH_ξξ + f_ξᵀξ (Eq. 40)
-        cy = self._cy
-        c0 = self._wy2 * _ddot(cy, cy) + self._wd2 * u_prev * u_prev * self._d0d0
+        ys = y.tolist()
+        return MpcSolution("solved", u, tuple(z), tuple(ys), iters, solve_us, self._residual_cost(z, ys), notice)
+
+    def _residual_cost(self, z: list[float], y: list[float]) -> float:
+        """Eq. (32) (plus the terminal term) summed from its residuals: ``r - y(k+i)`` and ``Δu(k+i)``."""
+        ref, prev = self._ref, self._u_prev
+        jy = jd = 0.0
+        for yi in y:
+            jy += (yi - ref) * (yi - ref)
+        for zi in z:
+            jd += (zi - prev) * (zi - prev)
+            prev = zi
+        j = self._wy2 * jy + self._wd2 * jd
         if self._wt2 > 0.0:
-            c0 += self._wt2 * float(cy[-1]) ** 2
-        cost = 2.0 * X_SCALE_M * X_SCALE_M / k * fval + c0
-        return MpcSolution("solved", u, tuple(z), tuple(y.tolist()), iters, solve_us, cost, notice)
+            j += self._wt2 * (y[-1] - ref) ** 2
+        return j
+
+    def _hold_point(self) -> FloatArray:
+        """The decision that holds u(k-1) (clipped into Eq. 33), in solver units: feasible whenever any is."""
+        if self._identity:
+            return np.full(self._m, min(max(self._u_prev, -self._u_max), self._u_max) / X_SCALE_M)
+        return np.zeros(self._m)
+
+    def _fallback(self) -> FloatArray | None:
+        """The exact primal active-set solve (``control.qp.active_set``) from ``_hold_point``."""
+        return active_set(self._Hs, self._fs, self.A_con, self._los, self._his, self._hold_point(),
+                          feas_tol=FEAS_TOL_MM)
+
+    def _fallback_why(self) -> str:
+        x0 = self._hold_point()
+        ax = self.A_con @ x0
+        if np.any(ax > self._his + FEAS_TOL_MM) or np.any(ax < self._los - FEAS_TOL_MM):
+            return f"no feasible point (u(k-1) = {self._u_prev:.6g} m, bounds ±{self._u_max:g} m)"
+        return "no certified optimum"
 
 
 def _held(u_prev: float, why: str | None, iters: int | None = None,
@@ -494,13 +542,9 @@ def _held(u_prev: float, why: str | None, iters: int | None = None,
     return MpcSolution("held", u_prev, (), (), iters, solve_us, None, why)
 
 
-def _make_backend(name: str, mpc: Mpc) -> Any:
-    if name == "osqp":
-        return OsqpBackend(mpc)
+def _make_backend(name: str, shape: QpShape) -> DaqpBackend | OsqpBackend:
     if name == "daqp":
-        return DaqpBackend(mpc)
-    if name == "cvxpy":
-        from control.mpc_cvxpy import CvxpyBackend  # lazy: cvxpy is optional
-
-        return CvxpyBackend(mpc)
+        return DaqpBackend(shape)
+    if name == "osqp":
+        return OsqpBackend(shape)
     raise ValueError(f"unknown backend {name!r}")

@@ -1,15 +1,19 @@
-"""The QP backends of ``control.mpc.Mpc``: OSQP (the default) and DAQP, set up once and updated every step.
+"""The QP backends of ``control.mpc.Mpc``: DAQP (the default) and OSQP, set up once and updated every step.
 
-Both receive the problem in solver units (decision variables in mm, cost divided by trace(H)/m, ``H``
-Fortran-ordered and symmetric) as ``solve(H, f, lo, hi)`` for ``min ½xᵀHx + fᵀx, lo <= A x <= hi`` and return
-``(ok, x, ½xᵀHx + fᵀx, iterations, solve_us, reason)``. Their answers are exact: OSQP's by certification on the
-active set it finds (here and ``control.qp``), DAQP's by construction (a dual active-set method).
+A backend knows nothing of the controller: it is built from a ``QpShape`` (the number of decision variables,
+the constant constraint matrix and its scaled copy for the feasibility certificate) and receives the problem of
+each step in solver units (decision variables in mm, cost divided by trace(H)/m, ``H`` Fortran-ordered and
+symmetric) as ``solve(H, f, lo, hi)`` for ``min ½xᵀHx + fᵀx, lo <= A x <= hi``. It returns
+``(ok, x, iterations, solve_us, reason)``. An answer it calls ok is exact: DAQP's by construction (a dual
+active-set method, exact to round-off), OSQP's by certification on the active set it finds (here and
+``control.qp``). When a backend gives up, ``Mpc`` tries ``control.qp.active_set`` before it holds.
 """
 
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, Any
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -19,10 +23,8 @@ from scipy.linalg import blas, lapack
 
 from control.qp import kkt_polish
 
-if TYPE_CHECKING:
-    from control.mpc import Mpc
-
-__all__ = ["FEAS_TOL_MM", "GUESS_TOL", "OSQP_CORE_API", "OSQP_SETTINGS", "DaqpBackend", "OsqpBackend"]
+__all__ = ["FEAS_TOL_MM", "GUESS_TOL", "OSQP_CORE_API", "OSQP_SETTINGS", "DaqpBackend", "OsqpBackend", "QpShape",
+           "SolveResult"]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -58,6 +60,32 @@ OSQP_SETTINGS: dict[str, Any] = {
 #: backend calls directly; ``_osqp_core`` checks them at set-up and fails loudly if osqp changes them.
 OSQP_CORE_API = ("update_data_vec", "update_data_mat", "solve", "info", "solution")
 
+#: ``(ok, x, iterations, solve_us, reason)``: x in solver units (None unless ok), reason None unless not ok.
+SolveResult = tuple[bool, FloatArray | None, int | None, float | None, str | None]
+
+
+@dataclass(frozen=True, slots=True)
+class QpShape:
+    """What a backend needs to know of the QP ``min ½xᵀHx + fᵀx, lo <= A x <= hi`` before the first step.
+
+    Parameters
+    ----------
+    n_decisions : int
+        Number of decision variables ``m``.
+    A : ndarray
+        Constraint matrix (rows × m, Fortran-ordered), constant for the life of the solver.
+    A_cert : ndarray
+        ``A`` with each row divided by the half-width of its bounds plus ``FEAS_TOL_MM`` (constant).
+    c_cert : ndarray
+        The bounds' centres in the same scaling: a buffer the owner refills before every ``solve`` (so that
+        ``|A_cert x - c_cert|∞ <= 1`` is the feasibility certificate, one BLAS call).
+    """
+
+    n_decisions: int
+    A: FloatArray
+    A_cert: FloatArray
+    c_cert: FloatArray
+
 
 class OsqpBackend:
     """OSQP, set up once with the constant constraint matrix; P, q, l, u are updated each step (warm start).
@@ -75,8 +103,8 @@ class OsqpBackend:
     fails, OSQP is re-run once with tighter tolerances and polished again; an uncertified answer is a failure.
     """
 
-    def __init__(self, mpc: Mpc) -> None:
-        m = mpc.settings.n_decisions
+    def __init__(self, shape: QpShape) -> None:
+        m = shape.n_decisions
         rows, cols = np.triu_indices(m)
         order = np.lexsort((rows, cols))                      # CSC: column-major upper triangle
         rows, cols = rows[order], cols[order]
@@ -85,15 +113,15 @@ class OsqpBackend:
         if P_init.nnz != rows.size or not np.array_equal(P_init.indices, rows):
             raise AssertionError("unexpected CSC layout of P")
         self._px = np.zeros(rows.size)
-        self._A = mpc.A_con
-        n_con = mpc.A_con.shape[0]
+        self._A = shape.A
+        n_con = shape.A.shape[0]
         self._wrapper = osqp.OSQP()
-        self._wrapper.setup(P_init, np.zeros(m), sparse.csc_matrix(mpc.A_con), -np.ones(n_con),
+        self._wrapper.setup(P_init, np.zeros(m), sparse.csc_matrix(shape.A), -np.ones(n_con),
                             np.ones(n_con), **OSQP_SETTINGS)
         self._core = _osqp_core(self._wrapper)
         # the binding hands out the same info and solution objects every time (views of the C workspace)
         self._info, self._solution = self._core.info, self._core.solution
-        self._A_cert, self._c_cert = mpc._A_cert, mpc._c_cert        # updated in place by Mpc.build
+        self._A_cert, self._c_cert = shape.A_cert, shape.c_cert      # c_cert: refilled by the owner each step
 
     def _run(self) -> tuple[int, int, float, FloatArray]:
         self._core.solve()
@@ -123,18 +151,17 @@ class OsqpBackend:
                        guess_tol=GUESS_TOL)
         return x, False
 
-    def solve(self, H: FloatArray, f: FloatArray, lo: FloatArray, hi: FloatArray
-              ) -> tuple[bool, FloatArray | None, float, int | None, float | None, str | None]:
+    def solve(self, H: FloatArray, f: FloatArray, lo: FloatArray, hi: FloatArray) -> SolveResult:
         H.T.ravel().take(self._flat, None, self._px, "clip")  # H is Fortran-ordered: Hᵀ.ravel() is a view
         core = self._core
         if core.update_data_vec(f, lo, hi) or core.update_data_mat(self._px, None, None, None):
-            return False, None, math.nan, None, None, "osqp: data update rejected"
+            return False, None, None, None, "osqp: data update rejected"
         core.solve()
         info = self._info
         status, iters, us, y = info.status_val, info.iter, info.run_time * 1e6, self._solution.y
         if status not in (1, 2, 7):                           # solved, solved inaccurate, max iterations
-            return False, None, math.nan, iters, us, f"osqp: {_osqp_status(status)}"
-        x, free = self._finish(H, f, lo, hi, y)
+            return False, None, iters, us, f"osqp: {_osqp_status(status)}"
+        x, _ = self._finish(H, f, lo, hi, y)
         if x is None:                                         # retry tighter from this point, once
             self._wrapper.update_settings(eps_abs=1e-11, eps_rel=1e-11)
             status2, iters2, us2, y = self._run()
@@ -142,12 +169,10 @@ class OsqpBackend:
             us += us2
             iters += iters2
             if status2 in (1, 2, 7):
-                x, free = self._finish(H, f, lo, hi, y)
+                x, _ = self._finish(H, f, lo, hi, y)
         if x is None:
-            return False, None, math.nan, iters, us, f"osqp: {_osqp_status(status)}, no certified active set"
-        # ½xᵀHx + fᵀx; at the unconstrained optimum Hx = -f, so it is ½fᵀx
-        fval = 0.5 * _ddot(f, x) if free else 0.5 * _ddot(x, _dgemv(1.0, H, x)) + _ddot(f, x)
-        return True, x, fval, iters, us, None
+            return False, None, iters, us, f"osqp: {_osqp_status(status)}, no certified active set"
+        return True, x, iters, us, None
 
 
 def _osqp_core(wrapper: Any) -> Any:
@@ -171,11 +196,11 @@ def _osqp_status(status_val: int) -> str:
 class DaqpBackend:
     """DAQP, a dual active-set solver (exact to round-off), warm-started from the last active set."""
 
-    def __init__(self, mpc: Mpc) -> None:
-        import daqp  # optional dependency, imported only when selected
+    def __init__(self, shape: QpShape) -> None:
+        import daqp  # imported only when selected
 
-        m = mpc.settings.n_decisions
-        self._A = np.ascontiguousarray(mpc.A_con)
+        m = shape.n_decisions
+        self._A = np.ascontiguousarray(shape.A)
         self._model = daqp.Model()
         n_con = self._A.shape[0]
         flag, _ = self._model.setup(np.eye(m), np.zeros(m), self._A, np.ones(n_con), -np.ones(n_con),
@@ -184,14 +209,13 @@ class DaqpBackend:
             raise RuntimeError(f"daqp setup failed ({flag})")
         self._model.settings = {"primal_tol": 1e-12, "dual_tol": 1e-12}
 
-    def solve(self, H: FloatArray, f: FloatArray, lo: FloatArray, hi: FloatArray
-              ) -> tuple[bool, FloatArray | None, float, int | None, float | None, str | None]:
+    def solve(self, H: FloatArray, f: FloatArray, lo: FloatArray, hi: FloatArray) -> SolveResult:
         md = self._model
         flag = md.update(H=H, f=f, bupper=hi, blower=lo)
         if flag < 0:
-            return False, None, math.nan, None, None, f"daqp: update failed ({flag})"
-        x, fval, exitflag, info = md.solve()
+            return False, None, None, None, f"daqp: update failed ({flag})"
+        x, _, exitflag, info = md.solve()
         us = float(info["solve_time"]) * 1e6
         if exitflag != 1:
-            return False, None, math.nan, int(info["iterations"]), us, f"daqp: exit flag {exitflag}"
-        return True, x, float(fval), int(info["iterations"]), us, None
+            return False, None, int(info["iterations"]), us, f"daqp: exit flag {exitflag}"
+        return True, x, int(info["iterations"]), us, None

@@ -5,7 +5,10 @@ conditions (stationarity, primal feasibility, multipliers of the right sign, com
 ``kkt_polish`` guesses the active set from an approximate primal-dual pair (OSQP's), solves the equality-
 constrained KKT system exactly, and returns the result only if it passes that test. It replaces OSQP's own
 polishing, which prints on every unconstrained solve (osqp#785) and can accept a wrong polished point (osqp#790).
-The tests also use it to turn the cvxpy oracle's answer into an exact reference.
+
+``active_set`` is the exact fallback of every backend: a primal active-set method (Nocedal & Wright, Alg. 16.3)
+from a feasible point, finished by the same certificate. It is slower (numpy, a KKT solve per iteration) but
+needs no heuristic to succeed, so the controller holds only when no feasible point is known (docs/control.md).
 """
 
 from __future__ import annotations
@@ -14,7 +17,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy.linalg import lapack
 
-__all__ = ["kkt_polish"]
+__all__ = ["active_set", "kkt_polish"]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -58,6 +61,58 @@ def kkt_polish(H: FloatArray, f: FloatArray, A: FloatArray, lo: FloatArray, hi: 
     near_hi = (hi - ax) <= guess_tol * span
     near_lo = (ax - lo) <= guess_tol * span
     return _solve_active(H, f, A, lo, hi, near_hi, near_lo & ~near_hi, feas_tol)
+
+
+def active_set(H: FloatArray, f: FloatArray, A: FloatArray, lo: FloatArray, hi: FloatArray, x0: FloatArray,
+               *, feas_tol: float = 1e-10, max_iter: int = 200) -> FloatArray | None:
+    """The certified optimum by a primal active-set method from the feasible point ``x0`` (None if it fails).
+
+    Parameters are those of ``kkt_polish``; ``x0`` must satisfy ``lo <= A x0 <= hi`` (within ``feas_tol``).
+    The working set is kept linearly independent, so degenerate vertices (more active bounds than variables,
+    box and rate bounds meeting) are handled; the final point is re-solved on its working set and certified.
+    """
+    m = H.shape[0]
+    x = np.array(x0, dtype=float)
+    ax = A @ x
+    if np.any(ax > hi + feas_tol) or np.any(ax < lo - feas_tol):
+        return None
+    side = np.zeros(A.shape[0], dtype=np.int8)          # +1 at hi, -1 at lo, 0 free (the working set)
+    at_min = False
+    for _ in range(max_iter):
+        work = np.flatnonzero(side)
+        k = work.size
+        K = np.zeros((m + k, m + k))
+        K[:m, :m] = H
+        K[:m, m:] = A[work].T
+        K[m:, :m] = A[work]
+        rhs = np.zeros(m + k)
+        rhs[:m] = -(H @ x + f)
+        _, _, sol, info = _dgesv(K, rhs)
+        if info != 0:
+            return None
+        step, mu = sol[:m], sol[m:]                      # H p + g + A_wᵀ μ = 0: μ >= 0 at hi, <= 0 at lo
+        if at_min or float(np.max(np.abs(step))) <= 1e-14 * max(1.0, float(np.max(np.abs(x)))):
+            at_min = False
+            signed = mu * side[work]
+            if k == 0 or float(np.min(signed)) >= -1e-12 * max(1.0, float(np.max(np.abs(f)))):
+                return _kkt_point(H, f, A, lo, hi, side > 0, side < 0, feas_tol)
+            side[work[int(np.argmin(signed))]] = 0      # the most wrongly signed bound leaves
+            continue
+        ap = A @ step
+        ax = A @ x
+        alpha, block, block_side = 1.0, -1, 0
+        for r in np.flatnonzero(side == 0):
+            if ap[r] > 1e-14 and (hi[r] - ax[r]) < alpha * ap[r]:
+                alpha, block, block_side = max((hi[r] - ax[r]) / ap[r], 0.0), int(r), 1
+            elif ap[r] < -1e-14 and (lo[r] - ax[r]) > alpha * ap[r]:
+                alpha, block, block_side = max((lo[r] - ax[r]) / ap[r], 0.0), int(r), -1
+        x = x + alpha * step
+        at_min = block < 0
+        if block >= 0:
+            side[block] = block_side
+            if np.linalg.matrix_rank(A[side != 0]) < int(np.count_nonzero(side)):
+                side[block] = 0                           # dependent on the working set: it cannot block
+    return None
 
 
 def _solve_active(H: FloatArray, f: FloatArray, A: FloatArray, lo: FloatArray, hi: FloatArray,

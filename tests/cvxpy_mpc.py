@@ -1,24 +1,26 @@
-"""The MPC problem written straight from Eqs. (29)-(34) in cvxpy: the test oracle and a selectable backend.
+"""The MPC problem written straight from Eqs. (29)-(34) in cvxpy: the readable formulation and the baseline.
 
 It is formulated from the paper's equations, not from ``H`` and ``f``: the predicted outputs are variables
 tied by Eq. (29) as equality constraints, the cost is Eqs. (30)-(32) (the first move counted against the last
 command, as Eqs. 36-38) and the bounds are Eqs. (33)-(34). Everything that changes per step is a cvxpy
-``Parameter`` (a DPP problem compiled once). cvxpy is imported here only, and this module is imported only when
-the backend is selected. Inputs are variables in millimetres, for the solver's sake.
+``Parameter`` (a DPP problem compiled once). Inputs are variables in millimetres, for the solver's sake.
+
+It is not a controller backend any more and not an oracle (docs/control.md, *Backends*): Clarabel through cvxpy
+holds ("optimal_inaccurate") on most problems with large weights, stops short of the optimum with small ones and
+can exceed a bound by ~1e-9 m. The exact reference of the tests is ``mpc_reference`` (an active-set solve
+certified by its KKT conditions). This module serves as the readable statement of the problem, checked against
+that reference where Clarabel converges (tests/control/test_mpc.py), and as bench/control.py's baseline.
 """
 
 from __future__ import annotations
 
 import warnings
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
-if TYPE_CHECKING:
-    from control.mpc import Mpc
-
-__all__ = ["CvxpyBackend", "CvxpyProblem"]
+__all__ = ["CvxpyProblem"]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -118,46 +120,3 @@ class CvxpyProblem:
         if status not in (self.cp.OPTIMAL, self.cp.OPTIMAL_INACCURATE) or self.u_mm.value is None:
             return status, None, None
         return status, 1e-3 * np.asarray(self.u_mm.value, dtype=float), float(self.problem.value) * 1e-4
-
-
-class CvxpyBackend:
-    """Adapter so that ``Mpc`` can run on ``CvxpyProblem`` (it reads the step data from the ``Mpc``)."""
-
-    def __init__(self, mpc: Mpc) -> None:
-        self._mpc = mpc
-        self._order = mpc.order
-        self._prob = self._make()
-
-    def _make(self) -> CvxpyProblem:
-        s = self._mpc.settings
-        return CvxpyProblem(self._mpc.order, s.horizon, s.u_max_m, s.du_max_m, s.blocks, s.terminal_weight)
-
-    def solve(self, H: FloatArray, f: FloatArray, lo: FloatArray, hi: FloatArray
-              ) -> tuple[bool, FloatArray | None, float, int | None, float | None, str | None]:
-        mpc = self._mpc
-        if mpc.order != self._order:
-            self._order = mpc.order
-            self._prob = self._make()
-        n = mpc.order
-        past = mpc._past
-        y_past = past[:n]                     # y(k) … y(k-n+1)
-        u_past = np.zeros(n)                  # u(k-1) … u(k-n); u(k-n) does not enter Eq. (29)
-        u_past[:n - 1] = past[n:]
-        u_past[0] = mpc._u_prev
-        w, s = mpc.weights, mpc.settings
-        status, z, _cost = self._prob.solve(mpc.last_theta, y_past, u_past, mpc._ref,
-                                            w.w1 / s.s1_rad, w.w2 / s.s2_m)
-        stats = self._prob.problem.solver_stats
-        us = None if stats is None or stats.solve_time is None else float(stats.solve_time) * 1e6
-        iters = None if stats is None or stats.num_iters is None else int(stats.num_iters)
-        if z is None or status != "optimal":
-            return False, None, float("nan"), iters, us, f"cvxpy: {status}"
-        xi = (z if mpc._identity else _blocks_from_inputs(z, mpc)) / 1e-3
-        fval = 0.5 * float(xi @ (H @ xi)) + float(f @ xi)
-        return True, xi, fval, iters, us, None
-
-
-def _blocks_from_inputs(z: FloatArray, mpc: Mpc) -> FloatArray:
-    """Recover the block increments of ``z = S x + s₀ u(k-1)`` (least squares; exact for a blocked z)."""
-    x, *_ = np.linalg.lstsq(mpc._S, z - mpc._s0 * mpc._u_prev, rcond=None)
-    return np.asarray(x, dtype=float)
