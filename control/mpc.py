@@ -295,9 +295,9 @@ class Mpc:
         self._cus = self._cu / X_SCALE_M
         self._k = 1.0
         self._w_seen: MpcWeights | None = None
-        self._wy2 = self._wd2 = 0.0
+        self._wy2 = self._wd2 = self._wt2 = 0.0
+        self._wy2n = self._wd2n = self._w_scale = 1.0
         self._tr = 0.0
-        self._wt2 = 0.0
         self._Gx = self.predictor.G if self._identity else np.zeros((p, m), order="F")
         self._y0 = self.predictor.y_free if self._identity else np.zeros(p)
         self._cy = np.zeros(p)
@@ -392,8 +392,13 @@ class Mpc:
         w, s = self.weights, self.settings
         if w is not self._w_seen:                             # weights are immutable: cache their squares
             self._w_seen = w
-            self._wy2, self._wd2 = (w.w1 / s.s1_rad) ** 2, (w.w2 / s.s2_m) ** 2
-        wy2, wd2 = self._wy2, self._wd2
+            wy, wd = w.w1 / s.s1_rad, w.w2 / s.s2_m
+            self._wy2, self._wd2 = wy * wy, wd * wd           # for the cost, Eq. (32)
+            self._wt2 = self._wy2 * s.terminal_weight ** 2
+            wmax = max(wy, wd)                                # the minimizer depends on the ratio only: the QP
+            self._w_scale = wmax * wmax                       # uses them divided by the larger one (so that
+            self._wy2n, self._wd2n = (wy / wmax) ** 2, (wd / wmax) ** 2   # w1 = 1e-200 does not underflow)
+        wy2, wd2 = self._wy2n, self._wd2n
         Gx, y0, cy = self._Gx, self._y0, self._cy
         if not self._identity:
             np.matmul(pr.G, self._S, out=Gx)
@@ -407,18 +412,18 @@ class Mpc:
         tr = wy2 * gg + wd2 * self._tr_dtd
         wt2 = 0.0
         if self._terminal:
-            wt2 = wy2 * s.terminal_weight ** 2
+            wt2 = wy2 * s.terminal_weight ** 2                # (normalized like wy2)
             g = np.array(Gx[-1])
             tr += wt2 * float(g @ g)
         k = self._m / tr if tr > 0.0 else math.nan
-        self._k, self._tr = k, tr
+        ws = self._w_scale                                    # _k: solver units per SI unit of the true cost
+        self._k, self._tr = (k / ws if ws > 0.0 else math.inf), tr
         Hs = _dgemm(wy2 * k, Gx, Gx, wd2 * k, self._DtD, 1)                  # trans_a
         fs = _dgemv(wy2 * k / X_SCALE_M, Gx, cy, wd2 * u_prev * k / X_SCALE_M, self._Dtd0, 0, 1, 0, 1, 1)  # Gᵀ
         if wt2 > 0.0:
             Hs += (wt2 * k) * np.multiply.outer(g, g)
             fs += (wt2 * k * float(cy[-1]) / X_SCALE_M) * g
         self._Hs, self._fs = Hs, fs
-        self._wt2 = wt2
         # Eqs. (33)-(34): the bounds of rows that involve u(k-1) shift with it (the paper: the first move only)
         if self._few_rows is not None:
             los, his = self._los, self._his
@@ -474,7 +479,7 @@ class Mpc:
     def _solve(self, theta: FloatArray, y_now_rad: float, y_past_rad: FloatArray, u_past_m: FloatArray,
                ref_rad: float) -> MpcSolution:
         self.build(theta, y_now_rad, y_past_rad, u_past_m, ref_rad)
-        u_prev, k, fs, tr = self._u_prev, self._k, self._fs, self._tr
+        u_prev, fs, tr = self._u_prev, self._fs, self._tr
         if not (math.isfinite(tr) and tr > 0.0 and math.isfinite(_ddot(fs, fs)) and math.isfinite(u_prev)):
             return _held(u_prev, "degenerate QP: zero Hessian" if tr == 0.0 else "non-finite QP data")
         try:

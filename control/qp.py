@@ -91,7 +91,7 @@ def active_set(H: FloatArray, f: FloatArray, A: FloatArray, lo: FloatArray, hi: 
         if info != 0:
             return None
         step, mu = sol[:m], sol[m:]                      # H p + g + A_wᵀ μ = 0: μ >= 0 at hi, <= 0 at lo
-        if at_min or float(np.max(np.abs(step))) <= 1e-14 * max(1.0, float(np.max(np.abs(x)))):
+        if at_min or float(np.max(np.abs(step))) <= 1e-9 * max(1.0, float(np.max(np.abs(x)))):   # then re-solved
             at_min = False
             signed = mu * side[work]
             if k == 0 or float(np.min(signed)) >= -1e-12 * max(1.0, float(np.max(np.abs(f)))):
@@ -101,10 +101,11 @@ def active_set(H: FloatArray, f: FloatArray, A: FloatArray, lo: FloatArray, hi: 
         ap = A @ step
         ax = A @ x
         alpha, block, block_side = 1.0, -1, 0
+        tiny = 1e-12 * float(np.max(np.abs(step))) * np.max(np.abs(A), axis=1)   # round-off of a row's A p
         for r in np.flatnonzero(side == 0):
-            if ap[r] > 1e-14 and (hi[r] - ax[r]) < alpha * ap[r]:
+            if ap[r] > tiny[r] and (hi[r] - ax[r]) < alpha * ap[r]:
                 alpha, block, block_side = max((hi[r] - ax[r]) / ap[r], 0.0), int(r), 1
-            elif ap[r] < -1e-14 and (lo[r] - ax[r]) > alpha * ap[r]:
+            elif ap[r] < -tiny[r] and (lo[r] - ax[r]) > alpha * ap[r]:
                 alpha, block, block_side = max((lo[r] - ax[r]) / ap[r], 0.0), int(r), -1
         x = x + alpha * step
         at_min = block < 0

@@ -149,7 +149,7 @@ def solve(case: Case, max_iter: int = 500) -> Answer:
         rows = list(work)
         g = H @ d + g0
         step, mu = _eqp(H, g, C[rows])
-        if at_min or np.max(np.abs(step)) <= 1e-15 * max(1.0, float(np.max(np.abs(d)))):
+        if at_min or np.max(np.abs(step)) <= 1e-9 * max(1.0, float(np.max(np.abs(d)))):   # re-solved exactly below
             at_min = False
             signed = np.array([mu[i] * work[r] for i, r in enumerate(rows)])   # >= 0 at the optimum
             if not rows or float(np.min(signed)) >= -1e-14 * max(1.0, float(np.max(np.abs(g0)))):
@@ -159,12 +159,13 @@ def solve(case: Case, max_iter: int = 500) -> Answer:
         alpha, block = 1.0, None
         cs = C @ step
         cd = C @ d
+        tiny = 1e-12 * float(np.max(np.abs(step))) * np.max(np.abs(C), axis=1)   # round-off of a row's C p
         for r in range(C.shape[0]):
             if r in work:
                 continue
-            if cs[r] > 1e-15 and (hi[r] - cd[r]) / cs[r] < alpha:
+            if cs[r] > tiny[r] and (hi[r] - cd[r]) / cs[r] < alpha:
                 alpha, block = max((hi[r] - cd[r]) / cs[r], 0.0), (r, 1)
-            elif cs[r] < -1e-15 and (lo[r] - cd[r]) / cs[r] < alpha:
+            elif cs[r] < -tiny[r] and (lo[r] - cd[r]) / cs[r] < alpha:
                 alpha, block = max((lo[r] - cd[r]) / cs[r], 0.0), (r, -1)
         d = d + alpha * step
         at_min = block is None

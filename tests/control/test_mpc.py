@@ -1,18 +1,23 @@
-"""MPC, Eqs. (29)-(43): closed-form prediction and QP matrices, solvers against the cvxpy oracle, bounds."""
+"""MPC, Eqs. (29)-(43): closed-form prediction and QP matrices, every backend against an exact reference, bounds.
+
+The reference (tests/mpc_reference.py) is the problem written from Eqs. (29)-(34) alone and solved by its own
+active-set method, KKT-certified; it never reads the backend's matrices.
+"""
 
 from __future__ import annotations
 
 import math
 
+import mpc_reference as reference
 import numpy as np
 import pytest
+from cvxpy_mpc import CvxpyProblem
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from control.arx import TABLE4_THETA, ArxModel, paper_fs_zoh
-from control.mpc import Mpc, MpcSettings, MpcWeights, Predictor
-from control.mpc_cvxpy import CvxpyProblem
-from control.qp import kkt_polish
+from control.autopilot import AutopilotConfig
+from control.mpc import BACKENDS, Mpc, MpcSettings, MpcSolution, MpcWeights, Predictor
 
 U_MAX, DU_MAX = 0.005, 1e-4
 
@@ -114,7 +119,7 @@ def test_constraint_matrices_of_eqs_33_34() -> None:
     np.testing.assert_allclose(mpc.lo, [-U_MAX] * 4 + [0.002 - DU_MAX] + [-DU_MAX] * 3, rtol=1e-15)
 
 
-@pytest.mark.parametrize("backend", ["osqp", "daqp", "cvxpy"])
+@pytest.mark.parametrize("backend", BACKENDS)
 def test_without_active_constraints_the_solution_is_eq43(backend: str) -> None:
     m = paper_fs_zoh()
     mpc = Mpc(5, MpcSettings(backend=backend), MpcWeights(1.0, 0.1))
@@ -124,8 +129,7 @@ def test_without_active_constraints_the_solution_is_eq43(backend: str) -> None:
     x43 = mpc.unconstrained()                              # Eq. (43)
     assert np.max(np.abs(x43)) < 0.5 * DU_MAX              # nothing active
     assert sol.status == "solved"
-    tol = 1e-9 if backend != "cvxpy" else 1e-6
-    np.testing.assert_allclose(sol.z_m, x43, rtol=0, atol=tol * np.max(np.abs(x43)))
+    np.testing.assert_allclose(sol.z_m, x43, rtol=0, atol=1e-9 * np.max(np.abs(x43)))
 
 
 def _rel_err(z: np.ndarray, ref: np.ndarray) -> float:
@@ -137,71 +141,145 @@ def _check_bounds(z: np.ndarray, u_prev: float, tol: float = 1e-12) -> None:
     assert np.max(np.abs(np.diff(np.r_[u_prev, z]))) <= DU_MAX + tol
 
 
+def _case(rng: np.random.Generator, n: int, p: int = 5, blocks: tuple[int, ...] | None = None,
+          w_max: float = 1000.0) -> reference.Case:
+    """A random feasible problem: θ near the plant's, telemetry-like past, weights uniform in [0, w_max] (w2
+    also zero or small), heading errors from 1e-4 rad to 1 rad, u(k-1) anywhere in (or at) the bounds."""
+    theta, y_now, y_past, u_past = _random_case(rng, n)
+    if rng.random() < 0.2:
+        u_past[0] = float(rng.choice([-U_MAX, U_MAX]))        # saturated: box and rate bounds meet
+    w1 = float(rng.uniform(0.0, w_max))
+    w2 = float(rng.choice([0.0, rng.uniform(0.0, 1.0), rng.uniform(0.0, w_max)]))
+    if w1 == 0.0 and w2 == 0.0:
+        w1 = 1.0
+    ref = y_now + float(rng.choice([1e-4, 1e-3, 0.05, 1.0])) * float(rng.choice([-1, 1]))
+    return reference.Case(theta, np.r_[y_now, y_past[:n - 1]], u_past, ref, w1, w2, horizon=p, blocks=blocks)
+
+
+def _solve_with(mpc: Mpc, case: reference.Case) -> MpcSolution:
+    mpc.weights = MpcWeights(case.w1, case.w2)
+    n = case.theta.size // 2
+    return mpc.solve(case.theta, float(case.y_hist[0]), np.r_[case.y_hist[1:], 0.0][:n], case.u_hist,
+                     case.ref_rad)
+
+
+def _assert_matches(sol: MpcSolution, ans: reference.Answer, case: reference.Case, tag: object) -> None:
+    assert sol.status == "solved", (tag, sol.notice)
+    z = np.asarray(sol.z_m)
+    err = float(np.max(np.abs(z - ans.u_m)))
+    assert err <= 1e-12, (tag, err)                               # m; measured ≤ 2e-14 (docs/control.md)
+    _check_bounds(z, float(case.u_hist[0]), tol=1e-13)
+    assert sol.cost == pytest.approx(ans.cost, rel=1e-7, abs=1e-18), tag
+    assert sol.cost >= 0.0
+
+
 @pytest.mark.parametrize(("n", "p", "blocks", "count"),
-                         [(5, 5, None, 160), (2, 5, None, 80), (5, 10, (1, 2, 4), 60)])
-def test_qp_matches_cvxpy_oracle(n: int, p: int, blocks: tuple[int, ...] | None, count: int) -> None:
-    """OSQP and DAQP against the cvxpy formulation of Eqs. (30)-(34), on random instances with constraints
-    active and inactive. The oracle's answer is made exact by a certified KKT solve; the solvers must match
-    it to 1e-9 relative and exceed no bound by more than 1e-12 m."""
+                         [(5, 5, None, 150), (2, 5, None, 80), (5, 10, (1, 2, 4), 60)])
+def test_every_backend_matches_the_exact_reference(n: int, p: int, blocks: tuple[int, ...] | None,
+                                                   count: int) -> None:
+    """Every offered backend, one instance each solving the cases in a row (so an answer may not depend on
+    what the instance solved before), against the reference's certified optimum: never a hold, planned
+    inputs within 1e-12 m, no bound exceeded by more than 1e-13 m, the cost of Eq. (32)."""
     rng = np.random.default_rng(100 * n + p)
-    oracle = CvxpyProblem(n, p, U_MAX, DU_MAX, blocks)
-    mpcs = {b: Mpc(n, MpcSettings(horizon=p, blocks=blocks, backend=b)) for b in ("osqp", "daqp")}
-    active = inactive = uncertain = 0
+    mpcs = {b: Mpc(n, MpcSettings(horizon=p, blocks=blocks, backend=b)) for b in BACKENDS}
+    active = 0
     for i in range(count):
-        theta, y_now, y_past, u_past = _random_case(rng, n)
-        # (with blocking and w2 <= 0.01 the Hessian in block increments is so ill-conditioned that the
-        # interior-point oracle mostly stalls; those instances are left to the property test below)
-        w2_choices = [0.0, 0.01, 0.1, 0.4, 5.0] if blocks is None else [0.1, 0.4, 5.0]
-        w = MpcWeights(float(rng.choice([1.0, 0.3, 2.0])), float(rng.choice(w2_choices)))
-        ref = y_now + float(rng.choice([1e-4, 1e-3, 0.05, 1.0])) * float(rng.choice([-1, 1]))
-        status, z_orc, _ = oracle.solve(theta, np.r_[y_now, y_past[:n - 1]], u_past, ref,
-                                        w.w1 / (2 * math.pi), w.w2 / 0.01)
-        assert status in ("optimal", "optimal_inaccurate"), (i, status)   # certified below either way
-        sols = {}
+        case = _case(rng, n, p, blocks)
+        ans = reference.solve(case)                    # raises unless KKT-certified
+        active += ans.active > 0
         for name, mpc in mpcs.items():
-            mpc.weights = w
-            sols[name] = mpc.solve(theta, y_now, y_past, u_past, ref)
-            assert sols[name].status == "solved", (i, name, sols[name].notice)
-        mpc = mpcs["daqp"]
-        # exact reference: certified KKT point from the oracle's active set (in mpc's scaled units)
-        x_orc = z_orc if blocks is None else np.linalg.lstsq(mpc._S, z_orc - mpc._s0 * u_past[0], rcond=None)[0]
-        x_ref = kkt_polish(mpc._Hs, mpc._fs, mpc.A_con, mpc._los, mpc._his, x_orc / 1e-3, guess_tol=1e-5)
-        if status == "optimal" and x_ref is not None:
-            z_ref = mpc.inputs(x_ref * 1e-3)
-            assert _rel_err(np.asarray(z_orc), z_ref) < 1e-4      # the oracle is the same problem
-        else:
-            # The interior-point oracle can stall on badly scaled instances (w2 = 0, a large heading error):
-            # then certify DAQP's answer by its own KKT conditions and check, by the cost of Eqs. (30)-(32)
-            # evaluated directly, that the oracle's point is no better.
-            uncertain += 1
-            x_ref = kkt_polish(mpc._Hs, mpc._fs, mpc.A_con, mpc._los, mpc._his,
-                               np.asarray(sols["daqp"].z_m if blocks is None else
-                                          np.linalg.lstsq(mpc._S, np.asarray(sols["daqp"].z_m)
-                                                          - mpc._s0 * u_past[0], rcond=None)[0]) / 1e-3)
-            assert x_ref is not None, i
-            z_ref = mpc.inputs(x_ref * 1e-3)
-            zo = np.asarray(z_orc)
-            feasible = np.max(np.abs(zo)) <= U_MAX and np.max(np.abs(np.diff(np.r_[u_past[0], zo]))) <= DU_MAX
-            if feasible:                      # (an inaccurate oracle point may also violate a bound)
-                j_ref = _direct_cost(mpc, theta, y_now, y_past, u_past, ref, z_ref)
-                j_orc = _direct_cost(mpc, theta, y_now, y_past, u_past, ref, zo)
-                assert j_ref <= j_orc * (1 + 1e-12), i
-        for name, sol in sols.items():
-            z = np.asarray(sol.z_m)
-            assert _rel_err(z, z_ref) < 1e-9, (i, name, _rel_err(z, z_ref))
-            _check_bounds(z, float(u_past[0]))
-        ax = mpc.A_con @ x_ref
-        if np.any(np.abs(ax - mpc._los) < 1e-9) or np.any(np.abs(ax - mpc._his) < 1e-9):
-            active += 1
-        else:
-            inactive += 1
-    assert active >= count // 4 and inactive >= count // 10, (active, inactive)
-    # Clarabel stalls ("optimal_inaccurate") on some instances, more often with blocking; each of those is
-    # still checked through DAQP's KKT certificate and the direct cost (docs/control.md)
-    assert uncertain <= (count // 10 if blocks is None else count // 4), uncertain
+            _assert_matches(_solve_with(mpc, case), ans, case, (i, name))
+    assert count // 4 <= active <= count - 2, active   # both kinds of problem were met
 
 
-@pytest.mark.parametrize("backend", ["osqp", "daqp", "cvxpy"])
+def test_osqp_no_longer_holds_when_more_bounds_are_active_than_inputs() -> None:
+    """The case of issue 10: ARX(5,5), u(k-1) = u(k-2) = -5 mm, w1 = 853.27, w2 = 0. OSQP's active set does not
+    certify (five bounds active at the optimum, box and rate meeting); the exact fallback solves it."""
+    theta = np.r_[-np.array([-2.0350419438171024, 0.5898451760651237, 0.7361565826885266, -0.0990410307850901,
+                             -0.19193295176026012]),
+                  [-0.07999644181405792, -0.04325534633539942, 0.05679964849951944, 0.08243429655721891,
+                   -0.01511780827196312]]
+    y_hist = np.array([-0.2871857532141972, -0.2764826073208699, -0.27109649071105063, -0.26420442055857474,
+                       -0.2558289200945188])
+    u_hist = np.array([-0.005, -0.005, -0.004908840093559476, -0.004845084828287512, -0.004866639037261196])
+    case = reference.Case(theta, y_hist, u_hist, -0.34282084236750604, 853.27, 0.0)
+    ans = reference.solve(case)
+    np.testing.assert_allclose(ans.u_m, [-0.0049, -0.0048, -0.0049, -0.005, -0.005], atol=1e-15)
+    for backend in BACKENDS:
+        sol = _solve_with(Mpc(5, MpcSettings(backend=backend)), case)
+        _assert_matches(sol, ans, case, backend)
+    sol = _solve_with(Mpc(5, MpcSettings(backend="osqp")), case)
+    assert "exact fallback" in (sol.notice or "")                  # it was the fallback that solved it
+
+
+def test_cvxpy_is_not_offered_as_a_backend() -> None:
+    with pytest.raises(ValueError, match="'cvxpy' is not offered"):
+        MpcSettings(backend="cvxpy")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="'cvxpy' is not offered"):
+        AutopilotConfig(backend="cvxpy")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="choose one of"):
+        MpcSettings(backend="proxsuite")  # type: ignore[arg-type]
+    assert MpcSettings().backend == "daqp" and AutopilotConfig().backend == "daqp"
+
+
+def test_cvxpy_formulation_states_the_same_problem() -> None:
+    """The readable cvxpy formulation (the benchmark's baseline) is the same problem: at the paper's weights,
+    where Clarabel reports "optimal", its plan is within 2 % of the certified optimum (it is not exact: see
+    docs/control.md) and never cheaper by Eq. (32) evaluated directly."""
+    rng = np.random.default_rng(11)
+    prob = CvxpyProblem(5, 5, U_MAX, DU_MAX)
+    optimal = 0
+    for _ in range(30):
+        case = _case(rng, 5, w_max=1.0)
+        case = reference.Case(case.theta, case.y_hist, case.u_hist, case.ref_rad, 1.0, 0.1)
+        ans = reference.solve(case)
+        status, z, _ = prob.solve(case.theta, case.y_hist, case.u_hist, case.ref_rad, 1.0 / (2 * math.pi), 10.0)
+        if status != "optimal" or z is None:
+            continue
+        optimal += 1
+        assert float(np.max(np.abs(z - ans.u_m))) <= 0.02 * max(float(np.max(np.abs(ans.u_m))), DU_MAX)
+        zc = np.clip(z, -U_MAX, U_MAX)
+        assert reference.cost_eq32(case, zc) >= ans.cost * (1 - 1e-9)
+    assert optimal >= 10, optimal
+
+
+def test_cost_is_never_negative_and_is_eq32() -> None:
+    """Near the optimum of a nearly settled problem Eq. (32) is ~1e-12; the expanded quadratic form
+    xᵀHx + 2fᵀx + c₀ cancelled to negative values there. The reported cost is summed from the residuals."""
+    rng = np.random.default_rng(5)
+    plant = paper_fs_zoh()
+    mpcs = {b: Mpc(5, MpcSettings(backend=b)) for b in BACKENDS}
+    for i in range(200):
+        y = float(rng.normal(0, 1.0))
+        u = float(rng.uniform(-1e-6, 1e-6))
+        case = reference.Case(plant.theta, np.full(5, y), np.full(5, u), y + float(rng.normal(0, 1e-6)),
+                              float(rng.uniform(1e-3, 1.0)), float(rng.choice([0.0, 1e-3])))
+        ans = reference.solve(case)
+        for name, mpc in mpcs.items():
+            sol = _solve_with(mpc, case)
+            assert sol.status == "solved" and sol.cost is not None, (i, name)
+            assert sol.cost >= 0.0, (i, name, sol.cost)
+            # (the residuals are ~1e-8 rad: y's own round-off, ~1e-16 rad, is the limit of any evaluation)
+            assert sol.cost == pytest.approx(reference.cost_eq32(case, np.asarray(sol.z_m)), rel=1e-7, abs=1e-22)
+            assert sol.cost <= ans.cost * (1 + 1e-6) + 1e-30, (i, name)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_an_exception_inside_the_step_is_a_hold_with_a_notice(backend: str) -> None:
+    """Absurd data (θ of Table 4 × 1e40) and malformed data (an empty history) hold u(k-1) with the reason;
+    the next good step solves again."""
+    mpc = Mpc(5, MpcSettings(backend=backend))
+    th = np.asarray(TABLE4_THETA) * 1e40
+    u_past = np.full(5, 1e-3)
+    sol = mpc.solve(th, 0.1, np.zeros(5), u_past, 0.5)
+    assert sol.status == "held" and sol.u_m == 1e-3 and sol.notice
+    sol = mpc.solve(np.asarray(TABLE4_THETA), 0.1, np.zeros(5), np.zeros(0), 0.5)
+    assert sol.status == "held" and "mpc step failed" in (sol.notice or "")
+    sol = mpc.solve(np.asarray(TABLE4_THETA), 0.1, np.zeros(5), u_past, 0.5)
+    assert sol.status == "solved"
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
 def test_solver_failure_holds_the_last_command(backend: str) -> None:
     """u(k-1) = 5.5 mm: Eq. (33) needs u(k) <= 5 mm, Eq. (34) u(k) >= 5.4 mm — infeasible. Hold u(k-1)."""
     m = paper_fs_zoh()
@@ -210,7 +288,7 @@ def test_solver_failure_holds_the_last_command(backend: str) -> None:
     sol = mpc.solve(m.theta, 0.0, np.zeros(5), u_past, 0.5)
     assert sol.status == "held"
     assert sol.u_m == 0.0055
-    assert sol.notice
+    assert "no feasible point" in (sol.notice or "")
     assert sol.z_m == () and sol.y_rad == ()
     # non-finite data: held without calling the solver
     th = m.theta.copy()
@@ -233,29 +311,34 @@ def test_weights_are_dimensionless_and_zero_w2_allowed() -> None:
     assert MpcWeights(0.0, 1.0).w1 == 0.0
 
 
-_MPCS = {b: Mpc(5, MpcSettings(backend=b)) for b in ("osqp", "daqp")}
+_MPCS = {(n, blocks, b): Mpc(n, MpcSettings(horizon=8 if blocks else 5, blocks=blocks, backend=b))
+         for n in (2, 5) for blocks in (None, (1, 3)) for b in BACKENDS}   # shared: each solves many in a row
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=120, deadline=None)
 @given(
     seed=st.integers(0, 2**32 - 1),
-    w1=st.floats(0.0, 10.0), w2=st.floats(0.0, 10.0),
+    n=st.sampled_from([2, 5]),
+    blocks=st.sampled_from([None, (1, 3)]),
+    w1=st.floats(0.0, 1000.0), w2=st.one_of(st.just(0.0), st.floats(0.0, 1.0), st.floats(0.0, 1000.0)),
     ref_off=st.floats(-3.0, 3.0),
-    u_prev_mm=st.floats(-5.0, 5.0),
+    u_prev_mm=st.one_of(st.floats(-5.0, 5.0), st.sampled_from([-5.0, 5.0])),
 )
-def test_mpc_output_respects_bounds(seed: int, w1: float, w2: float, ref_off: float, u_prev_mm: float) -> None:
+def test_property_every_backend_is_exact_on_feasible_problems(
+        seed: int, n: int, blocks: tuple[int, ...] | None, w1: float, w2: float, ref_off: float,
+        u_prev_mm: float) -> None:
+    """Random feasible problems through every offered backend: solved (a hold on a feasible problem is a
+    defect), equal to the reference's KKT-certified optimum, inside both bounds, cost of Eq. (32) >= 0."""
     if w1 == 0.0 and w2 == 0.0:
         w1 = 1.0
     rng = np.random.default_rng(seed)
-    theta, y_now, y_past, u_past = _random_case(rng, 5)
+    theta, y_now, y_past, u_past = _random_case(rng, n)
     u_past[0] = u_prev_mm * 1e-3
-    for mpc in _MPCS.values():
-        mpc.weights = MpcWeights(w1, w2)
-        sol = mpc.solve(theta, y_now, y_past, u_past, y_now + ref_off)
-        assert abs(sol.u_m) <= U_MAX
-        assert abs(sol.u_m - u_past[0]) <= DU_MAX + 1e-15
-        if sol.status == "solved":
-            _check_bounds(np.asarray(sol.z_m), float(u_past[0]))
+    case = reference.Case(theta, np.r_[y_now, y_past[:n - 1]], u_past, y_now + ref_off, w1, w2,
+                          horizon=8 if blocks else 5, blocks=blocks)
+    ans = reference.solve(case)
+    for b in BACKENDS:
+        _assert_matches(_solve_with(_MPCS[(n, blocks, b)], case), ans, case, b)
 
 
 def test_osqp_core_api_is_what_the_backend_uses() -> None:
@@ -264,7 +347,7 @@ def test_osqp_core_api_is_what_the_backend_uses() -> None:
     import osqp
     from scipy import sparse
 
-    from control.mpc import OSQP_CORE_API, OSQP_SETTINGS, _osqp_core
+    from control.mpc_solvers import OSQP_CORE_API, OSQP_SETTINGS, _osqp_core
 
     assert osqp.__version__.startswith("1.1."), osqp.__version__      # pyproject pins osqp==1.1.*
     P = sparse.csc_matrix(np.array([[2.0, 0.5], [0.0, 1.0]]))
