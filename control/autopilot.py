@@ -137,7 +137,8 @@ class AutopilotConfig:
 @dataclass(frozen=True, slots=True)
 class EstimateReport:
     """The estimator after step k: θ̂ as a and b, the a-priori prediction of y(k) (wrapped, rad), its error
-    ``y(k) - ŷ(k)`` (rad), trace(P), whether adapting, skipped samples, covariance resets, and a notice."""
+    ``y(k) - ŷ(k)`` (rad), trace(P), whether adapting, skipped samples, covariance resets, a notice, and the
+    automatic resets of a non-finite θ̂ to θ(0) (running counts of the current estimator, like ``skipped``)."""
 
     order: int
     a: tuple[float, ...]
@@ -149,16 +150,18 @@ class EstimateReport:
     skipped: int
     resets: int
     notice: str | None
+    theta_resets: int = 0
 
     # The generated frozen __init__ costs one object.__setattr__ lookup and call per field; these reports are
     # built three per step, so each class fills its slots through the slot descriptors instead (0.4 µs less
     # for ten fields). Same objects (tests/control/test_autopilot.py::test_reports_are_frozen_dataclasses).
     def __init__(self, order: int, a: tuple[float, ...], b: tuple[float, ...], pred_yaw_rad: float | None,
                  err_rad: float | None, cov_trace: float, adapting: bool, skipped: int, resets: int,
-                 notice: str | None) -> None:
+                 notice: str | None, theta_resets: int = 0) -> None:
         s = _ESTIMATE_SLOTS
         s[0](self, order), s[1](self, a), s[2](self, b), s[3](self, pred_yaw_rad), s[4](self, err_rad)
         s[5](self, cov_trace), s[6](self, adapting), s[7](self, skipped), s[8](self, resets), s[9](self, notice)
+        s[10](self, theta_resets)
 
 
 @dataclass(frozen=True, slots=True)
@@ -233,6 +236,7 @@ class Autopilot:
         self._yaw: float | None = None      # last finite unwrapped yaw
         self._seen = 0                      # samples seen since start or order change
         self._tainted = 0                   # coming updates whose Ψ holds a substituted sample
+        self._pushed = False                # this step's (y, u) is in the history
 
     # ------------------------------------------------------------------ properties
     @property
@@ -343,7 +347,7 @@ class Autopilot:
 
     # ------------------------------------------------------------------ the step
     def step(self, yaw_rad: float) -> PilotStep:
-        """Advance one control interval.
+        """Advance one control interval; never raises (an exception inside the step holds the command).
 
         Parameters
         ----------
@@ -353,8 +357,34 @@ class Autopilot:
         Returns
         -------
         PilotStep
-            ``u_m`` is ``u(k)``, to hold over ``[t_k, t_k + dt)``.
+            ``u_m`` is ``u(k)``, to hold over ``[t_k, t_k + dt)``. If anything inside the step raised, it is
+            ``u(k-1)`` with ``mpc.status == "held"`` and the exception named in ``mpc.notice``.
         """
+        self._pushed = False
+        try:
+            return self._step(yaw_rad)
+        except Exception as exc:  # a control step must hold the command, whatever went wrong inside it
+            return self._failed_step(exc)
+
+    def _failed_step(self, exc: Exception) -> PilotStep:
+        """Hold u(k-1), keep the history in step, and do not learn until it is clean again."""
+        est, hist, u = self._est, self._hist, self._u
+        if not self._pushed:
+            hist.push(self._yaw if self._yaw is not None else 0.0, u)
+        self._tainted = est.order
+        mrep = MpcReport("held", None, None, None, (), (), f"control step failed: {type(exc).__name__}: {exc}")
+        return PilotStep(u, self._mode, self._ref, self._estimate_report(), mrep)
+
+    def _estimate_report(self) -> EstimateReport:
+        est = self._est
+        th = est.theta.tolist()
+        n = len(th) // 2
+        pred = est.pred
+        return EstimateReport(
+            n, tuple([-v for v in th[:n]]), tuple(th[n:]), None if pred is None else wrap_pi(pred), est.err,
+            est.cov_trace, est.adapting, est.skipped, est.resets, est.notice, est.theta_resets)
+
+    def _step(self, yaw_rad: float) -> PilotStep:
         est, hist = self._est, self._hist
         try:
             yv = float(yaw_rad)                      # numpy scalars of any width are fine
@@ -400,13 +430,8 @@ class Autopilot:
             mrep = _OFF
         self._u = u
         hist.push(y, u)
-        th = est.theta.tolist()
-        n = len(th) // 2
-        pred = est.pred
-        erep = EstimateReport(
-            n, tuple([-v for v in th[:n]]), tuple(th[n:]), None if pred is None else wrap_pi(pred), est.err,
-            est.cov_trace, est.adapting, est.skipped, est.resets, est.notice)
-        return PilotStep(u, mode, self._ref, erep, mrep)
+        self._pushed = True
+        return PilotStep(u, mode, self._ref, self._estimate_report(), mrep)
 
     @staticmethod
     def _check_ref(yaw_rad: float) -> float:

@@ -91,7 +91,7 @@ def active_set(H: FloatArray, f: FloatArray, A: FloatArray, lo: FloatArray, hi: 
         if info != 0:
             return None
         step, mu = sol[:m], sol[m:]                      # H p + g + A_wᵀ μ = 0: μ >= 0 at hi, <= 0 at lo
-        if at_min or float(np.max(np.abs(step))) <= 1e-9 * max(1.0, float(np.max(np.abs(x)))):   # then re-solved
+        if at_min or float(np.max(np.abs(step))) <= 1e-14 * max(1.0, float(np.max(np.abs(x)))):
             at_min = False
             signed = mu * side[work]
             if k == 0 or float(np.min(signed)) >= -1e-12 * max(1.0, float(np.max(np.abs(f)))):
@@ -112,7 +112,8 @@ def active_set(H: FloatArray, f: FloatArray, A: FloatArray, lo: FloatArray, hi: 
         if block >= 0:
             side[block] = block_side
             if np.linalg.matrix_rank(A[side != 0]) < int(np.count_nonzero(side)):
-                side[block] = 0                           # dependent on the working set: it cannot block
+                side[block] = 0                           # a dependent row "blocks" only a round-off step:
+                at_min = True                             # x already minimizes on the working set
     return None
 
 

@@ -20,10 +20,22 @@ plant the standard form cannot: the ARX(5,5) regressors are nearly collinear (po
 cancel), so identifying it to round-off needs a P(0) of order 1e20 or more, where ``P - PΨΨᵀP/α`` cancels
 catastrophically (see docs/control.md).
 
-Guards (counted in ``skipped``/``resets`` and reported through ``notice``): a sample with a non-finite ``y`` or Ψ
-is skipped; a factor that is non-finite, a trace(P) above ``trace_max`` (covariance wind-up, e.g. λ < 1 without
-excitation), or a numerically rank-deficient factor (checked every ``check_every`` updates) resets P to ``p0 I``
-(and a non-finite θ̂ to θ(0)). Symmetry cannot be lost: P is only ever formed as ``S Sᵀ``.
+Guards (counted in ``skipped``/``resets``/``theta_resets`` and reported through ``notice``):
+
+* a sample with a non-finite ``y`` or Ψ is skipped;
+* a non-finite θ̂ (however it came about) is reset to θ(0) with P = ``p0 I`` at the next update (counted in
+  ``theta_resets``, notice "estimate reset to θ(0)"): it would otherwise make every prediction non-finite, every
+  sample skipped, and the MPC hold until an operator reset it;
+* a non-finite factor, or a numerically rank-deficient one (checked every ``check_every`` updates), resets P;
+* covariance wind-up: with λ < 1, P grows by 1/λ per step in every direction the regressors do not excite. On
+  this plant a *well-excited* P is also huge (trace 1e14-1e17 at λ = 0.95: the ARX(5,5) regressors are nearly
+  collinear), so a bound on trace(P) alone cannot tell the two apart (it reset 13 times in 400 s of Sec. 5.1
+  excitation, each reset costing prediction accuracy). The guard therefore resets P only when trace(P) exceeds
+  ``trace_max`` *and* the last ``check_every`` regressors carry no information in some direction: their
+  smallest singular value is below ``excitation_tol`` times their largest (excited data of this plant: 5e-9;
+  a constant command: 3e-45; docs/control.md, *Estimator guards*).
+
+Symmetry cannot be lost: P is only ever formed as ``S Sᵀ``.
 """
 
 from __future__ import annotations
@@ -63,9 +75,14 @@ class RlsSettings:
     forgetting : float
         λ ∈ (0, 1]; 1 is the paper (no forgetting).
     trace_max : float or None
-        A covariance with a larger trace counts as blown up and is reset; None means ``1e6 · 2n · p0``.
+        Above this trace(P) the covariance is reset if the recent regressors do not excite every direction
+        (wind-up); None means ``1e6 · 2n · p0``.
     check_every : int
-        Run the full symmetry and Cholesky test every this many updates.
+        Run the rank test of the factor every this many updates; also the length of the regressor window of
+        the wind-up test.
+    excitation_tol : float
+        The recent regressors excite every direction when their smallest singular value is at least this
+        fraction of their largest.
     """
 
     order: int = 5
@@ -74,6 +91,7 @@ class RlsSettings:
     forgetting: float = 1.0
     trace_max: float | None = None
     check_every: int = 100
+    excitation_tol: float = 1e-12
 
     def __post_init__(self) -> None:
         if not (isinstance(self.order, int) and self.order >= 1):
@@ -92,6 +110,8 @@ class RlsSettings:
             raise ValueError(f"trace_max must exceed the initial trace {2 * self.order * self.p0}")
         if not (isinstance(self.check_every, int) and self.check_every >= 1):
             raise ValueError(f"check_every must be an int >= 1, got {self.check_every!r}")
+        if not (0.0 < self.excitation_tol < 1.0):
+            raise ValueError(f"excitation_tol must lie in (0, 1), got {self.excitation_tol}")
 
     @property
     def trace_limit(self) -> float:
@@ -114,12 +134,14 @@ class RlsEstimator:
         Samples skipped because ``y`` or Ψ was not finite.
     resets : int
         Covariance resets so far (guards only, not ``reset()`` calls).
+    theta_resets : int
+        Automatic resets of a non-finite θ̂ to θ(0) so far (each also resets P; not counted in ``resets``).
     notice : str or None
         What the guards did in the last update, else None.
     """
 
-    __slots__ = ("_S", "_s_flat", "_since_check", "_trace", "_trace_limit", "adapting", "err", "forgetting",
-                 "notice", "pred", "resets", "settings", "skipped", "theta")
+    __slots__ = ("_S", "_n_window", "_s_flat", "_since_check", "_trace", "_trace_limit", "_window", "adapting",
+                 "err", "forgetting", "notice", "pred", "resets", "settings", "skipped", "theta", "theta_resets")
 
     def __init__(self, settings: RlsSettings | None = None, *, adapting: bool = True) -> None:
         self.settings = settings if settings is not None else RlsSettings()
@@ -133,6 +155,9 @@ class RlsEstimator:
         self.adapting = adapting
         self.skipped = 0
         self.resets = 0
+        self.theta_resets = 0
+        self._window = np.zeros((self.settings.check_every, m))   # the last regressors, a ring
+        self._n_window = 0                                      # regressors in it since the last reset
         self.pred: float | None = None
         self.err: float | None = None
         self.notice: str | None = None
@@ -183,6 +208,9 @@ class RlsEstimator:
         """
         self.notice = None
         pred = _ddot(psi, self.theta)                         # Eq. (26)
+        if not math.isfinite(pred) and not math.isfinite(_ddot(self.theta, self.theta)):
+            self._repair_theta()
+            pred = _ddot(psi, self.theta)
         if not (math.isfinite(pred) and math.isfinite(y)):
             self.pred = pred if math.isfinite(pred) else None
             self.err = None
@@ -195,6 +223,8 @@ class RlsEstimator:
         if not self.adapting:
             return
         lam = self.forgetting
+        self._window[self._n_window % self._window.shape[0]] = psi
+        self._n_window += 1
         S = self._S                                           # Fortran-ordered: BLAS updates it in place
         phi = _dgemv(1.0, S, psi, 0.0, None, 0, 1, 0, 1, 1)  # φ = Sᵀ Ψ (positional: keywords cost 0.3 µs)
         alpha = lam + _ddot(phi, phi)                         # λ + Ψᵀ P Ψ
@@ -218,20 +248,32 @@ class RlsEstimator:
         self._guard(tr)
 
     def _guard(self, tr: float) -> None:
-        if not (math.isfinite(tr) and math.isfinite(_ddot(self.theta, self.theta))):
-            if not np.all(np.isfinite(self.theta)):
-                self._reset_theta()
+        if not math.isfinite(_ddot(self.theta, self.theta)):
+            self._repair_theta()
+            return
+        if not math.isfinite(tr):
             self._reset_cov("covariance reset: non-finite")
             return
-        if tr > self._trace_limit:
-            self._reset_cov(f"covariance reset: trace {tr:.3g} > {self._trace_limit:.3g}")
-            return
+        if tr > self._trace_limit and self._n_window >= self._window.shape[0] and \
+                self._since_check % self._window.shape[0] == 0:
+            sv = np.linalg.svd(self._window, compute_uv=False)
+            if not (sv[0] > 0.0 and sv[-1] >= self.settings.excitation_tol * sv[0]):
+                self._reset_cov(f"covariance reset: trace {tr:.3g} > {self._trace_limit:.3g} without "
+                                f"excitation (regressor σ_min/σ_max {sv[-1] / max(sv[0], 1e-300):.2g})")
+                return
         self._since_check += 1
         if self._since_check >= self.settings.check_every:
             self._since_check = 0
             sv = np.linalg.svd(self._S, compute_uv=False)
             if not sv[-1] > 1e-15 * sv[0]:
                 self._reset_cov(f"covariance reset: not positive definite (cond(S) {sv[0] / sv[-1]:.3g})")
+
+    def _repair_theta(self) -> None:
+        """θ̂ is not finite: back to θ(0) and P(0), counted and reported."""
+        self._reset_theta()
+        self._reset_cov()
+        self.theta_resets += 1
+        self.notice = "estimate reset to θ(0): θ̂ was not finite"
 
     def _reset_theta(self) -> None:
         s = self.settings
@@ -243,6 +285,7 @@ class RlsEstimator:
         self._S[np.arange(m), np.arange(m)] = math.sqrt(self.settings.p0)
         self._trace = float(np.vdot(self._S, self._S))
         self._since_check = 0
+        self._n_window = 0
         if notice is not None:
             self.resets += 1
             self.notice = notice

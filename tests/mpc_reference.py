@@ -149,7 +149,7 @@ def solve(case: Case, max_iter: int = 500) -> Answer:
         rows = list(work)
         g = H @ d + g0
         step, mu = _eqp(H, g, C[rows])
-        if at_min or np.max(np.abs(step)) <= 1e-9 * max(1.0, float(np.max(np.abs(d)))):   # re-solved exactly below
+        if at_min or np.max(np.abs(step)) <= 1e-14 * max(1.0, float(np.max(np.abs(d)))):
             at_min = False
             signed = np.array([mu[i] * work[r] for i, r in enumerate(rows)])   # >= 0 at the optimum
             if not rows or float(np.min(signed)) >= -1e-14 * max(1.0, float(np.max(np.abs(g0)))):
@@ -171,8 +171,9 @@ def solve(case: Case, max_iter: int = 500) -> Answer:
         at_min = block is None
         if block is not None:
             work[block[0]] = block[1]
-            if np.linalg.matrix_rank(C[list(work)]) < len(work):   # a dependent row: keep the older ones
-                del work[block[0]]
+            if np.linalg.matrix_rank(C[list(work)]) < len(work):   # a dependent row "blocks" a round-off step:
+                del work[block[0]]                                 # d already minimizes on the working set
+                at_min = True
     raise ArithmeticError("active-set reference did not converge")
 
 

@@ -10,9 +10,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from control.arx import TABLE4_THETA, ArxPlant, paper_fs_zoh
+from control.arx import TABLE4_THETA, ArxHistory, ArxPlant, paper_fs_zoh
 from control.autopilot import Autopilot, AutopilotConfig
-from control.mpc import MpcWeights
+from control.mpc import BACKENDS, MpcWeights
 
 U_MAX, DU_MAX = 0.005, 1e-4
 PLANT = paper_fs_zoh()
@@ -34,7 +34,7 @@ def _assert_bounds(steps: list, u0: float = 0.0) -> None:
     assert np.max(np.abs(np.diff(u))) <= DU_MAX * (1 + 1e-12)
 
 
-@pytest.mark.parametrize("backend", ["osqp", "daqp"])
+@pytest.mark.parametrize("backend", BACKENDS)
 def test_closed_loop_30deg_step_respects_bounds_and_tracks(backend: str) -> None:
     ap = Autopilot(AutopilotConfig.paper(theta0=EXACT, backend=backend), ref_yaw_rad=math.radians(30))
     steps = _run(ap, ArxPlant(PLANT), 1500)
@@ -191,7 +191,7 @@ def test_presets() -> None:
     p = AutopilotConfig.paper()
     assert (p.order, p.horizon, p.weights, p.s1_rad, p.s2_m) == (5, 5, MpcWeights(1.0, 0.1), 2 * math.pi, 0.01)
     assert (p.u_max_m, p.du_max_m, p.forgetting, p.p0, p.theta0, p.backend) == (
-        0.005, 1e-4, 1.0, 1000.0, None, "osqp")
+        0.005, 1e-4, 1.0, 1000.0, None, "daqp")
     assert p.blocks is None and p.terminal_weight == 0.0
     r = AutopilotConfig.recommended()
     assert r.horizon == 50 and r.blocks is not None and sum(r.blocks) <= r.horizon and r.backend == "daqp"
@@ -210,7 +210,7 @@ def test_presets() -> None:
     ref_deg=st.floats(-360.0, 360.0),
     manual_mm=st.floats(-5.0, 5.0),
     switch=st.integers(0, 40),
-    backend=st.sampled_from(["osqp", "daqp"]),
+    backend=st.sampled_from(BACKENDS),
 )
 def test_closed_loop_never_violates_bounds(w1: float, w2: float, ref_deg: float, manual_mm: float,
                                            switch: int, backend: str) -> None:
@@ -239,12 +239,60 @@ def test_reports_are_frozen_dataclasses() -> None:
         assert hash(rep) == hash(type(rep)(**values))
         with pytest.raises(dataclasses.FrozenInstanceError):
             setattr(rep, dataclasses.fields(rep)[0].name, None)
-    e = EstimateReport(2, (0.1, 0.2), (0.3, 0.4), 0.5, 0.6, 7.0, False, 8, 9, "n")
+    e = EstimateReport(2, (0.1, 0.2), (0.3, 0.4), 0.5, 0.6, 7.0, False, 8, 9, "n", 10)
     assert (e.order, e.a, e.b, e.pred_yaw_rad, e.err_rad, e.cov_trace, e.adapting, e.skipped, e.resets,
-            e.notice) == (2, (0.1, 0.2), (0.3, 0.4), 0.5, 0.6, 7.0, False, 8, 9, "n")
+            e.notice, e.theta_resets) == (2, (0.1, 0.2), (0.3, 0.4), 0.5, 0.6, 7.0, False, 8, 9, "n", 10)
+    assert EstimateReport(2, (0.1,), (0.2,), None, None, 1.0, True, 0, 0, None).theta_resets == 0
     m = MpcReport("held", 1.0, 2, 3.0, (4.0,), (5.0,), "n")
     assert (m.status, m.solve_us, m.iters, m.cost, m.horizon_u_m, m.horizon_yaw_rad, m.notice) == (
         "held", 1.0, 2, 3.0, (4.0,), (5.0,), "n")
     p = PilotStep(1e-3, "off", 0.1, e, m)
     assert (p.u_m, p.mode, p.ref_yaw_rad, p.estimate, p.mpc) == (1e-3, "off", 0.1, e, m)
     assert "EstimateReport(order=2" in repr(e)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_absurd_parameters_hold_with_a_notice(backend: str) -> None:
+    """θ of Table 4 × 1e40 (DAQP used to raise ZeroDivisionError out of the step): every step holds u(k-1)
+    with the reason, for every backend; the autopilot goes on."""
+    theta0 = tuple(v * 1e40 for v in TABLE4_THETA)
+    ap = Autopilot(AutopilotConfig.paper(theta0=theta0, backend=backend, adapting=False), ref_yaw_rad=0.5)
+    for k in range(5):
+        s = ap.step(0.01 * k)
+        assert s.u_m == 0.0 and s.mpc.status == "held" and s.mpc.notice, s.mpc
+    ap.configure_estimator(order=2)                    # a sane estimate again: it solves
+    steps = [ap.step(0.05) for _ in range(4)]
+    assert steps[-1].mpc.status == "solved"
+
+
+def test_an_exception_anywhere_in_the_step_holds_with_a_notice() -> None:
+    """A fault planted in the autopilot's own state (a history of the wrong order) makes the step raise inside;
+    the step holds u(k-1) with the exception named, and the autopilot recovers once the state is sound."""
+    ap = Autopilot(AutopilotConfig.paper(theta0=EXACT), ref_yaw_rad=0.3)
+    plant = ArxPlant(PLANT)
+    _run(ap, plant, 10)
+    u_before = ap.u_m
+    good = ap._hist
+    ap._hist = ArxHistory(1)                           # Ψ of length 2 against θ̂ of length 10
+    s = ap.step(plant.yaw_rad)
+    assert s.u_m == u_before and s.mpc.status == "held"
+    assert s.mpc.notice is not None and s.mpc.notice.startswith("control step failed: ")
+    ap._hist = good
+    steps = _run(ap, plant, 8)
+    assert steps[-1].mpc.status == "solved"
+
+
+def test_non_finite_estimate_is_reset_to_theta0_with_an_event() -> None:
+    """θ̂ not finite (however it came about) made every prediction non-finite, every sample skipped and the MPC
+    hold until an operator reset it. Now the next update resets θ̂ to θ(0), counts it and says so."""
+    ap = Autopilot(AutopilotConfig.paper(theta0=EXACT), ref_yaw_rad=0.3)
+    plant = ArxPlant(PLANT)
+    _run(ap, plant, 10)
+    ap._est.theta[3] = math.nan                        # the planted fault
+    s = ap.step(plant.yaw_rad)
+    plant.step(s.u_m)
+    assert s.estimate.theta_resets == 1 and s.estimate.notice and "θ(0)" in s.estimate.notice
+    assert ap.theta == EXACT and s.mpc.status == "solved"
+    assert s.estimate.skipped == 0 and s.estimate.resets == 0
+    steps = _run(ap, plant, 20)
+    assert all(st_.mpc.status == "solved" for st_ in steps) and steps[-1].estimate.theta_resets == 1

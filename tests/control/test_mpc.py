@@ -189,6 +189,12 @@ def test_every_backend_matches_the_exact_reference(n: int, p: int, blocks: tuple
         active += ans.active > 0
         for name, mpc in mpcs.items():
             _assert_matches(_solve_with(mpc, case), ans, case, (i, name))
+        # the exact fallback (control.qp.active_set from "hold u(k-1)") on the same problem, from scratch
+        mpc = mpcs["daqp"]
+        x = mpc._fallback()
+        assert x is not None, i
+        z = mpc.inputs(x * 1e-3)
+        assert float(np.max(np.abs(z - ans.u_m))) <= 1e-12, i
     assert count // 4 <= active <= count - 2, active   # both kinds of problem were met
 
 

@@ -127,18 +127,69 @@ def test_adaptation_off_predicts_without_learning() -> None:
     np.testing.assert_array_equal(est.theta, (0.5, 0.0, 1.0, 0.0))
 
 
-def test_covariance_windup_is_reset_and_reported() -> None:
-    """λ < 1 without excitation divides P by λ each step: past the trace limit it is reset to p0 I."""
+def test_covariance_windup_without_excitation_is_reset_and_reported() -> None:
+    """λ < 1 without excitation divides P by λ each step: past the trace limit, with the last regressors
+    spanning too few directions, it is reset to p0 I. Zero regressors, and a constant command on the plant."""
     est = RlsEstimator(RlsSettings(order=2, p0=1.0, forgetting=0.5))
     zero = np.zeros(4)
     notices = []
-    for _ in range(40):
+    for _ in range(400):
         est.update(zero, 0.0)
         if est.notice:
             notices.append(est.notice)
     assert est.resets >= 1
-    assert notices and notices[0].startswith("covariance reset: trace")
-    assert est.cov_trace <= est.settings.trace_limit
+    assert notices and notices[0].startswith("covariance reset: trace") and "without excitation" in notices[0]
+    plant = paper_fs_zoh()
+    u = np.full(3000, 1e-3)                                  # a steady turn: y ramps, Ψ spans two directions
+    y = plant.simulate(u)
+    est = RlsEstimator(RlsSettings(order=5, forgetting=0.95))
+    hist = ArxHistory(5)
+    peak = 0.0
+    for k in range(u.size):
+        est.update(hist.psi, y[k])
+        peak = max(peak, est.cov_trace)
+        hist.push(y[k], u[k])
+    limit = est.settings.trace_limit
+    assert est.resets >= 5
+    assert peak <= limit / 0.95 ** est.settings.check_every   # at most one window's growth past the limit
+
+
+def test_well_excited_large_covariance_is_kept() -> None:
+    """λ = 0.95 under the Sec. 5.1 excitation: trace(P) legitimately passes the limit by orders of magnitude
+    (nearly collinear regressors), and is not reset; the predictions reach round-off. A guard on the trace
+    alone (emulated by an excitation test no data can pass) resets it over and over and predicts far worse."""
+    plant = paper_fs_zoh()
+    u, y = _excited_run(plant, 4000, seed=1)
+    tails, resets, peaks = {}, {}, {}
+    for name, tol in (("guard", 1e-12), ("trace only", 1.0 - 1e-12)):
+        est = RlsEstimator(RlsSettings(order=5, forgetting=0.95, excitation_tol=tol))
+        hist = ArxHistory(5)
+        errs, peak = [], 0.0
+        for k in range(u.size):
+            est.update(hist.psi, y[k])
+            errs.append(est.err)
+            peak = max(peak, est.cov_trace)
+            hist.push(y[k], u[k])
+        tails[name] = float(np.sqrt(np.mean(np.square(errs[-1000:]))))
+        resets[name], peaks[name] = est.resets, peak
+    scale = float(np.max(np.abs(y)))
+    assert resets["guard"] == 0 and peaks["guard"] > 1e4 * RlsSettings(order=5).trace_limit
+    assert tails["guard"] < 1e-12 * scale
+    assert resets["trace only"] >= 10 and tails["trace only"] > 1e4 * tails["guard"]
+
+
+def test_non_finite_estimate_is_reset_to_theta0() -> None:
+    est = RlsEstimator(RlsSettings(order=2, theta0=(0.5, 0.1, 0.2, 0.1)))
+    psi = np.array([0.1, 0.2, 0.01, 0.02])
+    est.update(psi, 0.5)
+    est.theta[1] = math.inf                                   # however it came about
+    est.update(psi, 0.4)
+    assert est.theta_resets == 1 and est.notice is not None and "θ(0)" in est.notice
+    assert est.skipped == 0 and est.resets == 0 and est.err is not None
+    assert np.all(np.isfinite(est.theta))
+    assert est.cov_trace <= 4 * 1000.0                        # P restarted from P(0) (then one update)
+    est.update(psi, 0.4)
+    assert est.theta_resets == 1 and est.notice is None
 
 
 def test_forgetting_tracks_a_changed_plant() -> None:
