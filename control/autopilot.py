@@ -417,7 +417,7 @@ class Autopilot:
             else:
                 ref_u = nearest_equivalent(self._ref, y)
                 sol = self._mpc.solve(est.theta, y, hist.y_past, hist.u_past, ref_u)
-            u = sol.u_m
+            u = sol.u_m if sol.status == "solved" else u_prev    # a hold is u(k-1), whatever else happened
             # wrap_pi, inlined for speed: remainder is in [-π, π]; -π maps to π
             yw = tuple([w if (w := math.remainder(v, _TAU)) > -math.pi else math.pi for v in sol.y_rad])
             mrep = MpcReport(sol.status, sol.solve_us, sol.iters, sol.cost, sol.z_m, yw, sol.notice)

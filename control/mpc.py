@@ -470,10 +470,13 @@ class Mpc:
         (non-finite data, no feasible point, the backend and the exact fallback both failing). Never raises:
         an exception inside the step is a hold with a notice naming it.
         """
-        u_prev = float(u_past_m[0]) if len(u_past_m) else math.nan
         try:
             return self._solve(theta, y_now_rad, y_past_rad, u_past_m, ref_rad)
         except Exception as exc:  # the step must hold, whatever went wrong inside it
+            try:
+                u_prev = float(u_past_m[0])
+            except Exception:  # no last command to read: the caller keeps its own (the autopilot does)
+                u_prev = math.nan
             return _held(u_prev, f"mpc step failed: {type(exc).__name__}: {exc}")
 
     def _solve(self, theta: FloatArray, y_now_rad: float, y_past_rad: FloatArray, u_past_m: FloatArray,

@@ -223,8 +223,9 @@ class RlsEstimator:
         if not self.adapting:
             return
         lam = self.forgetting
-        self._window[self._n_window % self._window.shape[0]] = psi
-        self._n_window += 1
+        if lam != 1.0:                                        # wind-up needs forgetting: only then the window
+            self._window[self._n_window % self._window.shape[0]] = psi
+            self._n_window += 1
         S = self._S                                           # Fortran-ordered: BLAS updates it in place
         phi = _dgemv(1.0, S, psi, 0.0, None, 0, 1, 0, 1, 1)  # φ = Sᵀ Ψ (positional: keywords cost 0.3 µs)
         alpha = lam + _ddot(phi, phi)                         # λ + Ψᵀ P Ψ
