@@ -84,13 +84,15 @@ def _inputs_map(case: Case) -> tuple[FloatArray, FloatArray]:
 
 
 def _residuals(case: Case) -> tuple[FloatArray, FloatArray]:
-    """The residual vector of Eqs. (30)-(32) as ``M d - c`` (so that J = |M d - c|²)."""
+    """The residual vector of Eqs. (30)-(32) as ``M d - c`` (J = |M d - c|² times a constant)."""
     p = case.horizon
     T, t0 = _inputs_map(case)
     free = simulate_eq29(case.theta, case.y_hist, case.u_hist, t0 * MM)
     G = np.column_stack([simulate_eq29(case.theta, case.y_hist, case.u_hist, (t0 + T[:, j]) * MM) - free
                          for j in range(T.shape[1])])                     # Eq. (29) is affine in u
     wy, wd = case.w1 / case.s1_rad, case.w2 / case.s2_m
+    wmax = max(wy, wd)                          # only their ratio moves the minimizer: keep w1 = 1e-300 in range
+    wy, wd = wy / wmax, wd / wmax
     diff = np.eye(p) - np.eye(p, k=-1)                                    # Δu(k+i) = u(k+i) - u(k+i-1)
     e1 = np.zeros(p)
     e1[0] = float(case.u_hist[0]) / MM
