@@ -395,9 +395,13 @@ class Mpc:
             wy, wd = w.w1 / s.s1_rad, w.w2 / s.s2_m
             self._wy2, self._wd2 = wy * wy, wd * wd           # for the cost, Eq. (32)
             self._wt2 = self._wy2 * s.terminal_weight ** 2
-            wmax = max(wy, wd)                                # the minimizer depends on the ratio only: the QP
-            self._w_scale = wmax * wmax                       # uses them divided by the larger one (so that
-            self._wy2n, self._wd2n = (wy / wmax) ** 2, (wd / wmax) ** 2   # w1 = 1e-200 does not underflow)
+            # the minimizer depends on their ratio only: the QP uses them divided by the larger one, formed so
+            # that nothing underflows (w1 = 1e-320 is a valid weight: then the QP is that of w2 = 0)
+            big = max(w.w1, w.w2)
+            wyn, wdn = w.w1 / big / s.s1_rad, w.w2 / big / s.s2_m
+            wmax = max(wyn, wdn)
+            self._wy2n, self._wd2n = (wyn / wmax) ** 2, (wdn / wmax) ** 2
+            self._w_scale = (big * wmax) ** 2                 # true squares = normalized × this (may underflow)
         wy2, wd2 = self._wy2n, self._wd2n
         Gx, y0, cy = self._Gx, self._y0, self._cy
         if not self._identity:

@@ -90,8 +90,9 @@ def _residuals(case: Case) -> tuple[FloatArray, FloatArray]:
     free = simulate_eq29(case.theta, case.y_hist, case.u_hist, t0 * MM)
     G = np.column_stack([simulate_eq29(case.theta, case.y_hist, case.u_hist, (t0 + T[:, j]) * MM) - free
                          for j in range(T.shape[1])])                     # Eq. (29) is affine in u
-    wy, wd = case.w1 / case.s1_rad, case.w2 / case.s2_m
-    wmax = max(wy, wd)                          # only their ratio moves the minimizer: keep w1 = 1e-300 in range
+    big = max(case.w1, case.w2)                 # only their ratio moves the minimizer: keep w1 = 1e-320 in range
+    wy, wd = case.w1 / big / case.s1_rad, case.w2 / big / case.s2_m
+    wmax = max(wy, wd)
     wy, wd = wy / wmax, wd / wmax
     diff = np.eye(p) - np.eye(p, k=-1)                                    # Δu(k+i) = u(k+i) - u(k+i-1)
     e1 = np.zeros(p)
