@@ -124,6 +124,7 @@ class Counters(_Msg):
     deadline_misses: NonNegativeInt = 0
     solver_holds: NonNegativeInt = 0
     samples_skipped: NonNegativeInt = 0
+    estimate_resets: NonNegativeInt = Field(default=0, description="automatic resets of a non-finite θ̂ to θ(0)")
 
 
 class Telemetry(_Msg):

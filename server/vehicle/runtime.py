@@ -94,10 +94,12 @@ class VehicleOptions:
 class _Counts:
     """The running counts published as ``Telemetry.counters``."""
 
-    __slots__ = ("cmds_failed", "cmds_ok", "cmds_rejected", "deadline_misses", "samples_skipped", "solver_holds")
+    __slots__ = ("cmds_failed", "cmds_ok", "cmds_rejected", "deadline_misses", "estimate_resets",
+                 "samples_skipped", "solver_holds")
 
     def __init__(self) -> None:
         self.cmds_ok = self.cmds_rejected = self.deadline_misses = self.solver_holds = self.samples_skipped = 0
+        self.estimate_resets = 0
         self.cmds_failed = 0  # accepted (acked ok) but refused when applied: impossible by construction
 
 
@@ -130,6 +132,7 @@ class Vehicle:
         self._last_notice: dict[str, float] = {}
         self._dropped_reported = 0
         self._est_skipped = 0
+        self._est_theta_resets = 0
         self._outbox: list[Callable[[], None]] = []
         self.inbox: bus.Inbox[bytes] = bus.Inbox(self.options.cmd_queue)
         # The pending view, shared by the desk (accepts) and the control thread (applies) under _lock.
@@ -228,15 +231,21 @@ class Vehicle:
                                horizon_u_m=_floats(mpc.horizon_u_m), horizon_yaw_rad=_floats(mpc.horizon_yaw_rad)),
             counters=schema.Counters(cmds_ok=c.cmds_ok, cmds_rejected=c.cmds_rejected,
                                      cmds_dropped=self.inbox.dropped, deadline_misses=c.deadline_misses,
-                                     solver_holds=c.solver_holds, samples_skipped=c.samples_skipped),
+                                     solver_holds=c.solver_holds, samples_skipped=c.samples_skipped,
+                                     estimate_resets=c.estimate_resets),
         )
 
     def _note(self, st: PilotStep) -> None:
-        """Count solver holds and skipped samples; pass the autopilot's notices on (rate-limited)."""
+        """Count solver holds, skipped samples and estimate resets; pass the autopilot's notices on (rate-limited).
+        """
         self.counts.solver_holds += st.mpc.status == "held"
         skipped = st.estimate.skipped  # the estimator's own running count; a new estimator restarts it at 0
         self.counts.samples_skipped += skipped - self._est_skipped if skipped >= self._est_skipped else skipped
         self._est_skipped = skipped
+        resets = st.estimate.theta_resets  # likewise
+        self.counts.estimate_resets += resets - self._est_theta_resets if resets >= self._est_theta_resets \
+            else resets
+        self._est_theta_resets = resets
         if st.mpc.notice:
             self._notice("solver", st.mpc.notice)
         if st.estimate.notice:

@@ -140,6 +140,23 @@ def test_each_step_publishes_one_record_in_order(rig) -> None:
                                                 samples_skipped=recs[-1].counters.samples_skipped)
 
 
+def test_a_non_finite_estimate_is_reset_counted_and_announced(rig) -> None:
+    """θ̂ not finite (planted in the vehicle's own autopilot): the next step resets it to θ(0); the telemetry
+    counts it in ``counters.estimate_resets`` and an "estimator" notice says so; the MPC keeps solving."""
+    v, _, col = rig
+    for k in range(5):
+        v.step(k)
+    v.pilot._est.theta[0] = math.nan
+    for k in range(5, 10):
+        v.step(k)
+    assert wait_for(lambda: len(col.telemetry) == 10)
+    recs = col.telemetry
+    assert [r.counters.estimate_resets for r in recs] == [0] * 5 + [1] * 5
+    assert recs[-1].mpc.status == "solved" and recs[-1].counters.solver_holds == recs[4].counters.solver_holds
+    assert wait_for(lambda: any(e.type == "estimator" and "θ(0)" in e.detail
+                                for e in col.of_type(schema.NoticeEvent)))
+
+
 def test_a_subscriber_on_the_vehicles_own_session_hears_it(sessions) -> None:
     veh_session, _ = sessions
     col = Collector(veh_session)  # glider up: service and vehicles may share one session
