@@ -13,7 +13,9 @@ command ``u(k)`` to hold over ``[t_k, t_k + dt)`` plus a report. Per step, in th
 
 Every setter takes effect at the next ``step``; none rebuilds the QP solver. A non-finite yaw sample holds the
 command (status "held"), is replaced in the history by the estimator's prediction so that the MPC can go on,
-and the estimator skips the updates whose regressors contain the substitute.
+and the estimator skips the updates whose regressors contain the substitute. ``step`` never raises: an exception
+anywhere inside it holds the last command with status "held" and the exception named in the notice (the MPC
+and the estimator have their own guards first: ``control.mpc``, ``control.rls``).
 """
 
 from __future__ import annotations
