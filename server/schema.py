@@ -92,6 +92,27 @@ class _Msg(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
 
+# --- alarms -------------------------------------------------------------------------------------------------
+# Raised by the party that knows: the vehicle for control, the operator service for presence (docs/operations.md).
+VEHICLE_ALARMS = ("solver_hold", "input_saturated", "heading_error", "depth_limit")
+SERVICE_ALARMS = ("stale", "lost")
+AlarmId = Literal["solver_hold", "input_saturated", "heading_error", "depth_limit", "stale", "lost"]
+AlarmLevel = Literal["info", "warning", "critical"]
+Seconds = Annotated[float, Field(gt=0.0, le=3600.0, allow_inf_nan=False)]
+
+
+class AlarmThresholds(_Msg):
+    """When each alarm is raised; every alarm clears as soon as its cause ends. Per glider, set by command."""
+
+    solver_hold_steps: Annotated[int, Field(ge=1, le=36000)] = Field(
+        10, description="solver_hold: the MPC held its last command this many steps in a row")
+    saturated_s: Seconds = Field(30.0, description="input_saturated: |y_G| at its limit for this long, s")
+    heading_error_deg: Annotated[float, Field(gt=0.0, le=180.0, allow_inf_nan=False)] = Field(
+        10.0, description="heading_error: |yaw - reference| beyond this in auto mode ...")
+    heading_error_s: Seconds = Field(60.0, description="... for this long, s")
+    stale_s: Seconds = Field(5.0, description="stale (the service): no telemetry for this long, s")
+
+
 # --- telemetry ------------------------------------------------------------------------------------------------
 class Estimate(_Msg):
     """The online estimator's state, Eqs. (25)-(28): theta = [-A, B] published as a[] and b[]."""
@@ -152,6 +173,7 @@ class Telemetry(_Msg):
     estimate: Estimate
     mpc: MpcInfo
     counters: Counters = Field(default_factory=Counters)
+    alarms: list[AlarmId] = Field(default_factory=list, description="the vehicle's alarms active at this step")
 
 
 # --- commands (glider/<id>/cmd) -------------------------------------------------------------------------------
@@ -206,8 +228,23 @@ class EstimatorCmd(_Cmd):
     forgetting: Annotated[float, Field(gt=0.0, le=1.0, allow_inf_nan=False)] | None = None
 
 
+class AlarmsCmd(_Cmd):
+    """Change some alarm thresholds (the fields given; :class:`AlarmThresholds` has their meaning)."""
+
+    type: Literal["alarms"]
+    solver_hold_steps: Annotated[int, Field(ge=1, le=36000)] | None = None
+    saturated_s: Seconds | None = None
+    heading_error_deg: Annotated[float, Field(gt=0.0, le=180.0, allow_inf_nan=False)] | None = None
+    heading_error_s: Seconds | None = None
+    stale_s: Seconds | None = None
+
+    def thresholds(self) -> dict[str, float]:
+        """The thresholds this command sets (the fields given)."""
+        return {k: v for k, v in self.model_dump(exclude={"type", "id", "glider"}).items() if v is not None}
+
+
 Command = Annotated[
-    WeightsCmd | ReferenceCmd | ControllerCmd | ManualCmd | EstimatorCmd, Field(discriminator="type")
+    WeightsCmd | ReferenceCmd | ControllerCmd | ManualCmd | EstimatorCmd | AlarmsCmd, Field(discriminator="type")
 ]
 COMMAND = TypeAdapter(Command)
 
@@ -302,7 +339,20 @@ class NoticeEvent(_Msg):
     detail: str
 
 
-Event = Annotated[AckEvent | DiveEvent | NoticeEvent, Field(discriminator="type")]
+class AlarmEvent(_Msg):
+    """An alarm raised (``active: true``) or cleared; each is raised once and cleared once."""
+
+    type: Literal["alarm"] = "alarm"
+    glider: GliderId
+    t_s: Finite
+    wall_time: Finite
+    alarm: AlarmId
+    level: AlarmLevel
+    active: bool
+    detail: str
+
+
+Event = Annotated[AckEvent | DiveEvent | NoticeEvent | AlarmEvent, Field(discriminator="type")]
 EVENT = TypeAdapter(Event)
 
 
@@ -332,6 +382,7 @@ class VehicleConfig(_Msg):
     limits: Limits = Field(default_factory=Limits)
     scenario: str | None = None
     max_depth_m: Finite | None = Field(None, description="a dive ends at this depth, m; the next starts on top")
+    alarms: AlarmThresholds = Field(default_factory=AlarmThresholds)
 
 
 # --- REST bodies (the operator service turns these into Commands) ---------------------------------------------
@@ -382,3 +433,19 @@ class EstimatorBody(_Msg):
 
 class ReplayBody(_Msg):
     speed: Annotated[float, Field(gt=0.0, le=1000.0, allow_inf_nan=False)] = 1.0
+
+
+class AlarmsBody(_Msg):
+    """Some alarm thresholds (at least one); see :class:`AlarmThresholds`."""
+
+    solver_hold_steps: Annotated[int, Field(ge=1, le=36000)] | None = None
+    saturated_s: Seconds | None = None
+    heading_error_deg: Annotated[float, Field(gt=0.0, le=180.0, allow_inf_nan=False)] | None = None
+    heading_error_s: Seconds | None = None
+    stale_s: Seconds | None = None
+
+    @model_validator(mode="after")
+    def _at_least_one(self) -> AlarmsBody:
+        if not self.model_dump(exclude_none=True):
+            raise ValueError("give at least one threshold")
+        return self

@@ -32,6 +32,7 @@ log = logging.getLogger(__name__)
 
 MAX_ORDER = 10  # Autopilot.configure_estimator refuses larger orders
 Changes = dict[str, schema.Change]  # VehicleConfig field path -> old, new
+DEFAULT_ALARMS = schema.AlarmThresholds()
 
 
 def _change(old: Any, new: Any) -> schema.Change:
@@ -56,6 +57,8 @@ class PilotSettings:
         ARX order of the estimator (Eq. 23: 5, Eq. 24: 2).
     forgetting
         RLS forgetting factor lambda in (0, 1] (Eq. 27).
+    alarms
+        The vehicle's alarm thresholds (not the autopilot's: the vehicle applies them to its alarm monitor).
     """
 
     mode: schema.Mode
@@ -64,12 +67,14 @@ class PilotSettings:
     manual_u_m: float
     order: int
     forgetting: float
+    alarms: schema.AlarmThresholds = DEFAULT_ALARMS
 
     @classmethod
-    def of(cls, pilot: Autopilot) -> PilotSettings:
-        """The settings an autopilot has now."""
+    def of(cls, pilot: Autopilot, alarms: schema.AlarmThresholds | None = None) -> PilotSettings:
+        """The settings an autopilot has now (and the vehicle's alarm thresholds, default if not given)."""
         return cls(mode=pilot.mode, weights=pilot.weights, ref_yaw_rad=wrap_pi(pilot.ref_yaw_rad),
-                   manual_u_m=pilot.manual_u_m, order=pilot.order, forgetting=pilot.forgetting)
+                   manual_u_m=pilot.manual_u_m, order=pilot.order, forgetting=pilot.forgetting,
+                   alarms=alarms if alarms is not None else DEFAULT_ALARMS)
 
     def after(self, cmd: schema.Command, config: AutopilotConfig) -> tuple[PilotSettings, Changes]:
         """The settings once ``cmd`` is applied, and its ``changes`` keyed by ``VehicleConfig`` field paths.
@@ -101,6 +106,11 @@ class PilotSettings:
             u = float(cmd.u_m)
             return rep(self, manual_u_m=u, mode="manual"), {"manual_u_m": _change(self.manual_u_m, u),
                                                             "mode": _change(self.mode, "manual")}
+        if isinstance(cmd, schema.AlarmsCmd):
+            new_th = cmd.thresholds()
+            alarms = self.alarms.model_copy(update=new_th)
+            return rep(self, alarms=alarms), {f"alarms.{k}": _change(getattr(self.alarms, k), v)
+                                              for k, v in new_th.items()}
         return self._after_estimator(cmd, config)
 
     def _after_estimator(self, cmd: schema.EstimatorCmd, config: AutopilotConfig) -> tuple[PilotSettings, Changes]:
@@ -131,8 +141,9 @@ def apply_command(pilot: Autopilot, cmd: schema.Command) -> None:
     elif isinstance(cmd, schema.ManualCmd):
         pilot.set_manual(cmd.u_m)
         pilot.set_mode("manual")
-    else:
+    elif isinstance(cmd, schema.EstimatorCmd):
         pilot.configure_estimator(reset=cmd.reset, order=cmd.order, forgetting=cmd.forgetting)
+    # an AlarmsCmd sets nothing on the autopilot: the vehicle applies it to its alarm monitor
 
 
 class Served(Protocol):

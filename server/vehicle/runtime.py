@@ -42,6 +42,7 @@ from control.angles import wrap_pi
 from control.arx import TABLE4_THETA
 from control.autopilot import Autopilot, AutopilotConfig, PilotStep, paper_sec52_config
 from server import bus, schema
+from server.vehicle.alarms import AlarmMonitor
 from server.vehicle.command_desk import CommandDesk, PilotSettings, apply_command
 from server.vehicle.plant import Plant, PlantSample, SimPlant, glide_state_for
 from server.vehicle.scheduler import Clock, Scheduler
@@ -137,7 +138,9 @@ class Vehicle:
         self.inbox: bus.Inbox[bytes] = bus.Inbox(self.options.cmd_queue)
         # The pending view, shared by the desk (accepts) and the control thread (applies) under _lock.
         self._lock = threading.Lock()
-        self._pending = PilotSettings.of(pilot)
+        self.alarms = AlarmMonitor(schema.AlarmThresholds(), u_max_m=pilot.config.u_max_m,
+                                   max_depth_m=self.options.max_depth_m)
+        self._pending = PilotSettings.of(pilot, self.alarms.thresholds)
         self._accepted: list[schema.Command] = []
         self._next_k = 0  # the step that applies what is accepted now
         self._budget = self.options.cmds_per_step  # commands the desk may still answer before the next step
@@ -202,6 +205,7 @@ class Vehicle:
         pilot_step = self.pilot.step(sample.yaw_rad)
         self.plant.apply(pilot_step.u_m)
         self._note(pilot_step)
+        self._check_alarms(sample, pilot_step)
         try:
             rec = self._telemetry_record(sample, pilot_step)
         except ValidationError as exc:  # e.g. a non-finite reading: say so, keep steering
@@ -233,7 +237,15 @@ class Vehicle:
                                      cmds_dropped=self.inbox.dropped, deadline_misses=c.deadline_misses,
                                      solver_holds=c.solver_holds, samples_skipped=c.samples_skipped,
                                      estimate_resets=c.estimate_resets),
+            alarms=list(self.alarms.active),
         )
+
+    def _check_alarms(self, m: PlantSample, st: PilotStep) -> None:
+        """Step the alarm monitor; each alarm raised or cleared is an event (docs/operations.md)."""
+        for ch in self.alarms.step(t_s=self.t_s, u_m=st.u_m, mode=st.mode, mpc_status=st.mpc.status,
+                                   yaw_rad=m.yaw_rad, ref_yaw_rad=st.ref_yaw_rad, depth_m=m.depth_m):
+            self._event(schema.AlarmEvent(glider=self.glider, t_s=self.t_s, wall_time=time.time(),
+                                          alarm=ch.alarm, level=ch.level, active=ch.active, detail=ch.detail))
 
     def _note(self, st: PilotStep) -> None:
         """Count solver holds, skipped samples and estimate resets; pass the autopilot's notices on (rate-limited).
@@ -307,7 +319,10 @@ class Vehicle:
         failed = False
         for cmd in batch:
             try:
-                apply_command(self.pilot, cmd)
+                if isinstance(cmd, schema.AlarmsCmd):
+                    self.alarms.thresholds = self.alarms.thresholds.model_copy(update=cmd.thresholds())
+                else:
+                    apply_command(self.pilot, cmd)
             except Exception as exc:  # accepted, so it cannot fail; if it does, say so and keep steering
                 failed = True
                 self.counts.cmds_failed += 1
@@ -322,7 +337,7 @@ class Vehicle:
     def _resync_pending(self) -> None:
         """After a failed application: pending = the autopilot's settings plus the commands accepted since."""
         with self._lock:
-            pending = PilotSettings.of(self.pilot)
+            pending = PilotSettings.of(self.pilot, self.alarms.thresholds)
             for cmd in self._accepted:
                 try:
                     pending, _ = pending.after(cmd, self.pilot.config)
@@ -345,7 +360,7 @@ class Vehicle:
             self._dropped_reported = dropped
 
     # --- events, dives, config ----------------------------------------------------------------------------
-    def _event(self, ev: schema.AckEvent | schema.DiveEvent | schema.NoticeEvent) -> None:
+    def _event(self, ev: schema.DiveEvent | schema.NoticeEvent | schema.AlarmEvent) -> None:
         self._outbox.append(partial(self._events.put, ev.model_dump_json()))
 
     def _notice(self, kind: NoticeKind, detail: str) -> bool:
@@ -380,7 +395,7 @@ class Vehicle:
             glider=self.glider, source=self.plant.source, dt_s=self.dt_s, horizon=p.config.horizon, mode=st.mode,
             w1=st.weights.w1, w2=st.weights.w2, ref_yaw_rad=st.ref_yaw_rad, manual_u_m=st.manual_u_m,
             estimator=schema.EstimatorConfig(order=st.order, forgetting=st.forgetting, adapting=p.adapting),
-            scenario=self.scenario, max_depth_m=self.options.max_depth_m)
+            scenario=self.scenario, max_depth_m=self.options.max_depth_m, alarms=st.alarms)
 
     def close(self) -> None:
         """End the current dive and withdraw from the bus (the liveliness token goes last)."""

@@ -44,7 +44,7 @@ def test_command_fixtures_round_trip_and_cover_every_type() -> None:
     docs = fixture("commands.json")
     cmds = [schema.COMMAND.validate_json(json.dumps(d)) for d in docs]
     assert [json.loads(schema.COMMAND.dump_json(c)) for c in cmds] == docs
-    assert {c.type for c in cmds} == {"weights", "reference", "controller", "manual", "estimator"}
+    assert {c.type for c in cmds} == {"weights", "reference", "controller", "manual", "estimator", "alarms"}
 
 
 def test_design_command_examples_parse() -> None:
@@ -61,7 +61,7 @@ def test_event_fixtures_round_trip() -> None:
     evs = [schema.EVENT.validate_json(json.dumps(d)) for d in docs]
     assert [json.loads(schema.EVENT.dump_json(e)) for e in evs] == docs
     assert [type(e).__name__ for e in evs] == ["AckEvent", "AckEvent", "DiveEvent", "DiveEvent", "NoticeEvent",
-                                               "NoticeEvent", "NoticeEvent"]
+                                               "NoticeEvent", "NoticeEvent", "AlarmEvent"]
 
 
 def test_config_fixture_round_trips() -> None:

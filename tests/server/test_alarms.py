@@ -1,0 +1,146 @@
+"""The vehicle's control alarms: the monitor's rules, and a real vehicle raising and clearing one on the bus."""
+from __future__ import annotations
+
+import math
+
+import pytest
+from test_vehicle import Collector, sessions, wait_for  # noqa: F401 (fixture)
+from test_vehicle_commands import GateClock, ack_of, put
+
+from server import bus, schema
+from server.vehicle.alarms import AlarmMonitor
+from server.vehicle.runtime import VehicleOptions, start_fleet
+
+pytestmark = pytest.mark.timeout(90)
+
+U_MAX = schema.U_MAX_M
+DT = 0.1
+
+
+def monitor(**thresholds: float) -> AlarmMonitor:
+    return AlarmMonitor(schema.AlarmThresholds(**thresholds), u_max_m=U_MAX, max_depth_m=100.0)
+
+
+def run(mon: AlarmMonitor, steps: range, **step: object) -> list:
+    """Step the monitor over ``steps`` (index k: t = k * DT) with the same facts; every transition."""
+    facts = {"u_m": 0.0, "mode": "auto", "mpc_status": "solved", "yaw_rad": 0.0, "ref_yaw_rad": 0.0,
+             "depth_m": 10.0, **step}
+    return [(k, ch) for k in steps for ch in mon.step(t_s=k * DT, **facts)]  # type: ignore[arg-type]
+
+
+def test_solver_hold_is_raised_after_n_held_steps_once_and_cleared_by_a_solved_step() -> None:
+    mon = monitor(solver_hold_steps=5)
+    raised = run(mon, range(0, 20), mpc_status="held")
+    assert [(k, ch.alarm, ch.active, ch.level) for k, ch in raised] == [(4, "solver_hold", True, "warning")]
+    assert "5 steps in a row" in raised[0][1].detail
+    assert list(mon.active) == ["solver_hold"]
+    cleared = run(mon, range(20, 22))
+    assert [(k, ch.alarm, ch.active) for k, ch in cleared] == [(20, "solver_hold", False)]
+    assert mon.active == {}
+
+
+def test_a_held_run_shorter_than_the_threshold_raises_nothing() -> None:
+    mon = monitor(solver_hold_steps=5)
+    for start in range(0, 40, 5):  # 4 held steps, then one solved, again and again
+        assert run(mon, range(start, start + 4), mpc_status="held") == []
+        assert run(mon, range(start + 4, start + 5)) == []
+
+
+@pytest.mark.parametrize("u", [U_MAX, -U_MAX])
+def test_input_saturated_after_its_time_at_either_limit(u: float) -> None:
+    mon = monitor(saturated_s=1.0)
+    changes = run(mon, range(0, 30), u_m=u)
+    assert [(k, ch.alarm, ch.active) for k, ch in changes] == [(10, "input_saturated", True)]
+    assert run(mon, range(30, 31), u_m=0.9 * u)[0][1].active is False
+
+
+def test_heading_error_counts_only_in_auto_mode_and_beyond_the_bound() -> None:
+    off = math.radians(12.0)
+    mon = monitor(heading_error_deg=10.0, heading_error_s=2.0)
+    assert run(mon, range(0, 50), mode="manual", yaw_rad=off) == [], "manual mode: the operator steers"
+    assert run(mon, range(50, 100), yaw_rad=math.radians(9.0)) == [], "within the bound"
+    changes = run(mon, range(100, 130), yaw_rad=off)
+    assert [(k, ch.alarm, ch.active) for k, ch in changes] == [(120, "heading_error", True)]
+    assert "12.0° off" in changes[0][1].detail
+    assert [ch.active for _, ch in run(mon, range(130, 131), mode="off", yaw_rad=off)] == [False]
+
+
+def test_heading_error_takes_the_short_way_round() -> None:
+    """179° and -179° are 2° apart, not 358°."""
+    mon = monitor(heading_error_deg=10.0, heading_error_s=0.5)
+    assert run(mon, range(0, 30), yaw_rad=math.radians(179.0), ref_yaw_rad=math.radians(-179.0)) == []
+
+
+def test_depth_beyond_the_maximum_is_critical() -> None:
+    mon = monitor()
+    changes = run(mon, range(0, 3), depth_m=100.5)
+    assert [(k, ch.alarm, ch.level, ch.active) for k, ch in changes] == [(0, "depth_limit", "critical", True)]
+    assert run(mon, range(3, 4), depth_m=None)[0][1].active is False, "no depth reading: no evidence"
+
+
+def test_a_threshold_change_applies_from_the_next_step() -> None:
+    mon = monitor(saturated_s=30.0)
+    assert run(mon, range(0, 20), u_m=U_MAX) == []
+    mon.thresholds = mon.thresholds.model_copy(update={"saturated_s": 1.0})
+    assert [(k, ch.active) for k, ch in run(mon, range(20, 21), u_m=U_MAX)] == [(20, True)], \
+        "the timer kept running: 2 s at the limit already"
+
+
+def test_thresholds_are_bounded() -> None:
+    for bad in ({"solver_hold_steps": 0}, {"saturated_s": 0.0}, {"heading_error_deg": 181.0},
+                {"stale_s": math.inf}, {"heading_error_s": -1.0}):
+        with pytest.raises(ValueError):
+            schema.AlarmThresholds(**bad)
+    with pytest.raises(ValueError, match="at least one"):
+        schema.AlarmsBody()
+
+
+# --- a real vehicle on the bus -------------------------------------------------------------------------------
+def test_a_vehicle_raises_and_clears_an_alarm_set_by_command(sessions) -> None:  # noqa: F811
+    veh_session, op = sessions
+    col = Collector(op)
+    clock = GateClock()
+    fleet = start_fleet(veh_session, ["g1"], clock=clock, options=VehicleOptions())
+    try:
+        clock.release(2)
+        assert wait_for(lambda: len(col.telemetry) == 2)
+        put(op, "g1", type="alarms", id="th", saturated_s=0.5)
+        assert wait_for(lambda: ack_of(col, "th") is not None)
+        ack = ack_of(col, "th")
+        assert ack.ok and ack.changes == {"alarms.saturated_s": schema.Change(old=30.0, new=0.5)}
+        cfg = bus.query_config(op, "g1")
+        assert cfg is not None and cfg.alarms.saturated_s == 0.5 and cfg.alarms.stale_s == 5.0
+
+        put(op, "g1", type="manual", id="pin", u_m=U_MAX)  # slewed at 0.1 mm per step: 50 steps to the limit
+        assert wait_for(lambda: ack_of(col, "pin") is not None)
+        clock.release(70)
+        raised = wait_for(lambda: next((e for e in col.of_type(schema.AlarmEvent) if e.active), None), 20.0)
+        assert raised.alarm == "input_saturated" and raised.level == "warning"
+        at_limit = next(t.t_s for t in col.telemetry if abs(t.u_m) >= U_MAX - 1e-12)
+        assert raised.t_s == pytest.approx(at_limit + 0.5), "raised once the limit had lasted 0.5 s"
+        assert wait_for(lambda: len(col.telemetry) >= 72, 20.0)
+        assert all(t.alarms == ["input_saturated"] for t in col.telemetry if t.t_s >= raised.t_s)
+        assert all(t.alarms == [] for t in col.telemetry if t.t_s < raised.t_s)
+
+        put(op, "g1", type="manual", id="free", u_m=0.0)
+        assert wait_for(lambda: ack_of(col, "free") is not None)
+        clock.release(3)
+        cleared = wait_for(lambda: next((e for e in col.of_type(schema.AlarmEvent) if not e.active), None), 20.0)
+        assert cleared.alarm == "input_saturated" and "cleared" in cleared.detail
+        assert len(col.of_type(schema.AlarmEvent)) == 2, "raised once, cleared once"
+        assert wait_for(lambda: col.telemetry[-1].t_s > cleared.t_s and col.telemetry[-1].alarms == [], 20.0)
+    finally:
+        clock.release(1000)
+        fleet.stop()
+
+
+def test_an_invalid_threshold_is_refused_with_its_field(sessions) -> None:  # noqa: F811
+    veh_session, op = sessions
+    col = Collector(op)
+    fleet = start_fleet(veh_session, ["g2"], speed=0.0)
+    try:
+        put(op, "g2", type="alarms", id="bad", heading_error_deg=0.0)
+        ack = wait_for(lambda: ack_of(col, "bad"))
+        assert not ack.ok and "heading_error_deg" in (ack.error or "")
+    finally:
+        fleet.stop()
