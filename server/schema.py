@@ -98,6 +98,9 @@ VEHICLE_ALARMS = ("solver_hold", "input_saturated", "heading_error", "depth_limi
 SERVICE_ALARMS = ("stale", "lost")
 AlarmId = Literal["solver_hold", "input_saturated", "heading_error", "depth_limit", "stale", "lost"]
 AlarmLevel = Literal["info", "warning", "critical"]
+ALARM_LEVELS: dict[str, AlarmLevel] = {"solver_hold": "warning", "input_saturated": "warning",
+                                       "heading_error": "warning", "depth_limit": "critical",
+                                       "stale": "warning", "lost": "critical"}
 Seconds = Annotated[float, Field(gt=0.0, le=3600.0, allow_inf_nan=False)]
 
 
@@ -246,6 +249,7 @@ class AlarmsCmd(_Cmd):
 Command = Annotated[
     WeightsCmd | ReferenceCmd | ControllerCmd | ManualCmd | EstimatorCmd | AlarmsCmd, Field(discriminator="type")
 ]
+CommandType = Literal["weights", "reference", "controller", "manual", "estimator", "alarms"]
 COMMAND = TypeAdapter(Command)
 
 

@@ -1,4 +1,5 @@
 // The control panel: fleet list (polled), one glider's live stream, plots, controls, history and events.
+import { alarmBadge, renderAlarmBanner } from "./alarms.js";
 import { adoptToken, getJSON, gliderPath, hasToken } from "./api.js";
 import { Controls, describeChanges, headingOf } from "./controls.js";
 import { Plots } from "./plots.js";
@@ -31,9 +32,13 @@ function renderFleet(rows) {
     li.innerHTML = `<span class="dot ${live}"></span><span class="gid"></span><span class="gmeta"></span>`;
     li.querySelector(".gid").textContent = g.glider;
     li.querySelector(".gmeta").textContent = `${g.mode ?? "—"} · ${hd}`;
+    const badge = alarmBadge(g.alarms);
+    if (badge) li.append(badge);
     li.addEventListener("click", () => select(g.glider));
     return li;
   }));
+  const mine = rows.find((g) => g.glider === state.glider);
+  renderAlarmBanner($("alarm-banner"), state.glider, mine ? mine.alarms : [], pollFleet);
   if (!state.glider && rows.length) {
     const saved = sessionStorage.getItem(SELECTED_KEY);
     select(rows.some((g) => g.glider === saved) ? saved : rows[0].glider);
@@ -60,8 +65,9 @@ function addEvent(ev) {
   let text;
   if (ev.type === "ack") text = ev.ok ? `ack ${ev.cmd_id}: ${describeChanges(ev.changes)}` : `refused ${ev.cmd_id}: ${ev.error}`;
   else if (ev.type === "dive") text = `dive ${ev.phase}: ${ev.dive}`;
+  else if (ev.type === "alarm") text = `alarm ${ev.alarm} ${ev.active ? "raised" : "cleared"}: ${ev.detail}`;
   else text = `${ev.type}: ${ev.detail}`;
-  li.className = ev.type === "ack" && !ev.ok || ev.type === "error" ? "bad" : "";
+  li.className = ev.type === "ack" && !ev.ok || ev.type === "error" || ev.type === "alarm" && ev.active ? "bad" : "";
   li.textContent = `${new Date(ev.wall_time * 1000).toLocaleTimeString()}  ${text}`;
   const list = $("events");
   list.prepend(li);
@@ -92,6 +98,7 @@ function onMessage(msg) {
   else if (msg.kind === "change") addHistoryRow(msg.data);
   else if (msg.kind === "alive") state.alive = msg.data.alive;
   else if (msg.kind === "tick") $("b-drops").textContent = `drops ${msg.data.dropped}`;
+  else if (msg.kind === "alarm" || msg.kind === "alarm_ack") pollFleet();
 }
 
 async function select(glider) {

@@ -22,9 +22,10 @@ from fastapi.middleware.cors import CORSMiddleware
 from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
 
+from server.service.alarms import AlarmBoard
 from server.service.fleet import FleetView
 from server.service.history import ChangeHistory, ChangeRecord
-from server.service.routes import commands, docs, gliders, health, history, streams
+from server.service.routes import alarms, commands, docs, gliders, health, history, streams
 from server.service.settings import Settings
 
 log = logging.getLogger(__name__)
@@ -67,12 +68,16 @@ def create_app(
             loop.call_soon_threadsafe(fleet.publish_local, "change", record.glider, record.model_dump_json())
 
         fleet.start()
+        board = AlarmBoard(fleet)
+        board.start()
         hist.add_listener(on_change)
         app.state.fleet = fleet
+        app.state.alarms = board
         try:
             yield
         finally:
             hist.remove_listener(on_change)
+            await board.close()
             fleet.close()
 
     app = FastAPI(
@@ -87,7 +92,7 @@ def create_app(
     app.state.history = hist
     app.state.token_bytes = settings.token.get_secret_value().encode()
     app.add_exception_handler(RequestValidationError, _validation_error)  # type: ignore[arg-type]
-    for module in (health, gliders, commands, history, streams):
+    for module in (health, gliders, commands, alarms, history, streams):
         app.include_router(module.router)
     for router in routers:
         app.include_router(router)

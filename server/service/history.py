@@ -8,13 +8,11 @@ from __future__ import annotations
 
 import threading
 from collections.abc import Callable
-from typing import Any, Literal
+from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from server.schema import Change
-
-CommandType = Literal["weights", "reference", "controller", "manual", "estimator"]
+from server.schema import Change, CommandType
 
 
 class ChangeRecord(BaseModel):

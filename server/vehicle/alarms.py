@@ -35,10 +35,6 @@ class AlarmChange:
     detail: str
 
 
-LEVELS: dict[str, schema.AlarmLevel] = {"solver_hold": "warning", "input_saturated": "warning",
-                                        "heading_error": "warning", "depth_limit": "critical"}
-
-
 class AlarmMonitor:
     """Timers of the control alarms of one vehicle (control thread only).
 
@@ -90,8 +86,8 @@ class AlarmMonitor:
         was = alarm in self.active
         if cause is not None and not was:
             self.active[alarm] = cause
-            return AlarmChange(alarm, LEVELS[alarm], True, cause)
+            return AlarmChange(alarm, schema.ALARM_LEVELS[alarm], True, cause)
         if cause is None and was:
             raised = self.active.pop(alarm)
-            return AlarmChange(alarm, LEVELS[alarm], False, f"cleared (raised: {raised})")
+            return AlarmChange(alarm, schema.ALARM_LEVELS[alarm], False, f"cleared (raised: {raised})")
         return None

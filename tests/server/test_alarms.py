@@ -144,3 +144,10 @@ def test_an_invalid_threshold_is_refused_with_its_field(sessions) -> None:  # no
         assert not ack.ok and "heading_error_deg" in (ack.error or "")
     finally:
         fleet.stop()
+
+
+def test_the_history_knows_every_command_type() -> None:
+    from typing import get_args
+
+    union = get_args(get_args(schema.Command)[0])
+    assert set(get_args(schema.CommandType)) == {get_args(c.model_fields["type"].annotation)[0] for c in union}

@@ -1,4 +1,4 @@
-"""Writes: ``PUT .../weights|reference|controller|manual`` and ``POST .../estimator`` (bearer token needed).
+"""Writes: ``PUT .../weights|reference|controller|manual|alarms`` and ``POST .../estimator`` (bearer token needed).
 
 Each write becomes one ``server.schema`` Command on ``glider/<id>/cmd`` and answers the vehicle's ack, which the
 vehicle puts on receipt (the change applies at its next control step, the ack's ``t_s``):
@@ -17,6 +17,8 @@ from fastapi import APIRouter, HTTPException, Request
 from pydantic import BaseModel, ConfigDict, Field
 
 from server.schema import (
+    AlarmsBody,
+    AlarmsCmd,
     Change,
     ControllerBody,
     ControllerCmd,
@@ -112,3 +114,13 @@ async def post_estimator(glider: KnownGlider, body: EstimatorBody, request: Requ
     cmd = EstimatorCmd(type="estimator", id=fleet.new_cmd_id(), glider=glider, reset=body.reset,
                        order=body.order, forgetting=body.forgetting)
     return await _command(request, fleet, history, glider, cmd)
+
+
+@router.put("/api/gliders/{glider}/alarms", responses=_ERRORS,
+            summary="change some of the glider's alarm thresholds (docs/operations.md)")
+async def put_alarm_thresholds(glider: KnownGlider, body: AlarmsBody, request: Request, fleet: FleetDep,
+                               history: HistoryDep) -> CommandResult:
+    cmd = AlarmsCmd(type="alarms", id=fleet.new_cmd_id(), glider=glider, **body.model_dump(exclude_none=True))
+    result = await _command(request, fleet, history, glider, cmd)
+    await fleet.fetch_config(glider)  # the service's own alarm (stale) reads its threshold from the config
+    return result

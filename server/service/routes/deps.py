@@ -7,6 +7,7 @@ from typing import Annotated
 from fastapi import Depends, HTTPException, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
+from server.service.alarms import AlarmBoard
 from server.service.fleet import FleetView
 from server.service.history import ChangeHistory
 
@@ -15,6 +16,10 @@ _bearer = HTTPBearer(auto_error=False, description="the service's write token (G
 
 def fleet(request: Request) -> FleetView:
     return request.app.state.fleet  # type: ignore[no-any-return]
+
+
+def alarms(request: Request) -> AlarmBoard:
+    return request.app.state.alarms  # type: ignore[no-any-return]
 
 
 def history(request: Request) -> ChangeHistory:
@@ -40,4 +45,5 @@ def client_label(request: Request) -> str:
 
 FleetDep = Annotated[FleetView, Depends(fleet)]
 HistoryDep = Annotated[ChangeHistory, Depends(history)]
+AlarmsDep = Annotated[AlarmBoard, Depends(alarms)]
 Authorized = Depends(require_token)

@@ -7,7 +7,7 @@ from typing import Annotated, Any
 from fastapi import APIRouter, Depends, HTTPException
 
 from server.service.fleet import FleetView, GliderState
-from server.service.routes.deps import FleetDep
+from server.service.routes.deps import AlarmsDep, FleetDep
 
 router = APIRouter(tags=["gliders"])
 
@@ -29,9 +29,12 @@ def _known(glider: str, fleet: FleetDep) -> str:
 KnownGlider = Annotated[str, Depends(_known)]
 
 
-@router.get("/api/gliders", summary="the fleet: one row per glider seen on the bus")
-def list_gliders(fleet: FleetDep) -> list[dict[str, Any]]:
-    return fleet.summaries()
+@router.get("/api/gliders", summary="the fleet: one row per glider seen on the bus, with its alarms in force")
+def list_gliders(fleet: FleetDep, board: AlarmsDep) -> list[dict[str, Any]]:
+    rows = fleet.summaries()
+    for row in rows:
+        row["alarms"] = board.active(row["glider"])
+    return rows
 
 
 @router.get("/api/gliders/{glider}", summary="one glider's latest telemetry, its configuration and recent events")
