@@ -28,7 +28,7 @@ from typing import Any, TextIO
 
 from pydantic import BaseModel
 
-from server.schema import Estimate, Telemetry
+from server.schema import VEHICLE_ALARMS, Estimate, Telemetry
 
 DEFAULT_HORIZON = 5  # the paper's prediction horizon p (Sec. 4)
 
@@ -68,6 +68,7 @@ def list_widths(horizon: int = DEFAULT_HORIZON) -> dict[str, int]:
         "estimate.b": MAX_ORDER,
         "mpc.horizon_u_m": horizon,
         "mpc.horizon_yaw_rad": horizon,
+        "alarms": len(VEHICLE_ALARMS),  # each at most once
     }
 
 
