@@ -94,12 +94,14 @@ class _Msg(BaseModel):
 
 # --- alarms -------------------------------------------------------------------------------------------------
 # Raised by the party that knows: the vehicle for control, the operator service for presence (docs/operations.md).
-VEHICLE_ALARMS = ("solver_hold", "input_saturated", "heading_error", "depth_limit")
+VEHICLE_ALARMS = ("solver_hold", "input_saturated", "heading_error", "depth_limit", "estimator_reset")
 SERVICE_ALARMS = ("stale", "lost")
-AlarmId = Literal["solver_hold", "input_saturated", "heading_error", "depth_limit", "stale", "lost"]
+AlarmId = Literal["solver_hold", "input_saturated", "heading_error", "depth_limit", "estimator_reset", "stale",
+                  "lost"]
 AlarmLevel = Literal["info", "warning", "critical"]
 ALARM_LEVELS: dict[str, AlarmLevel] = {"solver_hold": "warning", "input_saturated": "warning",
                                        "heading_error": "warning", "depth_limit": "critical",
+                                       "estimator_reset": "warning",
                                        "stale": "warning", "lost": "critical"}
 Seconds = Annotated[float, Field(gt=0.0, le=3600.0, allow_inf_nan=False)]
 
@@ -113,6 +115,8 @@ class AlarmThresholds(_Msg):
     heading_error_deg: Annotated[float, Field(gt=0.0, le=180.0, allow_inf_nan=False)] = Field(
         10.0, description="heading_error: |yaw - reference| beyond this in auto mode ...")
     heading_error_s: Seconds = Field(60.0, description="... for this long, s")
+    estimator_reset_s: Seconds = Field(
+        30.0, description="estimator_reset: raised at an automatic reset of θ̂, cleared this long after it, s")
     stale_s: Seconds = Field(5.0, description="stale (the service): no telemetry for this long, s")
 
 
@@ -239,6 +243,7 @@ class AlarmsCmd(_Cmd):
     saturated_s: Seconds | None = None
     heading_error_deg: Annotated[float, Field(gt=0.0, le=180.0, allow_inf_nan=False)] | None = None
     heading_error_s: Seconds | None = None
+    estimator_reset_s: Seconds | None = None
     stale_s: Seconds | None = None
 
     def thresholds(self) -> dict[str, float]:
@@ -446,6 +451,7 @@ class AlarmsBody(_Msg):
     saturated_s: Seconds | None = None
     heading_error_deg: Annotated[float, Field(gt=0.0, le=180.0, allow_inf_nan=False)] | None = None
     heading_error_s: Seconds | None = None
+    estimator_reset_s: Seconds | None = None
     stale_s: Seconds | None = None
 
     @model_validator(mode="after")

@@ -12,6 +12,8 @@ alarm              level     raised when
 ``input_saturated`` warning  |y_G| at its limit (Eq. 33) for ``saturated_s``
 ``heading_error``  warning   in auto mode, |yaw - reference| beyond ``heading_error_deg`` for ``heading_error_s``
 ``depth_limit``    critical  the depth beyond the dive's maximum depth
+``estimator_reset`` warning  the estimator reset a non-finite θ̂ to θ(0); cleared ``estimator_reset_s`` after
+                             the last reset (the diverged estimate was repaired then: the alarm says it happened)
 =================  ========  ====================================================================================
 """
 from __future__ import annotations
@@ -56,11 +58,19 @@ class AlarmMonitor:
         self._held_steps = 0
         self._saturated_since: float | None = None
         self._off_heading_since: float | None = None
+        self._resets = 0
+        self._last_reset_s: float | None = None
 
     def step(self, *, t_s: float, u_m: float, mode: schema.Mode, mpc_status: str, yaw_rad: float,
-             ref_yaw_rad: float, depth_m: float | None) -> list[AlarmChange]:
-        """Update every timer with control step ``t_s`` and return the alarms raised or cleared by it."""
+             ref_yaw_rad: float, depth_m: float | None, estimate_resets: int = 0) -> list[AlarmChange]:
+        """Update every timer with control step ``t_s`` and return the alarms raised or cleared by it.
+
+        ``estimate_resets`` is the vehicle's running count of automatic θ̂ resets (``Counters.estimate_resets``).
+        """
         th = self.thresholds
+        if estimate_resets > self._resets:
+            self._last_reset_s = t_s
+        self._resets = estimate_resets
         self._held_steps = self._held_steps + 1 if mpc_status == "held" else 0
         saturated = abs(u_m) >= self.u_max_m - SATURATION_TOL_M
         self._saturated_since = (self._saturated_since if self._saturated_since is not None else t_s) \
@@ -79,6 +89,8 @@ class AlarmMonitor:
             else None,
             "depth_limit": f"depth {depth_m:.1f} m beyond the maximum {self.max_depth_m:.1f} m"
             if depth_m is not None and depth_m > self.max_depth_m else None,
+            "estimator_reset": f"the estimate θ̂ was not finite and was reset to θ(0) ({estimate_resets} so far)"
+            if self._last_reset_s is not None and t_s - self._last_reset_s < th.estimator_reset_s else None,
         }
         return [change for alarm, cause in causes.items() if (change := self._transition(alarm, cause))]
 

@@ -243,7 +243,8 @@ class Vehicle:
     def _check_alarms(self, m: PlantSample, st: PilotStep) -> None:
         """Step the alarm monitor; each alarm raised or cleared is an event (docs/operations.md)."""
         for ch in self.alarms.step(t_s=self.t_s, u_m=st.u_m, mode=st.mode, mpc_status=st.mpc.status,
-                                   yaw_rad=m.yaw_rad, ref_yaw_rad=st.ref_yaw_rad, depth_m=m.depth_m):
+                                   yaw_rad=m.yaw_rad, ref_yaw_rad=st.ref_yaw_rad, depth_m=m.depth_m,
+                                   estimate_resets=self.counts.estimate_resets):
             self._event(schema.AlarmEvent(glider=self.glider, t_s=self.t_s, wall_time=time.time(),
                                           alarm=ch.alarm, level=ch.level, active=ch.active, detail=ch.detail))
 

@@ -78,6 +78,17 @@ def test_depth_beyond_the_maximum_is_critical() -> None:
     assert run(mon, range(3, 4), depth_m=None)[0][1].active is False, "no depth reading: no evidence"
 
 
+def test_an_estimator_reset_is_raised_at_once_and_cleared_after_its_time() -> None:
+    mon = monitor(estimator_reset_s=2.0)
+    assert run(mon, range(0, 10), estimate_resets=0) == []
+    raised = run(mon, range(10, 11), estimate_resets=1)
+    assert [(k, ch.alarm, ch.active) for k, ch in raised] == [(10, "estimator_reset", True)]
+    assert run(mon, range(11, 25), estimate_resets=1) == []
+    assert run(mon, range(25, 26), estimate_resets=2) == [], "still raised: the second reset restarts the time"
+    cleared = run(mon, range(26, 60), estimate_resets=2)
+    assert [(k, ch.active) for k, ch in cleared] == [(45, False)]
+
+
 def test_a_threshold_change_applies_from_the_next_step() -> None:
     mon = monitor(saturated_s=30.0)
     assert run(mon, range(0, 20), u_m=U_MAX) == []

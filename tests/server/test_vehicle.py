@@ -155,6 +155,9 @@ def test_a_non_finite_estimate_is_reset_counted_and_announced(rig) -> None:
     assert recs[-1].mpc.status == "solved" and recs[-1].counters.solver_holds == recs[4].counters.solver_holds
     assert wait_for(lambda: any(e.type == "estimator" and "θ(0)" in e.detail
                                 for e in col.of_type(schema.NoticeEvent)))
+    alarm = wait_for(lambda: next((e for e in col.of_type(schema.AlarmEvent)
+                                   if e.alarm == "estimator_reset"), None))
+    assert alarm.active and alarm.t_s == pytest.approx(recs[5].t_s) and recs[5].alarms == ["estimator_reset"]
 
 
 def test_a_subscriber_on_the_vehicles_own_session_hears_it(sessions) -> None:
