@@ -336,6 +336,9 @@ def test_vehicles_keep_steering_across_a_cut_router_link_and_resume_without_rest
                     relay.cut()
                     wait_for(lambda: (row := glider_row(http, "far-1")) is None or row["stale"], 20.0,
                              "the service marks it stale")
+                    raised = wait_for(lambda: {a["alarm"] for a in http.get("/api/alarms").json()
+                                               if a["glider"] == "far-1"} & {"stale", "lost"}, 20.0,
+                                      "a presence alarm for the vehicle behind the cut link")
                     seq_cut = aboard.telemetry[-1].seq
                     wait_for(lambda: aboard.telemetry[-1].seq >= seq_cut + 20, 20.0, "the vehicle steers on")
                     assert all(t.w1 == 4.0 and t.mode == "auto" for t in aboard.telemetry[-20:]), \
@@ -346,6 +349,8 @@ def test_vehicles_keep_steering_across_a_cut_router_link_and_resume_without_rest
                     relay.restore()
                     wait_for(lambda: (row := glider_row(http, "far-1")) and not row["stale"], 30.0,
                              "the vehicle fresh again at the service")
+                    wait_for(lambda: not any(a["glider"] == "far-1" for a in http.get("/api/alarms").json()), 20.0,
+                             f"the {raised} alarm to clear")
                     detail = http.get("/api/gliders/far-1").json()["telemetry"]
                     assert detail["seq"] > seq_cut + 20 and detail["w1"] == 4.0
                     assert put_weights(http, "far-1", 5.0, 0.3).status_code == 200
