@@ -103,6 +103,11 @@ class RunSpec:
     amplitude_m: float = 0.0015
     extra: tuple[tuple[int, float], ...] = ()
     pilot: Literal["paper", "recommended"] = "paper"
+    p0: float = PAPER_P0
+    forgetting: float = 1.0
+    horizon: int = HORIZON
+    du_max_m: float = DU_MAX_M
+    delay_steps: int = 0
 
     @property
     def steps(self) -> int:
@@ -348,8 +353,8 @@ def _open_loop(spec: RunSpec, params: GliderParams, rng: np.random.Generator, th
     n = spec.steps
     tr = _empty(spec, n, theta0)
     plant = SimulatedGlider(params, spec.env, rng, dt_s=DT_S)
-    main = RlsEstimator(RlsSettings(order=spec.order,
-                                    theta0=_as_tuple(theta0)))
+    main = RlsEstimator(RlsSettings(order=spec.order, theta0=_as_tuple(theta0), p0=spec.p0,
+                                    forgetting=spec.forgetting, trace_max=max(1e10, 1e3 * spec.p0)))
     hist = ArxHistory(spec.order)
     extras = [(extra_label(o, p0), RlsEstimator(RlsSettings(order=o, p0=p0, trace_max=max(1e10, 1e3 * p0))),
                ArxHistory(o)) for o, p0 in spec.extra]
@@ -423,11 +428,12 @@ def _mpc_loop(spec: RunSpec, params: GliderParams, rng: np.random.Generator, the
     tr = _empty(spec, n, theta0)
     plant = SimulatedGlider(params, spec.env, rng, dt_s=DT_S)
     common = {"order": spec.order, "weights": MpcWeights(w1=spec.w1, w2=spec.w2),
-              "theta0": _as_tuple(theta0)}
-    cfg = (AutopilotConfig.paper(horizon=HORIZON, **common) if spec.pilot == "paper"
+              "theta0": _as_tuple(theta0), "forgetting": spec.forgetting, "du_max_m": spec.du_max_m}
+    cfg = (AutopilotConfig.paper(horizon=spec.horizon, p0=spec.p0, **common) if spec.pilot == "paper"
            else AutopilotConfig.recommended(**common))
     pilot = Autopilot(cfg, ref_yaw_rad=spec.reference.at(0.0))
     y_prev: float | None = None
+    in_flight = [0.0] * spec.delay_steps  # commands computed but not yet at the plant (oldest first)
     for k in range(n):
         t = float(tr.t_s[k])
         y = record_measurement(tr, k, plant, y_prev)
@@ -452,7 +458,8 @@ def _mpc_loop(spec: RunSpec, params: GliderParams, rng: np.random.Generator, the
         if mpc.horizon_u_m:
             tr.horizon_u_m[k] = mpc.horizon_u_m[:HORIZON]  # a longer horizon keeps its first p steps
             tr.horizon_yaw_rad[k] = [nearest_equivalent(v, y) for v in mpc.horizon_yaw_rad[:HORIZON]]
-        tr.u_m[k] = st.u_m
-        plant.step(st.u_m)
+        in_flight.append(st.u_m)
+        tr.u_m[k] = in_flight.pop(0)  # what the plant holds over [t_k, t_k+1)
+        plant.step(tr.u_m[k])
         _tick(progress, k, n)
     return tr

@@ -1,8 +1,8 @@
 """Metrics of the experiments' runs: pure functions of a :class:`sim.experiments.Trace` (or of its arrays).
 
-Tracking (RMS, settling time), estimator convergence (of θ̂ and of the one-step prediction), input vibration
-(Δu, reversals, the yaw rate's high-frequency part of Sec. 5.3) and an offline least-squares fit of Eq. (23)
-as the reference for the online estimate.
+Tracking (RMS, settling time), estimator convergence (of θ̂, of the one-step prediction and of the free-run
+prediction over a held-out window), input vibration (Δu, reversals, the yaw rate's high-frequency part of
+Sec. 5.3) and an offline least-squares fit of Eq. (23) as the reference for the online estimate.
 """
 from __future__ import annotations
 
@@ -11,6 +11,7 @@ import math
 import numpy as np
 
 from control.angles import wrap_pi
+from control.arx import ArxModel
 from sim.experiments import DT_S, Trace
 from sim.params import FloatArray
 
@@ -107,3 +108,45 @@ def offline_fit(tr: Trace, order: int, t0_s: float) -> tuple[FloatArray, float]:
     phi, target = np.array(rows), y[k0:]
     theta, *_ = np.linalg.lstsq(phi, target, rcond=None)
     return theta, rms(target - phi @ theta)
+
+
+def free_run_yaw(theta: FloatArray, y: FloatArray, u: FloatArray, k0: int, k1: int) -> FloatArray:
+    """The yaw that the model θ = [-a, b] predicts for steps k0 … k1-1 *in free run*, Eq. (23) iterated on
+    its own outputs: it is given the n measured yaws and inputs before k0 and the inputs u(k0 … k1-2) only,
+    never a measured yaw inside the window (unlike the one-step prediction of Eq. 26)."""
+    model = ArxModel.from_theta(theta)
+    n = model.order
+    if not n <= k0 < k1 <= min(y.size, u.size):
+        raise ValueError(f"need order <= k0 < k1 <= len: {n}, {k0}, {k1}, {y.size}")
+    return model.simulate(u[k0:k1], y0_rad=y[k0 - 1::-1][:n], u0_m=u[k0 - 1::-1][:n])
+
+
+def free_run_error_ratio(theta: FloatArray, y: FloatArray, u: FloatArray, k0: int, k1: int) -> float:
+    """RMS of the free-run prediction error over [k0, k1) (:func:`free_run_yaw` against the measured y),
+    relative to that of "the yaw stays at y(k0-1)": below 1 the model knows more than that the heading
+    persists; 0 is a perfect model. A non-finite prediction (an unstable model) gives inf."""
+    y_hat = free_run_yaw(theta, y, u, k0, k1)
+    if not np.all(np.isfinite(y_hat)):
+        return math.inf
+    base = rms(y[k0:k1] - y[k0 - 1])
+    return rms(y_hat - y[k0:k1]) / max(base, 1e-300)
+
+
+def free_run_curve(tr: Trace, k0: int, k1: int, stride_s: float = 5.0) -> tuple[FloatArray, FloatArray]:
+    """The free-run error ratio over the held-out window [k0, k1) of the estimate θ(t) of ``tr`` at every
+    ``stride_s`` before the window (θ(t) has seen only data before t: the RLS is causal, so the window is
+    held out from every such estimate). Returns (t_s, ratio)."""
+    stride = max(1, round(stride_s / DT_S))
+    ks = np.arange(stride, k0, stride)
+    ratios = [free_run_error_ratio(tr.theta[k], tr.yaw_unwrapped_rad, tr.u_m, k0, k1)
+              if np.all(np.isfinite(tr.theta[k])) else math.inf for k in ks]
+    return tr.t_s[ks], np.array(ratios)
+
+
+def first_time_below(t_s: FloatArray, values: FloatArray, tol: float) -> float:
+    """Earliest t after which ``values`` stay <= tol to the end; NaN if the last value is above tol."""
+    v = np.asarray(values, dtype=np.float64)
+    if v.size == 0 or not v[-1] <= tol:
+        return math.nan
+    above = np.nonzero(~(v <= tol))[0]
+    return float(t_s[0]) if above.size == 0 else float(t_s[above[-1] + 1])
