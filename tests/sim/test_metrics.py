@@ -34,9 +34,11 @@ def test_free_run_never_reads_a_measured_yaw_inside_the_window() -> None:
 
 def test_a_wrong_gain_is_worse_than_the_right_one_and_persistence_is_the_unit() -> None:
     model, y, u = _data()
-    half_b = np.r_[model.theta[:5], 0.5 * model.theta[5:]]
-    r_half = mx.free_run_error_ratio(half_b, y, u, 800, 1200)
-    assert 0.05 < r_half < 1.0            # half the gain: wrong, but better than "the yaw stays"
+    def gain(f: float) -> float:
+        return mx.free_run_error_ratio(np.r_[model.theta[:5], f * model.theta[5:]], y, u, 800, 1200)
+
+    # A wrong gain also makes the state implied by the past samples wrong, which the integrator carries on.
+    assert 1e-6 < gain(0.99) < gain(0.9) < gain(0.5)
     # "the yaw stays where it is" as an ARX model: y(k) = y(k-1), no input.
     persist = np.r_[1.0, np.zeros(4), np.zeros(5)]
     assert mx.free_run_error_ratio(persist, y, u, 800, 1200) == pytest.approx(1.0, abs=1e-12)
