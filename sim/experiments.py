@@ -108,6 +108,8 @@ class RunSpec:
     horizon: int = HORIZON
     du_max_m: float = DU_MAX_M
     delay_steps: int = 0
+    blocks: tuple[int, ...] | None = None
+    backend: Literal["osqp", "daqp"] = "osqp"
 
     @property
     def steps(self) -> int:
@@ -183,7 +185,8 @@ def _scaled_env(env: Environment, f: float) -> Environment:
     )
 
 
-def _scaled(spec: RunSpec, f: float) -> RunSpec:
+def scaled(spec: RunSpec, f: float) -> RunSpec:
+    """The run with every time multiplied by ``f`` (durations, schedules, ramps): ``--quick`` is f = 0.25."""
     if f == 1.0:
         return spec
     return dataclasses.replace(spec, duration_s=spec.duration_s * f, env=_scaled_env(spec.env, f),
@@ -227,7 +230,7 @@ def experiments(quick: bool = False, paper_start: bool = False) -> dict[str, tup
     }
     if paper_start:
         table = {name: tuple(_paper_start(s) for s in runs) for name, runs in table.items()}
-    return {name: tuple(_scaled(s, f) for s in runs) for name, runs in table.items()}
+    return {name: tuple(scaled(s, f) for s in runs) for name, runs in table.items()}
 
 
 def _paper_start(spec: RunSpec) -> RunSpec:
@@ -245,7 +248,7 @@ def providers(quick: bool = False) -> dict[str, RunSpec]:
     calib_env = dataclasses.replace(lake(), buoyancy_rate_n_s=0.0)
     calib = RunSpec("sec6-calibration", "lake-calibration", 200.0, calib_env, "calibration",
                     active_from_s=LAKE_ACTIVE_S)
-    return {"sec51": _scaled(sec51, f), "calibration": _scaled(calib, f)}
+    return {"sec51": scaled(sec51, f), "calibration": scaled(calib, f)}
 
 
 def final_estimates(tr: Trace) -> dict[int, FloatArray]:
@@ -429,7 +432,8 @@ def _mpc_loop(spec: RunSpec, params: GliderParams, rng: np.random.Generator, the
     plant = SimulatedGlider(params, spec.env, rng, dt_s=DT_S)
     common = {"order": spec.order, "weights": MpcWeights(w1=spec.w1, w2=spec.w2),
               "theta0": _as_tuple(theta0), "forgetting": spec.forgetting, "du_max_m": spec.du_max_m}
-    cfg = (AutopilotConfig.paper(horizon=spec.horizon, p0=spec.p0, **common) if spec.pilot == "paper"
+    cfg = (AutopilotConfig.paper(horizon=spec.horizon, p0=spec.p0, blocks=spec.blocks, backend=spec.backend,
+                                 **common) if spec.pilot == "paper"
            else AutopilotConfig.recommended(**common))
     pilot = Autopilot(cfg, ref_yaw_rad=spec.reference.at(0.0))
     y_prev: float | None = None

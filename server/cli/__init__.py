@@ -32,6 +32,7 @@ COMMANDS: dict[str, str] = {
     "router": "router",
     "linearize": "linearize",
     "experiment": "experiment",
+    "findings": "findings",
 }
 
 
