@@ -11,8 +11,12 @@ from pathlib import Path
 from typing import Any
 
 from server.experiments.figures import REC_P
-from server.experiments.summary import PAPER_CONVERGENCE_S, PAPER_TABLE4, PAPER_TABLE6
+from control.energy import INNER_MASS_KG
+from server.experiments.summary import PAPER_CONVERGENCE_S, PAPER_TABLE4, PAPER_TABLE6, SETTLE_TOL_RAD
 from sim import experiments as ex
+from sim.experiments import DT_S, DU_MAX_M
+
+GLIDER_MASS_KG = 49.193  # Table 2 (the m of Eqs. 45-46)
 
 
 def _f(v: Any, fmt: str = ".3g", scale: float = 1.0) -> str:
@@ -59,7 +63,9 @@ def report_markdown(summaries: dict[str, dict[str, Any]], *, seed: int, quick: b
           f"{timing['total_wall_s']:.1f} s with all files, on {timing['workers']} worker process(es). "
           "Every experiment's `DIR/NAME/` also holds `telemetry.csv`, `summary.json` (all numbers below and "
           "more) and `recording.rrd` (open with `rerun recording.rrd`). This page in the repository is "
-          "regenerated with `glider experiment all --out /tmp/exp --docs docs`.", ""]
+          "regenerated with `glider experiment all --out /tmp/exp --docs docs`.", "",
+          "The paper's findings that these runs do not reproduce are each put to an experiment in "
+          "[findings.md](findings.md) (`glider findings --out DIR --docs docs`).", ""]
     if timing.get("paper_start"):
         L += ["**Run with `--paper-start`:** the 5th-order MPC runs start from the printed Tables 4 and 6, "
               "not from our own estimates as described below.", ""]
@@ -130,23 +136,26 @@ def _sec_estimator(s: dict[str, dict[str, Any]], image_prefix: str) -> list[str]
     L += ["", "- Parameter convergence (within 10 % of the final θ for good): "
           f"**{_f(e['param_convergence_s'])} s** (paper: about {PAPER_CONVERGENCE_S:g} s).",
           f"- One-step prediction error after {_f(e['eval_from_s'])} s: RMS {_f(e['pred_err_rms_rad'])} rad, "
-          f"max {_f(e['pred_err_max_rad'])} rad, against a yaw span of {_f(e['yaw_span_rad'])} rad: y1 and y2 "
-          "of Fig. 9 lie on top of each other, as in the paper.",
+          f"max {_f(e['pred_err_max_rad'])} rad, against a yaw span of {_f(e['yaw_span_rad'])} rad: "
+          + ("y1 and y2 of Fig. 9 lie on top of each other, as in the paper."
+             if e["pred_err_rms_rad"] < 0.1 * e["yaw_span_rad"] else
+             "y1 and y2 of Fig. 9 visibly differ, unlike the paper's."),
           f"- But relative to the yaw *increment* per step (RMS {_f(e['yaw_increment_rms_rad'])} rad) the ratio "
           f"is {_f(e['pred_err_ratio'])} with the paper's P(0) = 1000 I, against {_f(big['pred_err_ratio'])} "
           f"with P(0) = {p0} I, and the batch fit leaves {_f(e['offline_ls']['residual_rms_rad'])}"
           " rad.", "",
-          "**Differences explained.** Our P(0) = 1000 I estimate lands close to Table 4 (same signs, same "
-          "shape: a_i rising from about -0.5 to +0.1, b_i all negative around -0.1), and it is *not* the plant's "
-          f"ARX model: a large P(0) and the batch fit give a_1 = {_f(big['a'][0])} and "
-          f"{_f(e['offline_ls']['a'][0])}, the near-integrator structure of F(z). With u ≈ 1e-3 m the data's "
+          "**Differences explained.** " + _table4_text(e["final"]) + " It is not the ARX model that a weak prior "
+          f"or the batch fit find: they give a_1 = {_f(big['a'][0])} and {_f(e['offline_ls']['a'][0])}, and "
+          f"1 + Σa_i = {_f(1 + sum(big['a']), '.2g')} and {_f(1 + sum(e['offline_ls']['a']), '.2g')} (an "
+          f"integrator has 0; ours: {_f(1 + sum(e['final']['a']), '.2g')}). With u ≈ 1e-3 m the data's "
           "information on the b_i (Σu² ≈ 4000 · (1.5 mm)²/3 = 3e-3 m²) is of the order of the prior's "
           "1/P(0) = 1e-3, so θ(0) = 0 regularizes b strongly and the a_i absorb the rest. We read Table 4 as that "
-          "prior-dominated estimate, which our run reproduces; its one-step predictions are "
+          "prior-dominated estimate, which our run " + ("reproduces" if _table4_signs(e["final"]) >= 8
+                                                        else "does not reproduce") + "; its one-step predictions are "
           + ("no better than" if e["pred_err_ratio"] >= 0.9 else "somewhat better than")
-          + " y(k) = y(k-1). The paper's \"about 40 s\" matches how long the parameters take to look settled in "
-          "Figs. 7-8; by our stricter definition (within 10 % of the final θ) it takes "
-          f"{_f(e['param_convergence_s'])} s, and they still drift slowly at the end (Fig. 7).", ""]
+          + " y(k) = y(k-1). Against the paper's \"about 40 s\": within 10 % of the final θ after "
+          f"{_f(e['param_convergence_s'])} s; [findings.md](findings.md) (item 2) judges convergence by the "
+          "free-run prediction over a held-out window and tests what could make the difference.", ""]
     L += _images(e, "estimator", image_prefix)
     return L
 
@@ -163,28 +172,65 @@ def _sec_buoyancy_steps(s: dict[str, dict[str, Any]], image_prefix: str) -> list
           f"max {_deg_s(r['tracking_hold_max_rad'])}°); settle times {', '.join(_f(v) for v in r['settle_s'])} s;"
           f" |u| ≤ {_f(r['u_abs_max_m'], '.2f', 1e3)} mm, |Δu| ≤ {_f(r['du_abs_max_m'], '.3f', 1e3)} mm; "
           f"QP solved {r['mpc_solved']}×, held {r['mpc_held']}×, median {_f(r['solve_us_median'])} µs.", "",
-          "**Differences explained.** The output follows the reference through both buoyancy steps, as in "
-          "Fig. 16, but with w2 = 0 it oscillates about the reference by up to "
-          f"±{_deg_s(r['tracking_hold_max_rad'])}° with Δu at its bound most of the time "
-          f"(Δu RMS {_f(r['du_rms_m'], '.3f', 1e3)} mm of 0.1 mm): the "
-          "p = 5 horizon sees 0.5 s, too short to brake a turn under |Δu| ≤ 0.1 mm with a model that is a poor "
-          "one-step predictor (our Table 4, Sec. 5.1 above). " + _recommended_text(b) + "The paper's Fig. 16 is "
+          "**Differences explained.** " + _follows_text(b["buoyancy_steps"]) + " With w2 = 0 it "
+          + _cycle_text(r) + " [findings.md](findings.md) (item 5) reruns it with longer horizons, without the "
+          "rate bound and with a late link. " + _recommended_text(b, s) + "The paper's Fig. 16 is "
           "too coarse to show or exclude such a cycle. " + _steps_text(b["buoyancy_steps"]), ""]
     L += _images(b, "buoyancy-steps", image_prefix)
     return L
 
 
-def _recommended_text(b: dict[str, Any]) -> str:
+def _table4_signs(final: dict[str, list[float]]) -> int:
+    """How many of the 10 coefficients have Table 4's sign."""
+    return sum(1 for w in ("a", "b") for x, y in zip(final[w], PAPER_TABLE4[w], strict=True) if (x < 0) == (y < 0))
+
+
+def _table4_text(final: dict[str, list[float]]) -> str:
+    """How our P(0) = 1000 I estimate compares with Table 4: signs and the ranges the data show."""
+    same = _table4_signs(final)
+    a, b = final["a"], final["b"]
+    return (f"Our P(0) = 1000 I estimate has Table 4's sign in {same} of 10 coefficients; its a_i run from "
+            f"{_f(a[0], '.2g')} (a_1) to {_f(a[-1], '.2g')} (a_5) (Table 4: {PAPER_TABLE4['a'][0]:g} to "
+            f"{PAPER_TABLE4['a'][-1]:g}), its b_i lie in [{_f(min(b), '.2g')}, {_f(max(b), '.2g')}] (Table 4: "
+            f"[{min(PAPER_TABLE4['b']):g}, {max(PAPER_TABLE4['b']):g}]).")
+
+
+def _follows_text(steps: list[dict[str, Any]]) -> str:
+    """Whether the output stays within the settling tolerance through the buoyancy steps (Fig. 16)."""
+    worst = max((x["tracking_max_after_rad"] for x in steps), default=math.nan)
+    if math.isfinite(worst) and worst <= SETTLE_TOL_RAD:
+        return (f"The output stays within {_deg_s(SETTLE_TOL_RAD, '.0f')}° of the reference through the buoyancy "
+                f"steps (largest error {_deg_s(worst)}°), as in Fig. 16.")
+    return (f"The output leaves the reference by up to {_deg_s(worst)}° after a buoyancy step, more than the "
+            f"{_deg_s(SETTLE_TOL_RAD, '.0f')}° tolerance, unlike Fig. 16.")
+
+
+def _cycle_text(r: dict[str, Any]) -> str:
+    """The w2 = 0 hold: the oscillation and how much of the time Δu works at its bound."""
+    share = r["du_rms_m"] / DU_MAX_M
+    bound = ("at its bound most of the time" if share >= 0.8 else "mostly inside its bound")
+    return (f"oscillates about the reference by up to ±{_deg_s(r['tracking_hold_max_rad'])}° (hold RMS "
+            f"{_deg_s(r['tracking_hold_rms_rad'])}°) with Δu {bound} (Δu RMS {_f(r['du_rms_m'], '.3f', 1e3)} mm "
+            f"of {DU_MAX_M * 1e3:g} mm, {r['reversals_per_min']:.1f} reversals a minute).")
+
+
+def _recommended_text(b: dict[str, Any], s: dict[str, dict[str, Any]]) -> str:
     rec = b.get("recommended")
     if rec is None:
         return ""
     run = b["run"]
     hold, peak = _deg_s(rec["tracking_hold_rms_rad"], ".2g"), _deg_s(rec["tracking_hold_max_rad"], ".2g")
-    return (f"Both matter: from the same start model the autopilot's `recommended` configuration ({REC_P} with "
-            f"ramp move blocking) holds the heading with a hold RMS of {hold}° (max {peak}°, Δu RMS "
+    better = rec["tracking_hold_rms_rad"] < run["tracking_hold_rms_rad"]
+    text = (f"From the same start model the autopilot's `recommended` configuration ({REC_P} with ramp move "
+            f"blocking) holds the heading with a hold RMS of {hold}° (max {peak}°, Δu RMS "
             f"{_f(rec['du_rms_m'], '.3f', 1e3)} mm) against {_deg_s(run['tracking_hold_rms_rad'])}° at p = 5 "
-            "(last figure of this section), and in Sec. 5.4 below the p = 5 run leaves its cycle once the "
-            "disturbance has excited a better estimate. ")
+            f"({'better' if better else 'not better'}; last figure of this section). ")
+    if "disturbance" in s:
+        after, before = (s["disturbance"]["run"]["tracking_last_quarter_rms_rad"],
+                         run["tracking_last_quarter_rms_rad"])
+        text += (f"Over the last quarter of the run the p = 5 tracking RMS is {_deg_s(after)}° after the Sec. 5.4 "
+                 f"disturbance has excited the estimator, against {_deg_s(before)}° without it. ")
+    return text
 
 
 def _steps_text(steps: list[dict[str, Any]]) -> str:
@@ -211,16 +257,32 @@ def _sec_weight_sweep(s: dict[str, dict[str, Any]], image_prefix: str) -> list[s
     falls = "falls monotonically" if w["energy_falls_with_w2"] else "does **not** fall monotonically"
     ratios = ", ".join(f"{x['energy_j'] / x['paper_energy_j']:.2g}" for x in rows if x["paper_energy_j"])
     L += ["", f"Our work {falls} with w2, as in Table 5. Ours / paper's, w2 = 0 ... 0.4: {ratios}.", "",
-          "**Differences explained.** The trend is the paper's: more w2, calmer input and less work, but slower "
-          "tracking with larger overshoot beyond w2 = 0.1 (Fig. 18). The absolute values differ because the work "
-          "of Eqs. (44)-(46) counts *reversals*: a reversal of Δu at the rate limit costs about "
-          "m·(2·0.1 mm)/Ts² · (m/m_l)·0.1 mm ≈ 1 mJ. The paper's 1.48 J at w2 = 0 needs a reversal nearly every "
-          f"step; our w2 = 0 input reverses {_f(rows[0]['reversals_per_min'], '.0f')} times a minute (a slow "
-          "triangle wave, Fig. 17). At w2 ≥ 0.2 the paper's input is practically still (1e-4 ... 1e-7 J), while "
-          "ours still makes the two 20° turns of the reference schedule, whose smooth ramps cost 1e-4 ... 1e-5 J."
-          " The paper's turns (if any) are not stated.", ""]
+          "**Differences explained.** " + _sweep_text(rows), ""]
     L += _images(w, "weight-sweep", image_prefix)
     return L
+
+
+def _sweep_text(rows: list[dict[str, Any]]) -> str:
+    """Table 5's trend in our sweep, and why the absolute works differ (the cost of a reversal)."""
+    du = [x["du_rms_m"] for x in rows]
+    calmer = all(b <= a for a, b in zip(du, du[1:], strict=False))
+    poorer = [x["w2"] for x in rows if x["tracking_rms_rad"] > rows[0]["tracking_rms_rad"]]
+    reversal_j = GLIDER_MASS_KG * 2 * DU_MAX_M / DT_S**2 * GLIDER_MASS_KG / INNER_MASS_KG * DU_MAX_M
+    still = [x for x in rows if x["w2"] >= 0.2]
+    return (("More w2 gives a calmer input (Δu RMS falls at every step of w2)" if calmer
+             else "More w2 does not calm the input at every step of w2")
+            + ("; tracking RMS is above the w2 = 0 run's for w2 = " + ", ".join(f"{w:g}" for w in poorer)
+               if poorer else "; tracking RMS is nowhere above the w2 = 0 run's")
+            + " (Fig. 18). The work of Eqs. (44)-(46) counts *reversals*: one at the rate bound costs "
+            f"m·(2·{DU_MAX_M * 1e3:g} mm)/Ts² · (m/m_l)·{DU_MAX_M * 1e3:g} mm = {_f(reversal_j, '.2g')} J, so the "
+            f"paper's {_f(rows[0]['paper_energy_j'])} J at w2 = 0 would take "
+            f"{_f(rows[0]['paper_energy_j'] / reversal_j, '.0f')} of them; our w2 = 0 input reverses "
+            f"{_f(rows[0]['reversals_per_min'], '.0f')} times a minute. At w2 ≥ 0.2 ours spends "
+            f"{_f(min(x['energy_j'] for x in still), '.2g')} ... {_f(max(x['energy_j'] for x in still), '.2g')} J "
+            "(the two turns of the reference schedule), the paper "
+            f"{_f(min(x['paper_energy_j'] for x in still), '.2g')} ... "
+            f"{_f(max(x['paper_energy_j'] for x in still), '.2g')} J. [findings.md](findings.md) (item 3) lays out "
+            "Eqs. (44)-(46) on one row of data and tests the readings of the formula.")
 
 
 def _sec_order(s: dict[str, dict[str, Any]], image_prefix: str) -> list[str]:
@@ -248,10 +310,13 @@ def _order_text(by: dict[str, dict[str, Any]]) -> str:
                else "Unlike the paper, the 2nd-order model does not track worse")
     return (f"{verdict}: hold RMS {_deg_s(two['tracking_hold_rms_rad'])}° against "
             f"{_deg_s(five['tracking_hold_rms_rad'])}°, hold max {_deg_s(two['tracking_hold_max_rad'])}° against "
-            f"{_deg_s(five['tracking_hold_max_rad'])}°. With w2 = 0 both orders oscillate at the rate limit "
-            "(Fig. 20), so the paper's \"trembling\" of the 2nd-order run appears here as a wider, slower "
-            "oscillation rather than a vibration that only one of them shows; the high-frequency yaw rate is "
-            f"{_deg_s(two['yaw_rate_hf_rms_rad_s'])} against {_deg_s(five['yaw_rate_hf_rms_rad_s'])} deg/s.")
+            f"{_deg_s(five['tracking_hold_max_rad'])}°. With w2 = 0 the two inputs work at "
+            f"{_f(100 * two['du_rms_m'] / DU_MAX_M, '.0f')} % and {_f(100 * five['du_rms_m'] / DU_MAX_M, '.0f')} % "
+            "of the rate bound (Δu RMS), reversing "
+            f"{_f(two['reversals_per_min'], '.1f')} and {_f(five['reversals_per_min'], '.1f')} times a minute; the "
+            f"high-frequency yaw rate is {_deg_s(two['yaw_rate_hf_rms_rad_s'])} against "
+            f"{_deg_s(five['yaw_rate_hf_rms_rad_s'])} deg/s. [findings.md](findings.md) (item 1) runs both orders "
+            "at w2 = 0.1 too, on several seeds.")
 
 
 def _sec_disturbance(s: dict[str, dict[str, Any]], image_prefix: str) -> list[str]:
@@ -265,8 +330,10 @@ def _sec_disturbance(s: dict[str, dict[str, Any]], image_prefix: str) -> list[st
           f"{d['window_to_s']:g} s): **{_f(d['recovery_s'])} s** after the disturbance ends.", "",
           "**Differences explained.** As in Fig. 22 the heading leaves the reference while the impulses "
           "act (the controller steers the *measured* yaw back, so the true heading moves the other way) and "
-          "returns after they end: the closed loop is stable. A side effect the paper does not show: the "
-          "impulses excite the estimator, and over the last quarter of the run the tracking RMS is "
+          + (f"returns within {_deg_s(d['recovery_tol_rad'])}° {_f(d['recovery_s'])} s after they end: the "
+             "closed loop is stable. " if d["recovery_s"] is not None and math.isfinite(d["recovery_s"]) else
+             f"does **not** return within {_deg_s(d['recovery_tol_rad'])}° before {d['window_to_s']:g} s. ")
+          + "The impulses also excite the estimator: over the last quarter of the run the tracking RMS is "
           f"{_deg_s(s['disturbance']['run']['tracking_last_quarter_rms_rad'])}° here against "
           + (f"{_deg_s(s['buoyancy-steps']['run']['tracking_last_quarter_rms_rad'])}° in the same run without "
              "them (Sec. 5.2)." if "buoyancy-steps" in s else "that of Sec. 5.2."), ""]
@@ -287,14 +354,38 @@ def _sec_lake(s: dict[str, dict[str, Any]], image_prefix: str) -> list[str]:
           f"{', '.join(_f(v) for v in lk['settle_s'])} s, Δu RMS {_f(lk['du_rms_m'], '.4f', 1e3)} mm, depth "
           f"{lk['depth_max_m']:.0f} m at the end.", "",
           "**Differences explained.** The lake is simulated here: the same 6-DOF plant with a buoyancy ramp, "
-          "waves and compass noise stands in for the lake and the glider. Table 6 and our calibration share "
-          "the prior-dominated shape of Table 4 (negative, slowly varying b_i); the magnitudes of the b_i differ, "
-          "likely because under a dominating prior they scale with the excitation in the data (our held "
-          "±1.5 mm levels at B = 1 N; the paper's Fig. 23 command is not given in numbers). The controller keeps "
-          "the heading through the ramp with a mildly trembling command, as Figs. 31-32; the large roll of "
-          "Fig. 29 at full y_G is the static tilt atan(y_G / z_G) of the model.", ""]
+          "waves and compass noise stands in for the lake and the glider. " + _table6_text(c["final"]) + " "
+          + _lake_text(lk), ""]
     L += _images(k, "lake", image_prefix)
     return L
+
+
+def _table6_text(final: dict[str, list[float]]) -> str:
+    b = final["b"]
+    negative = sum(1 for x in b if x < 0)
+    mean_b, paper = sum(b) / len(b), sum(PAPER_TABLE6["b"]) / len(PAPER_TABLE6["b"])
+    return (f"{negative} of our {len(b)} b_i are negative (Table 6: all); their mean is {_f(mean_b, '.3g')} rad/m "
+            f"against Table 6's {_f(paper, '.3g')} ({_f(mean_b / paper, '.2g')}×); [findings.md](findings.md) "
+            "(item 4) tests what sets it.")
+
+
+def _lake_text(lk: dict[str, Any]) -> str:
+    """Whether the lake run settles after each reference step, its command's trembling and the roll."""
+    settle = lk["settle_s"]
+    done = [v for v in settle if v is not None and math.isfinite(v)]
+    if len(done) == len(settle):
+        head = ("The controller settles within 2° after every reference step (" + ", ".join(_f(v) for v in done)
+                + " s) while the buoyancy ramps")
+    else:
+        head = (f"The controller does **not** settle within 2° after {len(settle) - len(done)} of the "
+                f"{len(settle)} reference steps while the buoyancy ramps")
+    text = (head + f", its command reversing {lk['reversals_per_min']:.1f} times a minute (Δu RMS "
+            f"{_f(lk['du_rms_m'], '.3f', 1e3)} mm).")
+    if "roll_abs_max_rad" in lk:
+        tilt = math.atan(lk["u_abs_max_m"] / ex.paper_params().z_g_m)
+        text += (f" The largest roll is {_deg_s(lk['roll_abs_max_rad'], '.1f')}°; the static tilt "
+                 f"atan(max|y_G| / z_G) is {_deg_s(tilt, '.1f')}°.")
+    return text
 
 
 SECTIONS: dict[str, Callable[[dict[str, dict[str, Any]], str], list[str]]] = {

@@ -149,6 +149,7 @@ def summarize(name: str, own: Sequence[ex.Trace], providing: dict[str, ex.Trace]
                                                     * calib.spec.duration_s),
                 "lake": {**closed_loop_summary(lake, _energy), "start": _ab(lake.theta0, lake.order),
                          "depth_max_m": float(np.max(lake.depth_m)),
+                         "roll_abs_max_rad": float(np.max(np.abs(lake.roll_rad))),
                          "buoyancy_range_n": [float(lake.buoyancy_n.min()), float(lake.buoyancy_n.max())]}}
     runs = {tr.spec.key: {**closed_loop_summary(tr, _energy), "start": _ab(tr.theta0, tr.order)} for tr in own}
     out: dict[str, Any] = {"experiment": name, "section": {"buoyancy-steps": "5.2", "weight-sweep": "5.2",
