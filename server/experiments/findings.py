@@ -66,7 +66,8 @@ def order_verdict(study: dict[str, Any]) -> dict[str, Any]:
         by = {(r["order"], r["seed"]): r for r in study["rows"] if r["w2"] == w2}
         ratios = {k: float(np.mean([by[(2, s)][k] / by[(5, s)][k] for s in study["seeds"]]))
                   for k in ("reversals_per_min", "energy_j", "tracking_hold_rms_rad", "yaw_rate_hf_rms_rad_s")}
-        out[w2] = {**ratios, "contrast": ratios["reversals_per_min"] >= CONTRAST and ratios["energy_j"] >= CONTRAST}
+        trembles = ratios["reversals_per_min"] >= CONTRAST and ratios["energy_j"] >= CONTRAST
+        out[w2] = {**ratios, "contrast": trembles}
     shown = [w2 for w2, v in out.items() if v["contrast"]]
     out["meant_w2"] = max((0.0, 0.1), key=lambda w2: out[w2]["reversals_per_min"])
     out["shown_at"] = shown
@@ -81,7 +82,8 @@ def _item1(study: dict[str, Any]) -> list[str]:
             rs = [r for r in study["rows"] if r["w2"] == w2 and r["order"] == order]
             rows.append([f"{w2:g}", str(order), _span(rs, "tracking_hold_rms_rad", ".2f", deg=True),
                          _span(rs, "tracking_hold_max_rad", ".2f", deg=True),
-                         _span(rs, "yaw_rate_hf_rms_rad_s", ".3f", deg=True), _span(rs, "reversals_per_min", ".2f"),
+                         _span(rs, "yaw_rate_hf_rms_rad_s", ".3f", deg=True),
+                         _span(rs, "reversals_per_min", ".2f"),
                          _span(rs, "energy_j")])
     meant = v["meant_w2"]
     other = 0.1 if meant == 0.0 else 0.0
@@ -89,7 +91,8 @@ def _item1(study: dict[str, Any]) -> list[str]:
              f"only at w2 = {v['shown_at'][0]:g}" if v["shown_at"] else "at neither weight")
     L = ["## 1. Sec. 5.3: 2nd- against 5th-order model, at w2 = 0 and w2 = 0.1", ""]
     L += _table(["claim", "paper", "ours", "decided by", "verdict"], [[
-        "the 2nd-order model \"cannot capture the main characteristics ... may result in vibration\" (Figs. 19-20)",
+        "the 2nd-order model \"cannot capture the main characteristics ... may result in vibration\" "
+        "(Figs. 19-20)",
         "2nd order trembles, 5th does not", f"2nd/5th reversals: {_f(v[0.0]['reversals_per_min'], '.2f')}× at "
         f"w2 = 0, {_f(v[0.1]['reversals_per_min'], '.2f')}× at w2 = 0.1; work {_f(v[0.0]['energy_j'], '.2f')}×, "
         f"{_f(v[0.1]['energy_j'], '.2f')}×", "`order_study` (`glider findings`), "
@@ -118,7 +121,8 @@ def convergence_verdict(study: dict[str, Any]) -> dict[str, Any]:
     limit = 1.5 * 40.0 * study["held_out_s"] / 100.0
 
     def fast(v: str) -> bool:
-        return all(math.isfinite(r["free_run_convergence_s"]) and r["free_run_convergence_s"] <= limit for r in by[v])
+        return all(math.isfinite(r["free_run_convergence_s"]) and r["free_run_convergence_s"] <= limit
+                   for r in by[v])
 
     return {"variants": variants, "fast": [v for v in variants if fast(v)], "limit_s": limit,
             "paper_never": sum(1 for r in by["paper"] if not math.isfinite(r["free_run_convergence_s"])),
@@ -144,14 +148,16 @@ def _item2(study: dict[str, Any]) -> list[str]:
     t0, t1 = study["rows"][0]["window_s"]
     L += [f"The metric: the estimate θ(t) at every {_f(t0 / 80, '.3g')} s of the first {_f(t0, '.0f')} s (the "
           "Sec. 5.1 run) is run *free* (Eq. 23 on its own outputs, only the inputs given) over the held-out "
-          f"window {_f(t0, '.0f')}-{_f(t1, '.0f')} s of the same run, which no θ(t) has seen (the RLS is causal); its RMS error is divided by that of "
+          f"window {_f(t0, '.0f')}-{_f(t1, '.0f')} s of the same run, which no θ(t) has seen (the RLS is "
+          "causal); its RMS error is divided by that of "
           "\"the heading stays where it was\". Converged = that ratio stays at or below "
           f"{tol:g}. Mean over {_seeds(study['seeds'])} (range):", ""]
     L += _table(["variant (one change from the paper's Sec. 5.1)", "θ within 10 % (s)",
                  f"free run ≤ {tol:g} (s)", "free-run ratio at 40 s", f"free-run ratio at {_f(t0, '.0f')} s",
                  "one-step ratio (last quarter before the window)"], rows)
     L += [f"With the paper's settings the free-run ratio at {_f(t0, '.0f')} s is {_f(v['paper_ratio'], '.2f')} "
-          f"(never converged in {v['paper_never']} of {len(p)} seeds): that estimate predicts the held-out heading "
+          f"(never converged in {v['paper_never']} of {len(p)} seeds): that estimate predicts the held-out "
+          "heading "
           + ("no better than" if v["paper_ratio"] > tol else "better than") + " persistence by this test. "
           f"The changes that converge within {_f(v['limit_s'], '.0f')} s in every seed: {fast}.", "",
           "![free-run error ratio](results/findings-convergence.png)", ""]
@@ -179,7 +185,8 @@ def _item3(study: dict[str, Any]) -> list[str]:
     ours = fits["as run"][OURS]
     L += _table(["claim", "paper", "ours", "decided by", "verdict"], [[
         "work falls with w2, with a cliff between 0.1 and 0.2 (Table 5)", "1.48 ... 5.5e-7 J; W(0.1)/W(0.2) = "
-        f"{_f(ours['paper_cliff'], '.0f')}", f"W(0.1)/W(0.2) = {_f(ours['cliff'], '.3g')}; largest |log10 ours/paper| "
+        f"{_f(ours['paper_cliff'], '.0f')}",
+        f"W(0.1)/W(0.2) = {_f(ours['cliff'], '.3g')}; largest |log10 ours/paper| "
         f"{_f(ours['max_abs_log10'], '.2f')}", "`energy_study`, `control.energy` (`tests/control/test_energy.py`)",
         f"trend kept; kept reading: {v['best_formula']}; "
         + ("a reading within one decade at every w2 exists" if v["any_within_decade"]
@@ -208,7 +215,8 @@ def _item3(study: dict[str, Any]) -> list[str]:
                 [[dyn, *[_f(by[w]["readings"][OURS], ".3g") for w in w2s],
                   _f(fits[dyn][OURS]["max_abs_log10_after_factor"], ".2f"), _f(fits[dyn][OURS]["cliff"], ".3g")]
                  for dyn, by in study["runs"].items()])
-    L += [f"The reading kept is the one with the smallest largest deviation: **{v['best_formula']}**. The dynamics "
+    L += [f"The reading kept is the one with the smallest largest deviation: **{v['best_formula']}**. "
+          "The dynamics "
           f"closest to Table 5's shape: **{v['best_dynamics']}** (spread "
           f"{_f(fits[v['best_dynamics']][OURS]['max_abs_log10_after_factor'], '.2f')} decades, cliff "
           f"{_f(fits[v['best_dynamics']][OURS]['cliff'], '.3g')} against the paper's "
@@ -279,9 +287,11 @@ def _item5(study: dict[str, Any]) -> list[str]:
     L += _table(["variant of the Sec. 5.2 run", "hold RMS (deg)", "hold max (deg)", "reversals/min", "work (J)",
                  "QP held"],
                 [[name, _span(by[name], "tracking_hold_rms_rad", ".3f", deg=True),
-                  _span(by[name], "tracking_hold_max_rad", ".3f", deg=True), _span(by[name], "reversals_per_min", ".1f"),
+                  _span(by[name], "tracking_hold_max_rad", ".3f", deg=True),
+                  _span(by[name], "reversals_per_min", ".1f"),
                   _span(by[name], "energy_j"), _span(by[name], "mpc_held", ".0f")] for name in v["variants"]])
-    horizons = "; ".join(f"{k}: hold RMS {_f(r, '.2f')}×, hold max {_f(m, '.2f')}×" for k, (r, m) in v["horizons"].items())
+    horizons = "; ".join(f"{k}: hold RMS {_f(r, '.2f')}×, hold max {_f(m, '.2f')}×"
+                         for k, (r, m) in v["horizons"].items())
     L += [f"Variants that remove the cycle: {gone}. A longer horizon alone (against p = 5): {horizons}. "
           "A processor-in-loop link "
           f"that answers late changes it by {delays}. The PIL runs through the serial bridge (`glider board` / "
@@ -298,23 +308,27 @@ def _item6(study: dict[str, Any]) -> list[str]:
     L = ["## 6. The position of the Sec. 2.3 equilibrium", ""]
     L += _table(["claim", "paper", "ours", "decided by", "verdict"], [[
         "equilibrium at x = 321.58 m, z = 255.86 m", f"z/x = {_f(study['paper_slope'], '.4f')}",
-        f"from the Sec. 5.1 start: x = {_f(s51['x_at_500s_m'], '.2f')} m, z = {_f(s51['z_at_500s_m'], '.2f')} m at "
+        f"from the Sec. 5.1 start: x = {_f(s51['x_at_500s_m'], '.2f')} m, "
+        f"z = {_f(s51['z_at_500s_m'], '.2f')} m at "
         f"500 s; z = {_f(s51['z_at_x_m'], '.2f')} m at x = {x_p:g} m", "`equilibrium_study`",
         f"x is the position after 500 s ({_f(100 * x_err, '+.1f')} %); z is off by the glide angle"]])
     L += _table(["glide (x_G = 0.0023 m, B = 4.9 N)", "z at x = 321.58 m", "vs paper", "t at that x (s)"], [
         ["straight, at the listed state (u 0.83, w 0.011, θ −0.65)", _f(study["listed_state_z_at_x_m"], ".2f"),
-         _f(100 * (study["listed_state_z_at_x_m"] / z_p - 1), "+.1f") + " %", _f(study["listed_state_t_at_x_s"], ".1f")],
+         _f(100 * (study["listed_state_z_at_x_m"] / z_p - 1), "+.1f") + " %",
+         _f(study["listed_state_t_at_x_s"], ".1f")],
         [f"straight, at our trim (θ {_f(study['trim']['theta'], '.4f')})", _f(study["trim_z_at_x_m"], ".2f"),
          _f(100 * (study["trim_z_at_x_m"] / z_p - 1), "+.1f") + " %", "—"],
         *[[label, _f(study[k]["z_at_x_m"], ".2f"), _f(100 * (study[k]["z_at_x_m"] / z_p - 1), "+.1f") + " %",
            _f(study[k]["t_at_x_s"], ".1f")]
           for label, k in (("simulated from the Sec. 5.1 start (u = 0.1 m/s)", "from_sec51"),
-                           ("simulated from rest", "from_rest"), ("simulated from the listed state", "from_listed_state"))]])
+                           ("simulated from rest", "from_rest"),
+                           ("simulated from the listed state", "from_listed_state"))]])
     L += [f"Our glide from the Sec. 5.1 start passes x = {x_p:g} m at t = {_f(s51['t_at_x_s'], '.1f')} s: the "
           "listed position is, to that precision, where the paper's simulation stood after 500 s. The depth is "
           "set by the glide angle: our trim's path (z/x "
-          f"{_f(study['trim_slope'], '.4f')}) is shallower than the listed state's ({_f(study['listed_state_slope'], '.4f')}) "
-          f"because the listed state is not an equilibrium of the stated model (docs/physics.md), and even the listed "
+          f"{_f(study['trim_slope'], '.4f')}) is shallower than the listed state's "
+          f"({_f(study['listed_state_slope'], '.4f')}) because the listed state is not an equilibrium of the "
+          "stated model (docs/physics.md), and even the listed "
           f"state's own path gives z = {_f(study['listed_state_z_at_x_m'], '.2f')} m, not {z_p:g} m: the printed "
           "position and the printed velocities are not one straight glide; the start-up transient moves z by "
           f"{_f(s51['z_at_x_m'] - study['trim_z_at_x_m'], '.2f')} m only.", ""]
@@ -324,11 +338,13 @@ def _item6(study: dict[str, Any]) -> list[str]:
 def findings_markdown(results: dict[str, Any], *, quick: bool, seeds: Sequence[int]) -> str:
     """The text of ``findings.md`` from the studies' results (as :func:`server.cli.findings.run_studies`)."""
     L = ["# The paper's findings, item by item", "",
-         f"Produced by `glider findings --out DIR --docs docs{' --quick' if quick else ''}` ({_seeds(list(seeds))}); "
+         f"Produced by `glider findings --out DIR --docs docs{' --quick' if quick else ''}` "
+         f"({_seeds(list(seeds))}); "
          "every number and verdict below is computed from those runs (`server/experiments/findings.py`). "
          "Each table: the paper, ours, the experiment or test that decides, the verdict. The experiments of the "
          "paper themselves are in [results.md](results.md).", "",
-         "**Not here yet:** the processor-in-loop runs through `glider board` / `glider bridge` (they wait for the "
+         "**Not here yet:** the processor-in-loop runs through `glider board` / `glider bridge` (they wait for "
+         "the "
          "serial bridge, issue 13); the link is modelled as a delay of whole control steps instead.", ""]
     items = {"order": _item1, "convergence": _item2, "energy": _item3, "table6": _item4, "limit_cycle": _item5,
              "equilibrium": _item6}

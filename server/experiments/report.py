@@ -5,13 +5,14 @@ and 6 beside ours, every figure (drawn by :mod:`server.experiments.figures`), an
 """
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from server.experiments.figures import REC_P
 from control.energy import INNER_MASS_KG
+from server.experiments.figures import REC_P
 from server.experiments.summary import PAPER_CONVERGENCE_S, PAPER_TABLE4, PAPER_TABLE6, SETTLE_TOL_RAD
 from sim import experiments as ex
 from sim.experiments import DT_S, DU_MAX_M
@@ -151,7 +152,8 @@ def _sec_estimator(s: dict[str, dict[str, Any]], image_prefix: str) -> list[str]
           "information on the b_i (Σu² ≈ 4000 · (1.5 mm)²/3 = 3e-3 m²) is of the order of the prior's "
           "1/P(0) = 1e-3, so θ(0) = 0 regularizes b strongly and the a_i absorb the rest. We read Table 4 as that "
           "prior-dominated estimate, which our run " + ("reproduces" if _table4_signs(e["final"]) >= 8
-                                                        else "does not reproduce") + "; its one-step predictions are "
+                                                        else "does not reproduce")
+          + "; its one-step predictions are "
           + ("no better than" if e["pred_err_ratio"] >= 0.9 else "somewhat better than")
           + " y(k) = y(k-1). Against the paper's \"about 40 s\": within 10 % of the final θ after "
           f"{_f(e['param_convergence_s'])} s; [findings.md](findings.md) (item 2) judges convergence by the "
@@ -265,7 +267,7 @@ def _sec_weight_sweep(s: dict[str, dict[str, Any]], image_prefix: str) -> list[s
 def _sweep_text(rows: list[dict[str, Any]]) -> str:
     """Table 5's trend in our sweep, and why the absolute works differ (the cost of a reversal)."""
     du = [x["du_rms_m"] for x in rows]
-    calmer = all(b <= a for a, b in zip(du, du[1:], strict=False))
+    calmer = all(b <= a for a, b in itertools.pairwise(du))
     poorer = [x["w2"] for x in rows if x["tracking_rms_rad"] > rows[0]["tracking_rms_rad"]]
     reversal_j = GLIDER_MASS_KG * 2 * DU_MAX_M / DT_S**2 * GLIDER_MASS_KG / INNER_MASS_KG * DU_MAX_M
     still = [x for x in rows if x["w2"] >= 0.2]
@@ -281,7 +283,8 @@ def _sweep_text(rows: list[dict[str, Any]]) -> str:
             f"{_f(min(x['energy_j'] for x in still), '.2g')} ... {_f(max(x['energy_j'] for x in still), '.2g')} J "
             "(the two turns of the reference schedule), the paper "
             f"{_f(min(x['paper_energy_j'] for x in still), '.2g')} ... "
-            f"{_f(max(x['paper_energy_j'] for x in still), '.2g')} J. [findings.md](findings.md) (item 3) lays out "
+            f"{_f(max(x['paper_energy_j'] for x in still), '.2g')} J. [findings.md](findings.md) (item 3) "
+            "lays out "
             "Eqs. (44)-(46) on one row of data and tests the readings of the formula.")
 
 
@@ -311,9 +314,11 @@ def _order_text(by: dict[str, dict[str, Any]]) -> str:
     return (f"{verdict}: hold RMS {_deg_s(two['tracking_hold_rms_rad'])}° against "
             f"{_deg_s(five['tracking_hold_rms_rad'])}°, hold max {_deg_s(two['tracking_hold_max_rad'])}° against "
             f"{_deg_s(five['tracking_hold_max_rad'])}°. With w2 = 0 the two inputs work at "
-            f"{_f(100 * two['du_rms_m'] / DU_MAX_M, '.0f')} % and {_f(100 * five['du_rms_m'] / DU_MAX_M, '.0f')} % "
+            f"{_f(100 * two['du_rms_m'] / DU_MAX_M, '.0f')} % and "
+            f"{_f(100 * five['du_rms_m'] / DU_MAX_M, '.0f')} % "
             "of the rate bound (Δu RMS), reversing "
-            f"{_f(two['reversals_per_min'], '.1f')} and {_f(five['reversals_per_min'], '.1f')} times a minute; the "
+            f"{_f(two['reversals_per_min'], '.1f')} and {_f(five['reversals_per_min'], '.1f')} times a minute; "
+            "the "
             f"high-frequency yaw rate is {_deg_s(two['yaw_rate_hf_rms_rad_s'])} against "
             f"{_deg_s(five['yaw_rate_hf_rms_rad_s'])} deg/s. [findings.md](findings.md) (item 1) runs both orders "
             "at w2 = 0.1 too, on several seeds.")

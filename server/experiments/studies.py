@@ -94,7 +94,7 @@ def order_study(starts: dict[int, ex.Trace], quick: bool, progress: Progress | N
     return {"rows": rows, "traces": traces, "seeds": sorted(starts)}
 
 
-# --- 2. Sec. 5.1 convergence --------------------------------------------------------------------------------------
+# --- 2. Sec. 5.1 convergence -------------------------------------------------------------------------------------
 def convergence_variants(quick: bool) -> dict[str, tuple[ex.RunSpec, np.ndarray | None]]:
     """The Sec. 5.1 run lengthened by the held-out window, and one change of it per candidate factor."""
     f = _f(quick)
@@ -177,7 +177,8 @@ def work_arithmetic(u: np.ndarray) -> dict[str, Any]:
     moving = du[np.abs(du) > 1e-6]
     top = np.sort(terms)[::-1]
     return {
-        "i": i, "u_m": [float(x) for x in u[i:i + 3]], "second_difference_m": float(u[i + 2] - 2 * u[i + 1] + u[i]),
+        "i": i, "u_m": [float(x) for x in u[i:i + 3]],
+        "second_difference_m": float(u[i + 2] - 2 * u[i + 1] + u[i]),
         "force_n": float(force[i]), "disp_m": float(disp[i]), "term_j": float(terms[i]),
         "terms": int(terms.size), "total_j": float(terms.sum()),
         "top_decile_share": float(top[: max(1, terms.size // 10)].sum() / max(terms.sum(), 1e-300)),
@@ -271,7 +272,8 @@ def limit_cycle_variants(quick: bool) -> dict[str, dict[str, Any]]:
     }
 
 
-def limit_cycle_study(starts: dict[int, ex.Trace], quick: bool, progress: Progress | None = None) -> dict[str, Any]:
+def limit_cycle_study(starts: dict[int, ex.Trace], quick: bool,
+                      progress: Progress | None = None) -> dict[str, Any]:
     """Every variant of :func:`limit_cycle_variants` for every seed of ``starts``."""
     base = _mpc_base(quick, 0.0)
     rows, traces = [], {}
@@ -293,7 +295,7 @@ def limit_cycle_study(starts: dict[int, ex.Trace], quick: bool, progress: Progre
 
 # --- 6. Sec. 2.3 position ----------------------------------------------------------------------------------------
 def _glide_to(params: Any, state0: np.ndarray | None, x_m: float) -> dict[str, float]:
-    """Glide (y_G = 0, B = 4.9 N) until x passes ``x_m``; z and t there, interpolated, and the position at 500 s."""
+    """Glide (y_G = 0, B = 4.9 N) until x passes ``x_m``: z and t there (interpolated), the position at 500 s."""
     from sim.environment import Environment
     from sim.plant import SimulatedGlider
 
