@@ -121,24 +121,35 @@ def free_run_yaw(theta: FloatArray, y: FloatArray, u: FloatArray, k0: int, k1: i
     return model.simulate(u[k0:k1], y0_rad=y[k0 - 1::-1][:n], u0_m=u[k0 - 1::-1][:n])
 
 
-def free_run_error_ratio(theta: FloatArray, y: FloatArray, u: FloatArray, k0: int, k1: int) -> float:
+def free_run_error_ratio(theta: FloatArray, y: FloatArray, u: FloatArray, k0: int, k1: int,
+                         segment: int | None = None) -> float:
     """RMS of the free-run prediction error over [k0, k1) (:func:`free_run_yaw` against the measured y),
-    relative to that of "the yaw stays at y(k0-1)": below 1 the model knows more than that the heading
-    persists; 0 is a perfect model. A non-finite prediction (an unstable model) gives inf."""
-    y_hat = free_run_yaw(theta, y, u, k0, k1)
-    if not np.all(np.isfinite(y_hat)):
-        return math.inf
-    base = rms(y[k0:k1] - y[k0 - 1])
-    return rms(y_hat - y[k0:k1]) / max(base, 1e-300)
+    relative to that of "the yaw stays at its last measured value": below 1 the model knows more than that
+    the heading persists; 0 is a perfect model. With ``segment`` the window is cut into free runs of that many
+    steps, each restarted from the measured samples before it (errors pooled). A non-finite prediction (an
+    unstable model) gives inf."""
+    seg = k1 - k0 if segment is None else segment
+    err2, base2 = 0.0, 0.0
+    for s0 in range(k0, k1, seg):
+        s1 = min(s0 + seg, k1)
+        y_hat = free_run_yaw(theta, y, u, s0, s1)
+        if not np.all(np.isfinite(y_hat)):
+            return math.inf
+        err2 += float(np.sum((y_hat - y[s0:s1]) ** 2))
+        base2 += float(np.sum((y[s0:s1] - y[s0 - 1]) ** 2))
+    return math.sqrt(err2 / max(base2, 1e-300))
 
 
-def free_run_curve(tr: Trace, k0: int, k1: int, stride_s: float = 5.0) -> tuple[FloatArray, FloatArray]:
-    """The free-run error ratio over the held-out window [k0, k1) of the estimate θ(t) of ``tr`` at every
-    ``stride_s`` before the window (θ(t) has seen only data before t: the RLS is causal, so the window is
-    held out from every such estimate). Returns (t_s, ratio)."""
+def free_run_curve(tr: Trace, k0: int, k1: int, stride_s: float = 5.0,
+                   segment_s: float | None = None) -> tuple[FloatArray, FloatArray]:
+    """The free-run error ratio over the held-out window [k0, k1) (in free runs of ``segment_s``, default the
+    whole window) of the estimate θ(t) of ``tr`` at every ``stride_s`` before the window (θ(t) has seen only
+    data before t: the RLS is causal, so the window is held out from every such estimate). Returns
+    (t_s, ratio)."""
     stride = max(1, round(stride_s / DT_S))
+    seg = None if segment_s is None else max(1, round(segment_s / DT_S))
     ks = np.arange(stride, k0, stride)
-    ratios = [free_run_error_ratio(tr.theta[k], tr.yaw_unwrapped_rad, tr.u_m, k0, k1)
+    ratios = [free_run_error_ratio(tr.theta[k], tr.yaw_unwrapped_rad, tr.u_m, k0, k1, seg)
               if np.all(np.isfinite(tr.theta[k])) else math.inf for k in ks]
     return tr.t_s[ks], np.array(ratios)
 

@@ -149,7 +149,8 @@ def _item2(study: dict[str, Any]) -> list[str]:
     L += [f"The metric: the estimate θ(t) at every {_f(t0 / 80, '.3g')} s of the first {_f(t0, '.0f')} s (the "
           "Sec. 5.1 run) is run *free* (Eq. 23 on its own outputs, only the inputs given) over the held-out "
           f"window {_f(t0, '.0f')}-{_f(t1, '.0f')} s of the same run, which no θ(t) has seen (the RLS is "
-          "causal); its RMS error is divided by that of "
+          f"causal), in free runs of {_f(study.get('segment_s', t1 - t0), '.3g')} s each restarted from the "
+          "measured samples before it; its RMS error is divided by that of "
           "\"the heading stays where it was\". Converged = that ratio stays at or below "
           f"{tol:g}. Mean over {_seeds(study['seeds'])} (range):", ""]
     L += _table(["variant (one change from the paper's Sec. 5.1)", "θ within 10 % (s)",
@@ -200,7 +201,9 @@ def _item3(study: dict[str, Any]) -> list[str]:
           f"{_f(a['reversal_at_bound_j'], '.3g')} J. All {a['terms']} terms sum to {_f(a['total_j'], '.3g')} J "
           f"(the largest tenth of the terms: {_f(100 * a['top_decile_share'], '.0f')} %; {a['reversals']} "
           f"reversals); the paper's 1.48 J over {a['terms']} terms needs {_f(a['needed_per_step_j'], '.3g')} J "
-          "per term on average.", "",
+          "per term on average, a full reversal at the rate bound on "
+          f"{_f(100 * a['needed_per_step_j'] / a['reversal_at_bound_j'], '.0f')} % of the steps against "
+          f"{_f(100 * a['reversals'] / a['terms'], '.1f')} % in our run.", "",
           "**Readings of the formula** (applied to the same inputs, the w2 sweep as run): ours/paper at each w2, "
           "and what is left after the best constant factor:", ""]
     L += _table(["reading", *[f"w2 = {w:g}" for w in w2s], "max |log10|", "best factor", "left after it",
@@ -294,7 +297,10 @@ def _item5(study: dict[str, Any]) -> list[str]:
                          for k, (r, m) in v["horizons"].items())
     L += [f"Variants that remove the cycle: {gone}. A longer horizon alone (against p = 5): {horizons}. "
           "A processor-in-loop link "
-          f"that answers late changes it by {delays}. The PIL runs through the serial bridge (`glider board` / "
+          f"that answers late changes it by {delays}: "
+          + ("a late link makes the cycle larger, further from Fig. 16" if v["delays"] and
+             min(v["delays"].values()) > 1.0 else "a late link does not make the cycle larger everywhere")
+          + ". The PIL runs through the serial bridge (`glider board` / "
           "`glider bridge`, issue 13) are not done yet; the delay rows model the link as whole steps.", "",
           "![the limit cycle](results/findings-limit-cycle.png)", ""]
     return L

@@ -35,6 +35,7 @@ GLIDER_MASS_KG = 49.193  # Table 2
 PAPER_EQUILIBRIUM_XZ_M = (321.58, 255.86)  # Sec. 2.3
 PAPER_CONVERGENCE_S = 40.0  # Sec. 7
 HELD_OUT_S = 100.0  # the free-run window after the estimator's 400 s (Sec. 5.1's span)
+FREE_RUN_SEGMENT_S = 10.0  # free runs of 10 s (100 steps: twenty p = 5 horizons), each restarted from data
 FREE_RUN_TOL = 0.5  # "converged": the free-run error is at most half that of "the heading stays"
 NOISY_LINK_DEG = 0.2  # yaw noise of a Table 5 reading: a measurement that trembles as a PIL link might
 NO_RATE_BOUND_M = 0.01  # a rate bound of 10 mm per step: never active with |u| <= 5 mm
@@ -119,7 +120,8 @@ def convergence_row(tr: ex.Trace) -> dict[str, Any]:
     """Convergence of one run: of θ (10 % of its value at the window start) and of the free-run prediction."""
     k0 = int(np.searchsorted(tr.t_s, tr.spec.duration_s - HELD_OUT_S * tr.spec.duration_s / 500.0))
     k1 = tr.t_s.size
-    t, ratio = mx.free_run_curve(tr, k0, k1, stride_s=5.0 * tr.spec.duration_s / 500.0)
+    f = tr.spec.duration_s / 500.0
+    t, ratio = mx.free_run_curve(tr, k0, k1, stride_s=5.0 * f, segment_s=FREE_RUN_SEGMENT_S * f)
     trained = dataclasses.replace(tr, theta=tr.theta[:k0], t_s=tr.t_s[:k0])  # θ before the window only
     dy = np.r_[0.0, np.diff(tr.yaw_unwrapped_rad)]
     late = mx.window(tr, 0.75 * tr.t_s[k0], tr.t_s[k0])
@@ -144,7 +146,8 @@ def convergence_study(seeds: Sequence[int], quick: bool, progress: Progress | No
             rows.append({"variant": label, "seed": seed, **convergence_row(_run(spec, seed, theta0))})
         if progress:
             progress(f"convergence study, {label}")
-    return {"rows": rows, "seeds": list(seeds), "held_out_s": HELD_OUT_S * _f(quick), "tol": FREE_RUN_TOL}
+    return {"rows": rows, "seeds": list(seeds), "held_out_s": HELD_OUT_S * _f(quick), "tol": FREE_RUN_TOL,
+            "segment_s": FREE_RUN_SEGMENT_S * _f(quick)}
 
 
 # --- 3. Table 5 --------------------------------------------------------------------------------------------------

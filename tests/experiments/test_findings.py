@@ -99,7 +99,7 @@ def test_table5_readings() -> None:
     assert fit["max_abs_log10"] == pytest.approx(3.0)
     assert fit["max_abs_log10_after_factor"] == pytest.approx(0.0, abs=1e-12)
     assert fit["best_factor"] == pytest.approx(1e-3)
-    assert math.isinf(reading_fit({w: 0.0 for w in exact})["max_abs_log10"])
+    assert math.isinf(reading_fit(dict.fromkeys(exact, 0.0))["max_abs_log10"])
 
 
 def test_convergence_verdict_follows_the_data() -> None:

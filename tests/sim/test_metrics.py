@@ -60,3 +60,13 @@ def test_first_time_below() -> None:
     assert mx.first_time_below(t, np.array([5, 0.1, 3, 0.2, 0.1, 0.05]), 0.5) == 3.0
     assert mx.first_time_below(t, np.full(6, 0.1), 0.5) == 0.0
     assert math.isnan(mx.first_time_below(t, np.array([0.1, 0.1, 0.1, 0.1, 0.1, 0.9]), 0.5))
+
+
+def test_segments_restart_from_the_measurements() -> None:
+    model, y, u = _data()
+    slow = np.r_[model.theta[:5], 0.9 * model.theta[5:]]
+    whole = mx.free_run_error_ratio(slow, y, u, 800, 1200)
+    short = mx.free_run_error_ratio(slow, y, u, 800, 1200, segment=50)
+    assert short < whole                      # a gain error has less time to accumulate in 5 s than in 40 s
+    assert mx.free_run_error_ratio(model.theta, y, u, 800, 1200, segment=50) < 1e-9
+    assert mx.free_run_error_ratio(slow, y, u, 800, 1200, segment=400) == whole
