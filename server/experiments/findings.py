@@ -124,7 +124,11 @@ def convergence_verdict(study: dict[str, Any]) -> dict[str, Any]:
         return all(math.isfinite(r["free_run_convergence_s"]) and r["free_run_convergence_s"] <= limit
                    for r in by[v])
 
+    always = [v for v in variants if all(math.isfinite(r["free_run_convergence_s"]) for r in by[v])]
+    fastest = min(always, key=lambda v: _mean(by[v], "free_run_convergence_s")) if always else None
+    theta40 = min(variants, key=lambda v: abs(_mean(by[v], "param_convergence_s") - limit / 1.5))
     return {"variants": variants, "fast": [v for v in variants if fast(v)], "limit_s": limit,
+            "fastest": fastest, "theta40": theta40,
             "paper_never": sum(1 for r in by["paper"] if not math.isfinite(r["free_run_convergence_s"])),
             "paper_ratio": _mean(by["paper"], "free_run_ratio_final"), "by": by}
 
@@ -158,9 +162,18 @@ def _item2(study: dict[str, Any]) -> list[str]:
                  "one-step ratio (last quarter before the window)"], rows)
     L += [f"With the paper's settings the free-run ratio at {_f(t0, '.0f')} s is {_f(v['paper_ratio'], '.2f')} "
           f"(never converged in {v['paper_never']} of {len(p)} seeds): that estimate predicts the held-out "
-          "heading "
-          + ("no better than" if v["paper_ratio"] > tol else "better than") + " persistence by this test. "
-          f"The changes that converge within {_f(v['limit_s'], '.0f')} s in every seed: {fast}.", "",
+          "heading " + ("no better than persistence" if v["paper_ratio"] >= 1.0 else
+                        f"better than persistence but not within {tol:g} of it" if v["paper_ratio"] > tol else
+                        f"within {tol:g} of persistence") + ". "
+          f"The changes that converge within {_f(v['limit_s'], '.0f')} s in every seed: {fast}. "
+          + (f"The fastest that converges in every seed: {v['fastest']} "
+             f"({_span(by[v['fastest']], 'free_run_convergence_s', '.0f')} s). " if v["fastest"] else
+             "No change converges in every seed. ")
+          + f"The change whose θ settles within 10 % nearest {_f(v['limit_s'] / 1.5, '.0f')} s: {v['theta40']} "
+          f"({_span(by[v['theta40']], 'param_convergence_s', '.0f')} s), whose free run is at "
+          f"{_span(by[v['theta40']], 'free_run_ratio_final', '.2f')} of persistence by the window"
+          + (": parameters that look settled are not yet a model that predicts." if
+             _mean(by[v["theta40"]], "free_run_ratio_final") > tol else "."), "",
           "![free-run error ratio](results/findings-convergence.png)", ""]
     return L
 
