@@ -308,7 +308,12 @@ def _item5(study: dict[str, Any]) -> list[str]:
                   _span(by[name], "energy_j"), _span(by[name], "mpc_held", ".0f")] for name in v["variants"]])
     horizons = "; ".join(f"{k}: hold RMS {_f(r, '.2f')}×, hold max {_f(m, '.2f')}×"
                          for k, (r, m) in v["horizons"].items())
-    L += [f"Variants that remove the cycle: {gone}. A longer horizon alone (against p = 5): {horizons}. "
+    by_horizon = any(g.startswith("p = ") and "rate" not in g for g in v["gone"])
+    by_rate = "no rate bound" in v["gone"]
+    cause = ("Either change alone removes it, so the cycle needs both the p = 5 horizon and the rate bound. "
+             if by_horizon and by_rate else "Only a longer horizon removes it. " if by_horizon else
+             "Only dropping the rate bound removes it. " if by_rate else "")
+    L += [f"Variants that remove the cycle: {gone}. {cause}A longer horizon alone (against p = 5): {horizons}. "
           "A processor-in-loop link "
           f"that answers late changes it by {delays}: "
           + ("a late link makes the cycle larger, further from Fig. 16" if v["delays"] and
