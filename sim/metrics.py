@@ -118,7 +118,8 @@ def free_run_yaw(theta: FloatArray, y: FloatArray, u: FloatArray, k0: int, k1: i
     n = model.order
     if not n <= k0 < k1 <= min(y.size, u.size):
         raise ValueError(f"need order <= k0 < k1 <= len: {n}, {k0}, {k1}, {y.size}")
-    return model.simulate(u[k0:k1], y0_rad=y[k0 - 1::-1][:n], u0_m=u[k0 - 1::-1][:n])
+    with np.errstate(all="ignore"):  # an unstable estimate overflows to inf: that is its verdict, not an error
+        return model.simulate(u[k0:k1], y0_rad=y[k0 - 1::-1][:n], u0_m=u[k0 - 1::-1][:n])
 
 
 def free_run_error_ratio(theta: FloatArray, y: FloatArray, u: FloatArray, k0: int, k1: int,

@@ -146,7 +146,7 @@ def _item2(study: dict[str, Any]) -> list[str]:
         "the estimator converges in about 40 s from θ = 0 (Figs. 7-8, Sec. 7)", "about 40 s",
         f"free run within {tol:g}× persistence (s): {_span(p, 'free_run_convergence_s', '.0f')}; θ within 10 % "
         f"(s): {_span(p, 'param_convergence_s', '.0f')}", "`convergence_study`, metric "
-        "`sim.metrics.free_run_error_ratio` (`tests/sim/test_metrics.py`)",
+        "`sim.metrics.free_run_error_ratio` (`tests/sim/test_free_run_metric.py`)",
         ("reproduced" if "paper" in v["fast"] else "not reproduced") + " with the paper's settings; within "
         f"{_f(v['limit_s'], '.0f')} s in every seed: {fast}"]])
     t0, t1 = study["rows"][0]["window_s"]
@@ -366,7 +366,9 @@ def findings_markdown(results: dict[str, Any], *, quick: bool, seeds: Sequence[i
          f"({_seeds(list(seeds))}); "
          "every number and verdict below is computed from those runs (`server/experiments/findings.py`). "
          "Each table: the paper, ours, the experiment or test that decides, the verdict. The experiments of the "
-         "paper themselves are in [results.md](results.md).", "",
+         "paper themselves are in [results.md](results.md). This page is separate from that one because its "
+         "studies (about 200 runs) take minutes while `glider experiment all` stays short; both pages are "
+         "generated, so regenerating either keeps the other.", "",
          "**Not here yet:** the processor-in-loop runs through `glider board` / `glider bridge` (they wait for "
          "the "
          "serial bridge, issue 13); the link is modelled as a delay of whole control steps instead.", ""]
