@@ -87,6 +87,14 @@ class RunSpec:
     move blocking: beyond the paper, to show what the short horizon costs).
     ``extra`` (open-loop runs only) are further estimators (order, P(0) scale p0) fed the same data: order 2
     for Sec. 5.3's start, and a large p0 to show what the paper's P(0) = 1000 I does to the estimate.
+
+    The remaining fields default to the paper and exist for the studies of ``docs/findings.md``: the main
+    estimator's ``p0`` and ``forgetting`` λ (with ``pilot="recommended"`` the preset's own P(0) is kept); the
+    MPC's ``horizon`` p, ramp move ``blocks``, QP ``backend`` and rate bound ``du_max_m`` (Eq. 34); and two
+    models of a processor-in-loop link: ``delay_steps``, the command computed at step k reaches the plant only
+    at step k + delay_steps (the plant holds the previous command meanwhile; the estimator still pairs y with
+    the command it computed), and ``yaw_quantum_rad`` > 0, the yaw the controller receives is rounded to that
+    step (a link that sends it with few digits).
     """
 
     key: str
@@ -110,6 +118,7 @@ class RunSpec:
     delay_steps: int = 0
     blocks: tuple[int, ...] | None = None
     backend: Literal["osqp", "daqp"] = "osqp"
+    yaw_quantum_rad: float = 0.0
 
     @property
     def steps(self) -> int:
@@ -447,7 +456,8 @@ def _mpc_loop(spec: RunSpec, params: GliderParams, rng: np.random.Generator, the
             pilot.configure_estimator(adapting=active)
         pilot.set_mode("auto" if active else "off")
         pilot.set_reference(spec.reference.at(t))
-        st = pilot.step(tr.yaw_rad[k])
+        q = spec.yaw_quantum_rad
+        st = pilot.step(tr.yaw_rad[k] if q <= 0.0 else q * round(float(tr.yaw_rad[k]) / q))
         est, mpc = st.estimate, st.mpc
         tr.theta[k, : spec.order] = np.negative(est.a)
         tr.theta[k, spec.order:] = est.b

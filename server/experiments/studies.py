@@ -38,6 +38,7 @@ HELD_OUT_S = 100.0  # the free-run window after the estimator's 400 s (Sec. 5.1'
 FREE_RUN_SEGMENT_S = 10.0  # free runs of 10 s (100 steps: twenty p = 5 horizons), each restarted from data
 FREE_RUN_TOL = 0.5  # "converged": the free-run error is at most half that of "the heading stays"
 NOISY_LINK_DEG = 0.2  # yaw noise of a Table 5 reading: a measurement that trembles as a PIL link might
+QUANTIZED_LINK_DEG = 0.5  # a link that sends the yaw with few digits (another Table 5 reading)
 NO_RATE_BOUND_M = 0.01  # a rate bound of 10 mm per step: never active with |u| <= 5 mm
 Progress = Callable[[str], None]
 
@@ -112,6 +113,8 @@ def convergence_variants(quick: bool) -> dict[str, tuple[ex.RunSpec, np.ndarray 
         "θ(0) = ZOH of F(s)": (dataclasses.replace(base, key="conv-fz"), paper_fs_zoh().theta),
         "λ = 0.995": (dataclasses.replace(base, key="conv-l995", forgetting=0.995), None),
         "λ = 0.99": (dataclasses.replace(base, key="conv-l99", forgetting=0.99), None),
+        "excitation ±5 mm and λ = 0.995": (dataclasses.replace(base, key="conv-amp5-l995", amplitude_m=0.005,
+                                                               forgetting=0.995), None),
     }
     return {k: (ex.scaled(s, f), th) for k, (s, th) in v.items()}
 
@@ -202,6 +205,8 @@ def energy_study(seed: int, start: ex.Trace, quick: bool, progress: Progress | N
         "PIL delay 2 steps": lambda s: dataclasses.replace(s, delay_steps=2),
         f"yaw noise {NOISY_LINK_DEG:g}°": lambda s: dataclasses.replace(
             s, env=dataclasses.replace(s.env, yaw_noise_std_rad=NOISY_LINK_DEG * ex.DEG)),
+        f"yaw sent in steps of {QUANTIZED_LINK_DEG:g}°": lambda s: dataclasses.replace(
+            s, yaw_quantum_rad=QUANTIZED_LINK_DEG * ex.DEG),
         "no reference turns": lambda s: dataclasses.replace(s, reference=ex.Schedule(0.0)),
     }
     runs: dict[str, dict[float, dict[str, float]]] = {}
