@@ -90,7 +90,7 @@ class RunSpec:
 
     The remaining fields default to the paper and exist for the studies of ``docs/findings.md``: the main
     estimator's ``p0`` and ``forgetting`` λ (with ``pilot="recommended"`` the preset's own P(0) is kept); the
-    MPC's ``horizon`` p, ramp move ``blocks``, QP ``backend`` and rate bound ``du_max_m`` (Eq. 34); and two
+    MPC's ``horizon`` p, ramp move ``blocks``, QP ``backend`` (None: the preset's) and rate bound ``du_max_m`` (Eq. 34); and two
     models of a processor-in-loop link: ``delay_steps``, the command computed at step k reaches the plant only
     at step k + delay_steps (the plant holds the previous command meanwhile; the estimator still pairs y with
     the command it computed), and ``yaw_quantum_rad`` > 0, the yaw the controller receives is rounded to that
@@ -117,7 +117,7 @@ class RunSpec:
     du_max_m: float = DU_MAX_M
     delay_steps: int = 0
     blocks: tuple[int, ...] | None = None
-    backend: Literal["osqp", "daqp"] = "osqp"
+    backend: Literal["daqp", "osqp"] | None = None
     yaw_quantum_rad: float = 0.0
 
     @property
@@ -441,8 +441,9 @@ def _mpc_loop(spec: RunSpec, params: GliderParams, rng: np.random.Generator, the
     plant = SimulatedGlider(params, spec.env, rng, dt_s=DT_S)
     common = {"order": spec.order, "weights": MpcWeights(w1=spec.w1, w2=spec.w2),
               "theta0": _as_tuple(theta0), "forgetting": spec.forgetting, "du_max_m": spec.du_max_m}
-    cfg = (AutopilotConfig.paper(horizon=spec.horizon, p0=spec.p0, blocks=spec.blocks, backend=spec.backend,
-                                 **common) if spec.pilot == "paper"
+    solver = {} if spec.backend is None else {"backend": spec.backend}  # None: the configuration's default
+    cfg = (AutopilotConfig.paper(horizon=spec.horizon, p0=spec.p0, blocks=spec.blocks, **solver, **common)
+           if spec.pilot == "paper"
            else AutopilotConfig.recommended(**common))
     pilot = Autopilot(cfg, ref_yaw_rad=spec.reference.at(0.0))
     y_prev: float | None = None

@@ -270,10 +270,10 @@ def limit_cycle_variants(quick: bool) -> dict[str, dict[str, Any]]:
     """Changes of the Sec. 5.2 w2 = 0 run, by label."""
     return {
         "paper (p = 5, |Δu| ≤ 0.1 mm)": {},
-        "p = 10": {"horizon": 10, "backend": "daqp"},
-        "p = 20": {"horizon": 20, "backend": "daqp"},
+        "p = 10": {"horizon": 10},
+        "p = 20": {"horizon": 20},
         "no rate bound": {"du_max_m": NO_RATE_BOUND_M},
-        "p = 20, no rate bound": {"horizon": 20, "backend": "daqp", "du_max_m": NO_RATE_BOUND_M},
+        "p = 20, no rate bound": {"horizon": 20, "du_max_m": NO_RATE_BOUND_M},
         "start from the P(0) = 1e9 I estimate": {"start_p0": ex.DIAGNOSTIC_P0},
         "PIL delay 1 step": {"delay_steps": 1},
         "PIL delay 2 steps": {"delay_steps": 2},
