@@ -90,11 +90,11 @@ class RunSpec:
 
     The remaining fields default to the paper and exist for the studies of ``docs/findings.md``: the main
     estimator's ``p0`` and ``forgetting`` λ (with ``pilot="recommended"`` the preset's own P(0) is kept); the
-    MPC's ``horizon`` p, ramp move ``blocks``, QP ``backend`` (None: the preset's) and rate bound ``du_max_m`` (Eq. 34); and two
-    models of a processor-in-loop link: ``delay_steps``, the command computed at step k reaches the plant only
-    at step k + delay_steps (the plant holds the previous command meanwhile; the estimator still pairs y with
-    the command it computed), and ``yaw_quantum_rad`` > 0, the yaw the controller receives is rounded to that
-    step (a link that sends it with few digits).
+    MPC's ``horizon`` p, ramp move ``blocks``, QP ``backend`` (None: the preset's) and rate bound ``du_max_m``
+    (Eq. 34); and two models of a processor-in-loop link: ``delay_steps``, the command computed at step k
+    reaches the plant only at step k + delay_steps (the plant holds the previous command meanwhile; the
+    estimator still pairs y with the command it computed), and ``yaw_quantum_rad`` > 0, the yaw the controller
+    receives is rounded to that step (a link that sends it with few digits).
     """
 
     key: str
