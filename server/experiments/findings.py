@@ -31,8 +31,10 @@ def _deg(v: float, fmt: str = ".2f") -> str:
 
 
 def _table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]:
-    return ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|",
-            *["| " + " | ".join(r) + " |" for r in rows], ""]
+    def cells(r: Sequence[str]) -> str:
+        return "| " + " | ".join(c.replace("|", "\\|") for c in r) + " |"   # |Δu| inside a cell is no border
+
+    return [cells(header), "|" + "|".join("---" for _ in header) + "|", *[cells(r) for r in rows], ""]
 
 
 def _mean(rows: Sequence[dict[str, Any]], key: str) -> float:
