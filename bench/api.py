@@ -42,7 +42,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 if sys.path and Path(sys.path[0]).resolve() == ROOT / "bench":
     sys.path[0] = str(ROOT)  # run as a script: bench/sim.py and friends must not shadow the sim package
-TOKEN = "bench-token"
+TOKEN = "bench-token-0123456789"  # >= 16 characters (Settings.MIN_TOKEN_CHARS)
 RATE_HZ = 10.0
 ACK_REAL = "ack-veh"
 ACK_ECHO = "ack-echo"

@@ -14,6 +14,13 @@ Sessions find each other through explicit ``--zenoh-connect`` / ``--zenoh-listen
 among peers already connected. This keeps tests and CI hermetic and stops a laptop from joining a fleet by
 accident.
 
+Listening is **loopback only** unless asked for: without ``--zenoh-listen`` (and without ``listen/endpoints`` in
+the configuration file) a peer listens on ``tcp/127.0.0.1:0`` and a router on ``tcp/127.0.0.1:7447``, where
+Zenoh's own default is every interface. An open bus has no authentication: whoever reaches a listening endpoint
+can put commands on ``glider/<id>/cmd``, forge acks and telemetry, and answer config queries, bypassing the
+service's token and change history. Listening beyond loopback is an explicit option and is logged as a warning;
+across machines, use Zenoh's TLS, user/password and access control (a configuration file).
+
 Payloads are UTF-8 JSON (``application/json``) of the models in :mod:`server.schema`; no other module spells a
 key. Zenoh callbacks run on Zenoh's threads: they must only enqueue (:class:`Inbox`), never block or step a
 vehicle.
@@ -42,8 +49,15 @@ log = logging.getLogger(__name__)
 Mode = Literal["peer", "client", "router"]
 MODES: tuple[Mode, ...] = ("peer", "client", "router")
 JSON = zenoh.Encoding.APPLICATION_JSON
+# Every reply of a query, not Zenoh's default "latest per key": two answers to one config query must be seen
+# (one of them is a rogue responder), not silently merged into one.
+CONSOLIDATION_NONE = zenoh.ConsolidationMode.NONE
 
 T = TypeVar("T")
+
+# Where a session listens when nobody said (Zenoh's default is every interface: tcp/[::]:0, tcp/[::]:7447).
+LOOPBACK_LISTEN: dict[str, list[str]] = {"peer": ["tcp/127.0.0.1:0"], "router": ["tcp/127.0.0.1:7447"]}
+_LOOPBACK_HOSTS = ("127.", "[::1]", "localhost")
 
 
 # --- session options ------------------------------------------------------------------------------------------
@@ -58,7 +72,8 @@ class ZenohOptions:
     connect
         Endpoints to connect to, e.g. ``("tcp/10.0.0.2:7447",)``.
     listen
-        Endpoints to listen on, e.g. ``("tcp/127.0.0.1:7447",)``; empty keeps Zenoh's default for the mode.
+        Endpoints to listen on, e.g. ``("tcp/127.0.0.1:7447",)``; empty means the configuration file's, else
+        loopback only (``LOOPBACK_LISTEN``, see the module docstring).
     config_file
         A Zenoh JSON5 configuration file; the fields above override its values.
     scout
@@ -97,7 +112,9 @@ def add_zenoh_arguments(parser: argparse.ArgumentParser, *, with_mode: bool = Tr
     g.add_argument("--zenoh-connect", action="append", default=[], metavar="ENDPOINT",
                    help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable, or comma-separated)")
     g.add_argument("--zenoh-listen", action="append", default=[], metavar="ENDPOINT",
-                   help="endpoint to listen on, e.g. tcp/0.0.0.0:7448 (repeatable, or comma-separated)")
+                   help="endpoint to listen on (repeatable, or comma-separated); default loopback only "
+                   "(tcp/127.0.0.1:0, a router tcp/127.0.0.1:7447). Beyond loopback, e.g. tcp/0.0.0.0:7448, "
+                   "anyone who reaches it can command the vehicles")
     g.add_argument("--zenoh-config", default=None, metavar="FILE",
                    help="Zenoh JSON5 configuration file; the other --zenoh-* options override it")
     g.add_argument("--zenoh-scout", action="store_true",
@@ -161,6 +178,8 @@ def zenoh_config(opts: ZenohOptions) -> zenoh.Config:
         conf.insert_json5("connect/endpoints", json.dumps(list(opts.connect)))
     if opts.listen:
         conf.insert_json5("listen/endpoints", json.dumps(list(opts.listen)))
+    elif conf.get_json("listen/endpoints") == zenoh.Config().get_json("listen/endpoints"):  # the file set none
+        conf.insert_json5("listen/endpoints", json.dumps(LOOPBACK_LISTEN))
     if opts.mode == "client" and json.loads(conf.get_json("connect/timeout_ms")) is None:
         # A client cannot work without its router; by default Zenoh gives up at once. Wait for it instead, so
         # that a vehicle started before the router does not crash (a config file's timeout_ms wins).
@@ -190,11 +209,27 @@ def read_password(path: str) -> str:
     return password
 
 
+def open_listen_endpoints(conf: zenoh.Config, mode: Mode) -> list[str]:
+    """The listen endpoints of ``conf`` (for ``mode``) beyond loopback that nothing secures: none if the
+    configuration has user/password authentication or access control, and never a ``tls/``/``quic/`` one."""
+    if json.loads(conf.get_json("transport/auth/usrpwd/user")) or json.loads(conf.get_json("access_control/enabled")):
+        return []
+    value = json.loads(conf.get_json("listen/endpoints"))
+    endpoints = value.get(mode, []) if isinstance(value, dict) else value or []
+    return [ep for ep in endpoints if not ep.split("/", 1)[-1].startswith(_LOOPBACK_HOSTS)
+            and not ep.startswith(("tls/", "quic/"))]
+
+
 def open_session(opts: ZenohOptions) -> zenoh.Session:
     """Open a Zenoh session; close it with ``session.close()`` (or use it as a context manager)."""
     if opts.mode == "client":
         log.info("zenoh client: waiting for a router at %s", ", ".join(opts.connect) or "(config file)")
-    session = zenoh.open(zenoh_config(opts))
+    conf = zenoh_config(opts)
+    for endpoint in open_listen_endpoints(conf, opts.mode):
+        log.warning("zenoh listens on %s beyond loopback: anyone who reaches it can put commands, acks and "
+                    "telemetry on this bus unless it is secured (docs/operations.md; docs/operator.md, 'What an "
+                    "open bus allows')", endpoint)
+    session = zenoh.open(conf)
     log.info("zenoh %s session %s (connect=%s, listen=%s, multicast scouting %s%s)", opts.mode, session.zid(),
              list(opts.connect), list(opts.listen), "on" if opts.scout else "off",
              f", user {opts.user}" if opts.user else "")
@@ -224,7 +259,7 @@ def payload_bytes(sample: zenoh.Sample) -> bytes:
 
 def query_config(session: zenoh.Session, glider: str, *, timeout_s: float = 2.0) -> schema.VehicleConfig | None:
     """Ask a vehicle's ``glider/<id>/config`` queryable; ``None`` if nobody valid answers within ``timeout_s``."""
-    for reply in session.get(schema.config_key(glider), timeout=timeout_s):
+    for reply in session.get(schema.config_key(glider), timeout=timeout_s, consolidation=CONSOLIDATION_NONE):
         if reply.ok is None:
             continue
         try:

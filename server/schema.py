@@ -395,7 +395,20 @@ class VehicleConfig(_Msg):
 
 
 # --- REST bodies (the operator service turns these into Commands) ---------------------------------------------
-class WeightsBody(_Msg):
+class _Body(_Msg):
+    """REST bodies are strict like commands: ``"off"`` is not a boolean, ``true`` is not a number (ints are fine
+    for floats). Cross-field rules are also written into the JSON schema (``json_schema_extra``), so that
+    ``/openapi.json`` states every rule the service applies."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
+
+
+class WeightsBody(_Body):
+    """Not both weights zero: at least one of them is > 0."""
+
+    model_config = ConfigDict(json_schema_extra={"anyOf": [
+        {"properties": {"w1": {"exclusiveMinimum": 0}}}, {"properties": {"w2": {"exclusiveMinimum": 0}}}]})
+
     w1: Weight = Field(description="output tracking weight of Eq. (30), dimensionless")
     w2: Weight = Field(description="move suppression weight of Eq. (31), dimensionless")
 
@@ -405,9 +418,13 @@ class WeightsBody(_Msg):
         return self
 
 
-class ReferenceBody(_Msg):
+class ReferenceBody(_Body):
     """Exactly one of ``heading_deg`` (compass, [0, 360)) or ``yaw_rad`` ((-pi, pi])."""
 
+    # "Exactly one is a number" (a null counts as absent, as the model reads it).
+    model_config = ConfigDict(json_schema_extra={"oneOf": [
+        {"required": ["heading_deg"], "properties": {"heading_deg": {"type": "number"}}},
+        {"required": ["yaw_rad"], "properties": {"yaw_rad": {"type": "number"}}}]})
     heading_deg: Annotated[float, Field(ge=0.0, lt=360.0, allow_inf_nan=False)] | None = None
     yaw_rad: Annotated[float, Field(gt=-math.pi, le=math.pi, allow_inf_nan=False)] | None = None
 
@@ -426,21 +443,21 @@ class ReferenceBody(_Msg):
         return yaw - 2 * math.pi if yaw > math.pi else yaw
 
 
-class ControllerBody(_Msg):
+class ControllerBody(_Body):
     enabled: bool
 
 
-class ManualBody(_Msg):
+class ManualBody(_Body):
     u_m: Annotated[float, Field(ge=-U_MAX_M, le=U_MAX_M, allow_inf_nan=False, description="y_G command, m")]
 
 
-class EstimatorBody(_Msg):
+class EstimatorBody(_Body):
     reset: bool = False
     order: Literal[2, 5] | None = None
     forgetting: Annotated[float, Field(gt=0.0, le=1.0, allow_inf_nan=False)] | None = None
 
 
-class ReplayBody(_Msg):
+class ReplayBody(_Body):
     speed: Annotated[float, Field(gt=0.0, le=1000.0, allow_inf_nan=False)] = 1.0
 
 

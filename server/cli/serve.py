@@ -13,8 +13,15 @@ def add_service_arguments(parser: argparse.ArgumentParser) -> None:
     """Options shared by ``glider serve`` and ``glider up``; unset ones fall back to GLIDER_* env vars."""
     parser.add_argument("--host", default=None, help="bind address (default 127.0.0.1, env GLIDER_HOST)")
     parser.add_argument("--port", type=int, default=None, help="HTTP port (default 8000, env GLIDER_PORT)")
+    parser.add_argument("--token-file", default=None, metavar="FILE",
+                        help="read the bearer token for writes from FILE (its first line; >= 16 characters). "
+                        "Or set GLIDER_TOKEN; with neither, a token is generated and printed")
     parser.add_argument("--token", default=None,
-                        help="bearer token for writes (env GLIDER_TOKEN; generated and printed when unset)")
+                        help="bearer token on the command line: visible to every user in `ps`; prefer "
+                        "--token-file or GLIDER_TOKEN")
+    parser.add_argument("--allowed-host", action="append", default=None, metavar="NAME",
+                        help="a name the service answers to in Host and in a stream's Origin (repeatable; "
+                        "default 127.0.0.1, localhost, ::1 and the --host address; env GLIDER_ALLOWED_HOSTS)")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -25,19 +32,58 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def settings_from_args(args: argparse.Namespace) -> Any:
-    """``Settings`` from the environment, overridden by the options given, with a token (generated if need be)."""
+    """``Settings`` from the environment, overridden by the options given, with a token (generated if need be).
+
+    Raises
+    ------
+    SystemExit
+        With a message naming the problem (never the token) for a short token or an unreadable token file.
+    """
+    import logging
+
+    from pydantic import ValidationError
+
     from server.service.settings import Settings
 
-    overrides = {k: getattr(args, k) for k in ("host", "port", "token") if getattr(args, k, None) is not None}
-    return Settings(**overrides).with_token()
+    overrides = {k: getattr(args, k) for k in ("host", "port") if getattr(args, k, None) is not None}
+    if getattr(args, "allowed_host", None):
+        overrides["allowed_hosts"] = list(args.allowed_host)
+    if getattr(args, "token_file", None):
+        overrides["token"] = _read_token_file(args.token_file)
+    elif getattr(args, "token", None) is not None:
+        logging.getLogger("server.cli").warning(
+            "--token puts the token on the command line, where every user of this machine sees it (ps, "
+            "/proc/<pid>/cmdline): use --token-file FILE or GLIDER_TOKEN instead")
+        overrides["token"] = args.token
+    try:
+        return Settings(**overrides).with_token()
+    except ValidationError as exc:
+        reasons = "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors(include_input=False))
+        raise SystemExit(f"glider {getattr(args, 'command', 'serve')}: {reasons}") from None
+
+
+def _read_token_file(path: str) -> str:
+    try:
+        with open(path, encoding="utf-8") as f:
+            return f.readline().strip()
+    except OSError as exc:
+        raise SystemExit(f"glider: cannot read the token file {path}: {exc.strerror}") from None
+    except UnicodeDecodeError:  # its message would quote the file's bytes
+        raise SystemExit(f"glider: the token file {path} is not UTF-8 text") from None
 
 
 def serve_app(app: Any, settings: Any) -> int:
-    """Run uvicorn in this (the main) thread until Ctrl-C/SIGTERM; print the dashboard link once it listens."""
+    """Run uvicorn in this (the main) thread until Ctrl-C/SIGTERM; print the dashboard link once it listens.
+
+    The link carries the token only when it was generated here; a token from ``--token-file``/``GLIDER_TOKEN``
+    is never printed.
+    """
     import uvicorn
 
+    from server.service.app import UVICORN_OPTIONS
+
     server = uvicorn.Server(uvicorn.Config(app, host=settings.host, port=settings.port, log_level="info",
-                                           lifespan="on"))
+                                           lifespan="on", **UVICORN_OPTIONS))
 
     async def announce() -> None:
         while not server.started:
@@ -46,7 +92,11 @@ def serve_app(app: Any, settings: Any) -> int:
             await asyncio.sleep(0.05)
         port = server.servers[0].sockets[0].getsockname()[1] if server.servers else settings.port
         print(f"glider service on http://{settings.host}:{port}  (OpenAPI: /docs)", flush=True)
-        print(f"dashboard: {settings.dashboard_url(port)}", flush=True)
+        if settings.token_generated:  # the only way the operator learns it; stdout, never a log record
+            print(f"dashboard: {settings.dashboard_url(port)}", flush=True)
+        else:  # a token given by file or environment is not repeated where a journal would keep it
+            print(f"dashboard: {settings.dashboard_url(port, with_token=False)}  "
+                  "(append #token=<your token> to sign in)", flush=True)
 
     async def main() -> None:
         task = asyncio.create_task(announce())

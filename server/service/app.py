@@ -12,6 +12,7 @@ import json
 import logging
 from collections.abc import AsyncIterator, Sequence
 from contextlib import asynccontextmanager
+from html import escape
 from typing import Any
 
 import zenoh
@@ -19,11 +20,13 @@ from fastapi import APIRouter, FastAPI, HTTPException, Request
 from fastapi.encoders import jsonable_encoder
 from fastapi.exceptions import RequestValidationError
 from fastapi.middleware.cors import CORSMiddleware
-from fastapi.responses import JSONResponse
+from fastapi.responses import HTMLResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 
+from server.bus import RateLimitedLog
 from server.service.alarms import AlarmBoard
 from server.service.fleet import FleetView
+from server.service.guards import HostCheck
 from server.service.history import ChangeHistory, ChangeRecord
 from server.service.routes import alarms, commands, docs, gliders, health, history, streams
 from server.service.settings import Settings
@@ -31,6 +34,29 @@ from server.service.settings import Settings
 log = logging.getLogger(__name__)
 
 VERSION = "0.1.0"
+
+# uvicorn options the service needs wherever it is served (``glider serve``/``up`` and the tests): streams take
+# only short client messages and no compression (uvicorn's defaults: 16 MiB, permessage-deflate).
+UVICORN_OPTIONS: dict[str, Any] = {"ws_max_size": streams.MAX_CLIENT_MESSAGE_BYTES,
+                                   "ws_per_message_deflate": False}
+
+
+class _QuietUtf8(logging.Filter):
+    """uvicorn logs a traceback for each client that sends invalid UTF-8 (then closes with 1007): one
+    rate-limited warning instead."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self._warn = RateLimitedLog(logging.getLogger("server.service.routes.streams"))
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if record.getMessage().startswith("Invalid UTF-8 sequence received from client"):
+            self._warn.warning("utf-8", "closed a stream (1007): the client sent invalid UTF-8")
+            return False
+        return True
+
+
+_QUIET_UTF8 = _QuietUtf8()
 
 
 def create_app(
@@ -56,13 +82,15 @@ def create_app(
     if settings.token is None or not settings.token.get_secret_value():
         raise ValueError("the operator service needs a token: set GLIDER_TOKEN or use Settings.with_token()")
     hist = change_history if change_history is not None else ChangeHistory()
+    logging.getLogger("uvicorn.error").addFilter(_QUIET_UTF8)  # once: addFilter ignores a filter already there
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         loop = asyncio.get_running_loop()
         fleet = FleetView(session, loop, ack_timeout_s=settings.ack_timeout_s,
                           config_timeout_s=settings.config_timeout_s, stale_after_s=settings.stale_after_s,
-                          queue_size=settings.ws_queue)
+                          queue_size=settings.ws_queue, max_gliders=settings.max_gliders,
+                          prune_after_s=settings.prune_after_s)
 
         def on_change(record: ChangeRecord) -> None:  # may run on any thread: hand over to the loop
             loop.call_soon_threadsafe(fleet.publish_local, "change", record.glider, record.model_dump_json())
@@ -87,6 +115,7 @@ def create_app(
         "Reads are open; writes need `Authorization: Bearer <token>`.",
         lifespan=lifespan,
         docs_url=None,  # served by server.service.routes.docs with local assets
+        responses={400: {"description": "the Host header is not one of the service's names (allowed_hosts)"}},
     )
     app.state.settings = settings
     app.state.history = hist
@@ -100,6 +129,7 @@ def create_app(
     app.add_middleware(BodyLimit)
     if settings.cors_origins:  # e.g. the Rerun web viewer's origin, to fetch recordings served here
         app.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins, allow_methods=["GET"])
+    app.add_middleware(HostCheck, names=settings.hosts())  # outermost: a foreign Host gets nothing else
     _mount_panel(app, settings)
     return app
 
@@ -156,10 +186,27 @@ async def _validation_error(request: Request, exc: RequestValidationError) -> JS
     return JSONResponse(status_code=422, content={"detail": detail})
 
 
+NPM_MISSING = ("The control panel's libraries are not installed: run `npm ci` in {web_dir} "
+               "(they come from the npm registry, web/package.json and its lockfile). The API works without them.")
+
+
 def _mount_panel(app: FastAPI, settings: Settings) -> None:
-    """The panel at ``/`` and uPlot (installed from npm into web/node_modules) at ``/vendor/uplot``."""
+    """The panel at ``/`` and uPlot (installed from npm into web/node_modules) at ``/vendor/uplot``.
+
+    Without ``npm ci`` the panel's page and its library answer 503 with what to do (the panel's modules import
+    uPlot, so it cannot run without it), and a warning says so at start.
+    """
     uplot_dir = settings.web_dir / "node_modules" / "uplot" / "dist"
     if not uplot_dir.is_dir():
-        log.warning("uPlot is not installed in %s: run `npm ci` in web/ (the panel has no plots)", uplot_dir)
-    app.mount("/vendor/uplot", StaticFiles(directory=uplot_dir, check_dir=False), name="uplot")
+        log.warning("%s", NPM_MISSING.format(web_dir=settings.web_dir))
+        page = escape(NPM_MISSING.format(web_dir="web/"))  # the page does not tell the server's paths
+
+        @app.get("/", include_in_schema=False)
+        @app.get("/index.html", include_in_schema=False)
+        @app.get("/vendor/uplot/{path:path}", include_in_schema=False)
+        def npm_missing() -> HTMLResponse:
+            return HTMLResponse("<!doctype html><title>Glider steering service</title><h1>Panel unavailable</h1>"
+                                f"<p>{page}</p><p>API: <a href=\"/docs\">/docs</a></p>", status_code=503)
+    else:
+        app.mount("/vendor/uplot", StaticFiles(directory=uplot_dir), name="uplot")
     app.frontend("/", directory=settings.web_dir, fallback="auto", check_dir=False)

@@ -4,11 +4,20 @@
 latest telemetry per glider, fans every message out to WebSocket clients and sends commands, waiting for the
 vehicle's ack. It never imports the vehicle: a simulator, a hardware bridge or a replay look the same.
 
-Threading: Zenoh runs callbacks on its own threads. They only copy the payload out and hand it to the asyncio
-loop with ``loop.call_soon_threadsafe`` (one wake-up per burst of messages); parsing, validation and all state
-below live on the loop thread only, so nothing needs a lock and the two threads do not fight over the GIL.
-Each WebSocket client has a bounded queue that drops its oldest message when a slow browser falls behind (and
-counts the drops), so one slow client never delays another or the bus.
+Threading: Zenoh runs callbacks on its own threads; they only copy the payload into the bounded mailbox of
+:mod:`server.service.ingest`, whose thread parses and validates it and hands parsed batches to the asyncio loop.
+All state below lives on the loop thread only, so nothing needs a lock. Each WebSocket client has a bounded
+queue that drops its oldest message when a slow browser falls behind (and counts the drops), so one slow client
+never delays another or the bus.
+
+Trust: on an open bus no field of a message proves who sent it (docs/operator.md, "What an open bus allows").
+What the view can check, it checks: a record or event whose ``glider`` is not its key's is refused; the fleet
+has a maximum (``max_gliders``, refusals counted) and gliders with neither liveliness nor telemetry for
+``prune_after_s`` are pruned; a command takes its **first** ack only, a second, different ack for it is a
+spoofing notice, and an accepted change is confirmed against the vehicle's config reply before it counts;
+two different config replies to one query are a notice and never overwrite the cached config. Notices are log
+lines, ``notice`` stream messages, the glider's ``notices`` and counters in ``/api/health``; they are events,
+not alarms of :mod:`server.service.alarms` (which hold while their cause lasts).
 """
 from __future__ import annotations
 
@@ -17,28 +26,27 @@ import json
 import logging
 import time
 import uuid
-from collections import deque
+from collections import Counter, OrderedDict, deque
 from dataclasses import dataclass, field
 from typing import Any
 
 import zenoh
 from pydantic import ValidationError
 
-from server.bus import RateLimitedLog
+from server.bus import CONSOLIDATION_NONE, RateLimitedLog
 from server.schema import (
     ALL_ALIVE,
     ALL_EVENTS,
     ALL_TELEMETRY,
     COMMAND,
-    EVENT,
     AckEvent,
     Command,
     Telemetry,
     VehicleConfig,
     cmd_key,
     config_key,
-    glider_of_key,
 )
+from server.service.ingest import Batch, Ingest, Parsed
 
 log = logging.getLogger(__name__)
 _bad_input = RateLimitedLog(log)  # a flood of garbage on the bus logs once per 5 s per key, with a count
@@ -46,6 +54,15 @@ _bad_input = RateLimitedLog(log)  # a flood of garbage on the bus logs once per 
 
 class AckTimeout(Exception):
     """The vehicle did not answer a command within the ack timeout."""
+
+
+class AckUnconfirmed(Exception):
+    """An ack the service cannot trust: a second, different ack for the command, or a change the vehicle's config
+    reply does not show (or no config reply at all). Nothing enters the history."""
+
+
+# Commands remembered after their first ack, to tell a later, different ack for the same id (a forgery).
+SETTLED_KEPT = 4096
 
 
 # The latest telemetry's fields in a fleet row (``GliderState.summary``), in this order.
@@ -61,8 +78,11 @@ class GliderState:
     telemetry: Telemetry | None = None
     telemetry_json: str | None = None
     last_seen: float | None = None  # time.monotonic() of the last telemetry, s
+    last_heard: float = field(default_factory=time.monotonic)  # ... of any message (telemetry, event, alive), s
     config: VehicleConfig | None = None
     events: deque[dict[str, Any]] = field(default_factory=lambda: deque(maxlen=50))
+    notices: deque[dict[str, Any]] = field(default_factory=lambda: deque(maxlen=20))  # the service's own
+    lock: asyncio.Lock = field(default_factory=asyncio.Lock)  # one command in flight per glider
 
     def age_s(self, now: float) -> float | None:
         return None if self.last_seen is None else now - self.last_seen
@@ -118,6 +138,10 @@ class FleetView:
         Age of the last telemetry beyond which a glider is reported stale, s.
     queue_size
         Per WebSocket client queue length (messages).
+    max_gliders
+        Gliders kept at most; messages of more are refused and counted (``refused_gliders``).
+    prune_after_s
+        A glider with neither liveliness nor any message for this long is forgotten, s.
     """
 
     def __init__(
@@ -129,6 +153,8 @@ class FleetView:
         config_timeout_s: float = 1.0,
         stale_after_s: float = 1.0,
         queue_size: int = 1024,
+        max_gliders: int = 1024,
+        prune_after_s: float = 300.0,
     ) -> None:
         self.session = session
         self.loop = loop
@@ -136,26 +162,33 @@ class FleetView:
         self.config_timeout_s = config_timeout_s
         self.stale_after_s = stale_after_s
         self.queue_size = queue_size
+        self.max_gliders = max_gliders
+        self.prune_after_s = prune_after_s
         self._gliders: dict[str, GliderState] = {}
         self._clients: set[StreamClient] = set()
-        self._pending: dict[str, asyncio.Future[AckEvent]] = {}
+        self._pending: dict[str, tuple[str, asyncio.Future[AckEvent]]] = {}  # cmd_id -> (glider, first ack)
+        self._settled: OrderedDict[str, list[Any]] = OrderedDict()  # cmd_id -> [glider, first ack, conflicted]
         self._declared: list[Any] = []
-        self._inbox: deque[tuple[Any, tuple[Any, ...]]] = deque()  # Zenoh threads -> loop (see _handover)
-        self._wake_pending = False
-        self._wake_t = 0.0
-        self._lags: deque[list[Any]] = deque(maxlen=60)  # [second, worst hand-over delay in it (ms)]
+        self._ingest = Ingest(loop, self._apply, known=self._gliders.__contains__)
+        self._pruner: asyncio.Task[None] | None = None
         self.malformed = 0  # bus messages that failed validation (dropped, counted)
+        self.mismatched = 0  # records and events whose glider is not their key's (dropped, counted)
+        self.refused_gliders = 0  # messages of new gliders past max_gliders (dropped, counted)
+        self.pruned = 0  # gliders forgotten after prune_after_s without liveliness or messages
+        self.notice_counts: Counter[str] = Counter()  # ack_conflict, ack_unconfirmed, config_conflict, ...
         self.dropped_total = 0  # messages dropped by closed clients, plus live clients' counts in stats()
 
     # --- life cycle ---------------------------------------------------------------------------------------
     def start(self) -> None:
-        """Declare the subscribers (telemetry, events, liveliness with history)."""
-        s = self.session
+        """Declare the subscribers (telemetry, events, liveliness with history); start ingest and pruning."""
+        s, ingest = self.session, self._ingest
+        ingest.start()
         self._declared = [
-            s.declare_subscriber(ALL_TELEMETRY, self._zenoh_telemetry),
-            s.declare_subscriber(ALL_EVENTS, self._zenoh_event),
-            s.liveliness().declare_subscriber(ALL_ALIVE, self._zenoh_alive, history=True),
+            s.declare_subscriber(ALL_TELEMETRY, ingest.on_sample),
+            s.declare_subscriber(ALL_EVENTS, ingest.on_sample),
+            s.liveliness().declare_subscriber(ALL_ALIVE, ingest.on_alive, history=True),
         ]
+        self._pruner = self.loop.create_task(self._prune_every(max(0.5, min(self.prune_after_s / 4, 30.0))))
 
     def close(self) -> None:
         for d in self._declared:
@@ -164,114 +197,116 @@ class FleetView:
             except zenoh.ZError:  # the session may already be closed
                 pass
         self._declared = []
-        for fut in self._pending.values():
+        self._ingest.stop()
+        if self._pruner is not None:
+            self._pruner.cancel()
+        for _, fut in self._pending.values():
             if not fut.done():
                 fut.cancel()
 
-    # --- Zenoh threads: copy the payload out, hand it over to the loop ----------------------------------
-    def _handover(self, fn: Any, *args: Any) -> None:
-        """Queue ``fn(*args)`` for the loop; one ``call_soon_threadsafe`` wakes it for a whole burst.
-
-        A fleet publishing on the same tick delivers its records within a millisecond: waking the loop once per
-        burst (rather than once per record) keeps the loop's self-pipe and scheduling cost per burst, not per
-        glider. ``deque.append``/``popleft`` are atomic; the flag is cleared before draining, so an item
-        appended during a drain either is drained by it or schedules the next one.
-        """
-        self._inbox.append((fn, args))
-        if not self._wake_pending:
-            self._wake_pending = True
-            self._wake_t = time.perf_counter()
-            try:
-                self.loop.call_soon_threadsafe(self._drain_inbox)
-            except RuntimeError:  # the loop is closed: the service is shutting down
-                pass
-
-    def _drain_inbox(self) -> None:
-        self._wake_pending = False
-        self._note_lag((time.perf_counter() - self._wake_t) * 1e3)
-        while self._inbox:
-            fn, args = self._inbox.popleft()
-            try:
-                fn(*args)
-            except Exception:  # a bug in one handler must not stall the rest of the burst
-                log.exception("handling a bus message failed")
-
-    def _zenoh_telemetry(self, sample: zenoh.Sample) -> None:
-        self._handover(self._on_telemetry_bytes, str(sample.key_expr), sample.payload.to_bytes())
-
-    def _zenoh_event(self, sample: zenoh.Sample) -> None:
-        self._handover(self._on_event_bytes, str(sample.key_expr), sample.payload.to_bytes())
-
-    def _zenoh_alive(self, sample: zenoh.Sample) -> None:
-        try:
-            glider = glider_of_key(str(sample.key_expr))
-        except ValueError:
-            return
-        self._handover(self._on_alive, glider, sample.kind == zenoh.SampleKind.PUT)
-
-    # --- loop thread --------------------------------------------------------------------------------------
-    def _note_lag(self, lag_ms: float) -> None:
-        """Keep the worst bus -> loop hand-over delay of each second, for the last minute."""
-        second = int(time.monotonic())
-        if self._lags and self._lags[-1][0] == second:
-            self._lags[-1][1] = max(self._lags[-1][1], lag_ms)
-        else:
-            self._lags.append([second, lag_ms])
+    # --- loop thread: parsed bus messages -----------------------------------------------------------------
+    def _apply(self, batch: Batch) -> None:
+        for item in batch:
+            if not isinstance(item, Parsed):
+                self._on_refused(item.key, item.why, item.detail)
+                continue
+            st = self._admit(item.glider)
+            if st is None:
+                continue
+            st.last_heard = time.monotonic()
+            if item.kind == "telemetry":
+                self._on_telemetry(st, item.message, item.raw)
+            elif item.kind == "event":
+                self._on_event(st, item.message, item.raw)
+            else:
+                self._on_alive(st, item.message)
 
     def handover_lag_ms(self) -> float:
-        """The worst delay between a Zenoh callback and the loop running it over the last 60 s, ms."""
-        horizon = int(time.monotonic()) - 60
-        return max((lag for second, lag in self._lags if second > horizon), default=0.0)
+        """The worst delay between the ingest thread and the loop running a batch over the last 60 s, ms."""
+        return self._ingest.lag_ms()
 
-    def _state(self, glider: str) -> GliderState:
+    def _admit(self, glider: str) -> GliderState | None:
+        """The glider's state, created if there is room; ``None`` (counted) once the fleet is at its maximum."""
         st = self._gliders.get(glider)
         if st is None:
+            if len(self._gliders) >= self.max_gliders:
+                self.refused_gliders += 1
+                _bad_input.warning("fleet-full", "fleet at its maximum of %d gliders: refused a message of %r",
+                                   self.max_gliders, glider)
+                return None
             st = self._gliders[glider] = GliderState(glider)
         return st
 
+    def _on_refused(self, key: str, why: str, detail: str) -> None:
+        if why == "mismatch":
+            self.mismatched += 1
+        else:
+            self.malformed += 1
+        _bad_input.warning(why, "dropped a %s message on %s: %s", why, key, detail)  # per kind: keys are unbounded
+
     def _on_malformed(self, key: str, error: str) -> None:
-        self.malformed += 1
-        first_line = error.splitlines()[0] if error else ""
-        _bad_input.warning(key, "dropped a malformed message on %s: %s", key, first_line)
+        self._on_refused(key, "malformed", error.splitlines()[0] if error else "")
 
-    def _on_telemetry_bytes(self, key: str, raw: bytes) -> None:
-        try:
-            glider = glider_of_key(key)
-            tel = Telemetry.model_validate_json(raw)
-            if tel.glider != glider:
-                raise ValueError(f"telemetry of {tel.glider!r} on the key of {glider!r}")
-        except ValueError as exc:  # pydantic's ValidationError is a ValueError
-            self._on_malformed(key, str(exc))
-            return
-        self._on_telemetry(glider, tel, raw.decode())
-
-    def _on_event_bytes(self, key: str, raw: bytes) -> None:
-        try:
-            glider = glider_of_key(key)
-            event = EVENT.validate_json(raw)
-        except ValueError as exc:
-            self._on_malformed(key, str(exc))
-            return
-        self._on_event(glider, event, raw.decode())
-
-    def _on_telemetry(self, glider: str, tel: Telemetry, raw: str) -> None:
-        st = self._state(glider)
+    def _on_telemetry(self, st: GliderState, tel: Telemetry, raw: str) -> None:
         st.telemetry, st.telemetry_json, st.last_seen = tel, raw, time.monotonic()
-        self._fan_out(glider, _envelope("telemetry", glider, raw))
+        self._fan_out(st.glider, _envelope("telemetry", st.glider, raw))
 
-    def _on_event(self, glider: str, event: Any, raw: str) -> None:
-        st = self._state(glider)
+    def _on_event(self, st: GliderState, event: Any, raw: str) -> None:
         st.events.append(json.loads(raw))
         if isinstance(event, AckEvent) and event.cmd_id is not None:
-            fut = self._pending.get(event.cmd_id)
-            if fut is not None and not fut.done():
-                fut.set_result(event)
-        self._fan_out(glider, _envelope("event", glider, raw))
+            self._on_ack(st.glider, event)
+        self._fan_out(st.glider, _envelope("event", st.glider, raw))
 
-    def _on_alive(self, glider: str, alive: bool) -> None:
-        st = self._state(glider)
+    def _on_ack(self, glider: str, ack: AckEvent) -> None:
+        """The first ack of a pending command settles it; a later, different one is a spoofing notice."""
+        cmd_id = ack.cmd_id
+        assert cmd_id is not None
+        pending = self._pending.get(cmd_id)
+        if pending is not None and not pending[1].done():
+            if pending[0] != glider:  # our command went to another glider: this ack cannot be its answer
+                self.notice(glider, "ack_conflict", f"ack of {pending[0]!r}'s command {cmd_id} put by {glider!r}")
+                return
+            pending[1].set_result(ack)
+            self._settled[cmd_id] = [glider, ack, False]
+            while len(self._settled) > SETTLED_KEPT:
+                self._settled.popitem(last=False)
+            return
+        settled = self._settled.get(cmd_id)
+        if settled is not None and _ack_view(settled[1]) != _ack_view(ack):
+            settled[2] = True
+            self.notice(settled[0], "ack_conflict",
+                        f"a second, different ack for command {cmd_id} (first ok={settled[1].ok}, this "
+                        f"ok={ack.ok}, on the key of {glider!r}): someone else on the bus answers for the vehicle")
+
+    def _on_alive(self, st: GliderState, alive: bool) -> None:
         st.alive = alive
-        self._fan_out(glider, _envelope("alive", glider, json.dumps({"alive": alive})))
+        self._fan_out(st.glider, _envelope("alive", st.glider, json.dumps({"alive": alive})))
+
+    def notice(self, glider: str | None, kind: str, detail: str) -> None:
+        """Record and announce something the operator must see (loop thread): a log line, a ``notice`` stream
+        message, the glider's ``notices`` and ``notices`` counts in ``/api/health``."""
+        self.notice_counts[kind] += 1
+        log.warning("%s notice for %s: %s", kind, glider, detail)
+        record = {"type": kind, "glider": glider, "wall_time": time.time(), "detail": detail}
+        st = self._gliders.get(glider) if glider is not None else None
+        if st is not None:
+            st.notices.append(record)
+        self._fan_out(glider, _envelope("notice", glider, json.dumps(record)))
+
+    async def _prune_every(self, interval_s: float) -> None:
+        while True:
+            await asyncio.sleep(interval_s)
+            self.prune()
+
+    def prune(self, now: float | None = None) -> list[str]:
+        """Forget the gliders with neither liveliness nor any message for ``prune_after_s``; their ids."""
+        now = time.monotonic() if now is None else now
+        gone = [g for g, st in self._gliders.items()
+                if not st.alive and now - st.last_heard > self.prune_after_s and not st.lock.locked()]
+        for g in gone:
+            del self._gliders[g]
+        self.pruned += len(gone)
+        return gone
 
     def _fan_out(self, glider: str | None, text: str) -> None:
         for client in self._clients:
@@ -294,22 +329,49 @@ class FleetView:
         return [self._gliders[g].summary(now, self.stale_after_s) for g in self.ids()]
 
     async def fetch_config(self, glider: str) -> VehicleConfig | None:
-        """Query ``glider/<id>/config``; the latest good reply is cached; ``None`` if never answered."""
-        reply = await asyncio.to_thread(self._query_config, glider)
-        st = self._state(glider)
+        """Query ``glider/<id>/config``; the latest good reply is cached; ``None`` if never answered.
+
+        Two different replies to one query (a rogue responder beside the vehicle) are a ``config_conflict``
+        notice and leave the cached config as it was.
+        """
+        reply, _ = await self._ask_config(glider)
+        st = self._gliders.get(glider)
+        if st is None:
+            return reply
         if reply is not None:
             st.config = reply
         return st.config
 
-    def _query_config(self, glider: str) -> VehicleConfig | None:
-        for r in self.session.get(config_key(glider), timeout=self.config_timeout_s):
+    async def _ask_config(self, glider: str) -> tuple[VehicleConfig | None, bool]:
+        """The one config the vehicle's queryable answers (``None`` if none), and whether replies conflicted."""
+        replies, errors = await asyncio.to_thread(self._query_config, glider)
+        for error in errors:
+            self._on_malformed(config_key(glider), error)
+        distinct = {r.model_dump_json(): r for r in replies}
+        if len(distinct) > 1:
+            self.notice(glider, "config_conflict", f"{len(distinct)} different replies to one config query: "
+                        "someone else on the bus answers for the vehicle; the cached config is kept")
+            return None, True
+        return next(iter(distinct.values()), None), False
+
+    def _query_config(self, glider: str) -> tuple[list[VehicleConfig], list[str]]:
+        """Every reply to one config query (a worker thread): the valid ones of this glider, and the errors."""
+        replies: list[VehicleConfig] = []
+        errors: list[str] = []
+        for r in self.session.get(config_key(glider), timeout=self.config_timeout_s,
+                                  consolidation=CONSOLIDATION_NONE):
             if r.ok is None:
                 continue
             try:
-                return VehicleConfig.model_validate_json(r.ok.payload.to_bytes())
+                config = VehicleConfig.model_validate_json(r.ok.payload.to_bytes())
             except ValidationError as exc:
-                self._handover(self._on_malformed, config_key(glider), str(exc))
-        return None
+                errors.append(str(exc))
+                continue
+            if config.glider != glider:
+                errors.append(f"config of {config.glider!r} on the key of {glider!r}")
+            else:
+                replies.append(config)
+        return replies, errors
 
     # --- commands -----------------------------------------------------------------------------------------
     @staticmethod
@@ -317,16 +379,32 @@ class FleetView:
         return uuid.uuid4().hex[:16]
 
     async def send(self, glider: str, cmd: Command) -> AckEvent:
-        """Put ``cmd`` on ``glider/<id>/cmd`` and wait for the ack carrying its id.
+        """Put ``cmd`` on ``glider/<id>/cmd``, take its first ack and, if accepted, confirm it by a config query.
+
+        Commands to one glider go one at a time, so that the config reply shows this command's changes.
 
         Raises
         ------
         AckTimeout
             No ack within ``ack_timeout_s``.
+        AckUnconfirmed
+            A second, different ack came for this command, or the config reply does not show the accepted
+            changes (or nobody answered the query, or the answers conflict): a notice, and not a change.
         """
         COMMAND.validate_python(cmd)  # the same contract the vehicle applies; a bug here is ours, not theirs
+        st = self._gliders.get(glider)
+        lock = st.lock if st is not None else asyncio.Lock()
+        async with lock:
+            ack = await self._first_ack(glider, cmd)
+            if ack.ok and ack.changes:  # an ack that reports no change has nothing the config could confirm
+                await self._confirm(glider, cmd.id, ack)
+            elif self._settled.get(cmd.id, [None, None, False])[2]:
+                raise AckUnconfirmed(f"two different acks for command {cmd.id}: not trusted")
+            return ack
+
+    async def _first_ack(self, glider: str, cmd: Command) -> AckEvent:
         fut: asyncio.Future[AckEvent] = self.loop.create_future()
-        self._pending[cmd.id] = fut
+        self._pending[cmd.id] = (glider, fut)
         try:
             self.session.put(cmd_key(glider), cmd.model_dump_json(), encoding=zenoh.Encoding.APPLICATION_JSON)
             return await asyncio.wait_for(fut, self.ack_timeout_s)
@@ -334,6 +412,32 @@ class FleetView:
             raise AckTimeout(f"no ack from glider {glider!r} within {self.ack_timeout_s:g} s") from exc
         finally:
             self._pending.pop(cmd.id, None)
+
+    async def _confirm(self, glider: str, cmd_id: str, ack: AckEvent) -> None:
+        """Check the accepted ``ack`` against the vehicle's config reply (and against a second ack meanwhile).
+
+        A query nobody answers is asked again until ``ack_timeout_s`` has passed (a busy vehicle may miss one
+        ``config_timeout_s``); conflicting replies are not asked again.
+        """
+        deadline = self.loop.time() + self.ack_timeout_s
+        config, conflicted = await self._ask_config(glider)
+        while config is None and not conflicted and self.loop.time() < deadline:
+            config, conflicted = await self._ask_config(glider)
+        problem = None
+        if self._settled.get(cmd_id, [None, None, False])[2]:
+            problem = "a second, different ack came for it"
+        elif config is None:
+            problem = "conflicting config replies" if conflicted else "no config reply confirms it"
+        else:
+            wrong = _unconfirmed_changes(config, ack)
+            if wrong:
+                problem = f"the vehicle's config does not show {', '.join(wrong)}"
+        if problem is not None:
+            self.notice(glider, "ack_unconfirmed", f"ack of command {cmd_id} not trusted: {problem}")
+            raise AckUnconfirmed(f"the ack of command {cmd_id} is not confirmed: {problem}")
+        st = self._gliders.get(glider)
+        if st is not None:
+            st.config = config
 
     # --- stream clients -----------------------------------------------------------------------------------
     def subscribe(self, glider: str | None) -> StreamClient:
@@ -354,12 +458,42 @@ class FleetView:
         self.dropped_total += client.dropped
 
     def stats(self) -> dict[str, Any]:
+        mailbox = self._ingest.mailbox
         return {
             "gliders": len(self._gliders),
+            "max_gliders": self.max_gliders,
             "alive": sum(st.alive for st in self._gliders.values()),
             "ws_clients": len(self._clients),
             "ws_dropped": self.dropped_total + sum(c.dropped for c in self._clients),
             "malformed": self.malformed,
+            "mismatched": self.mismatched,
+            "refused_gliders": self.refused_gliders,
+            "pruned": self.pruned,
+            "bus_dropped": mailbox.dropped,
+            "bus_oversize": mailbox.oversize,
+            "notices": dict(self.notice_counts),
             "pending_commands": len(self._pending),
             "handover_lag_ms_max_60s": round(self.handover_lag_ms(), 3),
         }
+
+
+def _ack_view(ack: AckEvent) -> dict[str, Any]:
+    """What two acks of one command must agree on (``wall_time`` and ``t_s`` of a repeat may differ)."""
+    return ack.model_dump(include={"glider", "ok", "error", "changes"})
+
+
+def _unconfirmed_changes(config: VehicleConfig, ack: AckEvent) -> list[str]:
+    """The ack's ``changes`` whose ``new`` value the config does not show (paths the config lacks are skipped:
+    ``estimator.reset`` is an action, not a setting)."""
+    doc: Any = config.model_dump()
+    wrong = []
+    for path, change in ack.changes.items():
+        value: Any = doc
+        for part in path.split("."):
+            value = value.get(part, _MISSING) if isinstance(value, dict) else _MISSING
+        if value is not _MISSING and value != change.new:
+            wrong.append(f"{path} = {change.new!r} (it has {value!r})")
+    return wrong
+
+
+_MISSING = object()

@@ -1,24 +1,33 @@
 """Process settings of the operator service (pydantic-settings, environment prefix ``GLIDER_``).
 
 One ``Settings`` value is built by the CLI and passed down explicitly (never imported as a global). The write
-token is a ``SecretStr``: it never appears in a repr or a log line, and the service refuses to start without one
-(``glider serve``/``glider up`` generate one when ``GLIDER_TOKEN`` is not set and print the dashboard link).
+token is a ``SecretStr``: it never appears in a repr or a log line, a token shorter than ``MIN_TOKEN_CHARS`` is
+refused, and the service refuses to start without one (``glider serve``/``glider up`` take it from
+``--token-file`` or ``GLIDER_TOKEN``, or generate one and print the dashboard link).
+
+``allowed_hosts`` are the names the service answers to: the ``Host`` of every request and the ``Origin`` of
+every stream must be one of them (loopback names by default), so that a page elsewhere in the operator's
+browser, or a DNS-rebound name, cannot read the streams.
 """
 from __future__ import annotations
 
 import secrets
 from pathlib import Path
 
-from pydantic import Field, SecretStr
+from pydantic import Field, PrivateAttr, SecretStr, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 DEFAULT_WEB_DIR = Path(__file__).resolve().parents[2] / "web"
+MIN_TOKEN_CHARS = 16
+LOOPBACK_NAMES = ("127.0.0.1", "localhost", "::1")
 
 
 class Settings(BaseSettings):
     """Operator service settings; every field can be set as ``GLIDER_<NAME>`` in the environment."""
 
-    model_config = SettingsConfigDict(env_prefix="GLIDER_", env_nested_delimiter="__", extra="ignore")
+    # hide_input_in_errors: a refused token must not be echoed into a traceback or a log.
+    model_config = SettingsConfigDict(env_prefix="GLIDER_", env_nested_delimiter="__", extra="ignore",
+                                      hide_input_in_errors=True)
 
     host: str = Field("127.0.0.1", description="bind address; loopback unless told otherwise")
     port: int = Field(8000, ge=0, le=65535, description="HTTP port (0 picks a free one)")
@@ -31,17 +40,48 @@ class Settings(BaseSettings):
     ws_tick_s: float = Field(1.0, gt=0.0, description="interval of the stream's heartbeat message, s")
     cors_origins: list[str] = Field(default_factory=list,
                                     description="origins allowed to GET from here (e.g. the Rerun web viewer)")
+    allowed_hosts: list[str] = Field(default_factory=lambda: list(LOOPBACK_NAMES),
+                                     description="names (no port) accepted in Host and in a stream's Origin")
+    max_gliders: int = Field(1024, ge=1, le=100_000, description="gliders the fleet view keeps at most")
+    prune_after_s: float = Field(300.0, gt=0.0, description="forget a glider without liveliness or messages, s")
+    _generated: bool = PrivateAttr(False)  # the token was made here (so it may be printed once), not given
+
+    @field_validator("token")
+    @classmethod
+    def _long_enough(cls, token: SecretStr | None) -> SecretStr | None:
+        if token is not None and len(token.get_secret_value()) < MIN_TOKEN_CHARS:
+            raise ValueError(f"the token must have at least {MIN_TOKEN_CHARS} characters")  # never the token
+        return token
+
+    @field_validator("allowed_hosts")
+    @classmethod
+    def _names(cls, names: list[str]) -> list[str]:
+        return [n.strip().lower().removeprefix("[").removesuffix("]") for n in names if n.strip()]
+
+    def hosts(self) -> list[str]:
+        """The allowed names, plus the bind address when it is one specific address (not 0.0.0.0 or ::)."""
+        bind = self.host.removeprefix("[").removesuffix("]").lower()
+        extra = [bind] if bind not in ("", "0.0.0.0", "::") and bind not in self.allowed_hosts else []
+        return [*self.allowed_hosts, *extra]
 
     def with_token(self) -> Settings:
         """These settings, with a freshly generated token if none was given."""
         if self.token is not None and self.token.get_secret_value():
             return self
-        return self.model_copy(update={"token": SecretStr(secrets.token_urlsafe(24))})
+        made = self.model_copy(update={"token": SecretStr(secrets.token_urlsafe(24))})
+        made._generated = True
+        return made
 
-    def dashboard_url(self, port: int | None = None) -> str:
+    @property
+    def token_generated(self) -> bool:
+        """True if :meth:`with_token` made the token (the operator has no other way to learn it)."""
+        return self._generated
+
+    def dashboard_url(self, port: int | None = None, *, with_token: bool = True) -> str:
         """The panel's link carrying the token in the URL fragment (never sent to the server or its logs)."""
         host = "127.0.0.1" if self.host in ("0.0.0.0", "") else self.host
         if ":" in host and not host.startswith("["):
             host = f"[{host}]"
+        base = f"http://{host}:{port if port is not None else self.port}/"
         token = self.token.get_secret_value() if self.token is not None else ""
-        return f"http://{host}:{port if port is not None else self.port}/#token={token}"
+        return f"{base}#token={token}" if with_token else base

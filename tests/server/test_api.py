@@ -411,8 +411,8 @@ def test_settings_generate_a_secret_token_and_the_app_refuses_none(monkeypatch: 
     secret = with_token.token.get_secret_value()  # type: ignore[union-attr]
     assert len(secret) >= 24 and secret not in repr(with_token)
     assert with_token.dashboard_url(8123) == f"http://127.0.0.1:8123/#token={secret}"
-    monkeypatch.setenv("GLIDER_TOKEN", "from-env")
-    assert Settings().with_token().token.get_secret_value() == "from-env"  # type: ignore[union-attr]
+    monkeypatch.setenv("GLIDER_TOKEN", "from-the-environment")
+    assert Settings().with_token().token.get_secret_value() == "from-the-environment"  # type: ignore[union-attr]
     with open_session(ZenohOptions()) as session, pytest.raises(ValueError, match="token"):
         create_app(s, session)
 
@@ -427,7 +427,8 @@ def test_more_routers_and_cors_for_the_rerun_viewer() -> None:
 
     viewer = "http://127.0.0.1:9090"
     settings = Settings(token=TOKEN, cors_origins=[viewer])  # type: ignore[arg-type]
-    with open_session(ZenohOptions()) as session, TestClient(create_app(settings, session, routers=[dives])) as c:
+    with open_session(ZenohOptions()) as session, TestClient(create_app(settings, session, routers=[dives]),
+                                                                 base_url="http://127.0.0.1") as c:
         r = c.get("/api/dives", headers={"Origin": viewer})
         assert r.json() == {"history": 0} and r.headers["access-control-allow-origin"] == viewer
         assert "access-control-allow-origin" not in c.get("/api/dives", headers={"Origin": "http://evil"}).headers

@@ -20,9 +20,11 @@ pytestmark = pytest.mark.timeout(90)
 
 GLIDER = shutil.which("glider") or str(Path(sys.executable).with_name("glider"))
 LINK = re.compile(r"dashboard: (http://127\.0\.0\.1:(\d+)/#token=(\S+))")
+GIVEN = re.compile(r"dashboard: http://127\.0\.0\.1:(\d+)/ .*")  # a token given by file or env: not printed
 
 
-def read_link(proc: subprocess.Popen[str], timeout_s: float = 40.0) -> re.Match[str]:
+def read_link(proc: subprocess.Popen[str], pattern: re.Pattern[str] = LINK,
+              timeout_s: float = 40.0) -> re.Match[str]:
     """The dashboard line of the process's stdout (printed once uvicorn listens); a thread keeps reading."""
     lines: queue.Queue[str] = queue.Queue()
     threading.Thread(target=lambda: [lines.put(line) for line in proc.stdout], daemon=True).start()  # type: ignore[union-attr]
@@ -34,7 +36,7 @@ def read_link(proc: subprocess.Popen[str], timeout_s: float = 40.0) -> re.Match[
         except queue.Empty:
             continue
         seen.append(line)
-        if m := LINK.search(line):
+        if m := pattern.search(line):
             return m
     raise AssertionError(f"no dashboard link printed; stdout so far: {seen!r}")
 
@@ -74,11 +76,14 @@ def test_glider_serve_takes_the_token_from_the_environment() -> None:
     port = free_port()
     args = [GLIDER, "serve", "--port", str(port), "--zenoh-listen", f"tcp/127.0.0.1:{free_port()}"]
     proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
-                            env={**os.environ, "GLIDER_TOKEN": "from-the-env"}, start_new_session=True)
+                            env={**os.environ, "GLIDER_TOKEN": "from-the-environment"}, start_new_session=True)
     try:
-        assert read_link(proc).group(3) == "from-the-env"
+        line = read_link(proc, GIVEN).group(0)
+        assert "from-the-environment" not in line, "a given token is not printed"
         with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=10.0) as http:
             assert http.get("/api/health").json()["status"] == "ok"
             assert http.get("/api/gliders").json() == []
+            auth = {"Authorization": "Bearer from-the-environment"}
+            assert http.put("/api/gliders/nobody/manual", json={"u_m": 0.0}, headers=auth).status_code == 404
     finally:
         assert stop(proc) == 0

@@ -5,8 +5,12 @@ vehicle puts on receipt (the change applies at its next control step, the ack's 
 
 * 200 ``CommandResult`` when the vehicle accepted it (and the change enters the history),
 * 409 ``{"detail": {"error": <the vehicle's reason>, "cmd_id": ...}}`` when the vehicle refused it,
+* 502 when the ack cannot be trusted: a second, different ack came for the command, or the vehicle's config
+  reply (queried after every accepted ack) does not show the changes (on an open bus anyone can put an ack);
+  nothing enters the history, and a notice says why,
 * 504 when no ack came within the ack timeout (2 s by default), 404 for an unknown glider,
-* 422 naming the field for a body out of bounds (before anything is sent), 401 without the right token.
+* 401 without the right token (checked first, before the body is read), then 422 naming the field for a body of
+  the wrong type or out of bounds (before anything is sent), 413 for a body over 16 KiB.
 """
 from __future__ import annotations
 
@@ -31,17 +35,20 @@ from server.schema import (
     WeightsBody,
     WeightsCmd,
 )
-from server.service.fleet import AckTimeout, FleetView
+from server.service.fleet import AckTimeout, AckUnconfirmed, FleetView
 from server.service.history import ChangeHistory
-from server.service.routes.deps import Authorized, FleetDep, HistoryDep, client_label
+from server.service.routes.deps import AuthFirst, Authorized, FleetDep, HistoryDep, client_label
 from server.service.routes.gliders import KnownGlider
 
-router = APIRouter(tags=["commands"], dependencies=[Authorized])
+router = APIRouter(tags=["commands"], dependencies=[Authorized], route_class=AuthFirst)
 
 _ERRORS: dict[int | str, dict[str, Any]] = {
-    401: {"description": "missing or wrong bearer token"},
+    401: {"description": "missing or wrong bearer token (checked before the body)"},
     404: {"description": "unknown glider"},
     409: {"description": "the vehicle refused the command; `detail.error` is its reason"},
+    413: {"description": "body over 16 KiB"},
+    502: {"description": "the ack is not trusted: a second, different ack, or the vehicle's config does not "
+                         "show the change; `detail.error` says which"},
     504: {"description": "no ack from the vehicle within the ack timeout"},
 }
 
@@ -67,6 +74,8 @@ async def _command(
         ack = await fleet.send(glider, cmd)
     except AckTimeout as exc:
         raise HTTPException(504, str(exc)) from exc
+    except AckUnconfirmed as exc:
+        raise HTTPException(502, {"error": str(exc), "cmd_id": cmd.id}) from exc
     ack_ms = (time.perf_counter() - t0) * 1e3
     if not ack.ok:
         raise HTTPException(409, {"error": ack.error or "refused without a reason", "cmd_id": cmd.id})

@@ -1,11 +1,20 @@
-"""Dependencies shared by the routers: the fleet view, the change history and the write token check."""
+"""Dependencies shared by the routers: the fleet view, the change history and the write token check.
+
+A write router uses ``route_class=AuthFirst`` beside ``dependencies=[Authorized]``: FastAPI reads and parses a
+JSON body before it runs any dependency, so without it an unparseable body would get 422 before the token is
+looked at. ``AuthFirst`` checks the token before the route's handler reads anything; ``Authorized`` stays for
+the OpenAPI security scheme (and checks again, cheaply).
+"""
 from __future__ import annotations
 
 import secrets
-from typing import Annotated
+from collections.abc import Callable, Coroutine
+from typing import Annotated, Any
 
 from fastapi import Depends, HTTPException, Request
+from fastapi.routing import APIRoute
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+from starlette.responses import Response
 
 from server.service.alarms import AlarmBoard
 from server.service.fleet import FleetView
@@ -30,10 +39,28 @@ def require_token(
     request: Request, cred: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]
 ) -> None:
     """401 unless ``Authorization: Bearer <token>`` matches (constant-time comparison)."""
+    check_token(request)
+
+
+def check_token(request: Request) -> None:
+    """401 unless the request's ``Authorization`` header is ``Bearer <the token>`` (never logged, never echoed)."""
     expected: bytes = request.app.state.token_bytes
-    given = cred.credentials.encode() if cred is not None else b""
-    if cred is None or not secrets.compare_digest(given, expected):
+    scheme, _, given = request.headers.get("authorization", "").partition(" ")
+    if scheme.lower() != "bearer" or not secrets.compare_digest(given.strip().encode(), expected):
         raise HTTPException(401, "missing or wrong bearer token", headers={"WWW-Authenticate": "Bearer"})
+
+
+class AuthFirst(APIRoute):
+    """A route whose token check runs before its body is read or validated (401 before 422)."""
+
+    def get_route_handler(self) -> Callable[[Request], Coroutine[Any, Any, Response]]:
+        handler = super().get_route_handler()
+
+        async def checked(request: Request) -> Response:
+            check_token(request)
+            return await handler(request)
+
+        return checked
 
 
 def client_label(request: Request) -> str:

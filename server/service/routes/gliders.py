@@ -37,7 +37,8 @@ def list_gliders(fleet: FleetDep, board: AlarmsDep) -> list[dict[str, Any]]:
     return rows
 
 
-@router.get("/api/gliders/{glider}", summary="one glider's latest telemetry, its configuration and recent events")
+@router.get("/api/gliders/{glider}", summary="one glider's latest telemetry, its configuration and recent events",
+            responses={404: {"description": "unknown glider"}})
 async def get_glider(glider: str, fleet: FleetDep) -> dict[str, Any]:
     st = known_glider(fleet, glider)
     config = await fleet.fetch_config(glider)
@@ -46,4 +47,5 @@ async def get_glider(glider: str, fleet: FleetDep) -> dict[str, Any]:
         "telemetry": st.telemetry.model_dump() if st.telemetry else None,
         "config": config.model_dump() if config else None,
         "events": list(st.events),
+        "notices": list(st.notices),
     }

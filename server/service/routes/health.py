@@ -11,7 +11,7 @@ router = APIRouter(tags=["health"])
 
 
 @router.get("/api/health", summary="liveness of the service and its bus")
-def health(fleet: FleetDep, history: HistoryDep) -> dict[str, Any]:
+async def health(fleet: FleetDep, history: HistoryDep) -> dict[str, Any]:
     session = fleet.session
     bus_open = not session.is_closed()
     bus: dict[str, Any] = {"open": bus_open}

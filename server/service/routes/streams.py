@@ -6,30 +6,55 @@ telemetry or event message is the bus payload unchanged. A frame carries one mes
 messages that were already queued when it was sent (bursts: a fleet publishing on the same tick). A ``tick``
 every ``ws_tick_s`` carries the server time and this client's drop count, so a panel can tell "no data" from
 "disconnected".
+
+What a client may send: nothing but short text (ignored). The server caps a client message at
+``MAX_CLIENT_MESSAGE_BYTES`` and offers no compression (``server.service.app.UVICORN_OPTIONS``: uvicorn's
+defaults, 16 MiB and permessage-deflate, let 40 clients take hundreds of MB); past the cap the stream closes
+with 1009. A binary message closes it with 1003, invalid UTF-8 with 1007 (uvicorn's own close), each with a
+rate-limited warning instead of a traceback per connection. A browser page of a foreign ``Origin`` never gets
+here (``server.service.guards``).
 """
 from __future__ import annotations
 
 import asyncio
 import contextlib
 import json
+import logging
 import time
 
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 
+from server.bus import RateLimitedLog
 from server.schema import is_glider_id
 from server.service.fleet import FleetView, StreamClient
 
+log = logging.getLogger(__name__)
+_misbehaving = RateLimitedLog(log)
 router = APIRouter(tags=["streams"])
 
 # Messages already queued go out in one frame (a JSON array): a burst of 100 gliders costs one send, not 100.
 MAX_BATCH = 256
+MAX_CLIENT_MESSAGE_BYTES = 4096  # the streams are read-only: a client has nothing long to say
 
 
 async def _drain(ws: WebSocket) -> None:
-    """Read (and ignore) what the client sends, so that a disconnect is noticed even when no data flows."""
+    """Read (and ignore) what the client sends, so that a disconnect is noticed even when no data flows; close
+    with a proper code on a binary or an oversized message."""
     with contextlib.suppress(WebSocketDisconnect, RuntimeError):
         while True:
-            await ws.receive_text()
+            message = await ws.receive()
+            if message["type"] == "websocket.disconnect":
+                return
+            if message.get("bytes") is not None:
+                code, reason = 1003, "binary messages are not accepted"
+            elif len(message.get("text") or "") > MAX_CLIENT_MESSAGE_BYTES:
+                code, reason = 1009, "message too big"
+            else:
+                continue
+            peer = f"{ws.client.host}:{ws.client.port}" if ws.client else "?"
+            _misbehaving.warning(reason, "closed a stream from %s: %s (%d)", peer, reason, code)
+            await ws.close(code, reason)
+            return
 
 
 def _take(client: StreamClient) -> list[str]:
