@@ -212,7 +212,9 @@ def read_password(path: str) -> str:
 def open_listen_endpoints(conf: zenoh.Config, mode: Mode) -> list[str]:
     """The listen endpoints of ``conf`` (for ``mode``) beyond loopback that nothing secures: none if the
     configuration has user/password authentication or access control, and never a ``tls/``/``quic/`` one."""
-    if json.loads(conf.get_json("transport/auth/usrpwd/user")) or json.loads(conf.get_json("access_control/enabled")):
+    secured = json.loads(conf.get_json("transport/auth/usrpwd/user")) or json.loads(
+        conf.get_json("access_control/enabled"))
+    if secured:
         return []
     value = json.loads(conf.get_json("listen/endpoints"))
     endpoints = value.get(mode, []) if isinstance(value, dict) else value or []
