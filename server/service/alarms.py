@@ -70,6 +70,11 @@ class AlarmBoard:
     def check(self, now: float | None = None) -> None:
         """Compare each glider's alarms now with the last check; fan out what was raised or cleared."""
         now = time.monotonic() if now is None else now
+        for glider in [g for g in self._active if self.fleet.get(g) is None]:  # pruned from the fleet view
+            for a in self._active.pop(glider).values():  # cleared, saying why (else they would stay forever)
+                a.detail = f"{a.detail}; forgotten after {self.fleet.prune_after_s:g} s without liveliness or news"
+                self._announce(glider, a, active=False)
+            self._asked.discard(glider)
         for glider in self.fleet.ids():
             st = self.fleet.get(glider)
             if st is None:

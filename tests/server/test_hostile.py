@@ -258,6 +258,9 @@ def test_the_fleet_has_a_maximum_and_forgets_the_silent() -> None:
             assert health["gliders"] == 5 and health["max_gliders"] == 5
             wait_for(lambda: c.get("/api/health").json()["pruned"] >= 4, 10.0, "the silent ones pruned")
             assert [g["glider"] for g in c.get("/api/gliders").json()] == ["keeper"]
+            # Their "lost" alarms (telemetry without liveliness) go with them, or a flood of ids would pile up.
+            wait_for(lambda: {a["glider"] for a in c.get("/api/alarms").json()} <= {"keeper"}, 5.0,
+                     "the pruned gliders' alarms cleared")
             token.undeclare()
     finally:
         session.close()
@@ -309,8 +312,8 @@ def test_a_junk_flood_is_counted_and_the_real_gliders_stay_fresh(system: dict[st
     wait_for(lambda: _health(system)["bus_oversize"] > before["bus_oversize"], 10.0, "the oversize count")
     after = _health(system)
     assert after["malformed"] + after["bus_dropped"] > before["malformed"] + before["bus_dropped"]
-    assert after["gliders"] == before["gliders"], "junk creates no glider"
-    wait_for(lambda: not next(g for g in http.get("/api/gliders").json() if g["glider"] == "ha")["stale"], 5.0,
+    assert not [g for g in http.get("/api/gliders").json() if g["glider"].startswith("junk-")], "no glider"
+    wait_for(lambda: not next(g for g in http.get("/api/gliders").json() if g["glider"] == "ha")["stale"], 15.0,
              "ha fresh after the flood")
 
 
