@@ -18,7 +18,16 @@ import math
 import re
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, NonNegativeInt, TypeAdapter, ValidationError, model_validator
+from pydantic import (
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    NonNegativeInt,
+    TypeAdapter,
+    ValidationError,
+    model_validator,
+)
 
 GLIDER_ID_RE = r"^[a-z0-9_-]{1,32}$"
 _GLIDER_ID = re.compile(GLIDER_ID_RE)
@@ -461,10 +470,29 @@ class ReplayBody(_Body):
     speed: Annotated[float, Field(gt=0.0, le=1000.0, allow_inf_nan=False)] = 1.0
 
 
-class AlarmsBody(_Msg):
+_ALARM_FIELDS = ("solver_hold_steps", "saturated_s", "heading_error_deg", "heading_error_s", "estimator_reset_s",
+                 "stale_s")
+
+
+def _whole(value: object) -> object:
+    """A JSON number that is a whole number (``15.0``) as an int, as JSON Schema's "integer" reads it; a bool or a
+    string stays what it is, for the strict int to refuse."""
+    if isinstance(value, float) and value.is_integer():
+        return int(value)
+    return value
+
+
+WholeSteps = Annotated[int, Field(ge=1, le=36000), BeforeValidator(_whole)]
+
+
+class AlarmsBody(_Body):
     """Some alarm thresholds (at least one); see :class:`AlarmThresholds`."""
 
-    solver_hold_steps: Annotated[int, Field(ge=1, le=36000)] | None = None
+    # "At least one is given, not null" (a null counts as absent, as the model reads it).
+    model_config = ConfigDict(json_schema_extra={"anyOf": [
+        {"required": [f], "properties": {f: {"not": {"type": "null"}}}} for f in _ALARM_FIELDS]})
+
+    solver_hold_steps: WholeSteps | None = None
     saturated_s: Seconds | None = None
     heading_error_deg: Annotated[float, Field(gt=0.0, le=180.0, allow_inf_nan=False)] | None = None
     heading_error_s: Seconds | None = None

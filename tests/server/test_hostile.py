@@ -366,6 +366,8 @@ def test_invalid_utf8_closes_with_1007_and_a_warning_not_a_traceback(system: dic
     ("PUT", "manual", {"u_m": False}, "u_m"),
     ("POST", "estimator", {"reset": "yes"}, "reset"),
     ("POST", "estimator", {"forgetting": True}, "forgetting"),
+    ("PUT", "alarms", {"stale_s": True}, "stale_s"),
+    ("PUT", "alarms", {"solver_hold_steps": "5"}, "solver_hold_steps"),
 ])
 def test_a_string_is_not_a_bool_and_a_bool_is_not_a_number(system: dict[str, Any], method: str, path: str,
                                                           body: dict[str, Any], field: str) -> None:
