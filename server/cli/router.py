@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import argparse
 
-HELP = "run a Zenoh router for fleets across processes and machines (default listen tcp/[::]:7447)"
+HELP = "run a Zenoh router for fleets across processes and machines (default listen tcp/127.0.0.1:7447)"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -26,7 +26,7 @@ def run(args: argparse.Namespace) -> int:
     if session is None:
         return 2
     with session:
-        listen = ", ".join(opts.listen) or "Zenoh's default (tcp/[::]:7447)"
+        listen = ", ".join(opts.listen) or "loopback only (tcp/127.0.0.1:7447; --zenoh-listen for other machines)"
         print(f"glider router: {session.zid()} listening on {listen}", flush=True)
         stop.wait()
     return 0
