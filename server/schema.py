@@ -6,7 +6,8 @@ only in REST bodies (``heading_deg``) and are converted here, once.
 
 Extensions to DESIGN.md (documented in docs/interfaces.md): ``mpc.horizon_u_m`` / ``mpc.horizon_yaw_rad`` (the
 MPC's predicted input and output over the horizon, for the panel), ``counters`` (rejected commands, deadline
-misses, ... so that bad input is visible in telemetry), ``dive`` (the current dive's id), ``max_depth_m`` in the
+misses, ... so that bad input is visible in telemetry), ``link`` (a bridge's serial link counters and timings,
+docs/bridge.md), the ``stale`` notice (a bridge on hold), ``dive`` (the current dive's id), ``max_depth_m`` in the
 configuration (where a dive ends), and an optional ``glider`` on every command (a command addressed to another
 glider is refused). :func:`parse_command` is the one way to read a command off the bus: it refuses oversized,
 malformed or invalid payloads with a short reason.
@@ -164,6 +165,25 @@ class Counters(_Msg):
     estimate_resets: NonNegativeInt = Field(default=0, description="automatic resets of a non-finite θ̂ to θ(0)")
 
 
+class Link(_Msg):
+    """The serial link of a hardware bridge (docs/bridge.md): counts since the bridge started, and the timings
+    of this step. ``null`` in telemetry of a source without a link."""
+
+    connected: bool = Field(description="the port is open")
+    sentences: NonNegativeInt = Field(description="valid sentences received")
+    bad_checksums: NonNegativeInt = 0
+    garbage: NonNegativeInt = Field(default=0, description="noise, truncated, over-long or malformed lines")
+    unknown: NonNegativeInt = Field(default=0, description="well-formed sentences of another type, ignored")
+    timeouts: NonNegativeInt = Field(default=0, description="commands neither acked nor refused in time")
+    naks: NonNegativeInt = 0
+    unsent: NonNegativeInt = Field(default=0, description="sentences not written: no port, or a write timeout")
+    reconnects: NonNegativeInt = 0
+    stale_holds: NonNegativeInt = Field(default=0, description="times the autopilot went on hold: stale data")
+    board_t_s: Finite | None = Field(None, description="the board's clock at the measurement of this step, s")
+    age_s: Finite | None = Field(None, description="age of that measurement by the board's clock, s")
+    rtt_s: Finite | None = Field(None, description="round trip of the last acknowledged command, s")
+
+
 class Telemetry(_Msg):
     """One record per control step on ``glider/<id>/telemetry``; fields a source cannot know are null."""
 
@@ -190,6 +210,7 @@ class Telemetry(_Msg):
     mpc: MpcInfo
     counters: Counters = Field(default_factory=Counters)
     alarms: list[AlarmId] = Field(default_factory=list, description="the vehicle's alarms active at this step")
+    link: Link | None = None
 
 
 # --- commands (glider/<id>/cmd) -------------------------------------------------------------------------------
@@ -348,9 +369,10 @@ class DiveEvent(_Msg):
 
 
 class NoticeEvent(_Msg):
-    """Solver fallbacks, estimator resets or repairs, and errors: something an operator should see."""
+    """Solver fallbacks, estimator resets or repairs, errors, and a stale measurement holding the autopilot
+    (``stale``: on hold, then resumed): something an operator should see."""
 
-    type: Literal["solver", "estimator", "error"]
+    type: Literal["solver", "estimator", "error", "stale"]
     glider: GliderId
     t_s: Finite
     wall_time: Finite

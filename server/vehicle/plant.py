@@ -1,9 +1,10 @@
 """What the vehicle loop steers: the :class:`Plant` protocol, and :class:`SimPlant`, the simulator behind it.
 
 The vehicle loop (``server.vehicle.runtime``) only ever calls ``measure()`` then ``apply(u_m)`` once per control
-step, and ``restart_dive()`` when a dive reached its maximum depth. The serial bridge to real hardware implements
-the same protocol later: ``measure()`` returns the board's latest readings (``None`` for what it cannot know, or
-``None`` for the whole sample when no fresh reading arrived this step) and ``apply()`` sends the y_G command.
+step, and ``restart_dive()`` when a dive reached its maximum depth. The serial bridge to real hardware
+(:class:`server.vehicle.serial_plant.SerialPlant`) implements the same protocol: ``measure()`` returns the
+board's latest readings (``None`` for what it cannot know, or ``None`` for the whole sample when the newest
+reading is stale) and ``apply()`` sends the y_G command; ``link_status()`` reports its serial link.
 """
 from __future__ import annotations
 
@@ -14,6 +15,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from server import schema
 from server.schema import Source
 from sim.environment import SCENARIOS, Environment
 from sim.linearize import trim
@@ -56,6 +58,10 @@ class Plant(Protocol):
 
     def restart_dive(self) -> None:
         """The dive reached its maximum depth: begin the next one from the surface (hardware: a no-op)."""
+        ...
+
+    def link_status(self) -> schema.Link | None:
+        """The link's counters and timings for this step's record (``None``: a plant without a link)."""
         ...
 
     def close(self) -> None:
@@ -115,6 +121,9 @@ class SimPlant:
         s = self.glider.state
         yaw = math.remainder(float(s[_PSI]), 2.0 * math.pi)
         self.glider = self._new_glider(x_m=float(s[_X]), y_m=float(s[_Y]), yaw_rad=yaw)
+
+    def link_status(self) -> None:
+        return None
 
     def close(self) -> None:
         pass

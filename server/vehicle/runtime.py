@@ -134,6 +134,7 @@ class Vehicle:
         self._dropped_reported = 0
         self._est_skipped = 0
         self._est_theta_resets = 0
+        self._held_since: float | None = None  # t_s at which the plant stopped giving fresh readings
         self._outbox: list[Callable[[], None]] = []
         self.inbox: bus.Inbox[bytes] = bus.Inbox(self.options.cmd_queue)
         # The pending view, shared by the desk (accepts) and the control thread (applies) under _lock.
@@ -198,8 +199,10 @@ class Vehicle:
         sample = self.plant.measure()
         if sample is None:  # no fresh reading: hold the last command, publish nothing (no seq gap)
             self.counts.samples_skipped += 1
+            self._hold(True)
             self.plant.apply(self.pilot.u_m)
             return
+        self._hold(False)
         if self.dive is None and (sample.depth_m is None or sample.depth_m <= self.options.surface_m):
             self._start_dive()
         pilot_step = self.pilot.step(sample.yaw_rad)
@@ -216,6 +219,25 @@ class Vehicle:
         if self.dive is not None and sample.depth_m is not None and sample.depth_m >= self.options.max_depth_m:
             self._end_dive()
             self.plant.restart_dive()
+
+    def _hold(self, stale: bool) -> None:
+        """A ``stale`` event when the plant stops giving fresh readings (the autopilot holds) and when it resumes.
+
+        Not rate-limited: going on hold takes a reading older than the plant's staleness bound (0.5 s for the
+        bridge), so a flapping link raises at most a few events per second."""
+        if stale == (self._held_since is not None):
+            return
+        if stale:
+            self._held_since = self.t_s
+            detail = "no fresh measurement: autopilot on hold (the last command, then the plant's neutral)"
+        else:
+            detail = f"fresh measurement: control resumes after {self.t_s - (self._held_since or 0.0):.1f} s on hold"
+            self._held_since = None
+        link = self.plant.link_status()
+        if link is not None and link.age_s is not None:
+            detail += f"; measurement age {link.age_s:.2f} s"
+        self._event(schema.NoticeEvent(type="stale", glider=self.glider, t_s=self.t_s, wall_time=time.time(),
+                                       detail=detail))
 
     def _put_record(self, rec: schema.Telemetry) -> None:
         """Stamp ``wall_time`` (the put time, for latency) and put; the record was validated in prepare."""
@@ -238,6 +260,7 @@ class Vehicle:
                                      solver_holds=c.solver_holds, samples_skipped=c.samples_skipped,
                                      estimate_resets=c.estimate_resets),
             alarms=list(self.alarms.active),
+            link=self.plant.link_status(),
         )
 
     def _check_alarms(self, m: PlantSample, st: PilotStep) -> None:
@@ -530,3 +553,23 @@ def start_fleet(session: zenoh.Session, ids: Sequence[str], *, scenario: str = "
     log.info("fleet of %d simulated gliders (%s, scenario %s, speed %s)", len(ids), ids[0] if len(ids) == 1
              else f"{ids[0]}..{ids[-1]}", scenario, speed if speed > 0 else "max")
     return Fleet(vehicles, speed=speed, clock=clock, desk=desk).start()
+
+
+def start_vehicle(session: zenoh.Session, glider: str, plant: Plant, *, pilot: str | AutopilotConfig = "recommended",
+                  ref_yaw_rad: float = 0.0, options: VehicleOptions | None = None, speed: float = 1.0,
+                  clock: Clock | None = None) -> Fleet:
+    """Start one vehicle steering ``plant`` (e.g. the bridge's :class:`~server.vehicle.serial_plant.SerialPlant`)
+    on ``session``: the same runtime, autopilot and telemetry as a simulated glider, with the plant's source.
+
+    On failure the plant is closed before the error propagates.
+    """
+    config = pilot_config(pilot) if isinstance(pilot, str) else pilot
+    desk = CommandDesk(name=f"desk-{glider}")
+    try:
+        vehicle = Vehicle(session, glider, plant, Autopilot(config, ref_yaw_rad=ref_yaw_rad), options=options,
+                          desk=desk)
+    except Exception:
+        plant.close()
+        raise
+    log.info("vehicle %s on a %s plant (speed %s)", glider, plant.source, speed)
+    return Fleet([vehicle], speed=speed, clock=clock, desk=desk).start()
