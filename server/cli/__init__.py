@@ -28,6 +28,8 @@ if TYPE_CHECKING:
 COMMANDS: dict[str, str] = {
     "up": "up",
     "sim": "sim",
+    "bridge": "bridge",
+    "board": "board",
     "serve": "serve",
     "router": "router",
     "linearize": "linearize",

@@ -67,6 +67,9 @@ class Board:
         if not (math.isfinite(speed) and speed > 0.0):
             raise ValueError(f"speed must be finite and > 0, got {speed!r}")
         self.plant = SimPlant(scenario, rng=np.random.default_rng(seed), dt_s=dt_s, yaw0_rad=yaw0_rad)
+        # The first integration loads (or compiles) the simulator's numba kernel, up to seconds: do it on a
+        # scratch glider now, not in the first tick, which would reach the host late (stale).
+        SimPlant(scenario, rng=np.random.default_rng(0), dt_s=dt_s).apply(0.0)
         self.dt_s = float(dt_s)
         self.speed = float(speed)
         self.u_max_m = float(u_max_m)

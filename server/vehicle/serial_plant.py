@@ -77,6 +77,10 @@ class SerialPlant:
         self._scale_ms = 1000.0 * time_scale
         self._clock = clock
         self._lock = threading.Lock()
+        self._new_sample = threading.Condition(self._lock)
+        self._wait_s = 0.8 * self.dt_s / time_scale       # host s
+        self._use_within_ms = 0.5 * self.dt_s * 1000.0       # board ms
+        self._used_seq: int | None = None  # the board seq of the sample the last step used
         self._att: nmea.Attitude | None = None
         self._dpt: nmea.Depth | None = None
         self._sts: nmea.Status | None = None
@@ -102,6 +106,7 @@ class SerialPlant:
                 self._align(msg.t_ms, arrival_s)
             if isinstance(msg, nmea.Attitude):
                 self._att = msg
+                self._new_sample.notify_all()
             elif isinstance(msg, nmea.Depth):
                 self._dpt = msg
             elif isinstance(msg, nmea.Status):
@@ -131,9 +136,19 @@ class SerialPlant:
         return self._clock() * self._scale_ms - min(self._window) if self._window else None
 
     def measure(self) -> PlantSample | None:
-        """The newest sample if it is at most ``stale_s`` old by the board's clock, else ``None`` (hold)."""
+        """The newest sample if it is at most ``stale_s`` old by the board's clock, else ``None`` (hold).
+
+        The step falls in with the board's ticks: it takes the newest sample only if no step used it yet and it
+        is at most half a tick old; otherwise it waits (up to 0.8 ``dt_s``) for the next one. So the command
+        reaches the board half a tick before its next tick (which applies it: one tick of dead time, always),
+        and each sample is used once (a repeated or skipped sample would feed the estimator a false rate). If
+        no sample comes in time, the newest is used while it is fresh.
+        """
         with self._lock:
+            if not self._usable():
+                self._new_sample.wait_for(self._usable, timeout=self._wait_s)
             att, now_ms = self._att, self._board_now_ms()
+            self._used_seq = att.seq if att is not None else None
             self._board_t_ms = att.t_ms if att is not None else None
             self._age_ms = now_ms - att.t_ms if att is not None and now_ms is not None else None
             fresh = self._age_ms is not None and self._age_ms <= self.stale_ms and self.link.counts.connected
@@ -149,6 +164,11 @@ class SerialPlant:
                            depth_m=dpt.depth_mm / 1000.0 if dpt is not None else None,
                            buoyancy_n=(dpt.buoyancy_mn / 1000.0 if dpt is not None and dpt.buoyancy_mn is not None
                                        else None))
+
+    def _usable(self) -> bool:
+        att, now_ms = self._att, self._board_now_ms()
+        return (att is not None and att.seq != self._used_seq and now_ms is not None
+                and now_ms - att.t_ms <= self._use_within_ms)
 
     def apply(self, u_m: float) -> None:
         """Command y_G = ``u_m`` if this step measured fresh data; otherwise only a heartbeat (never a command
