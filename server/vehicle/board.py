@@ -12,7 +12,8 @@ protocol of docs/bridge.md. Every tick (0.1 s of its clock) the board
 
 A command that arrives during a tick is clamped to the mass's limits (Eq. 33), acknowledged at once with the
 clamped target, and acted on from the next tick. A heartbeat goes out every second. The board's clock is the
-simulated time (``t_ms = 100 k`` at tick k); ``speed`` runs it faster than real time. A dive ends at
+simulated time, which advances by 100 ms per tick (``t_ms = 100 k`` from tick k until tick k + 1: an ack and a
+time-to-live are counted on it too); ``speed`` runs it faster than real time. A dive ends at
 ``max_depth_m``: the simulated glider starts the next one at the surface on its own (as hardware would climb).
 """
 from __future__ import annotations
@@ -20,7 +21,6 @@ from __future__ import annotations
 import logging
 import math
 import threading
-import time
 
 import numpy as np
 
@@ -84,16 +84,16 @@ class Board:
         self.state = "NEU"
         self.acks = self.naks = self.neutralised = self.commands = 0
         self.host_heartbeats = 0
-        self._t0 = 0.0
+        self.t_ms = 0             # the board's clock
         self.link = SerialLink(url, baud=baud, on_message=self._on_message, name="board")
         self.scheduler = Scheduler(self._tick, period_s=self.dt_s / self.speed)
 
-    def now_ms(self) -> float:
-        """The board's clock, ms: simulated time since start."""
-        return (time.monotonic() - self._t0) * 1000.0 * self.speed
+    def now_ms(self) -> int:
+        """The board's clock, ms: the simulated time of its last tick (it advances 100 ms per tick)."""
+        with self._lock:
+            return self.t_ms
 
     def start(self) -> Board:
-        self._t0 = time.monotonic()
         self.link.start()
         self.scheduler.start(name="board")
         return self
@@ -115,13 +115,13 @@ class Board:
             self.link.send(nmea.Nak(cmd_seq=msg.seq, reason="TTL"))
             return
         target = max(-self.u_max_m, min(self.u_max_m, msg.y_g_um * 1e-6))  # clamp to the limit, Eq. (33)
-        now = self.now_ms()
         with self._lock:
             self.target_m, self.cmd_seq, self.state = target, msg.seq, "CMD"
+            now = self.t_ms
             self.deadline_ms = now + msg.ttl_ms
             self.commands += 1
         self.acks += 1
-        self.link.send(nmea.Ack(cmd_seq=msg.seq, t_ms=int(now) & nmea.U32, y_g_um=round(target * 1e6)))
+        self.link.send(nmea.Ack(cmd_seq=msg.seq, t_ms=now, y_g_um=round(target * 1e6)))
 
     # --- the board's tick (scheduler thread) ----------------------------------------------------------------
     def _tick(self, k: int, missed: bool) -> None:
@@ -133,7 +133,8 @@ class Board:
     def _step(self, k: int) -> None:
         t_ms = round(k * self.dt_s * 1000.0) & nmea.U32
         with self._lock:
-            if self.state == "CMD" and self.now_ms() >= self.deadline_ms:
+            self.t_ms = t_ms
+            if self.state == "CMD" and t_ms >= self.deadline_ms:
                 self.state, self.target_m = "NEU", 0.0  # the host went silent: safe neutral
                 self.neutralised += 1
                 log.warning("board: command %d outlived its ttl: mass to neutral", self.cmd_seq)

@@ -88,6 +88,9 @@ class SerialLink:
             self._thread.join(5.0)
         self._drop_port()
 
+    def reader_alive(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
     def wait_connected(self, timeout_s: float) -> bool:
         """True once the port is open (for a caller that wants to know before it starts)."""
         deadline = time.monotonic() + timeout_s
