@@ -7,7 +7,8 @@ protocol of docs/bridge.md. Every tick (0.1 s of its clock) the board
 1. checks the live command's time-to-live: once it has run out the target becomes neutral (y_G = 0, state NEU);
 2. moves the mass toward the target at most ``servo_rate_m_s`` (a real servo's speed; the MPC's own rate bound,
    Eq. 34, is 1 mm/s, so a command the MPC sends is followed exactly);
-3. samples the simulator at the tick and sends ``ATT``, ``DPT`` and ``STS`` with the tick's ``seq`` and ``t_ms``;
+3. samples the simulator at the tick and sends ``DPT``, ``STS`` and ``ATT`` (last: it completes the sample) with
+   the tick's ``seq`` and ``t_ms``;
 4. integrates the simulator over the tick with the mass where it is.
 
 A command that arrives during a tick is clamped to the mass's limits (Eq. 33), acknowledged at once with the
@@ -143,13 +144,13 @@ class Board:
         m = self.plant.measure()
         buoyancy = None if m.buoyancy_n is None else _wire("buoyancy_mn", m.buoyancy_n * 1000.0)
         link = self.link
-        link.send(nmea.Attitude(seq=k & nmea.U32, t_ms=t_ms, yaw_mdeg=_mdeg(m.yaw_rad),
-                                pitch_mdeg=_wire("pitch_mdeg", _mdeg(m.pitch_rad or 0.0)),
-                                roll_mdeg=_mdeg(m.roll_rad or 0.0)))
         link.send(nmea.Depth(seq=k & nmea.U32, t_ms=t_ms, depth_mm=_wire("depth_mm", (m.depth_m or 0.0) * 1000.0),
                              buoyancy_mn=buoyancy))
         link.send(nmea.Status(seq=k & nmea.U32, t_ms=t_ms, y_g_um=round(y_g * 1e6), cmd_seq=cmd_seq & nmea.U32,
                               state=state))
+        link.send(nmea.Attitude(seq=k & nmea.U32, t_ms=t_ms, yaw_mdeg=_mdeg(m.yaw_rad),
+                                pitch_mdeg=_wire("pitch_mdeg", _mdeg(m.pitch_rad or 0.0)),
+                                roll_mdeg=_mdeg(m.roll_rad or 0.0)))
         if k % self._hb_every == 0:
             link.send(nmea.Heartbeat(seq=(k // self._hb_every) & nmea.U32, t_ms=t_ms))
         self.plant.apply(y_g)

@@ -234,8 +234,10 @@ class Vehicle:
             detail = f"fresh measurement: control resumes after {self.t_s - (self._held_since or 0.0):.1f} s on hold"
             self._held_since = None
         link = self.plant.link_status()
-        if link is not None and link.age_s is not None:
-            detail += f"; measurement age {link.age_s:.2f} s"
+        if link is not None:
+            parts = ([] if link.connected else ["port closed"]) + (
+                ["no measurement"] if link.age_s is None else [f"measurement age {link.age_s:.2f} s"])
+            detail += "; " + ", ".join(parts)
         self._event(schema.NoticeEvent(type="stale", glider=self.glider, t_s=self.t_s, wall_time=time.time(),
                                        detail=detail))
 

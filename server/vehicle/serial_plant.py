@@ -89,7 +89,8 @@ class SerialPlant:
         self._pending: OrderedDict[int, float] = OrderedDict()  # cmd seq -> host send time, s
         self._cmd_seq = 0
         self._hb_seq = 0
-        self._fresh = False     # the last measure() returned fresh data: apply() may command
+        self._fresh = True      # the last measure() returned fresh data (apply() may command); True at the
+        # start, so that the first step without data counts as a hold, as the runtime reports it
         self._age_ms: float | None = None
         self._board_t_ms: int | None = None
         self._rtt_s: float | None = None
