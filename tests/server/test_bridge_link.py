@@ -187,7 +187,8 @@ def test_stale_measurements_hold_without_a_command_and_fresh_ones_resume(tmp_pat
         wait_for(lambda: len(board.of(nmea.Heartbeat)) == 2, 5.0, "heartbeats in place of commands")
         assert board.of(nmea.Command) == [], "never a command on stale data"
         status = plant.link_status()
-        assert status.stale_holds == 1 and status.age_s is not None and status.age_s > 0.5
+        assert status.stale_holds == 2, "the start (nothing yet) and the silence"
+        assert status.age_s is not None and status.age_s > 0.5
         assert status.timeouts == 5, "the scripted board acked nothing"
         sample()
         assert plant.measure() is not None, "fresh data resumes"
