@@ -8,7 +8,8 @@ CSV with it. The rules (documented in ``docs/results.md``):
   numbering: ``estimate.a[1]`` .. ``estimate.a[10]`` are a_1..a_n of Eq. (23) (width: the schema's upper bound
   on ``Estimate.order``), ``mpc.horizon_u_m[i]`` is u(k+i-1) of z_k and ``mpc.horizon_yaw_rad[i]`` is y(k+i)
   of Eq. (29) (width: the MPC horizon p, 5 by default). Unused trailing cells of a list are empty;
-- ``None`` is an empty cell; floats are written as ``str(x)``, Python's shortest exact form (the round trip is
+- ``None`` is an empty cell (an optional object that is ``None``, such as a simulator's ``link``, is all empty
+  cells, and reads back as ``None``); floats are written as ``str(x)``, Python's shortest exact form (the round trip is
   exact); text is CSV-quoted as needed.
 
 :class:`TelemetryCsvWriter` writes the header, then one row per record and flushes each row, so a killed
@@ -134,7 +135,7 @@ def _flatten(record: Telemetry, widths: Mapping[str, int], truncate: bool = Fals
     for parts, width in _plan(tuple(sorted(widths.items()))):
         value: Any = record
         for part in parts:
-            value = getattr(value, part)
+            value = None if value is None else getattr(value, part)  # inside a null object: empty cells
         if width is None:
             row.append(_cell(value))
             continue
@@ -239,6 +240,16 @@ class TelemetryCsvWriter:
 
 
 def _unflatten(row: Mapping[str, str], widths: Mapping[str, int], line: int) -> dict[str, Any]:
+    nested = _unflatten_cells(row, widths, line)
+    for name, info in Telemetry.model_fields.items():  # an optional object written as empty cells is null
+        sub = nested.get(name)
+        if isinstance(sub, dict) and _model_of(info.annotation) is not None and not info.is_required() \
+                and info.default is None and all(v is None for v in sub.values()):
+            nested[name] = None
+    return nested
+
+
+def _unflatten_cells(row: Mapping[str, str], widths: Mapping[str, int], line: int) -> dict[str, Any]:
     nested: dict[str, Any] = {}
     for path, width in _walk(Telemetry, "", widths):
         parts = path.split(".")

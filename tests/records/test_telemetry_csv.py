@@ -40,7 +40,7 @@ def test_columns_follow_the_schema() -> None:
         "mpc.horizon_u_m[1]", "mpc.horizon_u_m[2]", "mpc.horizon_u_m[3]"]
     # every scalar leaf of the schema has its column
     for name in Telemetry.model_fields:
-        if name not in ("estimate", "mpc", "counters", "alarms"):
+        if name not in ("estimate", "mpc", "counters", "alarms", "link"):
             assert name in cols
     assert [c for c in cols if c.startswith("alarms[")] == [f"alarms[{i}]" for i in range(1, 6)]
 
@@ -49,6 +49,15 @@ def test_round_trip_is_exact() -> None:
     records = [_record(0), _record(1, order=2, horizon=0), _record(2)]
     back = list(read_telemetry_csv(io.StringIO(rows_to_text(records))))
     assert back == records
+
+
+def test_a_bridge_records_link_round_trips_and_a_simulators_reads_back_null() -> None:
+    import json
+
+    bridge = Telemetry.model_validate(json.loads((Path(__file__).parents[1] / "fixtures" /
+                                                  "telemetry_bridge.json").read_text()))
+    assert "link.rtt_s" in telemetry_columns() and bridge.link is not None
+    assert list(read_telemetry_csv(io.StringIO(rows_to_text([bridge, _record(1)])))) == [bridge, _record(1)]
 
 
 def test_each_row_is_flushed(tmp_path: Path) -> None:

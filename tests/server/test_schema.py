@@ -61,7 +61,8 @@ def test_event_fixtures_round_trip() -> None:
     evs = [schema.EVENT.validate_json(json.dumps(d)) for d in docs]
     assert [json.loads(schema.EVENT.dump_json(e)) for e in evs] == docs
     assert [type(e).__name__ for e in evs] == ["AckEvent", "AckEvent", "DiveEvent", "DiveEvent", "NoticeEvent",
-                                               "NoticeEvent", "NoticeEvent", "AlarmEvent"]
+                                               "NoticeEvent", "NoticeEvent", "AlarmEvent", "NoticeEvent"]
+    assert {e.type for e in evs if isinstance(e, schema.NoticeEvent)} == {"solver", "estimator", "error", "stale"}
 
 
 def test_config_fixture_round_trips() -> None:
@@ -178,3 +179,12 @@ def test_no_other_server_module_spells_a_key() -> None:
     offenders = [str(p.relative_to(ROOT)) for p in (ROOT / "server").rglob("*.py")
                  if p.name != "schema.py" and literal.search(p.read_text())]
     assert offenders == []
+
+
+def test_bridge_telemetry_carries_the_link_and_the_simulator_none() -> None:
+    """``link`` (docs/bridge.md): every counter of the serial link in the bridge fixture, null for the simulator."""
+    bridge = schema.Telemetry.model_validate(fixture("telemetry_bridge.json"))
+    assert bridge.link is not None and set(fixture("telemetry_bridge.json")["link"]) == set(schema.Link.model_fields)
+    assert schema.Telemetry.model_validate(fixture("telemetry.json")).link is None
+    with pytest.raises(ValidationError, match="garbage"):
+        schema.Link.model_validate({**fixture("telemetry_bridge.json")["link"], "garbage": -1})
