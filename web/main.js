@@ -89,6 +89,19 @@ function onTelemetry(tel) {
   const c = tel.counters || {};
   $("b-counters").textContent = `refused ${c.cmds_rejected ?? 0} · misses ${c.deadline_misses ?? 0} · holds ${c.solver_holds ?? 0}`;
   $("b-counters").className = `badge${c.cmds_rejected || c.deadline_misses || c.solver_holds ? " warn" : ""}`;
+  showLink(tel.link);
+}
+
+// A hardware bridge's serial link (docs/bridge.md); hidden for a source without one.
+function showLink(link) {
+  const badge = $("b-link");
+  badge.hidden = !link;
+  if (!link) return;
+  const ms = (s) => (s == null ? "—" : `${(s * 1000).toFixed(0)} ms`);
+  badge.textContent = `link ${link.connected ? "" : "closed · "}rtt ${ms(link.rtt_s)} · age ${ms(link.age_s)} · ` +
+    `bad ${link.bad_checksums} · garbage ${link.garbage} · timeouts ${link.timeouts} · reconnects ${link.reconnects}`;
+  const trouble = !link.connected || link.bad_checksums || link.garbage || link.timeouts || link.reconnects;
+  badge.className = `badge${trouble ? " warn" : ""}`;
 }
 
 function onMessage(msg) {
@@ -105,6 +118,7 @@ async function select(glider) {
   if (glider === state.glider) return;
   state.glider = glider;
   state.tel = null;
+  showLink(null);
   state.lastTelMs = 0;
   state.alive = null;
   sessionStorage.setItem(SELECTED_KEY, glider);
