@@ -17,7 +17,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--pilot", choices=("recommended", "paper"), default="recommended",
                         help="autopilot: control's recommended preset (default) or the paper's p = 5 MPC")
     parser.add_argument("--ttl", type=float, default=1.0, metavar="S",
-                        help="time-to-live of each command on the board, s (default 1): then the board goes neutral")
+                        help="time-to-live of each command on the board, s (default 1); then it centres the mass")
     parser.add_argument("--speed", type=float, default=1.0, metavar="X",
                         help="board seconds per wall second: only for a simulated board run with the same --speed")
     parser.add_argument("--max-depth", type=float, default=200.0, metavar="M",

@@ -8,8 +8,9 @@ CSV with it. The rules (documented in ``docs/results.md``):
   numbering: ``estimate.a[1]`` .. ``estimate.a[10]`` are a_1..a_n of Eq. (23) (width: the schema's upper bound
   on ``Estimate.order``), ``mpc.horizon_u_m[i]`` is u(k+i-1) of z_k and ``mpc.horizon_yaw_rad[i]`` is y(k+i)
   of Eq. (29) (width: the MPC horizon p, 5 by default). Unused trailing cells of a list are empty;
-- ``None`` is an empty cell (an optional object that is ``None``, such as a simulator's ``link``, is all empty
-  cells, and reads back as ``None``); floats are written as ``str(x)``, Python's shortest exact form (the round trip is
+- ``None`` is an empty cell (an optional object that is ``None``, such as a simulator's ``link``, is all
+  empty cells, and reads back as ``None``); floats are written as ``str(x)``, Python's shortest exact form (the
+  round trip is
   exact); text is CSV-quoted as needed.
 
 :class:`TelemetryCsvWriter` writes the header, then one row per record and flushes each row, so a killed

@@ -9,8 +9,8 @@ line, :class:`Framer` cuts a byte stream into candidate lines and counts what is
 - Every field is a decimal integer in a fixed unit (milli-degrees, millimetres, micrometres, milliseconds,
   millinewtons): a board's firmware never formats floats. The unit is in the field's name; the range of each
   name is in :data:`RANGES`, the same for every sentence that carries it.
-- The maker code is ``GLD`` (``$P`` + maker = proprietary, NMEA 0183), so a stock compass's ``$HCHDG`` can share the
-  line: a well-formed sentence of another type is :class:`Unknown`, counted apart from garbage.
+- The maker code is ``GLD`` (``$P`` + maker = proprietary, NMEA 0183), so a stock compass's ``$HCHDG`` can share
+  the line: a well-formed sentence of another type is :class:`Unknown`, counted apart from garbage.
 """
 from __future__ import annotations
 
@@ -139,7 +139,8 @@ class Unknown:
 
 
 Message = Attitude | Depth | Status | Ack | Nak | Heartbeat | Command
-MESSAGES: dict[str, type[Message]] = {cls.TAG: cls for cls in (Attitude, Depth, Status, Ack, Nak, Heartbeat, Command)}
+MESSAGES: dict[str, type[Message]] = {
+    cls.TAG: cls for cls in (Attitude, Depth, Status, Ack, Nak, Heartbeat, Command)}
 _FIELDS: dict[str, tuple[str, ...]] = {tag: tuple(f.name for f in dataclasses.fields(cls))
                                        for tag, cls in MESSAGES.items()}
 _INT = re.compile(rb"-?[0-9]{1,10}")

@@ -231,7 +231,8 @@ class Vehicle:
             self._held_since = self.t_s
             detail = "no fresh measurement: autopilot on hold (the last command, then the plant's neutral)"
         else:
-            detail = f"fresh measurement: control resumes after {self.t_s - (self._held_since or 0.0):.1f} s on hold"
+            held_s = self.t_s - (self._held_since or 0.0)
+            detail = f"fresh measurement: control resumes after {held_s:.1f} s on hold"
             self._held_since = None
         link = self.plant.link_status()
         if link is not None:
@@ -557,9 +558,9 @@ def start_fleet(session: zenoh.Session, ids: Sequence[str], *, scenario: str = "
     return Fleet(vehicles, speed=speed, clock=clock, desk=desk).start()
 
 
-def start_vehicle(session: zenoh.Session, glider: str, plant: Plant, *, pilot: str | AutopilotConfig = "recommended",
-                  ref_yaw_rad: float = 0.0, options: VehicleOptions | None = None, speed: float = 1.0,
-                  clock: Clock | None = None) -> Fleet:
+def start_vehicle(session: zenoh.Session, glider: str, plant: Plant, *,
+                  pilot: str | AutopilotConfig = "recommended", ref_yaw_rad: float = 0.0,
+                  options: VehicleOptions | None = None, speed: float = 1.0, clock: Clock | None = None) -> Fleet:
     """Start one vehicle steering ``plant`` (e.g. the bridge's :class:`~server.vehicle.serial_plant.SerialPlant`)
     on ``session``: the same runtime, autopilot and telemetry as a simulated glider, with the plant's source.
 

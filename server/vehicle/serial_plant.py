@@ -194,7 +194,8 @@ class SerialPlant:
     def _expire(self, now: float) -> None:
         """Count commands whose ack is overdue (or that overflow the pending table) as timeouts."""
         pending = self._pending
-        while pending and (len(pending) >= _MAX_PENDING or now - next(iter(pending.values())) > self.ack_timeout_s):
+        while pending and (len(pending) >= _MAX_PENDING
+                           or now - next(iter(pending.values())) > self.ack_timeout_s):
             pending.popitem(last=False)
             self.timeouts += 1
 

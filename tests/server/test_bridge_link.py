@@ -1,6 +1,7 @@
-"""The bridge's link over real ptys: fuzzed input, a board's duties, and the host's refusal to command on stale data."""
+"""The bridge's link over real ptys: fuzzed input, the board's duties, no command from the host on stale data."""
 from __future__ import annotations
 
+import itertools
 import os
 import threading
 import time
@@ -142,7 +143,7 @@ def test_board_clamps_acks_holds_until_the_ttl_then_neutralises_when_the_host_go
         assert all(0 <= b - a <= 100 for a, b in zip(slew[1:], slew, strict=False)), "at the servo's 1 mm/s"
         assert board.neutralised == 1
         hbts = host.of(nmea.Heartbeat)
-        assert hbts and all(b.t_ms - a.t_ms == 1000 for a, b in zip(hbts, hbts[1:], strict=False))
+        assert hbts and all(b.t_ms - a.t_ms == 1000 for a, b in itertools.pairwise(hbts))
     finally:
         host.close()
         board.stop()

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from nullmodem import NullModem
-from support import wait_for
+from support import free_port, wait_for
 
 from control.autopilot import Autopilot
 from server import schema
@@ -70,7 +70,7 @@ def test_heading_step_through_the_serial_link_is_the_in_process_loop_with_one_ti
 
     board = Board(modem.board_path, seed=SEED, speed=SPEED)
     try:
-        with open_session(ZenohOptions()) as session:
+        with open_session(ZenohOptions(listen=(f"tcp/127.0.0.1:{free_port()}",))) as session:
             sub = session.declare_subscriber(schema.telemetry_key("pil"), on_record)
             plant = SerialPlant(modem.host_path, time_scale=SPEED, connect_timeout_s=5.0)
             fleet = start_vehicle(session, "pil", plant, pilot=PILOT, ref_yaw_rad=math.radians(STEP_DEG),

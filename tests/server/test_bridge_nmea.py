@@ -1,4 +1,4 @@
-"""server.vehicle.nmea: the bridge's sentences round-trip, stay within 82 characters, and any corruption is caught."""
+"""server.vehicle.nmea: the bridge's sentences round-trip, fit in 82 characters, and any corruption is caught."""
 from __future__ import annotations
 
 import dataclasses

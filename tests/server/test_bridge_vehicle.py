@@ -53,14 +53,15 @@ class Listener:
 def test_a_vanished_port_holds_the_autopilot_and_the_returned_port_resumes_it(tmp_path: Path) -> None:
     modem = NullModem(tmp_path)
     board = Board(modem.board_path, seed=1).start()
-    with bus.open_session(bus.ZenohOptions()) as session:
+    with bus.open_session(bus.ZenohOptions(listen=(f"tcp/127.0.0.1:{free_port()}",))) as session:
         listen = Listener(session, "hw")
         plant = SerialPlant(modem.host_path, connect_timeout_s=5.0)
         fleet = start_vehicle(session, "hw", plant, pilot="paper")
         try:
             wait_for(lambda: len(listen.records) >= 5, 20.0, "records through the link")
             assert listen.records[-1].source == "bridge" and listen.records[-1].link.reconnects == 0
-            holds, resumes = len(listen.stale("autopilot on hold")), len(listen.stale("resumes"))  # a start before the board
+            # the first steps may have held, before the board's first tick
+            holds, resumes = len(listen.stale("autopilot on hold")), len(listen.stale("resumes"))
             modem.unplug()  # both ports vanish: the cable (or the USB adapter) is gone
             hold = wait_for(lambda: listen.stale("autopilot on hold")[holds:], 10.0, "the stale event")[0]
             wait_for(lambda: board.neutralised >= 1, 10.0, "the board neutral at the ttl")  # 1 s, its clock

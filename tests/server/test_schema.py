@@ -182,9 +182,10 @@ def test_no_other_server_module_spells_a_key() -> None:
 
 
 def test_bridge_telemetry_carries_the_link_and_the_simulator_none() -> None:
-    """``link`` (docs/bridge.md): every counter of the serial link in the bridge fixture, null for the simulator."""
+    """``link`` (docs/bridge.md): every counter of the serial link in the bridge fixture, null for the sim."""
     bridge = schema.Telemetry.model_validate(fixture("telemetry_bridge.json"))
-    assert bridge.link is not None and set(fixture("telemetry_bridge.json")["link"]) == set(schema.Link.model_fields)
+    assert bridge.link is not None
+    assert set(fixture("telemetry_bridge.json")["link"]) == set(schema.Link.model_fields)
     assert schema.Telemetry.model_validate(fixture("telemetry.json")).link is None
     with pytest.raises(ValidationError, match="garbage"):
         schema.Link.model_validate({**fixture("telemetry_bridge.json")["link"], "garbage": -1})
