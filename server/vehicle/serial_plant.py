@@ -59,6 +59,13 @@ class SerialPlant:
         A command neither acked nor refused within this counts one timeout, s (host clock).
     time_scale
         Board seconds per host second (1 for hardware).
+    clock
+        The host's monotonic clock, s.
+    connect_timeout_s
+        Wait up to this long for the port to open before returning (0: do not wait; the link keeps trying).
+
+    One bridge per process (``runtime.start_vehicle``): :meth:`measure` may wait up to 0.8 ``dt_s`` for the
+    board's next sample, which would delay other vehicles stepped by the same scheduler.
     """
 
     source: Source = "bridge"
