@@ -5,7 +5,9 @@ One :class:`server.vehicle.scheduler.Scheduler` thread per process steps every v
 of a vehicle is (STYLE.md §7):
 
 1. apply, in order, the commands accepted since the last step,
-2. measure the plant, step the autopilot on the measured yaw, apply its command y_G to the plant,
+2. measure the plant, step the autopilot on the measured yaw, apply its command y_G to the plant (a plant
+   with no fresh reading holds the autopilot: no step, no record, a ``stale`` event on hold and on resuming;
+   the hardware bridge, docs/bridge.md),
 3. publish one Telemetry record (``seq`` counts records, without gaps).
 
 Commands are acknowledged on receipt (:mod:`server.vehicle.command_desk`): the Zenoh callback only copies the bytes
