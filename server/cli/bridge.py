@@ -39,6 +39,8 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError(f"invalid glider id {args.glider_id!r}: must match {GLIDER_ID_RE}")
         if not (args.speed > 0.0 and args.baud > 0):
             raise ValueError("--speed and --baud must be > 0")
+        if not 0.0 < args.ttl <= 60.0:
+            raise ValueError(f"--ttl must be in (0, 60] s, got {args.ttl}")
         options = VehicleOptions(max_depth_m=args.max_depth)
         zopts = zenoh_options_from_args(args)
     except ValueError as exc:
