@@ -94,8 +94,11 @@ class Board:
         with self._lock:
             return self.t_ms
 
-    def start(self) -> Board:
+    def start(self, connect_timeout_s: float = 5.0) -> Board:
+        """Open the port (waiting up to ``connect_timeout_s`` for it, so the first ticks are not sent into a
+        closed port; the link keeps trying after that) and start ticking."""
         self.link.start()
+        self.link.wait_connected(connect_timeout_s)
         self.scheduler.start(name="board")
         return self
 

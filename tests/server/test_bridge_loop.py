@@ -136,6 +136,7 @@ def test_heading_step_through_the_serial_link_is_the_in_process_loop_with_the_li
     ticks = [k for k in sorted(records) if k < N]
     assert {records[k].source for k in ticks} == {"bridge"}
     bridge = np.asarray([records[k].yaw_rad for k in ticks])
+    assert set(range(N)) <= set(plant.status), "every tick's status reached the host"
     in_force = {k: plant.status[k].cmd_seq for k in range(N)}
     replay = in_process((plant.sample_of, in_force))[ticks]
     assert _rms_deg(bridge, replay) <= 0.01, "the in-process loop with the link's timing is the bridge's loop"
