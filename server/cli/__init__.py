@@ -32,6 +32,7 @@ COMMANDS: dict[str, str] = {
     "board": "board",
     "serve": "serve",
     "router": "router",
+    "user": "user",
     "linearize": "linearize",
     "experiment": "experiment",
     "findings": "findings",

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import logging
 import signal
 from typing import Any
 
@@ -19,6 +20,11 @@ def add_service_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--token", default=None,
                         help="bearer token on the command line: visible to every user in `ps`; prefer "
                         "--token-file or GLIDER_TOKEN")
+    parser.add_argument("--auth", default=None, metavar="FILE", dest="auth_file",
+                        help="users, roles and token hashes (made by `glider user add`; env GLIDER_AUTH_FILE); "
+                        "replaces the single token")
+    parser.add_argument("--tls-cert", default=None, metavar="FILE", help="serve HTTPS with this certificate (PEM)")
+    parser.add_argument("--tls-key", default=None, metavar="FILE", help="the certificate's private key (PEM)")
     parser.add_argument("--allowed-host", action="append", default=None, metavar="NAME",
                         help="a name the service answers to in Host and in a stream's Origin (repeatable; "
                         "default 127.0.0.1, localhost, ::1 and the --host address; env GLIDER_ALLOWED_HOSTS)")
@@ -39,13 +45,13 @@ def settings_from_args(args: argparse.Namespace) -> Any:
     SystemExit
         With a message naming the problem (never the token) for a short token or an unreadable token file.
     """
-    import logging
-
     from pydantic import ValidationError
 
     from server.service.settings import Settings
 
-    overrides = {k: getattr(args, k) for k in ("host", "port") if getattr(args, k, None) is not None}
+    overrides = {k: getattr(args, k) for k in ("host", "port", "auth_file") if getattr(args, k, None) is not None}
+    if (getattr(args, "tls_cert", None) is None) != (getattr(args, "tls_key", None) is None):
+        raise SystemExit("glider: --tls-cert and --tls-key go together")
     if getattr(args, "allowed_host", None):
         overrides["allowed_hosts"] = list(args.allowed_host)
     if getattr(args, "token_file", None):
@@ -72,7 +78,19 @@ def _read_token_file(path: str) -> str:
         raise SystemExit(f"glider: the token file {path} is not UTF-8 text") from None
 
 
-def serve_app(app: Any, settings: Any) -> int:
+def is_loopback(host: str) -> bool:
+    import ipaddress
+
+    name = host.strip("[]")
+    if name == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(name).is_loopback
+    except ValueError:
+        return False
+
+
+def serve_app(app: Any, settings: Any, tls_cert: str | None = None, tls_key: str | None = None) -> int:
     """Run uvicorn in this (the main) thread until Ctrl-C/SIGTERM; print the dashboard link once it listens.
 
     The link carries the token only when it was generated here; a token from ``--token-file``/``GLIDER_TOKEN``
@@ -82,8 +100,13 @@ def serve_app(app: Any, settings: Any) -> int:
 
     from server.service.app import UVICORN_OPTIONS
 
+    tls = {"ssl_certfile": tls_cert, "ssl_keyfile": tls_key} if tls_cert else {}
+    if not tls and not is_loopback(settings.host):
+        logging.getLogger("server.cli").warning(
+            "serving on %s without TLS: bearer tokens would travel in clear; use --tls-cert/--tls-key or a "
+            "reverse proxy with TLS (docs/operations.md)", settings.host)
     server = uvicorn.Server(uvicorn.Config(app, host=settings.host, port=settings.port, log_level="info",
-                                           lifespan="on", **UVICORN_OPTIONS))
+                                           lifespan="on", **UVICORN_OPTIONS, **tls))
 
     async def announce() -> None:
         while not server.started:
@@ -91,11 +114,12 @@ def serve_app(app: Any, settings: Any) -> int:
                 return
             await asyncio.sleep(0.05)
         port = server.servers[0].sockets[0].getsockname()[1] if server.servers else settings.port
-        print(f"glider service on http://{settings.host}:{port}  (OpenAPI: /docs)", flush=True)
+        scheme = "https" if tls else "http"
+        print(f"glider service on {scheme}://{settings.host}:{port}  (OpenAPI: /docs)", flush=True)
         if settings.token_generated:  # the only way the operator learns it; stdout, never a log record
-            print(f"dashboard: {settings.dashboard_url(port)}", flush=True)
+            print(f"dashboard: {settings.dashboard_url(port, scheme=scheme)}", flush=True)
         else:  # a token given by file or environment is not repeated where a journal would keep it
-            print(f"dashboard: {settings.dashboard_url(port, with_token=False)}  "
+            print(f"dashboard: {settings.dashboard_url(port, with_token=False, scheme=scheme)}  "
                   "(append #token=<your token> to sign in)", flush=True)
 
     async def main() -> None:
@@ -129,4 +153,4 @@ def run(args: argparse.Namespace) -> int:
         print(f"glider serve: {exc}")
         return 2
     with open_session(zopts) as session:
-        return serve_app(create_app(settings, session), settings)
+        return serve_app(create_app(settings, session), settings, args.tls_cert, args.tls_key)

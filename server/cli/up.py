@@ -49,6 +49,6 @@ def run(args: argparse.Namespace) -> int:
         # process; keep it out of the cyclic GC, whose full collections stalled a 100-glider tick by ~45 ms.
         gc.freeze()
         try:
-            return serve_app(create_app(settings, session), settings)
+            return serve_app(create_app(settings, session), settings, args.tls_cert, args.tls_key)
         finally:
             fleet.stop()

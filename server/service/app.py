@@ -25,10 +25,12 @@ from fastapi.staticfiles import StaticFiles
 
 from server.bus import RateLimitedLog
 from server.service.alarms import AlarmBoard
+from server.service.auth import Users
 from server.service.fleet import FleetView
 from server.service.guards import HostCheck
+from server.service.helm import Helm
 from server.service.history import ChangeHistory, ChangeRecord
-from server.service.routes import alarms, commands, docs, gliders, health, history, streams
+from server.service.routes import alarms, commands, docs, gliders, health, helm, history, streams
 from server.service.settings import Settings
 
 log = logging.getLogger(__name__)
@@ -70,7 +72,8 @@ def create_app(
     Parameters
     ----------
     settings
-        Must carry a token (``Settings.with_token()`` makes one): the service refuses to run writable without.
+        Must carry a token (``Settings.with_token()`` makes one) or an auth file of users
+        (:mod:`server.service.auth`): the service refuses to run writable without.
     session
         An open Zenoh session on the fleet's bus; the caller closes it after the app has shut down.
     change_history
@@ -79,8 +82,7 @@ def create_app(
         More routers, included after the built-in ones and before the panel (e.g. the recorder's
         ``/api/dives*``); their handlers find the fleet view and the history on ``request.app.state``.
     """
-    if settings.token is None or not settings.token.get_secret_value():
-        raise ValueError("the operator service needs a token: set GLIDER_TOKEN or use Settings.with_token()")
+    users = _users(settings)
     hist = change_history if change_history is not None else ChangeHistory()
     logging.getLogger("uvicorn.error").addFilter(_QUIET_UTF8)  # once: addFilter ignores a filter already there
 
@@ -101,6 +103,7 @@ def create_app(
         hist.add_listener(on_change)
         app.state.fleet = fleet
         app.state.alarms = board
+        app.state.helm.publish = lambda glider, data: fleet.publish_local("helm", glider, data)
         try:
             yield
         finally:
@@ -112,17 +115,19 @@ def create_app(
         title="Glider steering service",
         version=VERSION,
         description="Live telemetry and operator commands for autonomous underwater gliders. "
-        "Reads are open; writes need `Authorization: Bearer <token>`.",
+        "Reads are open; writes need `Authorization: Bearer <token>` of a user whose role allows them.",
         lifespan=lifespan,
         docs_url=None,  # served by server.service.routes.docs with local assets
         responses={400: {"description": "the Host header is not one of the service's names (allowed_hosts)"}},
     )
     app.state.settings = settings
     app.state.history = hist
-    app.state.token_bytes = settings.token.get_secret_value().encode()
+    app.state.users = users
+    app.state.helm = Helm(settings.helm_timeout_s)
     app.add_exception_handler(RequestValidationError, _validation_error)  # type: ignore[arg-type]
-    for module in (health, gliders, commands, alarms, history, streams):
+    for module in (health, gliders, commands, alarms, helm, history, streams):
         app.include_router(module.router)
+    app.include_router(helm.writes)
     for router in routers:
         app.include_router(router)
     app.include_router(docs.swagger_router(app, settings.web_dir))
@@ -210,3 +215,13 @@ def _mount_panel(app: FastAPI, settings: Settings) -> None:
     else:
         app.mount("/vendor/uplot", StaticFiles(directory=uplot_dir), name="uplot")
     app.frontend("/", directory=settings.web_dir, fallback="auto", check_dir=False)
+
+
+def _users(settings: Settings) -> Users:
+    """The users of the auth file, or the one-operator shortcut of the single token."""
+    if settings.auth_file is not None:
+        return Users.from_file(settings.auth_file)
+    if settings.token is None or not settings.token.get_secret_value():
+        raise ValueError("the operator service needs a token or an auth file: set GLIDER_TOKEN, use "
+                         "Settings.with_token(), or --auth FILE")
+    return Users.single(settings.token.get_secret_value())

@@ -32,6 +32,10 @@ class Settings(BaseSettings):
     host: str = Field("127.0.0.1", description="bind address; loopback unless told otherwise")
     port: int = Field(8000, ge=0, le=65535, description="HTTP port (0 picks a free one)")
     token: SecretStr | None = Field(None, description="bearer token for every write; generated when unset")
+    auth_file: Path | None = Field(None, description="users, roles and token hashes (glider user add); "
+                                   "replaces the single token")
+    helm_timeout_s: float = Field(120.0, gt=0.0, le=86_400.0,
+                                  description="the helm is released after its holder is silent this long, s")
     web_dir: Path = Field(DEFAULT_WEB_DIR, description="the control panel's static files")
     ack_timeout_s: float = Field(2.0, gt=0.0, le=30.0, description="wait for a vehicle's ack before a 504, s")
     config_timeout_s: float = Field(1.0, gt=0.0, le=30.0, description="wait for a config query reply, s")
@@ -65,8 +69,8 @@ class Settings(BaseSettings):
         return [*self.allowed_hosts, *extra]
 
     def with_token(self) -> Settings:
-        """These settings, with a freshly generated token if none was given."""
-        if self.token is not None and self.token.get_secret_value():
+        """These settings, with a freshly generated token if none was given (and no auth file names users)."""
+        if self.auth_file is not None or (self.token is not None and self.token.get_secret_value()):
             return self
         made = self.model_copy(update={"token": SecretStr(secrets.token_urlsafe(24))})
         made._generated = True
@@ -77,11 +81,11 @@ class Settings(BaseSettings):
         """True if :meth:`with_token` made the token (the operator has no other way to learn it)."""
         return self._generated
 
-    def dashboard_url(self, port: int | None = None, *, with_token: bool = True) -> str:
+    def dashboard_url(self, port: int | None = None, *, with_token: bool = True, scheme: str = "http") -> str:
         """The panel's link carrying the token in the URL fragment (never sent to the server or its logs)."""
         host = "127.0.0.1" if self.host in ("0.0.0.0", "") else self.host
         if ":" in host and not host.startswith("["):
             host = f"[{host}]"
-        base = f"http://{host}:{port if port is not None else self.port}/"
+        base = f"{scheme}://{host}:{port if port is not None else self.port}/"
         token = self.token.get_secret_value() if self.token is not None else ""
         return f"{base}#token={token}" if with_token else base

@@ -237,7 +237,7 @@ def test_weights_change_is_acked_applied_and_recorded(system: dict[str, Any]) ->
     rec = http.get("/api/history", params={"since_seq": body["history_seq"] - 1}).json()[0]
     assert rec["seq"] == body["history_seq"] and rec["glider"] == "ta" and rec["type"] == "weights"
     assert rec["changes"]["w2"]["new"] == new_w2
-    assert "pytest" in rec["client"] and rec["client"].startswith("127.0.0.1")
+    assert "pytest" in rec["client"] and rec["client"].startswith("operator@127.0.0.1")
     assert abs(rec["wall_time"] - time.time()) < 10
 
 

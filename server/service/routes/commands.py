@@ -4,12 +4,14 @@ Each write becomes one ``server.schema`` Command on ``glider/<id>/cmd`` and answ
 vehicle puts on receipt (the change applies at its next control step, the ack's ``t_s``):
 
 * 200 ``CommandResult`` when the vehicle accepted it (and the change enters the history),
-* 409 ``{"detail": {"error": <the vehicle's reason>, "cmd_id": ...}}`` when the vehicle refused it,
+* 409 ``{"detail": {"error": <the vehicle's reason>, "cmd_id": ...}}`` when the vehicle refused it, or
+  ``{"detail": {"error", "holder", "cmd_id"}}`` when another operator holds the glider's helm (nothing is sent),
 * 502 when the ack cannot be trusted: a second, different ack came for the command, or the vehicle's config
   reply (queried after every accepted ack) does not show the changes (on an open bus anyone can put an ack);
   nothing enters the history, and a notice says why,
 * 504 when no ack came within the ack timeout (2 s by default), 404 for an unknown glider,
-* 401 without the right token (checked first, before the body is read), then 422 naming the field for a body of
+* 401 without a known token, 403 for a user whose role does not allow the write (both checked first, before the
+  body is read; the alarm thresholds need the admin role), then 422 naming the field for a body of
   the wrong type or out of bounds (before anything is sent), 413 for a body over 16 KiB.
 """
 from __future__ import annotations
@@ -36,16 +38,19 @@ from server.schema import (
     WeightsCmd,
 )
 from server.service.fleet import AckTimeout, AckUnconfirmed, FleetView
+from server.service.helm import HelmHeld
 from server.service.history import ChangeHistory
-from server.service.routes.deps import AuthFirst, Authorized, FleetDep, HistoryDep, client_label
+from server.service.routes.deps import AdminOnly, AuthFirst, Authorized, FleetDep, HistoryDep, client_label
 from server.service.routes.gliders import KnownGlider
 
 router = APIRouter(tags=["commands"], dependencies=[Authorized], route_class=AuthFirst)
 
 _ERRORS: dict[int | str, dict[str, Any]] = {
     401: {"description": "missing or wrong bearer token (checked before the body)"},
+    403: {"description": "the user's role does not allow this write"},
     404: {"description": "unknown glider"},
-    409: {"description": "the vehicle refused the command; `detail.error` is its reason"},
+    409: {"description": "the vehicle refused the command (`detail.error` is its reason), or another operator "
+                         "holds the helm (`detail.holder` names them)"},
     413: {"description": "body over 16 KiB"},
     502: {"description": "the ack is not trusted: a second, different ack, or the vehicle's config does not "
                          "show the change; `detail.error` says which"},
@@ -69,6 +74,10 @@ class CommandResult(BaseModel):
 async def _command(
     request: Request, fleet: FleetView, history: ChangeHistory, glider: str, cmd: Any
 ) -> CommandResult:
+    try:
+        request.app.state.helm.check(glider, request.state.user)
+    except HelmHeld as exc:
+        raise HTTPException(409, {"error": str(exc), "holder": exc.holder, "cmd_id": cmd.id}) from None
     t0 = time.perf_counter()
     try:
         ack = await fleet.send(glider, cmd)
@@ -125,7 +134,7 @@ async def post_estimator(glider: KnownGlider, body: EstimatorBody, request: Requ
     return await _command(request, fleet, history, glider, cmd)
 
 
-@router.put("/api/gliders/{glider}/alarms", responses=_ERRORS,
+@router.put("/api/gliders/{glider}/alarms", responses=_ERRORS, dependencies=[AdminOnly],
             summary="change some of the glider's alarm thresholds (docs/operations.md)")
 async def put_alarm_thresholds(glider: KnownGlider, body: AlarmsBody, request: Request, fleet: FleetDep,
                                history: HistoryDep) -> CommandResult:

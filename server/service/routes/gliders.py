@@ -4,7 +4,7 @@ from __future__ import annotations
 import time
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Depends, HTTPException
+from fastapi import APIRouter, Depends, HTTPException, Request
 
 from server.service.fleet import FleetView, GliderState
 from server.service.routes.deps import AlarmsDep, FleetDep
@@ -30,20 +30,23 @@ KnownGlider = Annotated[str, Depends(_known)]
 
 
 @router.get("/api/gliders", summary="the fleet: one row per glider seen on the bus, with its alarms in force")
-def list_gliders(fleet: FleetDep, board: AlarmsDep) -> list[dict[str, Any]]:
+def list_gliders(request: Request, fleet: FleetDep, board: AlarmsDep) -> list[dict[str, Any]]:
     rows = fleet.summaries()
+    helm = request.app.state.helm
     for row in rows:
         row["alarms"] = board.active(row["glider"])
+        row["helm"] = helm.holder(row["glider"])
     return rows
 
 
 @router.get("/api/gliders/{glider}", summary="one glider's latest telemetry, its configuration and recent events",
             responses={404: {"description": "unknown glider"}})
-async def get_glider(glider: str, fleet: FleetDep) -> dict[str, Any]:
+async def get_glider(glider: str, request: Request, fleet: FleetDep) -> dict[str, Any]:
     st = known_glider(fleet, glider)
     config = await fleet.fetch_config(glider)
     return {
         **st.summary(time.monotonic(), fleet.stale_after_s),
+        "helm": request.app.state.helm.state(glider),
         "telemetry": st.telemetry.model_dump() if st.telemetry else None,
         "config": config.model_dump() if config else None,
         "events": list(st.events),
