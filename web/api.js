@@ -33,8 +33,11 @@ export function reasonOf(status, body) {
   return `HTTP ${status}`;
 }
 
-export async function getJSON(path) {
-  const r = await fetch(path, { headers: { Accept: "application/json" } });
+export async function getJSON(path, authorized = false) {
+  const headers = { Accept: "application/json" };
+  const token = sessionStorage.getItem(TOKEN_KEY);
+  if (authorized && token) headers.Authorization = `Bearer ${token}`;
+  const r = await fetch(path, { headers });
   if (!r.ok) throw new Error(reasonOf(r.status, await r.json().catch(() => null)));
   return r.json();
 }

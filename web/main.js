@@ -2,6 +2,7 @@
 import { alarmBadge, renderAlarmBanner } from "./alarms.js";
 import { adoptToken, getJSON, gliderPath, hasToken } from "./api.js";
 import { Controls, describeChanges, headingOf } from "./controls.js";
+import { HelmView } from "./helm.js";
 import { Plots } from "./plots.js";
 import { Stream } from "./stream.js";
 
@@ -12,6 +13,7 @@ const SELECTED_KEY = "glider-selected";
 const state = { glider: null, stream: null, streamOpen: false, lastTelMs: 0, alive: null, tel: null };
 const plots = new Plots($("plots"));
 const controls = new Controls();
+const helm = new HelmView();
 
 function setPill(el, cls, text) {
   el.className = `pill ${cls}`;
@@ -39,6 +41,7 @@ function renderFleet(rows) {
   }));
   const mine = rows.find((g) => g.glider === state.glider);
   renderAlarmBanner($("alarm-banner"), state.glider, mine ? mine.alarms : [], pollFleet);
+  if (mine) helm.update(mine.helm);
   if (!state.glider && rows.length) {
     const saved = sessionStorage.getItem(SELECTED_KEY);
     select(rows.some((g) => g.glider === saved) ? saved : rows[0].glider);
@@ -112,6 +115,7 @@ function onMessage(msg) {
   else if (msg.kind === "alive") state.alive = msg.data.alive;
   else if (msg.kind === "tick") $("b-drops").textContent = `drops ${msg.data.dropped}`;
   else if (msg.kind === "alarm" || msg.kind === "alarm_ack") pollFleet();
+  else if (msg.kind === "helm") helm.onMessage(msg.data);
 }
 
 async function select(glider) {
@@ -126,6 +130,7 @@ async function select(glider) {
   for (const li of $("fleet-list").children) li.classList.toggle("selected", li.dataset.glider === glider);
   plots.reset();
   controls.select(glider);
+  helm.select(glider);
   $("history-body").replaceChildren();
   $("events").replaceChildren();
   if (state.stream) state.stream.close();
@@ -172,6 +177,7 @@ function refreshState() {
 
 adoptToken();
 setPill($("auth"), hasToken() ? "pill-ok" : "pill-warn", hasToken() ? "write access" : "read only (no token)");
+helm.whoami();
 pollFleet();
 setInterval(pollFleet, 1000);
 setInterval(refreshState, 250);

@@ -90,6 +90,16 @@ def is_loopback(host: str) -> bool:
         return False
 
 
+def warn_if_clear_text(host: str, tls: bool) -> bool:
+    """Warn (and say so) when the service would listen beyond loopback without TLS."""
+    if tls or is_loopback(host):
+        return False
+    logging.getLogger("server.cli").warning(
+        "serving on %s without TLS: bearer tokens would travel in clear; use --tls-cert/--tls-key or a reverse "
+        "proxy with TLS (docs/operations.md)", host)
+    return True
+
+
 def serve_app(app: Any, settings: Any, tls_cert: str | None = None, tls_key: str | None = None) -> int:
     """Run uvicorn in this (the main) thread until Ctrl-C/SIGTERM; print the dashboard link once it listens.
 
@@ -101,10 +111,7 @@ def serve_app(app: Any, settings: Any, tls_cert: str | None = None, tls_key: str
     from server.service.app import UVICORN_OPTIONS
 
     tls = {"ssl_certfile": tls_cert, "ssl_keyfile": tls_key} if tls_cert else {}
-    if not tls and not is_loopback(settings.host):
-        logging.getLogger("server.cli").warning(
-            "serving on %s without TLS: bearer tokens would travel in clear; use --tls-cert/--tls-key or a "
-            "reverse proxy with TLS (docs/operations.md)", settings.host)
+    warn_if_clear_text(settings.host, bool(tls))
     server = uvicorn.Server(uvicorn.Config(app, host=settings.host, port=settings.port, log_level="info",
                                            lifespan="on", **UVICORN_OPTIONS, **tls))
 
