@@ -104,14 +104,15 @@ class _Msg(BaseModel):
 
 # --- alarms -------------------------------------------------------------------------------------------------
 # Raised by the party that knows: the vehicle for control, the operator service for presence (docs/operations.md).
-VEHICLE_ALARMS = ("solver_hold", "input_saturated", "heading_error", "depth_limit", "estimator_reset")
+VEHICLE_ALARMS = ("solver_hold", "input_saturated", "heading_error", "depth_limit", "estimator_reset",
+                  "link_degraded")
 SERVICE_ALARMS = ("stale", "lost")
-AlarmId = Literal["solver_hold", "input_saturated", "heading_error", "depth_limit", "estimator_reset", "stale",
-                  "lost"]
+AlarmId = Literal["solver_hold", "input_saturated", "heading_error", "depth_limit", "estimator_reset",
+                  "link_degraded", "stale", "lost"]
 AlarmLevel = Literal["info", "warning", "critical"]
 ALARM_LEVELS: dict[str, AlarmLevel] = {"solver_hold": "warning", "input_saturated": "warning",
                                        "heading_error": "warning", "depth_limit": "critical",
-                                       "estimator_reset": "warning",
+                                       "estimator_reset": "warning", "link_degraded": "critical",
                                        "stale": "warning", "lost": "critical"}
 Seconds = Annotated[float, Field(gt=0.0, le=3600.0, allow_inf_nan=False)]
 

@@ -14,16 +14,22 @@ alarm              level     raised when
 ``depth_limit``    critical  the depth beyond the dive's maximum depth
 ``estimator_reset`` warning  the estimator reset a non-finite θ̂ to θ(0); cleared ``estimator_reset_s`` after
                              the last reset (the diverged estimate was repaired then: the alarm says it happened)
+``link_degraded``  critical  a hardware bridge's serial link: the port closed, the autopilot on hold for stale
+                             data, or at least ``LINK_ERRORS`` link errors (bad checksums, garbage, command
+                             timeouts, naks, unsent sentences) within ``LINK_WINDOW_S``
 =================  ========  ====================================================================================
 """
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 
 from control.angles import wrap_pi
 from server import schema
 
+LINK_ERRORS = 5  # link errors within LINK_WINDOW_S that make a link degraded
+LINK_WINDOW_S = 10.0
 SATURATION_TOL_M = 1e-9  # |u| this close to the limit counts as at the limit (the MPC returns the bound itself)
 
 
@@ -60,6 +66,7 @@ class AlarmMonitor:
         self._off_heading_since: float | None = None
         self._resets = 0
         self._last_reset_s: float | None = None
+        self._link_errors: deque[tuple[float, int]] = deque()  # (t_s, running error count) over the window
 
     def step(self, *, t_s: float, u_m: float, mode: schema.Mode, mpc_status: str, yaw_rad: float,
              ref_yaw_rad: float, depth_m: float | None, estimate_resets: int = 0) -> list[AlarmChange]:
@@ -93,6 +100,22 @@ class AlarmMonitor:
             if self._last_reset_s is not None and t_s - self._last_reset_s < th.estimator_reset_s else None,
         }
         return [change for alarm, cause in causes.items() if (change := self._transition(alarm, cause))]
+
+    def link(self, *, t_s: float, link: schema.Link | None, on_hold: bool) -> list[AlarmChange]:
+        """Step the ``link_degraded`` alarm (every step, also those on hold; nothing without a link)."""
+        if link is None:
+            return []
+        errors = link.bad_checksums + link.garbage + link.timeouts + link.naks + link.unsent
+        window = self._link_errors
+        window.append((t_s, errors))
+        while window and window[0][0] < t_s - LINK_WINDOW_S:
+            window.popleft()
+        recent = errors - window[0][1]
+        causes = ([] if link.connected else ["the port is closed"]) + (
+            ["the autopilot is on hold: no fresh measurement"] if on_hold else []) + (
+            [f"{recent} link errors in {LINK_WINDOW_S:g} s"] if recent >= LINK_ERRORS else [])
+        change = self._transition("link_degraded", "; ".join(causes) if causes else None)
+        return [change] if change else []
 
     def _transition(self, alarm: schema.AlarmId, cause: str | None) -> AlarmChange | None:
         was = alarm in self.active

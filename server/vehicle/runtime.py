@@ -44,7 +44,7 @@ from control.angles import wrap_pi
 from control.arx import TABLE4_THETA
 from control.autopilot import Autopilot, AutopilotConfig, PilotStep, paper_sec52_config
 from server import bus, schema
-from server.vehicle.alarms import AlarmMonitor
+from server.vehicle.alarms import AlarmChange, AlarmMonitor
 from server.vehicle.command_desk import CommandDesk, PilotSettings, apply_command
 from server.vehicle.plant import Plant, PlantSample, SimPlant, glide_state_for
 from server.vehicle.scheduler import Clock, Scheduler
@@ -202,9 +202,11 @@ class Vehicle:
         if sample is None:  # no fresh reading: hold the last command, publish nothing (no seq gap)
             self.counts.samples_skipped += 1
             self._hold(True)
+            self._check_link()
             self.plant.apply(self.pilot.u_m)
             return
         self._hold(False)
+        self._check_link()
         if self.dive is None and (sample.depth_m is None or sample.depth_m <= self.options.surface_m):
             self._start_dive()
         pilot_step = self.pilot.step(sample.yaw_rad)
@@ -270,9 +272,16 @@ class Vehicle:
 
     def _check_alarms(self, m: PlantSample, st: PilotStep) -> None:
         """Step the alarm monitor; each alarm raised or cleared is an event (docs/operations.md)."""
-        for ch in self.alarms.step(t_s=self.t_s, u_m=st.u_m, mode=st.mode, mpc_status=st.mpc.status,
-                                   yaw_rad=m.yaw_rad, ref_yaw_rad=st.ref_yaw_rad, depth_m=m.depth_m,
-                                   estimate_resets=self.counts.estimate_resets):
+        self._alarm_events(self.alarms.step(t_s=self.t_s, u_m=st.u_m, mode=st.mode, mpc_status=st.mpc.status,
+                                            yaw_rad=m.yaw_rad, ref_yaw_rad=st.ref_yaw_rad, depth_m=m.depth_m,
+                                            estimate_resets=self.counts.estimate_resets))
+
+    def _check_link(self) -> None:
+        link = self.plant.link_status()
+        self._alarm_events(self.alarms.link(t_s=self.t_s, link=link, on_hold=self._held_since is not None))
+
+    def _alarm_events(self, changes: list[AlarmChange]) -> None:
+        for ch in changes:
             self._event(schema.AlarmEvent(glider=self.glider, t_s=self.t_s, wall_time=time.time(),
                                           alarm=ch.alarm, level=ch.level, active=ch.active, detail=ch.detail))
 

@@ -42,7 +42,7 @@ def test_columns_follow_the_schema() -> None:
     for name in Telemetry.model_fields:
         if name not in ("estimate", "mpc", "counters", "alarms", "link"):
             assert name in cols
-    assert [c for c in cols if c.startswith("alarms[")] == [f"alarms[{i}]" for i in range(1, 6)]
+    assert [c for c in cols if c.startswith("alarms[")] == [f"alarms[{i}]" for i in range(1, 7)]
 
 
 def test_round_trip_is_exact() -> None:

@@ -89,6 +89,26 @@ def test_an_estimator_reset_is_raised_at_once_and_cleared_after_its_time() -> No
     assert [(k, ch.active) for k, ch in cleared] == [(45, False)]
 
 
+def test_a_link_is_degraded_when_closed_on_hold_or_noisy_and_clears_when_well() -> None:
+    mon = monitor()
+    well = schema.Link(connected=True, sentences=100)
+    assert mon.link(t_s=0.0, link=None, on_hold=True) == [], "no link, no link alarm"
+    assert mon.link(t_s=0.1, link=well, on_hold=False) == []
+    closed = mon.link(t_s=0.2, link=well.model_copy(update={"connected": False}), on_hold=False)
+    assert [(c.alarm, c.level, c.active) for c in closed] == [("link_degraded", "critical", True)]
+    assert "port is closed" in closed[0].detail
+    assert [c.active for c in mon.link(t_s=0.3, link=well, on_hold=False)] == [False]
+    assert [c.active for c in mon.link(t_s=0.4, link=well, on_hold=True)] == [True]
+    assert [c.active for c in mon.link(t_s=0.5, link=well, on_hold=False)] == [False]
+    noisy = [mon.link(t_s=1.0 + k, link=well.model_copy(update={"bad_checksums": k}), on_hold=False)
+             for k in range(0, 8)]
+    assert [k for k, ch in enumerate(noisy) if ch] == [5], "5 errors within 10 s"
+    quiet = [mon.link(t_s=9.0 + k, link=well.model_copy(update={"bad_checksums": 7}), on_hold=False)
+             for k in range(0, 20)]
+    # at t = 14 s the window starts at t = 4 s (3 errors then): 4 errors within it, under the bound
+    assert [(k, ch[0].active) for k, ch in enumerate(quiet) if ch] == [(5, False)], "the window empties"
+
+
 def test_a_threshold_change_applies_from_the_next_step() -> None:
     mon = monitor(saturated_s=30.0)
     assert run(mon, range(0, 20), u_m=U_MAX) == []

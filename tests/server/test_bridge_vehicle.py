@@ -68,6 +68,9 @@ def test_a_vanished_port_holds_the_autopilot_and_the_returned_port_resumes_it(tm
             modem.replug()
             resume = wait_for(lambda: listen.stale("resumes")[resumes:], 20.0, "control resumed")[0]
             back = wait_for(lambda: listen.after(resume.t_s - 0.05), 10.0, "records again")[0]
+            cleared = wait_for(lambda: [e for e in listen.events if isinstance(e, schema.AlarmEvent)
+                                        and e.alarm == "link_degraded" and not e.active and e.t_s > hold.t_s],
+                               30.0, "the link alarm cleared (a window of link errors may outlast the replug)")
         finally:
             fleet.stop()
             listen.close()
@@ -78,6 +81,10 @@ def test_a_vanished_port_holds_the_autopilot_and_the_returned_port_resumes_it(tm
     assert back.counters.samples_skipped >= round((resume.t_s - hold.t_s) / 0.1) - 1
     assert back.link.stale_holds == 1 + holds
     assert "measurement age" in resume.detail or "resumes after" in resume.detail
+    link_alarms = [e for e in listen.events if isinstance(e, schema.AlarmEvent) and e.alarm == "link_degraded"]
+    raised = [e for e in link_alarms if e.active and e.t_s >= hold.t_s]
+    assert raised and raised[0].level == "critical" and raised[0].t_s <= resume.t_s, "a degraded link: an alarm"
+    assert cleared[0].t_s >= resume.t_s, "cleared once the link was back"
 
 
 def test_glider_board_and_glider_bridge_processes_steer_over_the_pty_pair(tmp_path: Path) -> None:
