@@ -14,14 +14,18 @@ CSV with it. The rules (documented in ``docs/results.md``):
   exact); text is CSV-quoted as needed.
 
 :class:`TelemetryCsvWriter` writes the header, then one row per record and flushes each row, so a killed
-process loses nothing that was written. :func:`read_telemetry_csv` reads such a file back into validated
-:class:`~server.schema.Telemetry` records (an empty text cell reads as ``None``).
+process loses nothing that was written (or appends to an existing file of the same columns: a resumed dive).
+:func:`read_telemetry_csv` reads such a file back into validated :class:`~server.schema.Telemetry` records (an
+empty text cell reads as ``None``); :func:`iter_csv_window` streams the raw lines of a time window. Both drop a
+torn last line (a writer killed in the middle of a row leaves one without its newline) with a warning, never
+an exception.
 """
 from __future__ import annotations
 
 import csv
 import functools
 import io
+import logging
 import types
 import typing
 from collections.abc import Iterator, Mapping, Sequence
@@ -33,6 +37,8 @@ from pydantic import BaseModel
 from server.schema import VEHICLE_ALARMS, Estimate, Telemetry
 
 DEFAULT_HORIZON = 5  # the paper's prediction horizon p (Sec. 4)
+
+log = logging.getLogger(__name__)
 
 
 def _max_order() -> int:
@@ -161,6 +167,10 @@ class TelemetryCsvWriter:
     truncate
         Keep only the first ``horizon`` values of a longer MPC plan instead of refusing the record (a recorder
         that must not lose rows of a vehicle with a long horizon).
+    append
+        With a path: append to the file instead of truncating it; the header is written only if the file is
+        empty, else it must be the header of ``horizon`` (``ValueError`` otherwise). The caller drops a torn
+        last line first (:func:`drop_torn_tail`).
 
     Examples
     --------
@@ -169,21 +179,28 @@ class TelemetryCsvWriter:
     """
 
     def __init__(self, target: str | Path | TextIO, horizon: int = DEFAULT_HORIZON,
-                 truncate: bool = False) -> None:
+                 truncate: bool = False, append: bool = False) -> None:
         self._widths = list_widths(horizon)
         self._truncate = truncate
         self.columns = telemetry_columns(horizon)
+        header = True
         if isinstance(target, (str, Path)):
             path = Path(target)
             path.parent.mkdir(parents=True, exist_ok=True)
-            self._file: TextIO = path.open("w", newline="", encoding="utf-8")
+            if append and path.exists() and path.stat().st_size > 0:
+                existing = read_header(path)
+                if existing != self.columns:
+                    raise ValueError(f"{path}: cannot append, its header is not the one of horizon {horizon}")
+                header = False
+            self._file: TextIO = path.open("a" if append else "w", newline="", encoding="utf-8")
             self._owns = True
         else:
             self._file = target
             self._owns = False
         self._csv = csv.writer(self._file, lineterminator="\n")
-        self._csv.writerow(self.columns)
-        self._file.flush()
+        if header:
+            self._csv.writerow(self.columns)
+            self._file.flush()
         self.rows = 0
 
     def write(self, record: Telemetry) -> None:
@@ -199,12 +216,17 @@ class TelemetryCsvWriter:
         self._file.flush()
         self.rows += 1
 
-    def write_many(self, records: Sequence[Telemetry]) -> None:
-        """Append many records (one flush at the end: for batch writers such as the experiments)."""
+    def write_many(self, records: Sequence[Telemetry], flush: bool = True) -> None:
+        """Append many records (one flush at the end, or none with ``flush=False``: the caller's schedule)."""
         rows = [_flatten(r, self._widths, self._truncate) for r in records]
         self._csv.writerows(rows)
-        self._file.flush()
+        if flush:
+            self._file.flush()
         self.rows += len(rows)
+
+    def flush(self) -> None:
+        """Hand what is written to the operating system (it then survives a kill of this process)."""
+        self._file.flush()
 
     def write_columns(self, columns: Mapping[str, Sequence[object]]) -> None:
         """Append rows given column-wise (a batch writer's fast path; one flush at the end).
@@ -271,11 +293,102 @@ def _unflatten_cells(row: Mapping[str, str], widths: Mapping[str, int], line: in
     return nested
 
 
+def complete_lines(lines: Iterator[str] | TextIO, what: str = "telemetry.csv") -> Iterator[str]:
+    """The lines of a text stream, without a torn last one (no newline: its writer died mid-line), which is
+    dropped with a warning naming ``what``."""
+    prev: str | None = None
+    for line in lines:
+        if prev is not None:
+            yield prev
+        prev = line
+    if prev is None:
+        return
+    if prev.endswith("\n"):
+        yield prev
+    else:
+        log.warning("%s: dropped a torn last line (%d characters without a newline: its writer stopped in the "
+                    "middle of it)", what, len(prev))
+
+
+def drop_torn_tail(path: Path) -> int:
+    """Cut a file after its last newline (before appending to it); the number of bytes dropped."""
+    size = path.stat().st_size
+    if size == 0:
+        return 0
+    with path.open("rb+") as f:
+        pos = size
+        step = 4096
+        while pos > 0:
+            start = max(0, pos - step)
+            f.seek(start)
+            chunk = f.read(pos - start)
+            nl = chunk.rfind(b"\n")
+            if nl >= 0:
+                keep = start + nl + 1
+                break
+            pos = start
+        else:
+            keep = 0
+        if keep < size:
+            f.truncate(keep)
+            log.warning("%s: dropped a torn last line (%d bytes) before appending", path, size - keep)
+    return size - keep
+
+
+def read_header(path: str | Path) -> list[str]:
+    """The columns of a ``telemetry.csv`` (empty if the file has no complete header line)."""
+    with Path(path).open(newline="", encoding="utf-8") as f:
+        first = f.readline()
+    if not first.endswith("\n"):
+        return []
+    return next(csv.reader([first]))
+
+
+def horizon_of(columns: Sequence[str]) -> int:
+    """The MPC horizon p a header was written for (its number of ``mpc.horizon_u_m[i]`` columns)."""
+    return sum(1 for c in columns if c.startswith("mpc.horizon_u_m["))
+
+
+def iter_csv_window(path: str | Path, from_s: float | None = None, to_s: float | None = None,
+                    chunk_lines: int = 512) -> Iterator[str]:
+    """The header and the raw rows of a ``telemetry.csv`` with ``from_s <= t_s <= to_s``, in chunks of text.
+
+    Rows whose ``t_s`` cannot be read are skipped (and counted in a warning); a torn last line is dropped.
+    """
+    with Path(path).open(newline="", encoding="utf-8") as f:
+        lines = complete_lines(f, str(path))
+        header = next(lines, None)
+        if header is None:
+            return
+        yield header
+        t_col = next(csv.reader([header])).index("t_s")
+        lo = -float("inf") if from_s is None else from_s
+        hi = float("inf") if to_s is None else to_s
+        out: list[str] = []
+        bad = 0
+        for line in lines:
+            try:
+                t_s = float(next(csv.reader([line]))[t_col])
+            except (ValueError, IndexError, StopIteration):
+                bad += 1
+                continue
+            if lo <= t_s <= hi:
+                out.append(line)
+                if len(out) >= chunk_lines:
+                    yield "".join(out)
+                    out = []
+        if out:
+            yield "".join(out)
+        if bad:
+            log.warning("%s: skipped %d rows without a readable t_s", path, bad)
+
+
 def read_telemetry_csv(source: str | Path | TextIO, stride: int = 1) -> Iterator[Telemetry]:
     """Read a ``telemetry.csv`` back into validated Telemetry records (every ``stride``-th row).
 
-    The horizon is taken from the header. Raises ``ValueError`` naming the line for a malformed row (a
-    missing column, a gap in a list, a value the schema rejects).
+    The horizon is taken from the header. A torn last line (no newline) is dropped with a warning; an empty
+    file, or one without a complete header, reads as no records. Raises ``ValueError`` naming the line for a
+    malformed row (a missing column, a gap in a list, a value the schema rejects).
     """
     if stride < 1:
         raise ValueError(f"stride must be >= 1, got {stride}")
@@ -283,8 +396,10 @@ def read_telemetry_csv(source: str | Path | TextIO, stride: int = 1) -> Iterator
         with Path(source).open(newline="", encoding="utf-8") as f:
             yield from read_telemetry_csv(f, stride)
         return
-    reader = csv.DictReader(source)
+    reader = csv.DictReader(complete_lines(source, getattr(source, "name", "telemetry.csv")))
     header = reader.fieldnames or []
+    if not header:
+        return
     horizon = sum(1 for c in header if c.startswith("mpc.horizon_u_m["))
     widths = list_widths(max(horizon, 1))
     missing = set(telemetry_columns(max(horizon, 1))) - set(header)

@@ -88,8 +88,10 @@ async def _command(
     ack_ms = (time.perf_counter() - t0) * 1e3
     if not ack.ok:
         raise HTTPException(409, {"error": ack.error or "refused without a reason", "cmd_id": cmd.id})
+    state = fleet.get(glider)
+    dive = state.telemetry.dive if state is not None and state.telemetry is not None else None
     record = history.append(
-        wall_time=time.time(), glider=glider, cmd_id=cmd.id, type=cmd.type,
+        wall_time=time.time(), glider=glider, dive=dive, cmd_id=cmd.id, type=cmd.type,
         request=cmd.model_dump(exclude={"id", "type"}), changes=ack.changes,
         client=client_label(request), ack_ms=ack_ms,
     )

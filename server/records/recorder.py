@@ -1,0 +1,544 @@
+"""The dive recorder: every dive of every glider on the bus into ``<data>/dives/<dive>/`` and the catalog.
+
+Threads: Zenoh callbacks only copy the payload into one bounded :class:`server.bus.Inbox` (never parse, never
+block); one writer thread does everything else, on this **flush schedule**:
+
+* every ``flush_period_s`` (0.1 s) it drains the inbox, parses each message, appends the rows and events to
+  their dive's files and hands them to the operating system (``flush``): a record put on the bus is on disk
+  (in the page cache: it survives a kill of this process) at most ~0.1 s plus one cycle's work after it
+  arrives, well inside the promised 0.2 s (the put -> flushed delay is measured, :meth:`Recorder.stats`);
+* every ``meta_period_s`` (1 s) it rewrites the ``meta.json`` of each dive that changed (atomically) and its
+  catalog row;
+* Rerun has a thread of its own (:class:`server.records.rerun_live.RerunWorker`), so that opening a stream or
+  sending to it never delays a CSV row: it sends each dive's new rows column-wise every ``rerun_period_s``
+  (1 s: one ``send_columns`` per signal and dive; Rerun's cost is per call, not per row);
+* ``fsync`` only when a dive is closed: a power cut (not a process crash) can cost the last seconds the OS had
+  not written yet.
+
+A message the recorder cannot parse (not JSON, not the schema, a key and body of different gliders, a dive id
+that is not a safe folder name) is not written; it is counted in its dive's ``parse_errors`` (the dive named
+in the payload if readable, else the glider's current dive), or in the recorder's ``unattributed`` count, and
+never stops the recorder. Telemetry between dives (``dive: null``) is counted as ``outside_dive``.
+
+Dives end with the vehicle's ``dive`` end event (state ``ended``, files closed after a short grace for records
+still in flight). If the recorder stops first (Ctrl-C), or a glider falls silent for ``idle_close_s``, the dive
+is closed ``interrupted``. At start-up (:meth:`Recorder.start`) the recorder repairs what a crash left: a dive
+still ``recording`` is recounted from its CSV (a torn last line is cut, with a warning), its ``recording.rrd``
+is rebuilt from the CSV and events, and it is marked ``interrupted``. If records of an interrupted dive arrive
+again (the vehicle kept diving), the recorder goes on appending to the same folder: the state goes back to
+``recording``, ``resumes`` notes when, and the missing seqs are a gap with ``cause: "recorder down"``.
+
+One recorder per data folder: a second one is refused (``RecorderBusy``; an ``flock`` the OS releases when the
+holder dies, even by ``kill -9``).
+"""
+from __future__ import annotations
+
+import collections
+import fcntl
+import json
+import logging
+import os
+import threading
+import time
+from collections.abc import Iterable
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import zenoh
+from pydantic import ValidationError
+
+from server import bus
+from server.records.catalog import Catalog
+from server.records.dive_files import (
+    DIVES_DIR,
+    EVENTS_JSONL,
+    RECORDING_RRD,
+    TELEMETRY_CSV,
+    DiveFileError,
+    DiveFiles,
+    catalog_fields,
+    dive_dir,
+    is_dive_id,
+    iter_events,
+    read_meta,
+    scan_csv,
+    write_json_atomic,
+)
+from server.records.rerun_live import RerunLive, RerunWorker, rebuild_rrd
+from server.records.telemetry_csv import DEFAULT_HORIZON, drop_torn_tail, read_telemetry_csv
+from server.schema import ALL_EVENTS, ALL_TELEMETRY, EVENT, DiveEvent, Event, Telemetry, glider_of_key
+
+log = logging.getLogger(__name__)
+_bad_input = bus.RateLimitedLog(log)
+
+LOCK_FILE = "recorder.lock"
+STATUS_FILE = "recorder.json"
+_TEL, _EV, _CHANGE, _CONFIG = "telemetry", "event", "change", "config"
+
+
+class RecorderBusy(RuntimeError):
+    """Another recorder holds the data folder."""
+
+
+@dataclass(frozen=True)
+class RecorderOptions:
+    """The recorder's schedule and bounds (module docstring).
+
+    Parameters
+    ----------
+    flush_period_s
+        Rows and events are handed to the OS at least this often, s (the promise is 0.2 s; keep it <= 0.15).
+    meta_period_s
+        ``meta.json`` and the catalog row of a changed dive are rewritten this often, s.
+    rerun_period_s
+        New rows go to a dive's Rerun stream this often, s.
+    end_grace_s
+        After a dive's end event its files stay open this long for records still in flight, s.
+    idle_close_s
+        A dive whose glider has sent nothing for this long is closed ``interrupted``, s.
+    inbox
+        Messages waiting for the writer thread beyond this many are dropped (and counted).
+    query_config
+        Ask each new dive's vehicle for its configuration (``glider/<id>/config``) for ``meta.json``.
+    """
+
+    flush_period_s: float = 0.1
+    meta_period_s: float = 1.0
+    rerun_period_s: float = 1.0
+    end_grace_s: float = 3.0
+    idle_close_s: float = 300.0
+    inbox: int = 500_000
+    query_config: bool = True
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.flush_period_s <= 0.15:
+            raise ValueError(f"flush_period_s must be in (0, 0.15] to keep the 0.2 s promise, got "
+                             f"{self.flush_period_s}")
+
+
+class _OpenDive:
+    """A dive being recorded: its files and when it was last heard of."""
+
+    def __init__(self, files: DiveFiles) -> None:
+        self.files = files
+        self.last_seen = time.monotonic()
+        self.ending_at: float | None = None
+
+
+class Recorder:
+    """Record every dive seen on ``session`` into ``data_dir`` (see the module docstring).
+
+    Parameters
+    ----------
+    session
+        An open Zenoh session (the caller's; closed after :meth:`stop`).
+    data_dir
+        The data folder: ``catalog.sqlite`` (the ``catalog`` given) and ``dives/``.
+    catalog
+        The data folder's catalog (shared with the service's change history).
+    rerun
+        The live Rerun side (started by the caller); ``None`` writes no ``.rrd``.
+    """
+
+    def __init__(self, session: zenoh.Session, data_dir: Path, catalog: Catalog, rerun: RerunLive | None = None,
+                 options: RecorderOptions | None = None) -> None:
+        self.session = session
+        self.data_dir = Path(data_dir)
+        self.catalog = catalog
+        self.rerun = rerun
+        self.options = options if options is not None else RecorderOptions()
+        self._rerun: RerunWorker | None = None
+        self._inbox: bus.Inbox[tuple[str, str, Any]] = bus.Inbox(self.options.inbox)
+        self._open: dict[str, _OpenDive] = {}
+        self._current: dict[str, str] = {}  # glider -> its dive being recorded
+        self._pending_errors: collections.Counter[str] = collections.Counter()  # dive -> not yet in its meta
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._subs: list[Any] = []
+        self._lock_fd: int | None = None
+        self._configs = ThreadPoolExecutor(max_workers=2, thread_name_prefix="recorder-config")
+        self._lags: collections.deque[float] = collections.deque(maxlen=200_000)
+        self._flushed_times: list[float] = []  # wall_time (put time) of each row written this cycle
+        self.counts: collections.Counter[str] = collections.Counter()
+        self.started_wall = time.time()
+
+    # --- life cycle ---------------------------------------------------------------------------------------
+    def start(self) -> Recorder:
+        """Take the data folder, repair what a crash left, subscribe and start the writer thread."""
+        (self.data_dir / DIVES_DIR).mkdir(parents=True, exist_ok=True)
+        self._take_lock()
+        self.recover()
+        if self.rerun is not None:
+            self._rerun = RerunWorker(self.rerun, self.options.rerun_period_s)
+        tel = lambda s: self._inbox.offer((_TEL, str(s.key_expr), (bus.payload_bytes(s), time.time())))  # noqa: E731
+        ev = lambda s: self._inbox.offer((_EV, str(s.key_expr), bus.payload_bytes(s)))  # noqa: E731
+        self._subs = [self.session.declare_subscriber(ALL_TELEMETRY, tel),
+                      self.session.declare_subscriber(ALL_EVENTS, ev)]
+        self._thread = threading.Thread(target=self._run, name="recorder", daemon=True)
+        self._thread.start()
+        log.info("recording every dive into %s", self.data_dir / DIVES_DIR)
+        return self
+
+    def stop(self) -> None:
+        """Write what is waiting, close every open dive (``interrupted`` unless it ended) and let go."""
+        for sub in self._subs:
+            try:
+                sub.undeclare()
+            except zenoh.ZError:
+                pass
+        self._subs = []
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(30)
+            self._thread = None
+        self._configs.shutdown(wait=False, cancel_futures=True)
+        self._cycle(time.monotonic(), final=True)
+        for dive in list(self._open):
+            self._close(dive, "interrupted", "the recorder stopped while the dive went on")
+        if self._rerun is not None:
+            self._rerun.stop()
+        self._write_status()
+        if self._lock_fd is not None:
+            os.close(self._lock_fd)
+            self._lock_fd = None
+
+    def __enter__(self) -> Recorder:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    def _take_lock(self) -> None:
+        fd = os.open(self.data_dir / LOCK_FILE, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            raise RecorderBusy(f"another recorder is writing {self.data_dir} (it holds {LOCK_FILE})") from None
+        os.ftruncate(fd, 0)
+        os.write(fd, f"{os.getpid()}\n".encode())
+        self._lock_fd = fd
+
+    # --- what other threads may call ----------------------------------------------------------------------
+    def note_change(self, change: dict[str, Any]) -> None:
+        """A change of the history (``ChangeRecord`` fields): appended to its dive's ``events.jsonl``."""
+        self._inbox.offer((_CHANGE, str(change.get("glider")), change))
+
+    def stats(self) -> dict[str, Any]:
+        """Counts since the start and the put -> flushed delay of the last rows (s)."""
+        lags = sorted(self._lags)
+
+        def pct(q: float) -> float | None:
+            return lags[min(len(lags) - 1, int(q * len(lags)))] if lags else None
+
+        rerun = {"dropped": self._rerun.dropped, "errors": self._rerun.errors} if self._rerun else None
+        return {**{k: self.counts[k] for k in ("received", "written", "events", "parse_errors", "unattributed",
+                                                "outside_dive", "changes")},
+                "dropped": self._inbox.dropped, "open_dives": len(self._open), "rerun": rerun,
+                "flush_lag_s": {"n": len(lags), "p50": pct(0.5), "p99": pct(0.99),
+                                "max": lags[-1] if lags else None}}
+
+    # --- the writer thread ----------------------------------------------------------------------------------
+    def _run(self) -> None:
+        o = self.options
+        next_meta = time.monotonic()
+        while not self._stop.wait(o.flush_period_s):
+            now = time.monotonic()
+            try:
+                self._cycle(now, meta=now >= next_meta)
+            except Exception:  # a bug here must not end the recording of every other dive
+                log.exception("recorder cycle failed; going on")
+            if now >= next_meta:
+                next_meta = now + o.meta_period_s
+
+    def _cycle(self, now: float, meta: bool = False, final: bool = False) -> None:
+        rows: dict[str, list[Telemetry]] = collections.defaultdict(list)
+        for kind, key, payload in self._inbox.drain():
+            try:
+                if kind == _TEL:
+                    self._on_telemetry(key, payload, rows)
+                elif kind == _EV:
+                    self._write_pending(rows)  # keep rows and events in their order of arrival
+                    self._on_event(key, payload)
+                elif kind == _CHANGE:
+                    self._on_change(payload)
+                elif kind == _CONFIG:
+                    self._on_config(*payload)
+            except (OSError, ValueError) as exc:
+                _bad_input.warning("write", "recorder: could not write a %s of %s: %s", kind, key, exc)
+                self.counts["write_errors"] += 1
+        self._write_pending(rows)
+        wall = time.time()
+        for d in self._open.values():
+            d.files.flush()
+        self._lags.extend(wall - t for t in self._flushed_times)
+        self._flushed_times = []
+        if meta or final:
+            self._write_metas()
+            for dive, d in list(self._open.items()):
+                if d.ending_at is not None and (final or now - d.ending_at >= self.options.end_grace_s):
+                    self._close(dive, "ended")
+                elif now - d.last_seen >= self.options.idle_close_s:
+                    self._close(dive, "interrupted", f"no message for {self.options.idle_close_s:g} s")
+            self._write_status()
+
+    def _write_pending(self, rows: dict[str, list[Telemetry]]) -> None:
+        for dive, recs in rows.items():
+            d = self._open.get(dive)
+            if d is None:
+                continue
+            d.files.write_rows(recs)
+            if self._rerun is not None:
+                self._rerun.rows(dive, recs)
+            self.counts["written"] += len(recs)
+            self._flushed_times.extend(r.wall_time for r in recs)
+        rows.clear()
+
+    def _on_telemetry(self, key: str, payload: tuple[bytes, float], rows: dict[str, list[Telemetry]]) -> None:
+        raw, _ = payload
+        self.counts["received"] += 1
+        try:
+            glider = glider_of_key(key)
+        except ValueError:
+            self._parse_error(None, None, f"telemetry on a key that is not a glider's: {key!r}")
+            return
+        try:
+            tel = Telemetry.model_validate_json(raw)
+        except ValidationError as exc:
+            self._parse_error(glider, _dive_in(raw), f"{key}: {exc.errors(include_url=False)[0]['msg']}")
+            return
+        if tel.glider != glider:
+            self._parse_error(glider, None, f"{key}: the record names glider {tel.glider!r}")
+            return
+        if tel.dive is None:
+            self.counts["outside_dive"] += 1
+            return
+        if not is_dive_id(tel.dive):
+            self._parse_error(glider, None, f"{key}: dive id {tel.dive[:40]!r} is not a safe folder name")
+            return
+        d = self._open.get(tel.dive) or self._open_dive(tel.dive, glider, tel.source, tel.wall_time, tel)
+        d.last_seen = time.monotonic()
+        rows[tel.dive].append(tel)
+
+    def _on_event(self, key: str, raw: bytes) -> None:
+        try:
+            glider = glider_of_key(key)
+            event: Event = EVENT.validate_json(raw)
+        except (ValueError, ValidationError) as exc:  # ValidationError is a ValueError; both named for clarity
+            self._parse_error(_glider_in(key), _dive_in(raw), f"event on {key}: {str(exc)[:200]}")
+            return
+        self.counts["events"] += 1
+        if isinstance(event, DiveEvent) and is_dive_id(event.dive):
+            dive: str | None = event.dive
+            d = self._open.get(event.dive) or self._open_dive(event.dive, glider, event.source, event.wall_time)
+        else:
+            dive = self._current.get(glider)
+            d = self._open.get(dive) if dive else None
+        if d is None:
+            self.counts["events_outside_dive"] += 1
+            return
+        d.last_seen = time.monotonic()
+        d.files.write_event(event.model_dump_json())
+        if self._rerun is not None:
+            self._rerun.event(d.files.dive, event)
+        if isinstance(event, DiveEvent) and event.phase == "end":
+            d.files.meta["end_wall"] = event.wall_time
+            d.ending_at = time.monotonic()
+            if self._current.get(glider) == dive:
+                del self._current[glider]
+
+    def _on_change(self, change: dict[str, Any]) -> None:
+        self.counts["changes"] += 1
+        dive = change.get("dive") or self._current.get(str(change.get("glider")))
+        d = self._open.get(dive) if isinstance(dive, str) else None
+        if d is None:
+            return  # the change history (catalog) keeps it; no dive folder to note it in
+        d.files.write_event(json.dumps({"type": "change", **change}, default=str))
+        if self._rerun is not None:
+            changes = ", ".join(f"{k}: {v.get('old')} -> {v.get('new')}" for k, v in change["changes"].items())
+            self._rerun.text(d.files.dive, d.files.track.last_t_s or 0.0, float(change["wall_time"]),
+                             f"change #{change['seq']} by {change['client']}: {changes}")
+
+    def _on_config(self, dive: str, config: dict[str, Any] | None) -> None:
+        d = self._open.get(dive)
+        if d is not None and config is not None:
+            d.files.meta["config"] = config
+            d.files.dirty = True
+
+    def _parse_error(self, glider: str | None, dive: str | None, reason: str) -> None:
+        """Count a message that could not be parsed against its dive (payload's, else the glider's current)."""
+        self.counts["parse_errors"] += 1
+        _bad_input.warning(f"parse:{glider}", "recorder: not recorded: %s", reason)
+        target = dive if dive in self._open else self._current.get(glider or "")
+        if target is not None and target in self._open:
+            d = self._open[target]
+            d.files.meta["parse_errors"] = int(d.files.meta.get("parse_errors", 0)) + 1
+            d.files.dirty = True
+        else:
+            self.counts["unattributed"] += 1
+
+    # --- opening, resuming and closing dives ------------------------------------------------------------------
+    def _open_dive(self, dive: str, glider: str, source: str, wall_time: float,
+                   first: Telemetry | None = None) -> _OpenDive:
+        folder = dive_dir(self.data_dir, dive)
+        resumed = (folder / "meta.json").exists() or (folder / TELEMETRY_CSV).exists()
+        if resumed:
+            meta = self._meta_or_new(folder, dive, glider, source, wall_time)
+            files = DiveFiles(folder, meta)
+            resume = {"wall_time": time.time(), "after_seq": files.track.seq_last,
+                      "previous_state": meta.get("state")}
+            meta.setdefault("resumes", []).append(resume)
+            meta["state"], meta["end_wall"] = "recording", None
+            meta.pop("interrupted", None)
+            files.next_gap_cause = "recorder down"
+            files.write_event(json.dumps({"type": "recorder", "wall_time": resume["wall_time"],
+                                          "detail": f"recording resumed after seq {resume['after_seq']}"}))
+            log.info("dive %s: resuming the recording after seq %s", dive, resume["after_seq"])
+        else:
+            meta = {"dive": dive, "glider": glider, "source": source, "start_wall": wall_time, "end_wall": None,
+                    "state": "recording", "parse_errors": 0, "config": None, "resumes": []}
+            horizon = max(DEFAULT_HORIZON, len(first.mpc.horizon_u_m)) if first is not None else DEFAULT_HORIZON
+            files = DiveFiles(folder, meta, horizon)
+        if self._rerun is not None:  # a resumed dive's .rrd starts anew: the CSV's rows go back in first
+            self._rerun.open(dive, glider, folder / RECORDING_RRD, folder / TELEMETRY_CSV if resumed else None)
+        d = self._open[dive] = _OpenDive(files)
+        self._current[glider] = dive
+        self.catalog.upsert_dive(dive, **catalog_fields(files.write_meta()))
+        if self.options.query_config and not meta.get("config"):
+            fut = self._configs.submit(bus.query_config, self.session, glider)
+            fut.add_done_callback(lambda f: self._inbox.offer(
+                (_CONFIG, glider, (dive, f.result().model_dump() if not f.exception() and f.result() else None))))
+        return d
+
+    @staticmethod
+    def _meta_or_new(folder: Path, dive: str, glider: str, source: str, wall_time: float) -> dict[str, Any]:
+        try:
+            return read_meta(folder)
+        except DiveFileError as exc:
+            log.warning("dive %s: %s; starting its metadata anew", dive, exc)
+            return {"dive": dive, "glider": glider, "source": source, "start_wall": wall_time, "end_wall": None,
+                    "state": "interrupted", "parse_errors": 0, "config": None, "resumes": [],
+                    "meta_rebuilt": str(exc)}
+
+    def _write_metas(self) -> None:
+        for dive, d in self._open.items():
+            if d.files.dirty:
+                self.catalog.upsert_dive(dive, **catalog_fields(d.files.write_meta()))
+
+    def _close(self, dive: str, state: str, reason: str | None = None) -> None:
+        d = self._open.pop(dive)
+        meta = d.files.meta
+        meta["state"] = state
+        if state == "interrupted":
+            meta["interrupted"] = reason
+            meta["end_wall"] = d.files.track.last_wall
+        d.files.close()
+        _fsync(d.files.folder)
+        doc = d.files.write_meta()
+        self.catalog.upsert_dive(dive, **catalog_fields(doc))
+        if self._rerun is not None:
+            self._rerun.close(dive)
+        if self._current.get(d.files.glider) == dive:
+            del self._current[d.files.glider]
+        log.info("dive %s %s: %d rows, %d lost in %d gaps%s", dive, state, doc["rows"], doc["lost"],
+                 len(doc["gaps"]), f" ({reason})" if reason else "")
+
+    def _write_status(self) -> None:
+        try:
+            write_json_atomic(self.data_dir / STATUS_FILE, {"pid": os.getpid(), "started_wall": self.started_wall,
+                                                             "wall_time": time.time(), **self.stats()})
+        except OSError as exc:
+            _bad_input.warning("status", "recorder: cannot write %s: %s", STATUS_FILE, exc)
+
+    # --- start-up repair ------------------------------------------------------------------------------------
+    def recover(self) -> list[str]:
+        """Mark interrupted every dive a crash left ``recording`` (recounted, ``.rrd`` rebuilt); catalog rows for
+        dive folders it lacks. Returns the dives repaired. A dive that cannot be repaired is logged and left."""
+        repaired = []
+        known = {r["dive"]: r for r in self.catalog.dives()}
+        for folder in sorted((self.data_dir / DIVES_DIR).iterdir()):
+            if not folder.is_dir() or not is_dive_id(folder.name):
+                continue
+            try:
+                meta = read_meta(folder)
+            except DiveFileError as exc:
+                if not (folder / TELEMETRY_CSV).exists():
+                    log.warning("dive folder %s: %s and no telemetry.csv; skipped", folder, exc)
+                    continue
+                row = known.get(folder.name) or {}
+                meta = {"dive": folder.name, "glider": row.get("glider") or folder.name.split("-")[0],
+                        "source": row.get("source"), "start_wall": row.get("start_wall"), "state": "recording",
+                        "parse_errors": row.get("parse_errors") or 0, "config": None, "resumes": [],
+                        "meta_rebuilt": str(exc)}
+            row = known.get(folder.name)
+            if meta.get("state") == "recording" or (row is not None and row["state"] == "recording"):
+                try:
+                    self._repair(folder, meta)
+                    repaired.append(folder.name)
+                except (OSError, ValueError) as exc:
+                    log.error("dive %s: repair failed: %s", folder.name, exc)
+            elif row is None:
+                self.catalog.upsert_dive(folder.name, **catalog_fields(meta))
+        return repaired
+
+    def _repair(self, folder: Path, meta: dict[str, Any]) -> None:
+        csv_path, events_path = folder / TELEMETRY_CSV, folder / EVENTS_JSONL
+        for path in (csv_path, events_path):
+            if path.exists():
+                drop_torn_tail(path)
+        track, _ = scan_csv(csv_path, [r["after_seq"] for r in meta.get("resumes", [])]) \
+            if csv_path.exists() else (None, 0)
+        notes = []
+        if self.rerun is not None and csv_path.exists():
+            try:
+                records = list(read_telemetry_csv(csv_path))
+                events = [EVENT.validate_python(e) for e in iter_events(events_path) if e.get("type") in
+                          ("ack", "dive", "solver", "estimator", "error")]
+                rebuild_rrd(folder, meta["glider"], records, events)
+                notes.append("recording.rrd rebuilt from telemetry.csv")
+            except (ValueError, OSError) as exc:
+                notes.append(f"recording.rrd not rebuilt: {exc}")
+        wall = time.time()
+        doc = {**meta, "state": "interrupted",
+               "interrupted": "the recorder stopped without closing the dive (crash, kill or power loss)"}
+        if track is not None:
+            doc.update(rows=track.rows, seq_first=track.seq_first, seq_last=track.seq_last,
+                       last_t_s=track.last_t_s, last_wall=track.last_wall, gaps=[g.as_dict() for g in track.gaps],
+                       lost=track.lost, end_wall=track.last_wall)
+        with events_path.open("a", encoding="utf-8") as f:
+            f.write(json.dumps({"type": "recorder", "wall_time": wall,
+                                "detail": "; ".join(["marked interrupted at start-up", *notes])}) + "\n")
+        write_json_atomic(folder / "meta.json", doc)
+        self.catalog.upsert_dive(folder.name, **catalog_fields(doc))
+        log.warning("dive %s was left recording by a crash: marked interrupted (%d rows; %s)", folder.name,
+                    doc.get("rows", 0), "; ".join(notes) or "no .rrd")
+
+
+def _dive_in(raw: bytes) -> str | None:
+    """The ``dive`` of a payload the schema refused, if it is a JSON object with a usable one."""
+    try:
+        doc = json.loads(raw)
+    except (ValueError, RecursionError):
+        return None
+    dive = doc.get("dive") if isinstance(doc, dict) else None
+    return dive if is_dive_id(dive) else None
+
+
+def _glider_in(key: str) -> str | None:
+    try:
+        return glider_of_key(key)
+    except ValueError:
+        return None
+
+
+def _fsync(folder: Path, names: Iterable[str] = (TELEMETRY_CSV, EVENTS_JSONL)) -> None:
+    for name in names:
+        path = folder / name
+        if path.exists():
+            fd = os.open(path, os.O_RDONLY)
+            try:
+                os.fsync(fd)
+            finally:
+                os.close(fd)
