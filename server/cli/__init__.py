@@ -31,6 +31,7 @@ COMMANDS: dict[str, str] = {
     "bridge": "bridge",
     "board": "board",
     "serve": "serve",
+    "record": "record",
     "router": "router",
     "user": "user",
     "linearize": "linearize",

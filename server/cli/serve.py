@@ -32,8 +32,10 @@ def add_service_arguments(parser: argparse.ArgumentParser) -> None:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from server.bus import add_zenoh_arguments
+    from server.cli.record import add_record_arguments
 
     add_service_arguments(parser)
+    add_record_arguments(parser, default_rerun="off")
     add_zenoh_arguments(parser)
 
 
@@ -47,6 +49,7 @@ def settings_from_args(args: argparse.Namespace) -> Any:
     """
     from pydantic import ValidationError
 
+    from server.cli.record import record_overrides
     from server.service.settings import Settings
 
     overrides = {k: getattr(args, k) for k in ("host", "port", "auth_file") if getattr(args, k, None) is not None}
@@ -61,6 +64,7 @@ def settings_from_args(args: argparse.Namespace) -> Any:
             "--token puts the token on the command line, where every user of this machine sees it (ps, "
             "/proc/<pid>/cmdline): use --token-file FILE or GLIDER_TOKEN instead")
         overrides["token"] = args.token
+    overrides |= record_overrides(args)
     try:
         return Settings(**overrides).with_token()
     except ValidationError as exc:
@@ -76,6 +80,17 @@ def _read_token_file(path: str) -> str:
         raise SystemExit(f"glider: cannot read the token file {path}: {exc.strerror}") from None
     except UnicodeDecodeError:  # its message would quote the file's bytes
         raise SystemExit(f"glider: the token file {path} is not UTF-8 text") from None
+
+
+def recorded_app(session: Any, settings: Any, rec: Any) -> Any:
+    """The service on ``session`` with the recording ``rec``: its history, its dive routes, and CORS for the
+    Rerun web viewer (so that it can open a dive's .rrd from here)."""
+    from server.service.app import create_app
+
+    origin = rec.viewer_origin()
+    if origin and origin not in settings.cors_origins:
+        settings = settings.model_copy(update={"cors_origins": [*settings.cors_origins, origin]})
+    return create_app(settings, session, rec.history, routers=[rec.router()])
 
 
 def is_loopback(host: str) -> bool:
@@ -151,7 +166,7 @@ def serve_app(app: Any, settings: Any, tls_cert: str | None = None, tls_key: str
 
 def run(args: argparse.Namespace) -> int:
     from server.bus import open_session, zenoh_options_from_args
-    from server.service.app import create_app
+    from server.cli.record import recording
 
     settings = settings_from_args(args)
     try:
@@ -159,5 +174,5 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"glider serve: {exc}")
         return 2
-    with open_session(zopts) as session:
-        return serve_app(create_app(settings, session), settings, args.tls_cert, args.tls_key)
+    with open_session(zopts) as session, recording(session, settings, args.default_rerun) as rec:
+        return serve_app(recorded_app(session, settings, rec), settings, args.tls_cert, args.tls_key)

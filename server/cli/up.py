@@ -1,4 +1,5 @@
-"""``glider up``: the whole embedded system in one process (bus, N simulated gliders, the service)."""
+"""``glider up``: the whole embedded system in one process (bus, N simulated gliders, the service, the recorder
+with Rerun live)."""
 from __future__ import annotations
 
 import argparse
@@ -15,7 +16,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scenario", default="calm", help="simulation scenario of the vehicles (default calm)")
     parser.add_argument("--speed", type=float, default=1.0, help="simulated time per wall second (default 1)")
     parser.add_argument("--seed", type=int, default=0, help="random seed of the simulated environment")
+    from server.cli.record import add_record_arguments
+
     add_service_arguments(parser)
+    add_record_arguments(parser, default_rerun="serve")
     add_zenoh_arguments(parser)
 
 
@@ -28,8 +32,8 @@ def run(args: argparse.Namespace) -> int:
     import gc
 
     from server.bus import open_session, zenoh_options_from_args
-    from server.cli.serve import serve_app, settings_from_args
-    from server.service.app import create_app
+    from server.cli.record import recording
+    from server.cli.serve import recorded_app, serve_app, settings_from_args
     from server.vehicle.runtime import start_fleet
 
     if not 1 <= args.gliders <= 1000:
@@ -42,13 +46,14 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"glider up: {exc}")
         return 2
-    with open_session(zopts) as session:
+    # The recorder starts first and stops last: it sees every dive from its first record to its end event.
+    with open_session(zopts) as session, recording(session, settings, args.default_rerun) as rec:
         fleet = start_fleet(session, glider_ids(args.gliders), scenario=args.scenario, speed=args.speed,
                             seed=args.seed)
         # As in `glider sim`: what is allocated so far (modules, the QPs, the plants) lives as long as the
         # process; keep it out of the cyclic GC, whose full collections stalled a 100-glider tick by ~45 ms.
         gc.freeze()
         try:
-            return serve_app(create_app(settings, session), settings, args.tls_cert, args.tls_key)
+            return serve_app(recorded_app(session, settings, rec), settings, args.tls_cert, args.tls_key)
         finally:
             fleet.stop()

@@ -113,10 +113,17 @@ def rerun_binary() -> Path:
     return Path(rerun_cli.__file__).with_name("rerun")
 
 
+try:  # loaded here, not between fork and exec, where another thread may hold the loader's lock
+    _LIBC: ctypes.CDLL | None = ctypes.CDLL(None, use_errno=True)
+except OSError:
+    _LIBC = None
+
+
 def _die_with_parent() -> None:  # pragma: no cover - runs in the child between fork and exec
     """Ask Linux to SIGTERM the child when its parent dies (even by kill -9), so no server outlives us."""
     with contextlib.suppress(OSError, AttributeError):
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+        if _LIBC is not None:
+            _LIBC.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
 
 
 def _port_open(host: str, port: int) -> bool:
@@ -164,8 +171,11 @@ class RerunLive:
                "--web-viewer-port", str(o.web_port), "--server-memory-limit", o.memory_limit]
         for origin in o.cors_origins:
             cmd += ["--cors-allow-origin", origin]
+        # Its own session: a Ctrl-C in the terminal reaches us, and we stop it after the last dive is flushed
+        # (killed with the terminal's process group first, it would cost the dives' last second of Rerun data).
         self._child = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                                       stderr=subprocess.DEVNULL, preexec_fn=_die_with_parent)
+                                       stderr=subprocess.DEVNULL, preexec_fn=_die_with_parent,
+                                       start_new_session=True)
         deadline = time.monotonic() + timeout_s
         while not (_port_open(o.host, o.grpc_port) and _port_open(o.host, o.web_port)):
             if self._child.poll() is not None:
