@@ -175,7 +175,26 @@ function refreshState() {
   document.body.classList.toggle("is-stale", !!problem);
 }
 
+/** The Rerun viewer link in the header, when the recorder serves one (GET /api/rerun); embedding is lazy. */
+async function setupRerun() {
+  let info;
+  try { info = await getJSON("/api/rerun"); } catch { return; } // a service without a recorder: no link
+  if (!info.viewer_url || !info.running) return;
+  const link = $("rerun-link");
+  link.href = info.viewer_url;
+  link.hidden = false;
+  const toggle = $("rerun-embed-toggle");
+  toggle.hidden = false;
+  toggle.addEventListener("click", () => {
+    const box = $("rerun-embed");
+    box.hidden = !box.hidden;
+    if (!box.hidden && !$("rerun-frame").src) $("rerun-frame").src = info.viewer_url;
+    toggle.textContent = box.hidden ? "embed Rerun" : "hide Rerun";
+  });
+}
+
 adoptToken();
+setupRerun();
 setPill($("auth"), hasToken() ? "pill-ok" : "pill-warn", hasToken() ? "write access" : "read only (no token)");
 helm.whoami();
 pollFleet();

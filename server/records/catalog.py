@@ -151,13 +151,13 @@ class Catalog:
         if unknown:
             raise ValueError(f"unknown dive columns {sorted(unknown)}")
         fields = {**fields, "updated_wall": time.time()}
-        cols = ", ".join(fields)
-        marks = ", ".join("?" for _ in fields)
-        update = ", ".join(f"{c} = excluded.{c}" for c in fields)
+        # column names are checked against _DIVE_COLUMNS above; values always go as parameters
         with self._lock:
-            # column names are checked against _DIVE_COLUMNS above; values go as parameters
-            self._db.execute(f"INSERT INTO dives (dive, {cols}) VALUES (?, {marks}) "
-                             f"ON CONFLICT (dive) DO UPDATE SET {update}", (dive, *fields.values()))
+            cur = self._db.execute(f"UPDATE dives SET {', '.join(f'{c} = ?' for c in fields)} WHERE dive = ?",
+                                   (*fields.values(), dive))
+            if cur.rowcount == 0:
+                self._db.execute(f"INSERT INTO dives (dive, {', '.join(fields)}) "
+                                 f"VALUES (?, {', '.join('?' for _ in fields)})", (dive, *fields.values()))
 
     def dive(self, dive: str) -> dict[str, Any] | None:
         with self._lock:

@@ -90,10 +90,10 @@ def test_malformed_rows_name_their_line() -> None:
     cells = row1.split(",")
     cells[cols.index("estimate.a[2]")] = ""        # a gap inside a[]
     with pytest.raises(ValueError, match=r"line 3: estimate\.a has a gap"):
-        list(read_telemetry_csv(io.StringIO("\n".join([header, row0, ",".join(cells)]))))
+        list(read_telemetry_csv(io.StringIO("\n".join([header, row0, ",".join(cells)]) + "\n")))
     cells = row0.split(",")
     cells[cols.index("yaw_rad")] = "7.5"            # outside (-pi, pi]
     with pytest.raises(ValueError, match="line 2"):
-        list(read_telemetry_csv(io.StringIO("\n".join([header, ",".join(cells)]))))
+        list(read_telemetry_csv(io.StringIO("\n".join([header, ",".join(cells)]) + "\n")))
     with pytest.raises(ValueError, match="header lacks"):
         list(read_telemetry_csv(io.StringIO("glider,seq\nx,1\n")))
