@@ -1,9 +1,10 @@
 """The folder of one dive, ``dives/<dive>/``: its files, their names, how they are appended, read and repaired.
 
 ``telemetry.csv`` (:mod:`server.records.telemetry_csv`), ``events.jsonl`` (one JSON object a line: every event
-of the glider's bus, ``{"type": "change", ...}`` for every change of the history, ``{"type": "recorder", ...}``
-for what the recorder itself noted: a resume after a gap, a rebuilt ``.rrd``), ``recording.rrd`` (Rerun) and
-``meta.json`` (written whole to a temporary file, then renamed over the old one: it is never half written).
+of the glider's bus, ``{"type": "change", "cmd_type": ..., ...}`` for every change of the history,
+``{"type": "recorder", ...}`` for what the recorder itself noted: a resume after a gap, a rebuilt ``.rrd``),
+``recording.rrd`` (Rerun) and ``meta.json`` (written whole to a temporary file, then renamed over the old one:
+it is never half written).
 
 Dive ids come from the bus (``Telemetry.dive``); only ids matching :data:`DIVE_ID_RE` become folder names, so a
 dive id can never leave the data folder (:func:`dive_dir` is the one place that builds the path).

@@ -355,7 +355,8 @@ class Recorder:
         d = self._open.get(dive) if isinstance(dive, str) else None
         if d is None:
             return  # the change history (catalog) keeps it; no dive folder to note it in
-        d.files.write_event(json.dumps({"type": "change", **change}, default=str))
+        # the record's own "type" (weights, reference, ...) becomes "cmd_type": "type" says what the line is
+        d.files.write_event(json.dumps({**change, "type": "change", "cmd_type": change.get("type")}, default=str))
         if self._rerun is not None:
             changes = ", ".join(f"{k}: {v.get('old')} -> {v.get('new')}" for k, v in change["changes"].items())
             self._rerun.text(d.files.dive, d.files.track.last_t_s or 0.0, float(change["wall_time"]),
