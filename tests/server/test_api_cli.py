@@ -46,9 +46,10 @@ def stop(proc: subprocess.Popen[str]) -> int:
     return proc.wait(20)
 
 
-def test_glider_up_prints_a_link_with_a_generated_token_and_serves_its_fleet() -> None:
+def test_glider_up_prints_a_link_with_a_generated_token_and_serves_its_fleet(tmp_path: Path) -> None:
     port = free_port()
-    env = {k: v for k, v in os.environ.items() if k != "GLIDER_TOKEN"}
+    env = {k: v for k, v in os.environ.items() if k != "GLIDER_TOKEN"} | {"GLIDER_DATA": str(tmp_path),
+                                                                           "GLIDER_RERUN": "off"}
     proc = subprocess.Popen([GLIDER, "up", "--gliders", "2", "--port", str(port),
                              "--zenoh-listen", f"tcp/127.0.0.1:{free_port()}"],
                             stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=env,
@@ -72,11 +73,12 @@ def test_glider_up_prints_a_link_with_a_generated_token_and_serves_its_fleet() -
         assert stop(proc) == 0, "SIGTERM shuts glider up down cleanly"
 
 
-def test_glider_serve_takes_the_token_from_the_environment() -> None:
+def test_glider_serve_takes_the_token_from_the_environment(tmp_path: Path) -> None:
     port = free_port()
     args = [GLIDER, "serve", "--port", str(port), "--zenoh-listen", f"tcp/127.0.0.1:{free_port()}"]
     proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
-                            env={**os.environ, "GLIDER_TOKEN": "from-the-environment"}, start_new_session=True)
+                            env={**os.environ, "GLIDER_TOKEN": "from-the-environment", "GLIDER_DATA": str(tmp_path)},
+                            start_new_session=True)
     try:
         line = read_link(proc, GIVEN).group(0)
         assert "from-the-environment" not in line, "a given token is not printed"
