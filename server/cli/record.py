@@ -17,9 +17,14 @@ from typing import Any
 HELP = "record every dive on the bus into the data folder (no HTTP service)"
 
 
-def add_record_arguments(parser: argparse.ArgumentParser, default_rerun: str) -> None:
-    """``--data`` and ``--rerun`` (and the Rerun ports), shared by ``up``, ``serve`` and ``record``."""
+def add_record_arguments(parser: argparse.ArgumentParser, default_rerun: str, switch: bool = True) -> None:
+    """``--data`` and ``--rerun`` (and the Rerun ports), shared by ``up``, ``serve`` and ``record``; with
+    ``switch``, ``--no-record`` too (the service without a recorder: its history then lasts as long as it)."""
     g = parser.add_argument_group("recording", "where dives are recorded, and Rerun live")
+    if switch:
+        g.add_argument("--no-record", dest="record", action="store_false", default=None,
+                       help="record nothing (no data folder; the change history lasts as long as the process; "
+                            "env GLIDER_RECORD=false)")
     g.add_argument("--data", default=None, metavar="DIR",
                    help="data folder: catalog.sqlite and dives/ (default ./glider-data, env GLIDER_DATA)")
     g.add_argument("--rerun", nargs="+", default=None, metavar="MODE",
@@ -37,13 +42,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
     parser.add_argument("--host", default=None,
                         help="bind address of the Rerun server (default 127.0.0.1, env GLIDER_HOST)")
-    add_record_arguments(parser, default_rerun="off")
+    add_record_arguments(parser, default_rerun="off", switch=False)
     add_zenoh_arguments(parser)
 
 
 def record_overrides(args: argparse.Namespace) -> dict[str, Any]:
     """The ``Settings`` fields the recording options of ``args`` set (unset ones keep the environment's)."""
     out: dict[str, Any] = {}
+    if getattr(args, "record", None) is not None:
+        out["record"] = args.record
     if getattr(args, "data", None) is not None:
         out["data"] = Path(args.data)
     if getattr(args, "rerun", None) is not None:
@@ -60,20 +67,21 @@ class Recording:
 
     catalog: Any
     history: Any
-    live: Any
-    recorder: Any
-    archive: Any
+    live: Any = None  # all None with --no-record
+    recorder: Any = None
+    archive: Any = None
 
-    def router(self) -> Any:
-        """The service's ``/api/dives*`` and ``/api/rerun`` routes over this data folder."""
+    def routers(self) -> list[Any]:
+        """The service's ``/api/dives*`` and ``/api/rerun`` routes over this data folder (none without one)."""
         from server.service.routes.dives import router_for
 
-        return router_for(self.archive, self.history, self.live.info)
+        return [router_for(self.archive, self.history, self.live.info)] if self.archive is not None else []
 
     def viewer_origin(self) -> str | None:
         """The web viewer's origin (to allow it to fetch a dive's .rrd from the service), if served."""
-        o = self.live.options
-        return f"http://{o.host}:{o.web_port}" if self.live.viewer_url else None
+        if self.live is None or not self.live.viewer_url:
+            return None
+        return f"http://{self.live.options.host}:{self.live.options.web_port}"
 
 
 @contextlib.contextmanager
@@ -89,6 +97,9 @@ def recording(session: Any, settings: Any, default_rerun: str) -> Iterator[Recor
     from server.records.rerun_live import RerunLive, RerunOptions, parse_rerun_arg
     from server.service.history import ChangeHistory
 
+    if not getattr(settings, "record", True):
+        yield Recording(catalog=None, history=ChangeHistory())
+        return
     try:
         mode, url = parse_rerun_arg((settings.rerun or default_rerun).split())
         options = RerunOptions(mode=mode, url=url, host=settings.host, grpc_port=settings.rerun_grpc_port,

@@ -221,6 +221,7 @@ class DiveFiles:
         self.events = sum(1 for _ in iter_events(events_path))
         self.next_gap_cause = "not received"
         self.dirty = True
+        self.unflushed = False
 
     def write_rows(self, records: Sequence[Telemetry]) -> None:
         """Append rows (not flushed yet); seq gaps are counted as they appear."""
@@ -228,17 +229,18 @@ class DiveFiles:
         for r in records:
             self.track.add(r.seq, r.wall_time, r.t_s, self.next_gap_cause)
             self.next_gap_cause = "not received"
-        self.dirty = True
+        self.dirty = self.unflushed = True
 
     def write_event(self, line: str) -> None:
         """Append one JSON object (already serialised, without a newline)."""
         self._events.write(line + "\n")
         self.events += 1
-        self.dirty = True
+        self.dirty = self.unflushed = True
 
     def flush(self) -> None:
         self.csv.flush()
         self._events.flush()
+        self.unflushed = False
 
     def meta_doc(self) -> dict[str, Any]:
         """``meta.json`` as it stands: the stored fields plus the counts of the rows written."""

@@ -7,11 +7,13 @@ block); one writer thread does everything else, on this **flush schedule**:
   their dive's files and hands them to the operating system (``flush``): a record put on the bus is on disk
   (in the page cache: it survives a kill of this process) at most ~0.1 s plus one cycle's work after it
   arrives, well inside the promised 0.2 s (the put -> flushed delay is measured, :meth:`Recorder.stats`);
-* every ``meta_period_s`` (1 s) it rewrites the ``meta.json`` of each dive that changed (atomically) and its
-  catalog row;
+* every ``meta_period_s`` (2 s) it rewrites the ``meta.json`` of each dive that changed (atomically) and its
+  catalog row (what the CSV says is recounted from it after a crash; only parse errors of the last 2 s can be
+  missing then);
 * Rerun has a thread of its own (:class:`server.records.rerun_live.RerunWorker`), so that opening a stream or
   sending to it never delays a CSV row: it sends each dive's new rows column-wise every ``rerun_period_s``
-  (1 s: one ``send_columns`` per signal and dive; Rerun's cost is per call, not per row);
+  (1 s, up to 0.05 s x open dives for a big fleet: one ``send_columns`` per signal and dive; Rerun's cost is per
+  call, not per row);
 * ``fsync`` only when a dive is closed: a power cut (not a process crash) can cost the last seconds the OS had
   not written yet.
 
@@ -34,10 +36,12 @@ holder dies, even by ``kill -9``).
 from __future__ import annotations
 
 import collections
+import csv
 import fcntl
 import json
 import logging
 import os
+import random
 import threading
 import time
 from collections.abc import Iterable
@@ -105,7 +109,7 @@ class RecorderOptions:
     """
 
     flush_period_s: float = 0.1
-    meta_period_s: float = 1.0
+    meta_period_s: float = 2.0
     rerun_period_s: float = 1.0
     end_grace_s: float = 3.0
     idle_close_s: float = 300.0
@@ -124,6 +128,7 @@ class _OpenDive:
     def __init__(self, files: DiveFiles) -> None:
         self.files = files
         self.last_seen = time.monotonic()
+        self.meta_due = 0.0
         self.ending_at: float | None = None
 
 
@@ -270,13 +275,14 @@ class Recorder:
                 _bad_input.warning("write", "recorder: could not write a %s of %s: %s", kind, key, exc)
                 self.counts["write_errors"] += 1
         self._write_pending(rows)
-        wall = time.time()
         for d in self._open.values():
-            d.files.flush()
+            if d.files.unflushed:
+                d.files.flush()
+        wall = time.time()
         self._lags.extend(wall - t for t in self._flushed_times)
         self._flushed_times = []
+        self._write_metas(now, final)
         if meta or final:
-            self._write_metas()
             for dive, d in list(self._open.items()):
                 if d.ending_at is not None and (final or now - d.ending_at >= self.options.end_grace_s):
                     self._close(dive, "ended")
@@ -405,8 +411,9 @@ class Recorder:
         if self._rerun is not None:  # a resumed dive's .rrd starts anew: the CSV's rows go back in first
             self._rerun.open(dive, glider, folder / RECORDING_RRD, folder / TELEMETRY_CSV if resumed else None)
         d = self._open[dive] = _OpenDive(files)
+        # meta.json and the catalog row follow within 0.5 s (a crash before finds the CSV: recover() rebuilds)
+        d.meta_due = time.monotonic() + random.uniform(0.0, min(0.5, self.options.meta_period_s))
         self._current[glider] = dive
-        self.catalog.upsert_dive(dive, **catalog_fields(files.write_meta()))
         if self.options.query_config and not meta.get("config"):
             fut = self._configs.submit(bus.query_config, self.session, glider)
             fut.add_done_callback(lambda f: self._inbox.offer(
@@ -423,10 +430,17 @@ class Recorder:
                     "state": "interrupted", "parse_errors": 0, "config": None, "resumes": [],
                     "meta_rebuilt": str(exc)}
 
-    def _write_metas(self) -> None:
-        for dive, d in self._open.items():
-            if d.files.dirty:
+    def _write_metas(self, now: float, final: bool = False) -> None:
+        """The ``meta.json`` and catalog row of every changed dive whose turn it is (each dive every
+        ``meta_period_s``, the turns spread so that a fleet's dives, opened together, are not all written in
+        one cycle); the catalog rows in one transaction."""
+        due = [(dive, d) for dive, d in self._open.items() if d.files.dirty and (final or d.meta_due <= now)]
+        if not due:
+            return
+        with self.catalog.transaction():
+            for dive, d in due:
                 self.catalog.upsert_dive(dive, **catalog_fields(d.files.write_meta()))
+                d.meta_due = now + self.options.meta_period_s
 
     def _close(self, dive: str, state: str, reason: str | None = None) -> None:
         d = self._open.pop(dive)
@@ -469,7 +483,7 @@ class Recorder:
                     log.warning("dive folder %s: %s and no telemetry.csv; skipped", folder, exc)
                     continue
                 row = known.get(folder.name) or {}
-                meta = {"dive": folder.name, "glider": row.get("glider") or folder.name.split("-")[0],
+                meta = {"dive": folder.name, "glider": row.get("glider") or _glider_of_csv(folder / TELEMETRY_CSV),
                         "source": row.get("source"), "start_wall": row.get("start_wall"), "state": "recording",
                         "parse_errors": row.get("parse_errors") or 0, "config": None, "resumes": [],
                         "meta_rebuilt": str(exc)}
@@ -525,6 +539,14 @@ def _dive_in(raw: bytes) -> str | None:
         return None
     dive = doc.get("dive") if isinstance(doc, dict) else None
     return dive if is_dive_id(dive) else None
+
+
+def _glider_of_csv(path: Path) -> str | None:
+    """The glider of the first complete row of a ``telemetry.csv`` (a dive folder whose meta.json is lost)."""
+    with path.open(newline="", encoding="utf-8") as f:
+        rows = csv.reader(f)
+        header, first = next(rows, None), next(rows, None)
+    return first[header.index("glider")] if header and first and "glider" in header else None
 
 
 def _glider_in(key: str) -> str | None:

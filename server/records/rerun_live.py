@@ -254,7 +254,9 @@ class RerunWorker:
     live
         Where the streams go besides their ``.rrd`` (:class:`RerunLive`, started).
     period_s
-        How often waiting rows are sent, s.
+        How often waiting rows are sent, s, with few dives open; with many, every ``0.05 s x open dives`` (5 s
+        for 100): Rerun's cost is per call (~0.14 ms per signal and dive, whatever the rows), so the calls per
+        second stay bounded (~400) as the fleet grows, and a big fleet's live view lags more.
     """
 
     def __init__(self, live: RerunLive, period_s: float = 1.0, capacity: int = 100_000) -> None:
@@ -318,7 +320,7 @@ class RerunWorker:
             if time.monotonic() >= next_send:
                 for dive in list(self._rows):
                     self._send(dive)
-                next_send = time.monotonic() + self.period_s
+                next_send = time.monotonic() + max(self.period_s, 0.05 * len(self._streams))
 
     def _do(self, kind: str, dive: str, *args: Any) -> None:
         try:

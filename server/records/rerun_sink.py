@@ -124,17 +124,23 @@ class RerunSink:
         unknown = [s for s in scalars if s not in SCALARS] + [s for s in vectors if s not in VECTORS]
         if unknown:
             raise ValueError(f"unknown signals {unknown}")
+        # The time columns of every signal with a value at every time are built once (a third of the cost of
+        # a send is building them: the live recorder sends each signal of each dive every second).
+        every = _time_columns(t_s, wall_time)
         for signal, data in scalars.items():
             keep = np.isfinite(data)
-            if keep.any():
-                self._send(rerun_path(glider, signal), t_s[keep], wall_time[keep], data[keep])
+            if keep.all():
+                self._send(rerun_path(glider, signal), every, data)
+            elif keep.any():
+                self._send(rerun_path(glider, signal), _time_columns(t_s[keep], wall_time[keep]), data[keep])
         for signal, data in vectors.items():
             if data.ndim != 2 or data.shape[1] == 0:
                 continue
             keep = np.isfinite(data).any(axis=1)
             if keep.any():
                 self._announce(glider, signal, data.shape[1])
-                self._send(rerun_path(glider, signal), t_s[keep], wall_time[keep], data[keep])
+                times = every if keep.all() else _time_columns(t_s[keep], wall_time[keep])
+                self._send(rerun_path(glider, signal), times, data[keep])
 
     def log_texts_batch(self, glider: str, t_s: Sequence[float], wall_time: Sequence[float],
                         texts: Sequence[str], levels: Sequence[str]) -> None:
@@ -149,8 +155,8 @@ class RerunSink:
         self.rec.set_time(SIM_TIME, duration=float(t_s))
         self.rec.set_time(WALL_TIME, timestamp=float(wall_time))
 
-    def _send(self, path: str, t_s: np.ndarray, wall: np.ndarray, data: np.ndarray) -> None:
-        self.rec.send_columns(path, indexes=_time_columns(t_s, wall), columns=rr.Scalars.columns(scalars=data))
+    def _send(self, path: str, times: list[rr.TimeColumn], data: np.ndarray) -> None:
+        self.rec.send_columns(path, indexes=times, columns=rr.Scalars.columns(scalars=data))
 
     def _announce(self, glider: str, signal: str, count: int) -> None:
         """Name the series of a vector signal (a1..an) once per glider and whenever n changes."""

@@ -131,28 +131,46 @@ def flatten(record: Telemetry, horizon: int = DEFAULT_HORIZON) -> list[object]:
     return _flatten(record, list_widths(horizon))
 
 
-@functools.cache
-def _plan(widths: tuple[tuple[str, int], ...]) -> tuple[tuple[tuple[str, ...], int | None], ...]:
-    """The leaf paths (split) and list widths of Telemetry, computed once per set of widths."""
-    return tuple((tuple(path.split(".")), width) for path, width in _walk(Telemetry, "", dict(widths)))
-
-
 def _flatten(record: Telemetry, widths: Mapping[str, int], truncate: bool = False) -> list[object]:
-    row: list[object] = []
-    for parts, width in _plan(tuple(sorted(widths.items()))):
-        value: Any = record
-        for part in parts:
-            value = None if value is None else getattr(value, part)  # inside a null object: empty cells
+    return _row_function(tuple(sorted(widths.items())), truncate)(record)
+
+
+def _fit(values: list[float] | None, width: int, path: str, truncate: bool) -> list[float | None]:
+    """A list field's cells: padded with empty cells to ``width``; a longer list refused or truncated."""
+    if values is None:
+        return [None] * width
+    n = len(values)
+    if n < width:
+        return [*values, *([None] * (width - n))]
+    if n > width:
+        if not truncate:
+            raise ValueError(f"{path} has {n} values but the CSV has {width} columns")
+        return values[:width]
+    return values
+
+
+@functools.cache
+def _row_function(widths: tuple[tuple[str, int], ...], truncate: bool) -> Any:
+    """``row(record) -> cells``, generated once per column set from the schema's leaf paths (``r.estimate.a``).
+
+    Why generated: the live recorder flattens every record of a fleet (1000 a second for 100 gliders) and a
+    loop over the leaf paths with ``getattr`` cost four times as much as one list display of the attributes.
+    The source is built only from the schema's own field names, never from data.
+    """
+    cells = []
+    for path, width in _walk(Telemetry, "", dict(widths)):
+        if not all(part.isidentifier() for part in path.split(".")):
+            raise RuntimeError(f"schema field {path!r} is not an identifier")
+        expr = "r"
+        for i, part in enumerate(path.split(".")):  # inside a null object (an optional sub-model): empty cells
+            expr = f"r.{part}" if i == 0 else f"(None if {expr} is None else {expr}.{part})"
         if width is None:
-            row.append(_cell(value))
-            continue
-        if len(value) > width:
-            if not truncate:
-                raise ValueError(f"{'.'.join(parts)} has {len(value)} values but the CSV has {width} columns")
-            value = value[:width]
-        row.extend(value)
-        row.extend([None] * (width - len(value)))
-    return row
+            cells.append(f"_cell({expr})")
+        else:
+            cells.append(f"*_fit({expr}, {width}, {path!r}, {truncate!r})")
+    namespace: dict[str, Any] = {"_cell": _cell, "_fit": _fit}
+    exec(f"def row(r):\n    return [{', '.join(cells)}]\n", namespace)
+    return namespace["row"]
 
 
 class TelemetryCsvWriter:

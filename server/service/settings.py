@@ -48,6 +48,7 @@ class Settings(BaseSettings):
                                      description="names (no port) accepted in Host and in a stream's Origin")
     max_gliders: int = Field(1024, ge=1, le=100_000, description="gliders the fleet view keeps at most")
     prune_after_s: float = Field(300.0, gt=0.0, description="forget a glider without liveliness or messages, s")
+    record: bool = Field(True, description="record every dive into the data folder (glider serve, glider up)")
     data: Path = Field(Path("glider-data"), description="the recorder's data folder (catalog.sqlite, dives/)")
     rerun: str | None = Field(None, description="Rerun live: off|serve|spawn|connect URL (default per command)")
     rerun_grpc_port: int = Field(9876, ge=1, le=65535, description="Rerun gRPC port (--rerun serve, spawn)")

@@ -57,7 +57,7 @@ def test_every_dive_of_a_fleet_is_recorded_whole_and_its_rrd_equals_the_csv(buse
     from server.vehicle.runtime import VehicleOptions, start_fleet
 
     rec_bus, veh_bus = buses
-    recorder = start_recorder(rec_bus, tmp_path)
+    recorder = start_recorder(rec_bus, tmp_path, end_grace_s=0.3)
     fleet = start_fleet(veh_bus, ["ra", "rb"], speed=4.0, seed=5,
                         options=VehicleOptions(max_depth_m=1.5, surface_m=0.5))
     try:
@@ -65,6 +65,7 @@ def test_every_dive_of_a_fleet_is_recorded_whole_and_its_rrd_equals_the_csv(buse
     finally:
         fleet.stop()
     wait_for(lambda: recorder.counts["received"] == recorder.counts["written"] + recorder.counts["outside_dive"])
+    wait_for(lambda: not recorder._open, 20.0, "every dive's end event")  # closed only by their end events
     recorder.stop()
 
     dives = recorder.catalog.dives()
