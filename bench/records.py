@@ -94,6 +94,15 @@ def _children(pid: int) -> list[int]:
     return out
 
 
+def proc_cpu_s(pid: int) -> float:
+    """utime + stime of ``pid`` alone, s (0 if it is gone)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / TICKS
+
+
 def tree_cpu_s(pid: int) -> float:
     """utime + stime of ``pid`` and its live descendants, s."""
     total = 0.0
@@ -128,15 +137,16 @@ def run_case(recording: bool, n: int, duration_s: float, data: Path, rerun: str 
                                 str(duration_s)], stdout=subprocess.PIPE, text=True, env=env)
         assert pub.stdout is not None
         assert pub.stdout.readline().strip() == "putting"
-        cpu0, t0 = tree_cpu_s(server.pid), time.monotonic()
+        cpu0, main0, t0 = tree_cpu_s(server.pid), proc_cpu_s(server.pid), time.monotonic()
         result = json.loads(pub.stdout.readline())
-        cpu1, t1 = tree_cpu_s(server.pid), time.monotonic()
+        cpu1, main1, t1 = tree_cpu_s(server.pid), proc_cpu_s(server.pid), time.monotonic()
         pub.wait(30)
         time.sleep(4.0)  # the recorder's end grace (3 s): every dive closes as ended
     finally:
         os.killpg(server.pid, signal.SIGTERM)
         server.wait(60)
     case: dict[str, Any] = {"recording": recording, "cpu_cores": (cpu1 - cpu0) / (t1 - t0), "seconds": t1 - t0,
+                            "service_process_cpu_cores": (main1 - main0) / (t1 - t0),
                             "published": result["published"]}
     if recording:
         rows = 0
