@@ -30,7 +30,7 @@ from server.service.fleet import FleetView
 from server.service.guards import HostCheck
 from server.service.helm import Helm
 from server.service.history import ChangeHistory, ChangeRecord
-from server.service.routes import alarms, commands, docs, gliders, health, helm, history, streams
+from server.service.routes import alarms, commands, dives, docs, gliders, health, helm, history, streams
 from server.service.settings import Settings
 
 log = logging.getLogger(__name__)
@@ -130,6 +130,7 @@ def create_app(
     app.include_router(helm.writes)
     for router in routers:
         app.include_router(router)
+    app.include_router(dives.fallback_router)  # /api/rerun when no recorder router answered it first
     app.include_router(docs.swagger_router(app, settings.web_dir))
     app.add_middleware(BodyLimit)
     if settings.cors_origins:  # e.g. the Rerun web viewer's origin, to fetch recordings served here

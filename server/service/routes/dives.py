@@ -28,6 +28,18 @@ DiveName = Annotated[str, Path(pattern=DIVE_ID_RE.pattern, description="a dive i
 _404: dict[int | str, dict[str, Any]] = {404: {"description": "unknown dive, or the dive has no such file"}}
 
 
+RERUN_OFF: dict[str, Any] = {"mode": "off", "grpc_url": None, "viewer_url": None, "running": False, "error": None}
+
+# ``/api/rerun`` of a service without a recorder (the app includes it after the recorder's own routers, so that a
+# recorder's answer wins): the panel asks it on every load.
+fallback_router = APIRouter(tags=["dives"])
+
+
+@fallback_router.get("/api/rerun", summary="Rerun live: off (this service records nothing)")
+def rerun_off() -> dict[str, Any]:
+    return RERUN_OFF
+
+
 def router_for(archive: DiveArchive, history: ChangeHistory,
                rerun_info: Callable[[], dict[str, Any]] | None = None) -> APIRouter:
     """The router over one data folder's ``archive``; ``history`` gives each dive's changes; ``rerun_info``
@@ -83,6 +95,5 @@ def router_for(archive: DiveArchive, history: ChangeHistory,
 
     @router.get("/api/rerun", summary="Rerun live: mode, gRPC URL and web viewer link (null when off)")
     def get_rerun() -> dict[str, Any]:
-        return rerun_info() if rerun_info is not None else {"mode": "off", "grpc_url": None, "viewer_url": None,
-                                                              "running": False, "error": None}
+        return rerun_info() if rerun_info is not None else RERUN_OFF
     return router
