@@ -53,14 +53,19 @@ def free_port() -> int:
 
 # --- the publisher process ------------------------------------------------------------------------------------
 def publish(endpoint: str, n: int, duration_s: float) -> int:
-    from server.bus import ZenohOptions, declare_json_publisher, open_session
+    import zenoh
+
+    from server.bus import JSON, ZenohOptions, open_session
     from server.schema import DiveEvent, event_key, telemetry_key
 
     doc = json.loads((ROOT / "tests" / "fixtures" / "telemetry.json").read_text())
     gliders = [f"b{i:03d}" for i in range(n)]
     dives = {g: f"{g}-bench-{int(time.time())}" for g in gliders}
     with open_session(ZenohOptions(connect=(endpoint,))) as session:
-        pubs = {g: declare_json_publisher(session, telemetry_key(g)) for g in gliders}
+        # Blocking congestion control: what the bench counts as published has left this process, so a
+        # record missing on disk is the recorder's loss, not the transmit queue's (the vehicles' default drops)
+        pubs = {g: session.declare_publisher(telemetry_key(g), encoding=JSON,
+                                             congestion_control=zenoh.CongestionControl.BLOCK) for g in gliders}
         time.sleep(2.0)  # the service's subscriptions reach this session
         for g in gliders:
             session.put(event_key(g), DiveEvent(glider=g, t_s=0.0, wall_time=time.time(), phase="start",
@@ -149,15 +154,16 @@ def run_case(recording: bool, n: int, duration_s: float, data: Path, rerun: str 
                             "service_process_cpu_cores": (main1 - main0) / (t1 - t0),
                             "published": result["published"]}
     if recording:
-        rows = 0
+        rows = gaps = 0
         states: dict[str, int] = {}
         for meta_path in (data / "dives").glob("*/meta.json"):
             meta = json.loads(meta_path.read_text())
             states[meta["state"]] = states.get(meta["state"], 0) + 1
+            gaps += meta["lost"]
             with (meta_path.parent / "telemetry.csv").open(newline="") as f:
                 rows += sum(1 for _ in csv.reader(f)) - 1
         status = json.loads((data / "recorder.json").read_text())
-        case |= {"written": rows, "lost": result["published"] - rows, "dives": states,
+        case |= {"written": rows, "lost": result["published"] - rows, "lost_in_seq_gaps": gaps, "dives": states,
                  "flush_lag_ms_p50": status["flush_lag_s"]["p50"] * 1e3,
                  "flush_lag_ms_p99": status["flush_lag_s"]["p99"] * 1e3,
                  "flush_lag_ms_max": status["flush_lag_s"]["max"] * 1e3, "flush_lag_n": status["flush_lag_s"]["n"],

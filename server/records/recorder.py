@@ -7,9 +7,9 @@ block); one writer thread does everything else, on this **flush schedule**:
   their dive's files and hands them to the operating system (``flush``): a record put on the bus is on disk
   (in the page cache: it survives a kill of this process) at most ~0.1 s plus one cycle's work after it
   arrives, well inside the promised 0.2 s (the put -> flushed delay is measured, :meth:`Recorder.stats`);
-* every ``meta_period_s`` (2 s) it rewrites the ``meta.json`` of each dive that changed (atomically) and its
-  catalog row (what the CSV says is recounted from it after a crash; only parse errors of the last 2 s can be
-  missing then);
+* every ``meta_period_s`` (5 s, the dives' turns spread) it rewrites the ``meta.json`` of each dive that
+  changed (atomically) and its catalog row (what the CSV says is recounted from it after a crash; only parse
+  errors of the last 5 s can be missing then);
 * Rerun has a thread of its own (:class:`server.records.rerun_live.RerunWorker`), so that opening a stream or
   sending to it never delays a CSV row: it sends each dive's new rows column-wise every ``rerun_period_s``
   (1 s, up to 0.05 s x open dives for a big fleet: one ``send_columns`` per signal and dive; Rerun's cost is per
@@ -79,6 +79,7 @@ _bad_input = bus.RateLimitedLog(log)
 
 LOCK_FILE = "recorder.lock"
 STATUS_FILE = "recorder.json"
+STATUS_PERIOD_S = 2.0  # closing ended or idle dives and rewriting recorder.json
 _TEL, _EV, _CHANGE, _CONFIG = "telemetry", "event", "change", "config"
 
 
@@ -109,7 +110,7 @@ class RecorderOptions:
     """
 
     flush_period_s: float = 0.1
-    meta_period_s: float = 2.0
+    meta_period_s: float = 5.0
     rerun_period_s: float = 1.0
     end_grace_s: float = 3.0
     idle_close_s: float = 300.0
@@ -167,6 +168,7 @@ class Recorder:
         self._lags: collections.deque[float] = collections.deque(maxlen=200_000)
         self._flushed_times: list[float] = []  # wall_time (put time) of each row written this cycle
         self.counts: collections.Counter[str] = collections.Counter()
+        self._next_status = 0.0
         self.started_wall = time.time()
 
     # --- life cycle ---------------------------------------------------------------------------------------
@@ -256,7 +258,7 @@ class Recorder:
             except Exception:  # a bug here must not end the recording of every other dive
                 log.exception("recorder cycle failed; going on")
             if now >= next_meta:
-                next_meta = now + o.meta_period_s
+                next_meta = now + STATUS_PERIOD_S
 
     def _cycle(self, now: float, meta: bool = False, final: bool = False) -> None:
         rows: dict[str, list[Telemetry]] = collections.defaultdict(list)
@@ -288,7 +290,9 @@ class Recorder:
                     self._close(dive, "ended")
                 elif now - d.last_seen >= self.options.idle_close_s:
                     self._close(dive, "interrupted", f"no message for {self.options.idle_close_s:g} s")
-            self._write_status()
+            if final or now >= self._next_status:  # the percentiles sort the last 200,000 delays: not too often
+                self._write_status()
+                self._next_status = now + 5 * STATUS_PERIOD_S
 
     def _write_pending(self, rows: dict[str, list[Telemetry]]) -> None:
         for dive, recs in rows.items():

@@ -267,6 +267,8 @@ class RerunWorker:
         self._ops: queue.Queue[tuple[Any, ...]] = queue.Queue(capacity)
         self._streams: dict[str, tuple[rr.RecordingStream, RerunSink, str]] = {}
         self._rows: dict[str, list[Any]] = {}
+        self._incoming: dict[str, list[Any]] = {}  # rows handed over since the last send, under _lock
+        self._lock = threading.Lock()
         self.dropped = 0
         self.errors = 0
         self._thread = threading.Thread(target=self._run, name="rerun-worker", daemon=True)
@@ -285,7 +287,9 @@ class RerunWorker:
         self._put("open", dive, glider, rrd_path, replay_csv)
 
     def rows(self, dive: str, records: Sequence[Any]) -> None:
-        self._put("rows", dive, list(records))
+        """Hand rows over (under a lock, without waking the thread: it takes them at its next send)."""
+        with self._lock:
+            self._incoming.setdefault(dive, []).extend(records)
 
     def event(self, dive: str, event: Any) -> None:
         self._put("event", dive, event)
@@ -318,8 +322,10 @@ class RerunWorker:
             if op is not None:
                 self._do(*op)
             if time.monotonic() >= next_send:
+                self._take_incoming()
                 for dive in list(self._rows):
-                    self._send(dive)
+                    if dive in self._streams:  # rows of a dive whose "open" is still queued wait for it
+                        self._send(dive)
                 next_send = time.monotonic() + max(self.period_s, 0.05 * len(self._streams))
 
     def _do(self, kind: str, dive: str, *args: Any) -> None:
@@ -336,21 +342,25 @@ class RerunWorker:
                     records = list(read_telemetry_csv(replay_csv))
                     if records:
                         sink.log_telemetry_batch(records)
-            elif kind == "rows":
-                if dive in self._streams:
-                    self._rows.setdefault(dive, []).extend(args[0])
             elif kind == "event" and dive in self._streams:
                 self._streams[dive][1].log_event(args[0])
             elif kind == "text" and dive in self._streams:
                 rec, sink, glider = self._streams[dive]
                 sink.log_text(glider, *args)
             elif kind == "close" and dive in self._streams:
+                self._take_incoming()
                 self._send(dive)
                 rec = self._streams.pop(dive)[0]
                 end_stream(rec)
         except Exception as exc:  # a view's failure must never stop the recorder
             self.errors += 1
             log.warning("rerun: %s of dive %s failed: %r", kind, dive, exc)
+
+    def _take_incoming(self) -> None:
+        with self._lock:
+            incoming, self._incoming = self._incoming, {}
+        for dive, rows in incoming.items():
+            self._rows.setdefault(dive, []).extend(rows)
 
     def _send(self, dive: str) -> None:
         rows = self._rows.pop(dive, None)
