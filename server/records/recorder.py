@@ -1,7 +1,10 @@
 """The dive recorder: every dive of every glider on the bus into ``<data>/dives/<dive>/`` and the catalog.
 
-Threads: Zenoh callbacks only copy the payload into one bounded :class:`server.bus.Inbox` (never parse, never
-block); one writer thread does everything else, on this **flush schedule**:
+Threads: telemetry and events wait in two bounded Zenoh ring channels (``zenoh.handlers.RingChannel``: no
+Python runs on Zenoh's threads for them, which under a fleet's 1000 messages a second would take the GIL from
+the writer 1000 times a second; when full the oldest go, which the dive's seq gaps then show); changes and
+config answers come through a small :class:`server.bus.Inbox`. One writer thread does everything else, on
+this **flush schedule**:
 
 * every ``flush_period_s`` (0.1 s) it drains the inbox, parses each message, appends the rows and events to
   their dive's files and hands them to the operating system (``flush``): a record put on the bus is on disk
@@ -80,7 +83,7 @@ _bad_input = bus.RateLimitedLog(log)
 LOCK_FILE = "recorder.lock"
 STATUS_FILE = "recorder.json"
 STATUS_PERIOD_S = 2.0  # closing ended or idle dives and rewriting recorder.json
-_TEL, _EV, _CHANGE, _CONFIG = "telemetry", "event", "change", "config"
+_CHANGE, _CONFIG = "change", "config"
 
 
 class RecorderBusy(RuntimeError):
@@ -104,7 +107,8 @@ class RecorderOptions:
     idle_close_s
         A dive whose glider has sent nothing for this long is closed ``interrupted``, s.
     inbox
-        Messages waiting for the writer thread beyond this many are dropped (and counted).
+        Telemetry (and, apart, events) waiting for the writer thread beyond this many: the oldest are dropped
+        (they show as gaps in their dive).
     query_config
         Ask each new dive's vehicle for its configuration (``glider/<id>/config``) for ``meta.json``.
     """
@@ -114,7 +118,7 @@ class RecorderOptions:
     rerun_period_s: float = 1.0
     end_grace_s: float = 3.0
     idle_close_s: float = 300.0
-    inbox: int = 500_000
+    inbox: int = 100_000
     query_config: bool = True
 
     def __post_init__(self) -> None:
@@ -156,7 +160,7 @@ class Recorder:
         self.rerun = rerun
         self.options = options if options is not None else RecorderOptions()
         self._rerun: RerunWorker | None = None
-        self._inbox: bus.Inbox[tuple[str, str, Any]] = bus.Inbox(self.options.inbox)
+        self._inbox: bus.Inbox[tuple[str, str, Any]] = bus.Inbox(10_000)  # changes and config answers
         self._open: dict[str, _OpenDive] = {}
         self._current: dict[str, str] = {}  # glider -> its dive being recorded
         self._pending_errors: collections.Counter[str] = collections.Counter()  # dive -> not yet in its meta
@@ -179,10 +183,9 @@ class Recorder:
         self.recover()
         if self.rerun is not None:
             self._rerun = RerunWorker(self.rerun, self.options.rerun_period_s)
-        tel = lambda s: self._inbox.offer((_TEL, str(s.key_expr), (bus.payload_bytes(s), time.time())))  # noqa: E731
-        ev = lambda s: self._inbox.offer((_EV, str(s.key_expr), bus.payload_bytes(s)))  # noqa: E731
-        self._subs = [self.session.declare_subscriber(ALL_TELEMETRY, tel),
-                      self.session.declare_subscriber(ALL_EVENTS, ev)]
+        ring = zenoh.handlers.RingChannel
+        self._subs = [self.session.declare_subscriber(ALL_TELEMETRY, ring(self.options.inbox)),
+                      self.session.declare_subscriber(ALL_EVENTS, ring(self.options.inbox))]
         self._thread = threading.Thread(target=self._run, name="recorder", daemon=True)
         self._thread.start()
         log.info("recording every dive into %s", self.data_dir / DIVES_DIR)
@@ -190,18 +193,18 @@ class Recorder:
 
     def stop(self) -> None:
         """Write what is waiting, close every open dive (``interrupted`` unless it ended) and let go."""
-        for sub in self._subs:
-            try:
-                sub.undeclare()
-            except zenoh.ZError:
-                pass
-        self._subs = []
         self._stop.set()
         if self._thread is not None:
             self._thread.join(30)
             self._thread = None
         self._configs.shutdown(wait=False, cancel_futures=True)
         self._cycle(time.monotonic(), final=True)
+        for sub in self._subs:
+            try:
+                sub.undeclare()
+            except zenoh.ZError:
+                pass
+        self._subs = []
         for dive in list(self._open):
             self._close(dive, "interrupted", "the recorder stopped while the dive went on")
         if self._rerun is not None:
@@ -262,14 +265,23 @@ class Recorder:
 
     def _cycle(self, now: float, meta: bool = False, final: bool = False) -> None:
         rows: dict[str, list[Telemetry]] = collections.defaultdict(list)
+        tel, ev = (self._subs or (None, None))[:2]
+        for key, raw in _drain(tel):
+            try:
+                self._on_telemetry(key, raw, rows)
+            except OSError as exc:  # a dive folder that cannot be made: counted, the others go on
+                _bad_input.warning("write", "recorder: could not open a dive for %s: %s", key, exc)
+                self.counts["write_errors"] += 1
+        self._write_pending(rows)
+        for key, raw in _drain(ev):  # after the rows: a dive's end event comes after its last row
+            try:
+                self._on_event(key, raw)
+            except (OSError, ValueError) as exc:
+                _bad_input.warning("write", "recorder: could not write an event of %s: %s", key, exc)
+                self.counts["write_errors"] += 1
         for kind, key, payload in self._inbox.drain():
             try:
-                if kind == _TEL:
-                    self._on_telemetry(key, payload, rows)
-                elif kind == _EV:
-                    self._write_pending(rows)  # keep rows and events in their order of arrival
-                    self._on_event(key, payload)
-                elif kind == _CHANGE:
+                if kind == _CHANGE:
                     self._on_change(payload)
                 elif kind == _CONFIG:
                     self._on_config(*payload)
@@ -306,8 +318,7 @@ class Recorder:
             self._flushed_times.extend(r.wall_time for r in recs)
         rows.clear()
 
-    def _on_telemetry(self, key: str, payload: tuple[bytes, float], rows: dict[str, list[Telemetry]]) -> None:
-        raw, _ = payload
+    def _on_telemetry(self, key: str, raw: bytes, rows: dict[str, list[Telemetry]]) -> None:
         self.counts["received"] += 1
         try:
             glider = glider_of_key(key)
@@ -533,6 +544,19 @@ class Recorder:
         self.catalog.upsert_dive(folder.name, **catalog_fields(doc))
         log.warning("dive %s was left recording by a crash: marked interrupted (%d rows; %s)", folder.name,
                     doc.get("rows", 0), "; ".join(notes) or "no .rrd")
+
+
+def _drain(sub: Any, limit: int = 50_000) -> list[tuple[str, bytes]]:
+    """What waits in a subscriber's channel (at most ``limit`` per cycle: the flush must come round)."""
+    out: list[tuple[str, bytes]] = []
+    if sub is None:
+        return out
+    for _ in range(limit):
+        sample = sub.try_recv()
+        if sample is None:
+            break
+        out.append((str(sample.key_expr), bus.payload_bytes(sample)))
+    return out
 
 
 def _dive_in(raw: bytes) -> str | None:
