@@ -142,8 +142,7 @@ def run(args: argparse.Namespace) -> int:
     session = open_bus("record", zenoh_options_from_args(args))
     if session is None:
         return 2
-    with session, recording(session, settings, args.default_rerun) as rec:
+    with session, recording(session, settings, args.default_rerun):
         print(f"glider record: recording every dive into {Path(settings.data).resolve()}", flush=True)
         stop.wait()
-        del rec
     return 0
