@@ -23,10 +23,13 @@ import rerun as rr
 import rerun.blueprint as rrb
 from numpy.typing import ArrayLike
 
-from server.schema import AckEvent, DiveEvent, Event, NoticeEvent, Telemetry, rerun_path
+from server.schema import U_MAX_M, AckEvent, DiveEvent, Event, NoticeEvent, Telemetry, rerun_path
 
 SIM_TIME = "sim_time"
 WALL_TIME = "wall_time"
+
+# The MPC's status as a number, so that holds show on a plot beside the solve time.
+MPC_STATUS_CODE = {"solved": 0.0, "held": 1.0, "off": 2.0}
 
 # signal (entity leaf under /glider/<id>/) -> how to read it from a record. Scalars only; a/b are below.
 SCALARS: dict[str, Callable[[Telemetry], float | None]] = {
@@ -47,6 +50,7 @@ SCALARS: dict[str, Callable[[Telemetry], float | None]] = {
     "w2": lambda t: t.w2,
     "mpc/solve_us": lambda t: t.mpc.solve_us,
     "mpc/cost": lambda t: t.mpc.cost,
+    "mpc/status_code": lambda t: MPC_STATUS_CODE[t.mpc.status],
 }
 VECTORS: dict[str, Callable[[Telemetry], list[float]]] = {
     "estimate/a": lambda t: t.estimate.a,
@@ -191,14 +195,17 @@ def _glider_tab(glider: str) -> rrb.Container:
     def p(signal: str) -> str:
         return rerun_path(glider, signal)
 
-    def series(name: str, signals: Iterable[str]) -> rrb.TimeSeriesView:
-        return rrb.TimeSeriesView(name=name, origin=p("").rstrip("/"), contents=[p(s) for s in signals])
+    def series(name: str, signals: Iterable[str], **kw: object) -> rrb.TimeSeriesView:
+        return rrb.TimeSeriesView(name=name, origin=p("").rstrip("/"), contents=[p(s) for s in signals],
+                                  **kw)  # type: ignore[arg-type]
 
     return rrb.Vertical(
         rrb.Horizontal(
             series("heading: yaw, reference, prediction (rad)",
                    ["yaw_rad", "ref_yaw_rad", "estimate/pred_yaw_rad"]),
-            series("input y_G (m)", ["u_m"]),
+            # the axis spans the moving mass's travel, |y_G| <= U_MAX_M (Eq. 33): the plot's edges are its limits
+            series("input y_G (m), axis = limits of Eq. 33", ["u_m"],
+                   axis_y=rrb.ScalarAxis(range=(-U_MAX_M, U_MAX_M), zoom_lock=True)),
         ),
         rrb.Horizontal(
             series("estimate a1..an (Eq. 23)", ["estimate/a"]),
@@ -206,10 +213,11 @@ def _glider_tab(glider: str) -> rrb.Container:
             series("prediction error (rad)", ["estimate/err_rad"]),
         ),
         rrb.Horizontal(
-            series("roll, pitch (rad)", ["roll_rad", "pitch_rad"]),
+            series("attitude: roll, pitch (rad)", ["roll_rad", "pitch_rad"]),
             series("depth (m)", ["depth_m"]),
             series("net buoyancy (N)", ["buoyancy_n"]),
             series("MPC solve time (us)", ["mpc/solve_us"]),
+            series("MPC status (0 solved, 1 held, 2 off)", ["mpc/status_code"]),
         ),
         rrb.TextLogView(name="events", origin=p(EVENTS)),
         row_shares=[3, 2, 2, 1],

@@ -100,6 +100,8 @@ def test_every_dive_of_a_fleet_is_recorded_whole_and_its_rrd_equals_the_csv(buse
            if v is not None and len(v)}
     assert set(got) == set(by_t)
     assert all(got[t] == by_t[t].yaw_rad for t in by_t)
+    status = frame[f"/glider/{longest['glider']}/mpc/status_code:Scalars:scalars"].dropna()
+    assert {v[0] for v in status} <= {0.0, 1.0, 2.0} and len(status) == len(by_t)
     depth = f"/glider/{longest['glider']}/depth_m:Scalars:scalars"
     assert all(v[0] == by_t[round(t.total_seconds(), 6)].depth_m
                for t, v in zip(frame["sim_time"], frame[depth], strict=True) if v is not None and len(v))
