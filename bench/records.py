@@ -127,7 +127,8 @@ def tree_cpu_s(pid: int) -> float:
 def run_case(recording: bool, n: int, duration_s: float, data: Path, rerun: str = "serve") -> dict[str, Any]:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     port = free_port()
-    env = {k: v for k, v in os.environ.items() if not k.startswith("GLIDER_")} | {"GLIDER_TOKEN": "bench"}
+    env = {k: v for k, v in os.environ.items() if not k.startswith("GLIDER_")}
+    env["GLIDER_TOKEN"] = "bench-token-0123456789"
     args = [GLIDER_BIN, "--log-level", "WARNING", "serve", "--port", str(port), "--zenoh-listen", endpoint]
     args += (["--data", str(data), "--rerun", rerun, "--rerun-grpc-port", str(free_port()), "--rerun-web-port",
               str(free_port())] if recording else ["--no-record"])

@@ -77,7 +77,8 @@ def test_glider_serve_takes_the_token_from_the_environment(tmp_path: Path) -> No
     port = free_port()
     args = [GLIDER, "serve", "--port", str(port), "--zenoh-listen", f"tcp/127.0.0.1:{free_port()}"]
     proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
-                            env={**os.environ, "GLIDER_TOKEN": "from-the-environment", "GLIDER_DATA": str(tmp_path)},
+                            env={**os.environ, "GLIDER_TOKEN": "from-the-environment",
+                                 "GLIDER_DATA": str(tmp_path)},
                             start_new_session=True)
     try:
         line = read_link(proc, GIVEN).group(0)

@@ -64,7 +64,7 @@ def folder(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]
         recorder.stop()  # da-2 stays open: interrupted
         app = create_app(Settings(token=TOKEN), session, history,  # type: ignore[arg-type]
                          routers=[router_for(DiveArchive(data, catalog), history)])
-        with TestClient(app) as client:
+        with TestClient(app, base_url="http://127.0.0.1") as client:
             yield {"client": client, "data": data, "catalog": catalog, "session": session}
 
 
@@ -147,7 +147,7 @@ def test_the_history_api_survives_a_restart_of_the_service(folder: dict[str, Any
         history = ChangeHistory(Catalog(path))
         history.append(**body)
         app = create_app(Settings(token=TOKEN), folder["session"], history)  # type: ignore[arg-type]
-        with TestClient(app) as client:
+        with TestClient(app, base_url="http://127.0.0.1") as client:
             seqs = [h["seq"] for h in client.get("/api/history").json()]
             glider = [h["seq"] for h in client.get("/api/gliders/da/history").json()]
         history.catalog.close()

@@ -10,7 +10,7 @@ from pathlib import Path
 import httpx2 as httpx
 import pytest
 from support import free_port, wait_for
-from test_api_cli import GLIDER, read_link
+from test_api_cli import GIVEN, GLIDER, read_link
 
 from server.records.rerun_live import RerunOptions, parse_rerun_arg
 
@@ -32,7 +32,8 @@ def listening(port: int) -> list[str]:
 
 
 def start_up(data: Path, port: int, grpc: int, web: int) -> subprocess.Popen[str]:
-    env = {k: v for k, v in os.environ.items() if not k.startswith("GLIDER_")} | {"GLIDER_TOKEN": "cli-token"}
+    env = {k: v for k, v in os.environ.items() if not k.startswith("GLIDER_")}
+    env["GLIDER_TOKEN"] = "cli-token-0123456789"
     return subprocess.Popen([GLIDER, "up", "--port", str(port), "--data", str(data), "--rerun-grpc-port",
                              str(grpc), "--rerun-web-port", str(web),
                              "--zenoh-listen", f"tcp/127.0.0.1:{free_port()}"],
@@ -44,9 +45,9 @@ def test_glider_up_serves_rerun_on_loopback_and_keeps_its_dives_and_history_acro
     port, grpc, web = free_port(), free_port(), free_port()
     proc = start_up(tmp_path, port, grpc, web)
     url = f"http://127.0.0.1:{port}"
-    auth = {"Authorization": "Bearer cli-token"}
+    auth = {"Authorization": "Bearer cli-token-0123456789"}
     try:
-        read_link(proc)
+        read_link(proc, GIVEN)
         with httpx.Client(base_url=url, timeout=10.0) as http:
             info = http.get("/api/rerun").json()
             assert info["mode"] == "serve" and info["running"], info
@@ -65,7 +66,7 @@ def test_glider_up_serves_rerun_on_loopback_and_keeps_its_dives_and_history_acro
         wait_for(lambda: not listening(grpc) and not listening(web), 10.0, "the rerun server to die with us")
 
         proc = start_up(tmp_path, port, grpc, web)
-        read_link(proc)
+        read_link(proc, GIVEN)
         with httpx.Client(base_url=url, timeout=10.0) as http:
             old = http.get(f"/api/dives/{first['dive']}").json()
             assert old["dive"]["state"] == "interrupted" and old["meta"]["rows"] > 0

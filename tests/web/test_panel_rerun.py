@@ -34,7 +34,7 @@ def rerun_service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str
     with open_session(ZenohOptions(listen=(f"tcp/127.0.0.1:{free_port()}",))) as bus:
         catalog = Catalog(data / "catalog.sqlite")
         history = ChangeHistory(catalog)
-        app = create_app(Settings(token="t"), bus, history,  # type: ignore[arg-type]
+        app = create_app(Settings(token="panel-rerun-token-0123"), bus, history,  # type: ignore[arg-type]
                          routers=[router_for(DiveArchive(data, catalog), history, live.info)])
         server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
         thread = threading.Thread(target=lambda: asyncio.run(server.serve()), daemon=True)
