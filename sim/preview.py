@@ -1,0 +1,299 @@
+"""What-if preview of candidate MPC weights: the closed loop simulated forward from a glider's recorded state.
+
+For each candidate (w1, w2 of Eqs. 30-31, optionally a new reference heading) the vehicle's own
+:class:`control.autopilot.Autopilot` is stepped in closed loop over a span, on either
+
+* ``"arx"``: the glider's identified model, Eq. (23) with its current θ̂, started from its recorded history
+  (what the MPC itself believes; available for every glider), or
+* ``"sixdof"``: the six-DOF model of Eqs. (1)-(20) (a simulated glider only), started in the steady motion of
+  :func:`sim.linearize.trim` at the glider's net buoyancy and current y_G, on its heading and depth, so that the
+  operator sees how far the identified model is from the plant.
+
+Decisions (docs/operator.md, *Preview*):
+
+- **θ̂ frozen.** The preview's estimator starts at θ̂ and does not adapt. On the ARX plant this changes
+  nothing (the data fit θ̂ exactly, so RLS would not move it); on the six-DOF plant and on the real vehicle
+  the estimate goes on learning, which is part of the error the honesty test measures.
+- **Priming.** The Autopilot has no public way to set its past, so the last ``PRIME_STEPS`` recorded samples
+  are replayed through it in manual mode (the recorded command as the manual target): the MPC then starts with
+  the glider's Ψ(k) of Eq. (26). The manual slew starts from u = 0, so a history shorter than
+  ``u_max/du_max + n`` samples primes the past inputs only approximately (``Prediction.primed`` says so).
+- **Fixed point.** On the ARX plant, once the last ``n + 1`` outputs and inputs are constant to ``FIX_TOL_RAD``
+  and ``FIX_TOL_M`` the loop sits at its fixed point (the plant, θ̂ and the reference are time-invariant); the
+  rest of the span is that point, held, instead of more identical QP solves. The six-DOF run is always stepped
+  to the end.
+- **Figures** (:class:`Figures`): RMS heading error over the span and after ``transient_s``, settling into
+  ±``settle_tol_rad`` for good (``sim.metrics.settle_time_s``), overshoot past the reference, the work of the
+  inner mass over the span (Eqs. 44-46, ``control.energy``), and the time at the input or rate limit.
+
+Pure: no clock, no I/O; the six-DOF plant is noise-free (its ``rng`` draws nothing in a calm environment).
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from control.angles import nearest_equivalent, unwrap_next, wrap_pi
+from control.autopilot import Autopilot, AutopilotConfig
+from control.energy import inner_mass_work_j
+from control.mpc import MpcWeights
+from sim.environment import Environment
+from sim.linearize import trim
+from sim.metrics import rms, settle_time_s
+from sim.params import FloatArray, GliderParams
+from sim.plant import SimulatedGlider
+
+__all__ = ["PRIME_STEPS", "Candidate", "Figures", "Prediction", "PreviewStart", "SixDofStart", "figures",
+           "preview", "preview_many"]
+
+Plant = Literal["arx", "sixdof"]
+PRIME_STEPS = 64                  # > u_max/du_max = 50 steps of slew, plus the order
+FIX_TOL_RAD = 1e-9                # per-step change of y below which the ARX loop is at its fixed point
+FIX_TOL_M = 1e-12                 # ... and of u
+LIMIT_REL = 1e-9                  # |u| or |Δu| within this (relative) of its bound counts as "at the limit"
+_X, _Y, _Z, _PSI = 0, 1, 2, 8     # indices of the 12-state (sim.dynamics)
+
+
+@dataclass(frozen=True, slots=True)
+class PreviewStart:
+    """The glider now: its identified model, recorded past and settings.
+
+    Parameters
+    ----------
+    theta : tuple of float
+        θ̂ = [-a_1 … -a_n, b_1 … b_n] of Eq. (23), its current estimate.
+    yaw_rad : tuple of float
+        Measured yaw of the last records (wrapped or not), oldest first; the last is y(k), now.
+    u_m : tuple of float
+        The command of each of those records, m; the last, u(k), is held over [t_k, t_k + dt).
+    ref_yaw_rad : float
+        The reference in force, rad.
+    weights : MpcWeights
+        The weights in force (the baseline a preview is compared with).
+    """
+
+    theta: tuple[float, ...]
+    yaw_rad: tuple[float, ...]
+    u_m: tuple[float, ...]
+    ref_yaw_rad: float
+    weights: MpcWeights
+
+    def __post_init__(self) -> None:
+        if len(self.theta) < 2 or len(self.theta) % 2:
+            raise ValueError(f"theta must have even length 2n >= 2, got {len(self.theta)}")
+        if len(self.yaw_rad) != len(self.u_m) or not self.yaw_rad:
+            raise ValueError(f"need as many yaw samples as commands (>= 1), got {len(self.yaw_rad)}, "
+                             f"{len(self.u_m)}")
+        values = (*self.theta, *self.yaw_rad, *self.u_m, self.ref_yaw_rad)
+        if not all(math.isfinite(v) for v in values):
+            raise ValueError("theta, history and reference must be finite")
+
+    @property
+    def order(self) -> int:
+        return len(self.theta) // 2
+
+
+@dataclass(frozen=True, slots=True)
+class SixDofStart:
+    """What the six-DOF preview needs beyond :class:`PreviewStart`: net buoyancy (N), depth and position (m)."""
+
+    buoyancy_n: float
+    depth_m: float = 0.0
+    x_m: float = 0.0
+    y_m: float = 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class Candidate:
+    """One setting to preview: weights of Eqs. (30)-(31) and a reference (rad; None keeps the current one)."""
+
+    w1: float
+    w2: float
+    ref_yaw_rad: float | None = None
+
+    def __post_init__(self) -> None:
+        MpcWeights(self.w1, self.w2)  # the autopilot's own check (negative, non-finite, both zero)
+        if self.ref_yaw_rad is not None and not math.isfinite(self.ref_yaw_rad):
+            raise ValueError(f"ref_yaw_rad must be finite, got {self.ref_yaw_rad!r}")
+
+
+@dataclass(frozen=True, slots=True)
+class Figures:
+    """Figures of one predicted (or measured) span; NaN where undefined (e.g. never settles)."""
+
+    rms_err_rad: float        # RMS of wrap(y - r) over the span
+    rms_err_after_rad: float  # the same after the transient
+    settle_s: float           # into ±tol for good, from the start
+    overshoot_rad: float      # furthest past the reference, against the initial error's sign (>= 0)
+    energy_j: float           # Eq. (44) over the span's commands
+    limit_s: float            # time at |u| = u_max or |Δu| = du_max
+
+
+@dataclass(frozen=True, slots=True)
+class Prediction:
+    """The predicted span: ``t_s[i] = (i + 1) dt`` after now; ``yaw_rad`` unwrapped (continuous from the
+    current yaw), ``u_m`` the command decided at each of those steps."""
+
+    candidate: Candidate
+    plant: Plant
+    ref_yaw_rad: float
+    t_s: FloatArray
+    yaw_rad: FloatArray
+    u_m: FloatArray
+    figures: Figures
+    steps_solved: int   # closed-loop steps actually computed (the rest is the held fixed point)
+    primed: bool        # the autopilot's past inputs match the record (see the module docstring)
+
+
+def _unwrapped(yaw_rad: Sequence[float]) -> list[float]:
+    out = [float(yaw_rad[0])]
+    for v in yaw_rad[1:]:
+        out.append(unwrap_next(float(v), out[-1]))
+    return out
+
+
+def _primed_pilot(config: AutopilotConfig, start: PreviewStart, cand: Candidate, ref: float
+                  ) -> tuple[Autopilot, bool]:
+    """An autopilot with θ̂ frozen, its past replayed (manual mode), then switched to ``cand`` in auto."""
+    cfg = dataclasses.replace(config, order=start.order, theta0=tuple(start.theta), adapting=False,
+                              mode="manual", weights=start.weights)
+    pilot = Autopilot(cfg, ref_yaw_rad=start.ref_yaw_rad)
+    k0 = max(0, len(start.yaw_rad) - PRIME_STEPS)
+    u_lim = cfg.u_max_m
+    for y, u in zip(start.yaw_rad[k0:], start.u_m[k0:], strict=True):
+        pilot.set_manual(min(max(u, -u_lim), u_lim))
+        pilot.step(y)
+    primed = abs(pilot.u_m - start.u_m[-1]) <= 1e-12
+    pilot.set_weights(cand.w1, cand.w2)
+    pilot.set_reference(ref)
+    pilot.set_mode("auto")
+    return pilot, primed
+
+
+def preview(config: AutopilotConfig, start: PreviewStart, cand: Candidate, span_s: float, *,
+            plant: Plant = "arx", sixdof: SixDofStart | None = None, params: GliderParams | None = None,
+            transient_s: float = 30.0, settle_tol_rad: float = math.radians(1.0)) -> Prediction:
+    """Simulate the closed loop for one candidate over ``span_s`` (s) from ``start``.
+
+    Parameters
+    ----------
+    config : AutopilotConfig
+        The vehicle's autopilot configuration (horizon, bounds, blocking, backend); θ(0), order, mode and
+        adaptation are taken from ``start`` and the rules of the module docstring.
+    start : PreviewStart
+        The glider now.
+    cand : Candidate
+        The setting to preview.
+    span_s : float
+        How far ahead, s (> 0).
+    plant : {"arx", "sixdof"}
+        The identified model, or the six-DOF model (needs ``sixdof``).
+    sixdof : SixDofStart, optional
+        Buoyancy, depth and position for the six-DOF start.
+    params : GliderParams, optional
+        Six-DOF parameters (the paper's by default).
+    transient_s, settle_tol_rad : float
+        Start of the "after the transient" RMS, s; the settling band, rad.
+    """
+    if not (math.isfinite(span_s) and span_s > 0.0):
+        raise ValueError(f"span_s must be finite and > 0, got {span_s!r}")
+    if plant not in ("arx", "sixdof"):
+        raise ValueError(f"plant must be 'arx' or 'sixdof', got {plant!r}")
+    if plant == "sixdof" and sixdof is None:
+        raise ValueError("the six-DOF preview needs a SixDofStart")
+    dt = config.dt_s
+    steps = max(1, round(span_s / dt))
+    ref = wrap_pi(start.ref_yaw_rad if cand.ref_yaw_rad is None else cand.ref_yaw_rad)
+    pilot, primed = _primed_pilot(config, start, cand, ref)
+    yaw_hist = _unwrapped(start.yaw_rad)
+    if plant == "arx":
+        yaw, u, solved = _run_arx(pilot, start, yaw_hist, steps)
+    else:
+        assert sixdof is not None
+        yaw, u = _run_sixdof(pilot, start, sixdof, params or GliderParams(), yaw_hist[-1], steps, dt)
+        solved = steps
+    t = dt * np.arange(1, steps + 1)
+    ref_u = nearest_equivalent(ref, yaw_hist[-1])   # the reference as the controller tracks it
+    figs = figures(t, yaw, u, ref_u, yaw_hist[-1], start.u_m[-1], config, transient_s, settle_tol_rad)
+    return Prediction(cand, plant, ref, t, yaw, u, figs, solved, primed)
+
+
+def preview_many(config: AutopilotConfig, start: PreviewStart, candidates: Sequence[Candidate], span_s: float,
+                 **kwargs: object) -> list[Prediction]:
+    """:func:`preview` for each candidate, in order (keyword arguments as there)."""
+    return [preview(config, start, c, span_s, **kwargs) for c in candidates]  # type: ignore[arg-type]
+
+
+def _run_arx(pilot: Autopilot, start: PreviewStart, yaw_hist: list[float], steps: int
+             ) -> tuple[FloatArray, FloatArray, int]:
+    """Closed loop on Eq. (23) with θ̂; stops early at the fixed point (module docstring)."""
+    n = start.order
+    th = start.theta
+    a_neg, b = th[:n], th[n:]
+    # Ψ(k+1) = [y(k) … y(k-n+1), u(k) … u(k-n+1)]; a short record is padded with its oldest value (rest).
+    yp = list(reversed(yaw_hist[-n:])) + [yaw_hist[0]] * max(0, n - len(yaw_hist))
+    up = list(reversed(start.u_m[-n:])) + [start.u_m[0]] * max(0, n - len(start.u_m))
+    yaw, u = np.empty(steps), np.empty(steps)
+    calm = 0
+    for i in range(steps):
+        y = sum(a_neg[j] * yp[j] for j in range(n)) + sum(b[j] * up[j] for j in range(n))  # Eq. (23)
+        ui = pilot.step(y).u_m
+        calm = calm + 1 if abs(y - yp[0]) <= FIX_TOL_RAD and abs(ui - up[0]) <= FIX_TOL_M else 0
+        yp = [y, *yp[:-1]]
+        up = [ui, *up[:-1]]
+        yaw[i], u[i] = y, ui
+        if calm > n and i + 1 < steps:   # Ψ constant over n + 1 steps: the loop repeats itself
+            yaw[i + 1:], u[i + 1:] = y, ui
+            return yaw, u, i + 1
+    return yaw, u, steps
+
+
+def _run_sixdof(pilot: Autopilot, start: PreviewStart, s6: SixDofStart, params: GliderParams, yaw0: float,
+                steps: int, dt: float) -> tuple[FloatArray, FloatArray]:
+    """Closed loop on the six-DOF model from the steady motion at the current y_G (module docstring)."""
+    u0 = start.u_m[-1]
+    state = trim(params, s6.buoyancy_n, u0).copy()
+    state[_X], state[_Y], state[_Z], state[_PSI] = s6.x_m, s6.y_m, s6.depth_m, yaw0
+    glider = SimulatedGlider(params, Environment(buoyancy0_n=s6.buoyancy_n), np.random.default_rng(0), state,
+                             dt_s=dt)
+    glider.step(u0)   # u(k) is held over the interval that ends at the first predicted sample
+    yaw, u = np.empty(steps), np.empty(steps)
+    prev = yaw0
+    for i in range(steps):
+        y = unwrap_next(glider.measure().yaw_rad, prev)
+        ui = pilot.step(y).u_m
+        glider.step(ui)
+        yaw[i], u[i], prev = y, ui, y
+    return yaw, u
+
+
+def figures(t_s: FloatArray, yaw_rad: FloatArray, u_m: FloatArray, ref_yaw_rad: float, yaw0_rad: float,
+            u0_m: float, config: AutopilotConfig, transient_s: float = 30.0,
+            settle_tol_rad: float = math.radians(1.0)) -> Figures:
+    """Figures of a span (predicted or measured) after a start at ``yaw0_rad`` with command ``u0_m``.
+
+    ``yaw_rad`` unwrapped, ``ref_yaw_rad`` the reference as tracked (near ``yaw0_rad``); ``t_s`` from the
+    start (s). The energy (Eqs. 44-46) is that of ``[u0, u(1), …]``; the limits are ``config``'s.
+    """
+    err = np.array([wrap_pi(float(v)) for v in yaw_rad - ref_yaw_rad])
+    e0 = wrap_pi(yaw0_rad - ref_yaw_rad)
+    after = t_s >= min(transient_s, 0.5 * float(t_s[-1]))
+    sign = -1.0 if e0 > 0 else 1.0   # the step's direction: past the reference means err of the other sign
+    overshoot = max(0.0, float(np.max(sign * err))) if abs(e0) > settle_tol_rad else 0.0
+    uu = np.r_[u0_m, u_m]
+    du = np.diff(uu)
+    lim = 1.0 - LIMIT_REL
+    at_limit = (np.abs(u_m) >= config.u_max_m * lim) | (np.abs(du) >= config.du_max_m * lim)
+    return Figures(
+        rms_err_rad=rms(err),
+        rms_err_after_rad=rms(err[after]),
+        settle_s=settle_time_s(t_s, err, 0.0, settle_tol_rad),
+        overshoot_rad=overshoot,
+        energy_j=inner_mass_work_j(uu, dt_s=config.dt_s),
+        limit_s=float(np.count_nonzero(at_limit)) * config.dt_s,
+    )

@@ -1,0 +1,187 @@
+"""sim.preview: the what-if preview reproduces the closed loop it predicts, and is honest about the plant."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from control.angles import unwrap_next
+from control.arx import TABLE4_THETA, ArxPlant, paper_fs_zoh
+from control.autopilot import Autopilot, AutopilotConfig
+from control.energy import inner_mass_work_j
+from sim.environment import Environment
+from sim.linearize import trim
+from sim.params import GliderParams
+from sim.plant import SimulatedGlider
+from sim.preview import Candidate, PreviewStart, SixDofStart, figures, preview, preview_many
+
+DEG = math.pi / 180.0
+EXACT = paper_fs_zoh()
+EXACT_THETA = tuple(EXACT.theta.tolist())
+
+
+def _loop(pilot: Autopilot, plant: ArxPlant, steps: int) -> tuple[list[float], list[float]]:
+    ys, us = [], []
+    for _ in range(steps):
+        y = plant.yaw_rad
+        u = pilot.step(y).u_m
+        plant.step(u)
+        ys.append(y)
+        us.append(u)
+    return ys, us
+
+
+@pytest.mark.parametrize("preset", ["paper", "recommended"])
+def test_preview_on_the_exact_model_is_the_loop_that_follows(preset: str) -> None:
+    """A frozen autopilot on the plant θ̂ describes exactly: the preview equals what the loop then does."""
+    make = AutopilotConfig.paper if preset == "paper" else AutopilotConfig.recommended
+    cfg = make(theta0=EXACT_THETA, adapting=False)
+    pilot, plant = Autopilot(cfg, ref_yaw_rad=25 * DEG), ArxPlant(EXACT)
+    ys, us = _loop(pilot, plant, 200)                       # mid-turn: a transient is under way
+    start = PreviewStart(EXACT_THETA, tuple(math.remainder(y, 2 * math.pi) for y in ys), tuple(us), 25 * DEG,
+                         cfg.weights)
+    cand = Candidate(1.0, 0.4, -10 * DEG)
+    pred = preview(cfg, start, cand, 30.0)
+    pilot.set_weights(1.0, 0.4)
+    pilot.set_reference(-10 * DEG)
+    # the preview's t_s[0] is the first sample after now, y(k+1), and the command decided on it
+    true_y, true_u = _loop(pilot, plant, 300)
+    assert pred.primed
+    assert pred.t_s[0] == pytest.approx(0.1) and pred.t_s.size == 300
+    np.testing.assert_allclose(pred.yaw_rad, true_y, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(pred.u_m, true_u, rtol=0, atol=1e-12)
+    assert not pred.figures.settle_s <= 5.0     # a 35° turn takes time (NaN: not settled within the span)
+    assert pred.figures.rms_err_rad > 10 * DEG
+
+
+def test_a_glider_at_rest_on_its_reference_stays_there_and_costs_nothing() -> None:
+    cfg = AutopilotConfig.paper(theta0=EXACT_THETA)
+    start = PreviewStart(EXACT_THETA, (0.3,) * 40, (0.0,) * 40, 0.3, cfg.weights)
+    pred = preview(cfg, start, Candidate(1.0, 0.1), 120.0)
+    assert pred.steps_solved < 20                       # the fixed point is held, not solved 1200 times
+    np.testing.assert_allclose(pred.yaw_rad, 0.3, atol=1e-12)
+    np.testing.assert_allclose(pred.u_m, 0.0, atol=1e-15)
+    f = pred.figures
+    assert (f.settle_s, f.overshoot_rad, f.limit_s) == (0.0, 0.0, 0.0)
+    assert f.rms_err_rad < 1e-12 and f.energy_j < 1e-20   # round-off of a QP solved near u = 0
+
+
+def test_more_move_suppression_costs_less_energy_and_tracks_slower() -> None:
+    """Table 5's trade-off, on the identified model: w2 up, energy down, settling slower."""
+    cfg = AutopilotConfig.paper(theta0=EXACT_THETA)
+    start = PreviewStart(EXACT_THETA, (0.0,) * 10, (0.0,) * 10, 0.0, cfg.weights)
+    preds = preview_many(cfg, start, [Candidate(1.0, w2, 20 * DEG) for w2 in (0.05, 0.5, 5.0)], 60.0)
+    energy = [p.figures.energy_j for p in preds]
+    rms_err = [p.figures.rms_err_rad for p in preds]
+    assert energy[0] > energy[1] > energy[2] > 0.0
+    assert rms_err[0] < rms_err[1] < rms_err[2]
+
+
+def test_figures_of_a_known_trajectory() -> None:
+    cfg = AutopilotConfig.paper()
+    t = 0.1 * np.arange(1, 11)
+    # a step from 0 toward 1 rad: 0.5, 1.2 (0.2 past), then 1.0 for good; u ramps at the rate limit twice
+    yaw = np.array([0.5, 1.2, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0])
+    u = np.array([1e-4, 2e-4, 2e-4, 2e-4, 2e-4, 2e-4, 2e-4, 2e-4, 2e-4, 2e-4])
+    f = figures(t, yaw, u, 1.0, 0.0, 0.0, cfg, transient_s=0.3, settle_tol_rad=0.01)
+    err = yaw - 1.0
+    assert f.rms_err_rad == pytest.approx(math.sqrt(np.mean(err ** 2)))
+    assert f.rms_err_after_rad == 0.0
+    assert f.settle_s == pytest.approx(0.3)           # last outside at t = 0.2, plus one interval
+    assert f.overshoot_rad == pytest.approx(0.2)
+    assert f.limit_s == pytest.approx(0.2)
+    assert f.energy_j == pytest.approx(inner_mass_work_j(np.r_[0.0, u]))
+
+
+def test_bad_input_is_refused_clearly() -> None:
+    cfg = AutopilotConfig.paper(theta0=EXACT_THETA)
+    start = PreviewStart(EXACT_THETA, (0.0,), (0.0,), 0.0, cfg.weights)
+    with pytest.raises(ValueError, match="w1"):
+        Candidate(-1.0, 0.1)
+    with pytest.raises(ValueError, match="both"):
+        Candidate(0.0, 0.0)
+    with pytest.raises(ValueError, match="span_s"):
+        preview(cfg, start, Candidate(1.0, 0.1), 0.0)
+    with pytest.raises(ValueError, match="SixDofStart"):
+        preview(cfg, start, Candidate(1.0, 0.1), 1.0, plant="sixdof")
+    with pytest.raises(ValueError, match="as many"):
+        PreviewStart(EXACT_THETA, (0.0, 0.1), (0.0,), 0.0, cfg.weights)
+    with pytest.raises(ValueError, match="even"):
+        PreviewStart((1.0, 2.0, 3.0), (0.0,), (0.0,), 0.0, cfg.weights)
+    with pytest.raises(ValueError, match="finite"):
+        PreviewStart(EXACT_THETA, (math.nan,), (0.0,), 0.0, cfg.weights)
+
+
+# --- honesty: the preview of the setting then applied against what the simulated glider does -----------------
+HONEST_SPAN_S = 40.0
+
+
+@pytest.fixture(scope="module")
+def honesty() -> dict[str, object]:
+    """A simulated glider steered like the vehicle (adapting RLS, the recommended preset, calm), after a
+    20° turn and back to learn from; then 30° is previewed with w2 = 0.3 and then applied."""
+    params = GliderParams()
+    cfg = AutopilotConfig.recommended(theta0=TABLE4_THETA)
+    glider = SimulatedGlider(params, Environment(), np.random.default_rng(0), trim(params, 4.9).copy())
+    pilot = Autopilot(cfg, 0.0)
+    ys: list[float] = []
+    us: list[float] = []
+
+    def step() -> tuple[float, float]:
+        m = glider.measure()
+        st = pilot.step(m.yaw_rad)
+        glider.step(st.u_m)
+        ys.append(m.yaw_rad)
+        us.append(st.u_m)
+        return m.yaw_rad, st.u_m
+
+    pilot.set_reference(20 * DEG)
+    for _ in range(400):
+        step()
+    pilot.set_reference(0.0)
+    for _ in range(400):
+        step()
+    th = pilot.theta
+    start = PreviewStart(th, tuple(ys[-300:]), tuple(us[-300:]), 0.0, pilot.weights)
+    m = glider.measure()
+    s6 = SixDofStart(m.buoyancy_n, m.depth_m, m.x_m, m.y_m)
+    cand = Candidate(1.0, 0.3, 30 * DEG)
+    preds = {plant: preview(cfg, start, cand, HONEST_SPAN_S, plant=plant, sixdof=s6, params=params)
+             for plant in ("arx", "sixdof")}
+    pilot.set_weights(1.0, 0.3)
+    pilot.set_reference(30 * DEG)
+    y_prev = ys[-1]
+    actual_y, actual_u = [], []
+    # the glider already holds u(k) of the last record: the next step measures y(k+1), as the preview's first
+    for _ in range(round(HONEST_SPAN_S / cfg.dt_s)):
+        y, u = step()
+        y_prev = unwrap_next(y, y_prev)
+        actual_y.append(y_prev)
+        actual_u.append(u)
+    return {"preds": preds, "y": np.array(actual_y), "u": np.array(actual_u), "start": start, "cfg": cfg}
+
+
+def _honesty(h: dict[str, object], plant: str) -> tuple[float, float]:
+    pred = h["preds"][plant]  # type: ignore[index]
+    start, cfg = h["start"], h["cfg"]
+    actual = figures(pred.t_s, h["y"], h["u"], pred.ref_yaw_rad, start.yaw_rad[-1], start.u_m[-1], cfg)
+    rms_diff = float(np.sqrt(np.mean((pred.yaw_rad - h["y"]) ** 2)))
+    return rms_diff, pred.figures.energy_j / actual.energy_j
+
+
+def test_honesty_on_the_identified_model(honesty: dict[str, object]) -> None:
+    """docs/operator.md, *Preview honesty*: measured 1.9° heading RMS difference, energy ratio 0.84."""
+    rms_diff, energy_ratio = _honesty(honesty, "arx")
+    assert rms_diff < 2.5 * DEG
+    assert 0.6 < energy_ratio < 1.5
+
+
+def test_honesty_on_the_six_dof_model_is_closer(honesty: dict[str, object]) -> None:
+    """The six-DOF preview differs from the glider only by θ̂'s learning and the start's steady motion:
+    measured 0.83°, energy ratio 0.97."""
+    rms_six, ratio_six = _honesty(honesty, "sixdof")
+    rms_arx, _ = _honesty(honesty, "arx")
+    assert rms_six < 1.0 * DEG
+    assert rms_six < rms_arx
+    assert 0.85 < ratio_six < 1.15
