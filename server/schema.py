@@ -185,6 +185,22 @@ class Link(_Msg):
     rtt_s: Finite | None = Field(None, description="round trip of the last acknowledged command, s")
 
 
+class SettingCost(_Msg):
+    """The measured cost of the weights in force, since they took effect (the vehicle's own figures).
+
+    A setting begins when ``w1``/``w2`` change (and when the vehicle starts); the figures restart then.
+    """
+
+    since_t_s: Finite = Field(0.0, description="t_s of the first step under these weights, s")
+    energy_j: Annotated[float, Field(ge=0.0, allow_inf_nan=False)] = Field(
+        0.0, description="work moving the inner mass since then, Eq. (44), J")
+    energy_60s_j: Annotated[float, Field(ge=0.0, allow_inf_nan=False)] = Field(
+        0.0, description="the same over the last 60 s (or since the setting began, if later), J")
+    rms_err_rad: Finite | None = Field(None, description="RMS of wrap(yaw - ref) since then, rad")
+    limit_s: Annotated[float, Field(ge=0.0, allow_inf_nan=False)] = Field(
+        0.0, description="time at |u| = u_max or |du| = du_max since then, s")
+
+
 class Telemetry(_Msg):
     """One record per control step on ``glider/<id>/telemetry``; fields a source cannot know are null."""
 
@@ -212,6 +228,7 @@ class Telemetry(_Msg):
     counters: Counters = Field(default_factory=Counters)
     alarms: list[AlarmId] = Field(default_factory=list, description="the vehicle's alarms active at this step")
     link: Link | None = None
+    cost: SettingCost = Field(default_factory=SettingCost)
 
 
 # --- commands (glider/<id>/cmd) -------------------------------------------------------------------------------
@@ -409,6 +426,16 @@ class Limits(_Msg):
     du_max_m: Finite = DU_MAX_M
 
 
+class MpcStructure(_Msg):
+    """The MPC's fixed structure beyond the horizon (``control.autopilot.AutopilotConfig``), for previews."""
+
+    s1_rad: Finite = Field(2 * math.pi, description="scale factor of Eq. (30), rad")
+    s2_m: Finite = Field(0.01, description="scale factor of Eq. (31), m")
+    blocks: list[Annotated[int, Field(ge=1)]] | None = Field(None, description="ramp move blocking, steps")
+    terminal_weight: Annotated[float, Field(ge=0.0, allow_inf_nan=False)] = 0.0
+    backend: Literal["daqp", "osqp"] = "daqp"
+
+
 class VehicleConfig(_Msg):
     glider: GliderId
     source: Source
@@ -424,6 +451,7 @@ class VehicleConfig(_Msg):
     scenario: str | None = None
     max_depth_m: Finite | None = Field(None, description="a dive ends at this depth, m; the next starts on top")
     alarms: AlarmThresholds = Field(default_factory=AlarmThresholds)
+    mpc: MpcStructure | None = Field(None, description="the MPC's structure (null: the paper's, Sec. 4)")
 
 
 # --- REST bodies (the operator service turns these into Commands) ---------------------------------------------
@@ -471,8 +499,7 @@ class ReferenceBody(_Body):
         if self.yaw_rad is not None:
             return self.yaw_rad
         assert self.heading_deg is not None
-        yaw = math.radians(self.heading_deg)
-        return yaw - 2 * math.pi if yaw > math.pi else yaw
+        return heading_to_yaw_rad(self.heading_deg)
 
 
 class ControllerBody(_Body):
@@ -527,3 +554,64 @@ class AlarmsBody(_Body):
         if not self.model_dump(exclude_none=True):
             raise ValueError("give at least one threshold")
         return self
+
+
+# --- the what-if preview (POST /api/gliders/{id}/preview; nothing is sent to the vehicle) ----------------------
+MAX_PREVIEW_CANDIDATES = 100
+MAX_PREVIEW_SPAN_S = 600.0
+HeadingDeg = Annotated[float, Field(ge=0.0, lt=360.0, allow_inf_nan=False, description="compass heading, deg")]
+
+
+def heading_to_yaw_rad(heading_deg: float) -> float:
+    """Compass heading (deg, [0, 360)) to yaw (rad, (-pi, pi]): the one conversion of REST headings."""
+    yaw = math.radians(heading_deg)
+    return yaw - 2 * math.pi if yaw > math.pi else yaw
+
+
+class PreviewCandidate(_Msg):
+    w1: Weight
+    w2: Weight
+    heading_deg: HeadingDeg | None = Field(None, description="this candidate's reference (default: the body's)")
+
+    @model_validator(mode="after")
+    def _not_both_zero(self) -> PreviewCandidate:
+        _check_weight_pair(self.w1, self.w2)
+        return self
+
+
+class PreviewSweep(_Msg):
+    """A grid like the paper's Table 5: every (w1, w2) of the two lists."""
+
+    w1: list[Weight] = Field(default_factory=lambda: [1.0], min_length=1, max_length=MAX_PREVIEW_CANDIDATES)
+    w2: list[Weight] = Field(min_length=1, max_length=MAX_PREVIEW_CANDIDATES)
+
+
+class PreviewBody(_Msg):
+    """Candidates (and/or a sweep grid, at most 100 settings in all) simulated over ``span_s``."""
+
+    candidates: list[PreviewCandidate] = Field(default_factory=list, max_length=MAX_PREVIEW_CANDIDATES)
+    sweep: PreviewSweep | None = None
+    span_s: Annotated[float, Field(gt=0.0, le=MAX_PREVIEW_SPAN_S, allow_inf_nan=False)] = 120.0
+    heading_deg: HeadingDeg | None = Field(None, description="reference of every candidate (default: the current)")
+    sixdof: bool = Field(False, description="also on the six-DOF model (simulated gliders only)")
+
+    @model_validator(mode="after")
+    def _bounded(self) -> PreviewBody:
+        grid = len(self.sweep.w1) * len(self.sweep.w2) if self.sweep is not None else 0
+        total = len(self.candidates) + grid
+        if total == 0:
+            raise ValueError("candidates: give at least one candidate or a sweep")
+        if total > MAX_PREVIEW_CANDIDATES:
+            raise ValueError(f"candidates: {total} settings (candidates + sweep grid) exceed "
+                             f"{MAX_PREVIEW_CANDIDATES}")
+        if self.sweep is not None and any(a == 0.0 and b == 0.0 for a in self.sweep.w1 for b in self.sweep.w2):
+            raise ValueError("sweep: w1 and w2 cannot both be 0 in any pair")
+        return self
+
+    def settings(self) -> list[tuple[float, float, float | None]]:
+        """Every setting as (w1, w2, heading_deg or None): the candidates, then the grid (w1-major)."""
+        out = [(c.w1, c.w2, c.heading_deg if c.heading_deg is not None else self.heading_deg)
+               for c in self.candidates]
+        if self.sweep is not None:
+            out += [(a, b, self.heading_deg) for a in self.sweep.w1 for b in self.sweep.w2]
+        return out

@@ -137,7 +137,8 @@ class Figures:
 @dataclass(frozen=True, slots=True)
 class Prediction:
     """The predicted span: ``t_s[i] = (i + 1) dt`` after now; ``yaw_rad`` unwrapped (continuous from the
-    current yaw), ``u_m`` the command decided at each of those steps."""
+    record's first sample), ``u_m`` the command decided at each of those steps; ``ref_yaw_rad`` the reference
+    as the controller tracks it, in the same frame (the equivalent angle nearest the current yaw)."""
 
     candidate: Candidate
     plant: Plant
@@ -220,7 +221,7 @@ def preview(config: AutopilotConfig, start: PreviewStart, cand: Candidate, span_
     t = dt * np.arange(1, steps + 1)
     ref_u = nearest_equivalent(ref, yaw_hist[-1])   # the reference as the controller tracks it
     figs = figures(t, yaw, u, ref_u, yaw_hist[-1], start.u_m[-1], config, transient_s, settle_tol_rad)
-    return Prediction(cand, plant, ref, t, yaw, u, figs, solved, primed)
+    return Prediction(cand, plant, ref_u, t, yaw, u, figs, solved, primed)
 
 
 def preview_many(config: AutopilotConfig, start: PreviewStart, candidates: Sequence[Candidate], span_s: float,

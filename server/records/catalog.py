@@ -75,14 +75,19 @@ def _v2(db: sqlite3.Connection) -> None:
     db.execute("CREATE INDEX changes_by_dive ON changes (dive, seq)")
 
 
+def _v3(db: sqlite3.Connection) -> None:
+    # A weights change keeps the final measured cost of the setting it ended (JSON of schema.SettingCost).
+    db.execute("ALTER TABLE changes ADD COLUMN setting_cost TEXT")
+
+
 # Migration n (1-based) brings a file from version n-1 to n. Append only: never edit a released step.
-MIGRATIONS: tuple[Callable[[sqlite3.Connection], None], ...] = (_v1, _v2)
+MIGRATIONS: tuple[Callable[[sqlite3.Connection], None], ...] = (_v1, _v2, _v3)
 SCHEMA_VERSION = len(MIGRATIONS)
 
 _DIVE_COLUMNS = ("dive", "glider", "source", "start_wall", "end_wall", "state", "rows", "seq_first", "seq_last",
                  "gaps", "lost", "parse_errors", "updated_wall")
 _CHANGE_COLUMNS = ("seq", "wall_time", "glider", "dive", "cmd_id", "type", "request", "changes", "client",
-                   "ack_ms")
+                   "ack_ms", "setting_cost")
 
 
 class Catalog:
@@ -200,13 +205,16 @@ class Catalog:
 
     # --- the change history ------------------------------------------------------------------------------
     def add_change(self, *, wall_time: float, glider: str, dive: str | None, cmd_id: str, type: str,
-                   request: Mapping[str, Any], changes: Mapping[str, Any], client: str, ack_ms: float) -> int:
+                   request: Mapping[str, Any], changes: Mapping[str, Any], client: str, ack_ms: float,
+                   setting_cost: Mapping[str, Any] | None = None) -> int:
         """Append one change (committed before this returns) and return its ``seq``."""
+        cost = None if setting_cost is None else json.dumps(setting_cost)
         with self._lock:
             cur = self._db.execute(
-                "INSERT INTO changes (wall_time, glider, dive, cmd_id, type, request, changes, client, ack_ms) "
-                "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                (wall_time, glider, dive, cmd_id, type, json.dumps(request), json.dumps(changes), client, ack_ms))
+                "INSERT INTO changes (wall_time, glider, dive, cmd_id, type, request, changes, client, ack_ms, "
+                "setting_cost) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                (wall_time, glider, dive, cmd_id, type, json.dumps(request), json.dumps(changes), client, ack_ms,
+                 cost))
             seq = cur.lastrowid
         assert seq is not None
         return seq
@@ -237,4 +245,5 @@ def _change_row(row: Sequence[Any]) -> dict[str, Any]:
     out = dict(zip(_CHANGE_COLUMNS, row, strict=True))
     out["request"] = json.loads(out["request"])
     out["changes"] = json.loads(out["changes"])
+    out["setting_cost"] = None if out["setting_cost"] is None else json.loads(out["setting_cost"])
     return out

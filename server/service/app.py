@@ -30,7 +30,7 @@ from server.service.fleet import FleetView
 from server.service.guards import HostCheck
 from server.service.helm import Helm
 from server.service.history import ChangeHistory, ChangeRecord
-from server.service.routes import alarms, commands, dives, docs, gliders, health, helm, history, streams
+from server.service.routes import alarms, commands, dives, docs, gliders, health, helm, history, preview, streams
 from server.service.settings import Settings
 
 log = logging.getLogger(__name__)
@@ -125,7 +125,7 @@ def create_app(
     app.state.users = users
     app.state.helm = Helm(settings.helm_timeout_s)
     app.add_exception_handler(RequestValidationError, _validation_error)  # type: ignore[arg-type]
-    for module in (health, gliders, commands, alarms, helm, history, streams):
+    for module in (health, gliders, commands, alarms, helm, history, streams, preview):
         app.include_router(module.router)
     app.include_router(helm.writes)
     for router in routers:

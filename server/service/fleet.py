@@ -24,6 +24,7 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
+import math
 import time
 import uuid
 from collections import Counter, OrderedDict, deque
@@ -65,6 +66,23 @@ class AckUnconfirmed(Exception):
 SETTLED_KEPT = 4096
 
 
+# Records kept per glider for previews and model health: 60 s at 10 Hz (bounded: 100 gliders keep 60,000 rows).
+HISTORY_LEN = 600
+
+
+@dataclass(frozen=True, slots=True)
+class HistoryRow:
+    """What a preview needs of one record: yaw y(k), command u(k) (Eq. 23's data) and the MPC's last
+    predicted yaw y(k+p|k) (NaN when it did not solve), in SI units."""
+
+    seq: int
+    t_s: float
+    yaw_rad: float
+    u_m: float
+    pred_p_rad: float
+    p: int
+
+
 # The latest telemetry's fields in a fleet row (``GliderState.summary``), in this order.
 _SUMMARY_FIELDS = ("source", "seq", "mode", "yaw_rad", "ref_yaw_rad", "depth_m", "w1", "w2")
 
@@ -83,6 +101,16 @@ class GliderState:
     events: deque[dict[str, Any]] = field(default_factory=lambda: deque(maxlen=50))
     notices: deque[dict[str, Any]] = field(default_factory=lambda: deque(maxlen=20))  # the service's own
     lock: asyncio.Lock = field(default_factory=asyncio.Lock)  # one command in flight per glider
+    history: deque[HistoryRow] = field(default_factory=lambda: deque(maxlen=HISTORY_LEN))
+
+    def remember(self, tel: Telemetry) -> None:
+        """Append to ``history``; a seq gap, a restart or another source starts it afresh (a preview primes
+        the autopilot with consecutive steps only)."""
+        h, last = self.history, self.telemetry
+        if h and (tel.seq != h[-1].seq + 1 or (last is not None and tel.source != last.source)):
+            h.clear()
+        yaws = tel.mpc.horizon_yaw_rad
+        h.append(HistoryRow(tel.seq, tel.t_s, tel.yaw_rad, tel.u_m, yaws[-1] if yaws else math.nan, len(yaws)))
 
     def age_s(self, now: float) -> float | None:
         return None if self.last_seen is None else now - self.last_seen
@@ -248,6 +276,7 @@ class FleetView:
         self._on_refused(key, "malformed", error.splitlines()[0] if error else "")
 
     def _on_telemetry(self, st: GliderState, tel: Telemetry, raw: str) -> None:
+        st.remember(tel)
         st.telemetry, st.telemetry_json, st.last_seen = tel, raw, time.monotonic()
         self._fan_out(st.glider, _envelope("telemetry", st.glider, raw))
 

@@ -16,7 +16,7 @@ from typing import Any
 from pydantic import BaseModel, ConfigDict, Field
 
 from server.records.catalog import Catalog
-from server.schema import Change, CommandType
+from server.schema import Change, CommandType, SettingCost
 
 
 class ChangeRecord(BaseModel):
@@ -34,6 +34,9 @@ class ChangeRecord(BaseModel):
     changes: dict[str, Change] = Field(description="field -> {old, new}, as the vehicle's ack reported it")
     client: str = Field(description="who asked: the HTTP client's address and its X-Client label, if any")
     ack_ms: float = Field(description="REST request to the vehicle's ack, ms")
+    setting_cost: SettingCost | None = Field(
+        None, description="a weights change: the final measured cost of the setting it ended (the vehicle's "
+        "figures in the latest telemetry when the ack came)")
 
 
 Listener = Callable[[ChangeRecord], None]
@@ -60,7 +63,7 @@ class ChangeHistory:
         """
         draft = ChangeRecord(seq=0, **fields)  # validate before anything is stored
         with self._lock:
-            seq = self.catalog.add_change(**draft.model_dump(exclude={"seq"}, mode="json"))
+            seq = self.catalog.add_change(**draft.model_dump(exclude={"seq"}, mode="json"))  # setting_cost too
             listeners = list(self._listeners)
         record = draft.model_copy(update={"seq": seq})
         for listener in listeners:

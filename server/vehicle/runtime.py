@@ -43,6 +43,7 @@ from pydantic import ValidationError
 from control.angles import wrap_pi
 from control.arx import TABLE4_THETA
 from control.autopilot import Autopilot, AutopilotConfig, PilotStep, paper_sec52_config
+from control.cost_meter import CostMeter
 from server import bus, schema
 from server.vehicle.alarms import AlarmChange, AlarmMonitor
 from server.vehicle.command_desk import CommandDesk, PilotSettings, apply_command
@@ -138,6 +139,9 @@ class Vehicle:
         self._est_theta_resets = 0
         self._held_since: float | None = None  # t_s at which the plant stopped giving fresh readings
         self._outbox: list[Callable[[], None]] = []
+        cfg = pilot.config
+        self.cost = CostMeter(self.dt_s, cfg.u_max_m, cfg.du_max_m)  # the weights in force (docs/interfaces.md)
+        self._cost_weights = pilot.weights
         self.inbox: bus.Inbox[bytes] = bus.Inbox(self.options.cmd_queue)
         # The pending view, shared by the desk (accepts) and the control thread (applies) under _lock.
         self._lock = threading.Lock()
@@ -213,6 +217,7 @@ class Vehicle:
         self.plant.apply(pilot_step.u_m)
         self._note(pilot_step)
         self._check_alarms(sample, pilot_step)
+        self._meter(sample.yaw_rad, pilot_step)
         try:
             rec = self._telemetry_record(sample, pilot_step)
         except ValidationError as exc:  # e.g. a non-finite reading: say so, keep steering
@@ -246,13 +251,22 @@ class Vehicle:
         self._event(schema.NoticeEvent(type="stale", glider=self.glider, t_s=self.t_s, wall_time=time.time(),
                                        detail=detail))
 
+    def _meter(self, yaw_rad: float, st: PilotStep) -> None:
+        """The measured cost of the weights in force: a weight change starts a new setting at this step."""
+        w = self.pilot.weights
+        if w != self._cost_weights:
+            self._cost_weights = w
+            self.cost.restart(self.t_s)
+        err = wrap_pi(yaw_rad - st.ref_yaw_rad) if math.isfinite(yaw_rad) else math.nan
+        self.cost.step(err, st.u_m)
+
     def _put_record(self, rec: schema.Telemetry) -> None:
         """Stamp ``wall_time`` (the put time, for latency) and put; the record was validated in prepare."""
         self._telemetry.put(rec.model_copy(update={"wall_time": time.time()}).model_dump_json())
 
     def _telemetry_record(self, m: PlantSample, st: PilotStep) -> schema.Telemetry:
         """The validated record of this step; ``wall_time`` is a placeholder until :meth:`_put_record`."""
-        est, mpc, c, w = st.estimate, st.mpc, self.counts, self.pilot.weights
+        est, mpc, c, w, cost = st.estimate, st.mpc, self.counts, self.pilot.weights, self.cost
         return schema.Telemetry(
             glider=self.glider, source=self.plant.source, seq=self.seq, t_s=self.t_s, wall_time=0.0,
             dive=self.dive, yaw_rad=m.yaw_rad, roll_rad=m.roll_rad, pitch_rad=m.pitch_rad, depth_m=m.depth_m,
@@ -268,6 +282,9 @@ class Vehicle:
                                      estimate_resets=c.estimate_resets),
             alarms=list(self.alarms.active),
             link=self.plant.link_status(),
+            cost=schema.SettingCost(since_t_s=cost.since_t_s, energy_j=cost.energy_j,
+                                    energy_60s_j=cost.energy_window_j, rms_err_rad=cost.rms_err_rad,
+                                    limit_s=cost.limit_s),
         )
 
     def _check_alarms(self, m: PlantSample, st: PilotStep) -> None:
@@ -433,7 +450,10 @@ class Vehicle:
             glider=self.glider, source=self.plant.source, dt_s=self.dt_s, horizon=p.config.horizon, mode=st.mode,
             w1=st.weights.w1, w2=st.weights.w2, ref_yaw_rad=st.ref_yaw_rad, manual_u_m=st.manual_u_m,
             estimator=schema.EstimatorConfig(order=st.order, forgetting=st.forgetting, adapting=p.adapting),
-            scenario=self.scenario, max_depth_m=self.options.max_depth_m, alarms=st.alarms)
+            scenario=self.scenario, max_depth_m=self.options.max_depth_m, alarms=st.alarms,
+            mpc=schema.MpcStructure(s1_rad=p.config.s1_rad, s2_m=p.config.s2_m,
+                                    blocks=list(p.config.blocks) if p.config.blocks else None,
+                                    terminal_weight=p.config.terminal_weight, backend=p.config.backend))
 
     def close(self) -> None:
         """End the current dive and withdraw from the bus (the liveliness token goes last)."""

@@ -90,10 +90,12 @@ async def _command(
         raise HTTPException(409, {"error": ack.error or "refused without a reason", "cmd_id": cmd.id})
     state = fleet.get(glider)
     dive = state.telemetry.dive if state is not None and state.telemetry is not None else None
+    ended = (state.telemetry.cost if cmd.type == "weights" and state is not None and state.telemetry is not None
+             else None)
     record = history.append(
         wall_time=time.time(), glider=glider, dive=dive, cmd_id=cmd.id, type=cmd.type,
         request=cmd.model_dump(exclude={"id", "type"}), changes=ack.changes,
-        client=client_label(request), ack_ms=ack_ms,
+        client=client_label(request), ack_ms=ack_ms, setting_cost=ended,
     )
     return CommandResult(ok=True, glider=glider, cmd_id=cmd.id, changes=ack.changes, ack_ms=ack_ms,
                          history_seq=record.seq)

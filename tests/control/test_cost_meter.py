@@ -1,0 +1,53 @@
+"""control.cost_meter: the live figures of a setting match the offline ones of the same history."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from control.cost_meter import CostMeter
+from control.energy import inner_mass_work_j
+
+
+def _history(n: int, seed: int = 3) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    return np.clip(np.cumsum(rng.uniform(-1e-4, 1e-4, n)), -5e-3, 5e-3)
+
+
+def test_energy_since_the_start_is_eq44_of_the_command_history() -> None:
+    u = _history(500)
+    m = CostMeter(0.1, 5e-3, 1e-4)
+    for v in u:
+        m.step(0.0, float(v))
+    assert m.energy_j == pytest.approx(inner_mass_work_j(u), rel=1e-12)
+    assert m.energy_window_j == pytest.approx(inner_mass_work_j(u), rel=1e-12)   # 50 s < 60 s
+
+
+def test_the_window_holds_the_last_60_s_and_a_restart_keeps_the_two_older_commands() -> None:
+    u = _history(2000)
+    m = CostMeter(0.1, 5e-3, 1e-4, window_s=60.0)
+    for v in u[:1500]:
+        m.step(0.0, float(v))
+    assert m.energy_window_j == pytest.approx(inner_mass_work_j(u[1500 - 602:1500]), rel=1e-9)
+    m.restart(150.0)
+    assert (m.energy_j, m.energy_window_j, m.rms_err_rad, m.limit_s, m.since_t_s) == (0.0, 0.0, None, 0.0, 150.0)
+    for v in u[1500:]:
+        m.step(0.0, float(v))
+    # the first term of the new setting ends at its first command: the two before come from the old one
+    assert m.energy_j == pytest.approx(inner_mass_work_j(u[1498:]), rel=1e-12)
+
+
+def test_rms_error_and_time_at_the_limits() -> None:
+    m = CostMeter(0.1, 5e-3, 1e-4)
+    errs = [0.1, -0.2, math.nan, 0.3]
+    us = [1e-4, 2e-4, 2.5e-4, 5e-3]   # rate limit twice (0 -> 1e-4 has no previous command: not counted)
+    for e, v in zip(errs, us, strict=True):
+        m.step(e, v)
+    assert m.rms_err_rad == pytest.approx(math.sqrt((0.01 + 0.04 + 0.09) / 3))
+    assert m.limit_s == pytest.approx(0.2)   # 1e-4 -> 2e-4 (rate), 2.5e-4 -> 5e-3 (rate and bound)
+
+
+def test_bad_construction_is_refused() -> None:
+    with pytest.raises(ValueError):
+        CostMeter(0.0, 5e-3, 1e-4)
