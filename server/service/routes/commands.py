@@ -34,6 +34,7 @@ from server.schema import (
     ManualCmd,
     ReferenceBody,
     ReferenceCmd,
+    SettingCost,
     WeightsBody,
     WeightsCmd,
 )
@@ -90,8 +91,7 @@ async def _command(
         raise HTTPException(409, {"error": ack.error or "refused without a reason", "cmd_id": cmd.id})
     state = fleet.get(glider)
     dive = state.telemetry.dive if state is not None and state.telemetry is not None else None
-    ended = (state.telemetry.cost if cmd.type == "weights" and state is not None and state.telemetry is not None
-             else None)
+    ended = _ended_cost(fleet, glider, cmd) if ack.changes else None
     record = history.append(
         wall_time=time.time(), glider=glider, dive=dive, cmd_id=cmd.id, type=cmd.type,
         request=cmd.model_dump(exclude={"id", "type"}), changes=ack.changes,
@@ -99,6 +99,16 @@ async def _command(
     )
     return CommandResult(ok=True, glider=glider, cmd_id=cmd.id, changes=ack.changes, ack_ms=ack_ms,
                          history_seq=record.seq)
+
+
+def _ended_cost(fleet: FleetView, glider: str, cmd: Any) -> SettingCost | None:
+    """A weights change ends a setting: its final figures are those of the latest record under it (None if
+    the latest record already shows the new weights)."""
+    st = fleet.get(glider)
+    tel = st.telemetry if st is not None else None
+    if cmd.type != "weights" or tel is None or (tel.w1, tel.w2) == (cmd.w1, cmd.w2):
+        return None
+    return tel.cost
 
 
 @router.put("/api/gliders/{glider}/weights", responses=_ERRORS, summary="set the MPC weights w1, w2")

@@ -1,0 +1,216 @@
+"""POST /api/gliders/{id}/preview and the measured cost per setting, against real uvicorn and real vehicles.
+
+One module-scoped system like tests/server/test_api.py: a simulated glider on Zenoh (4x real time), the
+service on uvicorn, and a test session that can put its own messages on the bus (a glider known only by its
+liveliness token, one whose estimate has no input effect).
+"""
+from __future__ import annotations
+
+import asyncio
+import math
+import threading
+from collections.abc import Iterator
+from typing import Any
+
+import httpx2 as httpx
+import pytest
+import uvicorn
+from support import free_port, wait_for
+
+from server.bus import ZenohOptions, open_session
+from server.schema import Telemetry, alive_key, telemetry_key
+from server.service.app import create_app
+from server.service.history import ChangeHistory
+from server.service.settings import Settings
+
+pytestmark = pytest.mark.timeout(120)
+
+TOKEN = "test-token-preview-0123"
+AUTH = {"Authorization": f"Bearer {TOKEN}"}
+SIM = "pa"
+NO_TEL = "pnotel"    # liveliness only: known, no telemetry
+ZERO_B = "pzero"     # telemetry with b = 0
+
+
+class ServiceThread:
+    def __init__(self, app: Any, port: int) -> None:
+        self.server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
+        self.thread = threading.Thread(target=lambda: asyncio.run(self.server.serve()), daemon=True)
+        self.url = f"http://127.0.0.1:{port}"
+
+    def __enter__(self) -> ServiceThread:
+        self.thread.start()
+        wait_for(lambda: self.server.started, 15.0, "uvicorn to start")
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.server.should_exit = True
+        self.thread.join(10)
+
+
+def _zero_b_record(seq: int) -> str:
+    est = {"order": 2, "a": [-1.0, 0.0], "b": [0.0, 0.0], "pred_yaw_rad": None, "err_rad": None, "cov_trace": 1.0}
+    return Telemetry(glider=ZERO_B, source="sim", seq=seq, t_s=0.1 * seq, wall_time=0.0, yaw_rad=0.0,
+                     roll_rad=0.0, pitch_rad=0.0, depth_m=1.0, ref_yaw_rad=0.0, u_m=0.0, mode="auto", w1=1.0,
+                     w2=0.1, estimate=est, mpc={"status": "solved"}).model_dump_json()
+
+
+@pytest.fixture(scope="module")
+def system() -> Iterator[dict[str, Any]]:
+    from server.vehicle.runtime import start_fleet
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    with open_session(ZenohOptions(listen=(endpoint,))) as service_bus, \
+            open_session(ZenohOptions(connect=(endpoint,))) as vehicle_bus:
+        fleet = start_fleet(vehicle_bus, [SIM], scenario="calm", speed=4.0, seed=3)
+        token = vehicle_bus.liveliness().declare_token(alive_key(NO_TEL))
+        history = ChangeHistory()
+        app = create_app(Settings(token=TOKEN), service_bus, history)  # type: ignore[arg-type]
+        with ServiceThread(app, free_port()) as svc, httpx.Client(base_url=svc.url, timeout=60.0) as http:
+            try:
+                for seq in range(3):
+                    vehicle_bus.put(telemetry_key(ZERO_B), _zero_b_record(seq))
+                known = lambda: {g["glider"] for g in http.get("/api/gliders").json()} >= {SIM, NO_TEL, ZERO_B}  # noqa: E731
+                wait_for(known, 20.0, "the gliders to appear")
+                # enough history to prime from (64 records at 4x: 1.6 s)
+                wait_for(lambda: (http.get(f"/api/gliders/{SIM}").json()["telemetry"] or {}).get("seq", 0) > 80,
+                         30.0, "the simulated glider's history")
+                yield {"http": http, "history": history}
+            finally:
+                token.undeclare()
+                fleet.stop()
+
+
+def _preview(http: httpx.Client, glider: str = SIM, headers: dict[str, str] | None = None,
+             **body: Any) -> httpx.Response:
+    return http.post(f"/api/gliders/{glider}/preview", json=body, headers=AUTH if headers is None else headers)
+
+
+def test_candidates_and_a_sweep_answer_predictions_figures_and_the_trade_off(system: dict[str, Any]) -> None:
+    http = system["http"]
+    r = _preview(http, candidates=[{"w1": 1.0, "w2": 0.05}, {"w1": 1.0, "w2": 2.0, "heading_deg": 10.0}],
+                 sweep={"w2": [0.05, 0.5, 5.0]}, heading_deg=20.0, span_s=60.0)
+    assert r.status_code == 200, r.text
+    doc = r.json()
+    assert doc["glider"] == SIM and doc["span_s"] == 60.0 and doc["dt_s"] == pytest.approx(0.1)
+    assert 2 <= len(doc["t_s"]) <= 241 and doc["t_s"][-1] == pytest.approx(60.0)
+    assert doc["start"]["history"] >= 64 and doc["start"]["order"] == 5
+    assert doc["current"]["current"] is True and not any(c["current"] for c in doc["candidates"])
+    assert [(c["w1"], c["w2"]) for c in doc["candidates"]] == [(1.0, 0.05), (1.0, 2.0), (1.0, 0.05), (1.0, 0.5),
+                                                               (1.0, 5.0)]
+    rows = [doc["current"], *doc["candidates"]]
+    for row in rows:
+        assert len(row["arx"]["yaw_rad"]) == len(row["arx"]["u_m"]) == len(doc["t_s"])
+        assert row["sixdof"] is None
+        assert all(abs(u) <= 0.005 + 1e-12 for u in row["arx"]["u_m"])
+    # the per-candidate heading wins over the body's
+    assert math.degrees(doc["candidates"][1]["ref_yaw_rad"]) % 360 == pytest.approx(10.0)
+    assert math.degrees(doc["candidates"][2]["ref_yaw_rad"]) % 360 == pytest.approx(20.0)
+    # Table 5's trade-off on the identified model: more move suppression, less energy, slower tracking
+    sweep = doc["candidates"][2:]
+    energy = [c["arx"]["figures"]["energy_j"] for c in sweep]
+    rms_err = [c["arx"]["figures"]["rms_err_rad"] for c in sweep]
+    assert energy[0] > energy[1] > energy[2] and rms_err[0] < rms_err[1] < rms_err[2]
+    curve = doc["curve"]
+    assert len(curve) == len(rows) and sum(p["current"] for p in curve) == 1
+    assert [p["energy_j"] for p in curve] == sorted(p["energy_j"] for p in curve)
+
+
+def test_a_simulated_glider_is_previewed_on_the_six_dof_model_too(system: dict[str, Any]) -> None:
+    r = _preview(system["http"], candidates=[{"w1": 1.0, "w2": 0.3}], heading_deg=15.0, span_s=20.0, sixdof=True)
+    assert r.status_code == 200, r.text
+    row = r.json()["candidates"][0]
+    six, arx = row["sixdof"], row["arx"]
+    assert six["plant"] == "sixdof" and len(six["yaw_rad"]) == len(arx["yaw_rad"])
+    assert six["figures"]["energy_j"] > 0.0
+    # both turn toward 15°: the heading moves the same way on both models
+    assert (six["yaw_rad"][-1] - six["yaw_rad"][0]) * (row["ref_yaw_rad"] - six["yaw_rad"][0]) > 0
+
+
+@pytest.mark.parametrize(("body", "field"), [
+    ({"candidates": [{"w1": -1.0, "w2": 0.1}]}, "w1"),
+    ({"candidates": [{"w1": 1.0, "w2": 1e9}]}, "w2"),
+    ({"candidates": [{"w1": 1.0, "w2": 0.1}], "span_s": 0.0}, "span_s"),
+    ({"candidates": [{"w1": 1.0, "w2": 0.1}], "span_s": 601.0}, "span_s"),
+    ({"candidates": [{"w1": 1.0, "w2": 0.1}], "heading_deg": 360.0}, "heading_deg"),
+    ({"candidates": [{"w1": 1.0, "w2": 0.1, "heading_deg": -1.0}]}, "heading_deg"),
+    ({"candidates": [{"w1": 1.0, "w2": 0.1}] * 101}, "candidates"),
+    ({"candidates": [{"w1": 1.0, "w2": 0.1, "colour": "red"}]}, "colour"),
+])
+def test_out_of_range_input_is_422_naming_the_field(system: dict[str, Any], body: dict[str, Any],
+                                                    field: str) -> None:
+    r = _preview(system["http"], **body)
+    assert r.status_code == 422, r.text
+    assert any(field in [str(p) for p in e["loc"]] for e in r.json()["detail"]), r.text
+
+
+@pytest.mark.parametrize("body", [
+    {"sweep": {"w1": [1.0] * 11, "w2": [0.1] * 10}},            # 110 settings in the grid
+    {"candidates": [{"w1": 1.0, "w2": 0.1}] * 60, "sweep": {"w2": [0.1] * 41}},
+    {},
+])
+def test_too_many_or_no_settings_is_422_naming_candidates(system: dict[str, Any], body: dict[str, Any]) -> None:
+    r = _preview(system["http"], **body)
+    assert r.status_code == 422
+    assert "candidates" in r.text
+
+
+def test_the_token_is_needed_and_unknown_gliders_are_404(system: dict[str, Any]) -> None:
+    http = system["http"]
+    body = {"candidates": [{"w1": 1.0, "w2": 0.1}]}
+    assert _preview(http, headers={}, **body).status_code == 401
+    assert _preview(http, headers={"Authorization": "Bearer nope"}, **body).status_code == 401
+    assert _preview(http, glider="nobody", **body).status_code == 404
+
+
+@pytest.mark.parametrize(("glider", "why"), [(NO_TEL, "no telemetry"), (ZERO_B, "b = 0")])
+def test_a_glider_without_an_estimate_is_409(system: dict[str, Any], glider: str, why: str) -> None:
+    r = _preview(system["http"], glider=glider, candidates=[{"w1": 1.0, "w2": 0.1}])
+    assert r.status_code == 409
+    assert "no estimate yet" in r.json()["detail"] and why in r.json()["detail"]
+
+
+def test_one_preview_at_a_time_per_client(system: dict[str, Any]) -> None:
+    http = system["http"]
+    big: dict[str, Any] = {"sweep": {"w2": [0.01 * (i + 1) for i in range(30)]}, "heading_deg": 30.0,
+                           "span_s": 120.0}
+    results: dict[str, int] = {}
+    worker = threading.Thread(target=lambda: results.update(big=_preview(http, **big).status_code))
+    worker.start()
+    small = {"candidates": [{"w1": 1.0, "w2": 0.1}], "span_s": 1.0}
+    seen: set[int] = set()
+    while worker.is_alive() and 429 not in seen:
+        seen.add(_preview(http, **small).status_code)
+    other = _preview(http, headers={**AUTH, "X-Client": "another panel"}, **small).status_code
+    worker.join(60)
+    assert results["big"] == 200
+    assert 429 in seen, "a second preview of the same client ran while the first was still running"
+    assert other == 200 or not worker.is_alive()   # another client is not refused
+
+
+def test_measured_cost_restarts_with_a_new_setting_and_the_history_keeps_the_old_ones(
+        system: dict[str, Any]) -> None:
+    http = system["http"]
+    tel0 = http.get(f"/api/gliders/{SIM}").json()["telemetry"]
+    assert tel0["cost"]["rms_err_rad"] is not None and tel0["cost"]["since_t_s"] <= tel0["t_s"]
+    w2 = 0.25 if tel0["w2"] != 0.25 else 0.35
+    r = http.put(f"/api/gliders/{SIM}/weights", json={"w1": 1.0, "w2": w2}, headers=AUTH)
+    assert r.status_code == 200, r.text
+    record = system["history"].records(glider=SIM)[-1]
+    assert record.type == "weights" and record.setting_cost is not None
+    assert record.setting_cost.since_t_s == tel0["cost"]["since_t_s"]
+    assert record.setting_cost.energy_j >= tel0["cost"]["energy_j"]   # figures as of the change, not before
+    assert http.get("/api/history").json()[-1]["setting_cost"]["energy_j"] >= 0.0
+
+    def applied() -> dict[str, Any] | None:
+        tel = http.get(f"/api/gliders/{SIM}").json()["telemetry"]
+        return tel if tel["w2"] == w2 else None
+
+    tel1 = wait_for(applied, 10.0, "the new weights in telemetry")
+    cost = tel1["cost"]
+    assert cost["since_t_s"] > record.setting_cost.since_t_s
+    assert cost["since_t_s"] <= tel1["t_s"] and cost["energy_60s_j"] <= cost["energy_j"] + 1e-15
+    # the next history record (another change of weights) keeps this setting's figures
+    r = http.put(f"/api/gliders/{SIM}/weights", json={"w1": 1.0, "w2": 0.1}, headers=AUTH)
+    assert r.status_code == 200
+    assert system["history"].records(glider=SIM)[-1].setting_cost.since_t_s == cost["since_t_s"]
