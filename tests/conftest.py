@@ -3,13 +3,21 @@
 ``glider serve`` and ``glider up`` record every dive by default into ``GLIDER_DATA`` (``./glider-data``), and
 ``glider up`` serves Rerun on the fixed ports 9876/9090. Tests that start them as subprocesses inherit this
 environment: a session-wide temporary data folder and Rerun off (a test that wants either sets its own).
+
+Numerics run as ``glider`` runs them: one OpenBLAS thread (``server.cli`` sets the same), set before
+anything imports numpy. With OpenBLAS's default threads on this 2-core machine the recommended preset's 50 x 50
+triangular solve costs milliseconds instead of microseconds per control step (the preview API tests took 67 s
+instead of 19 s).
 """
 from __future__ import annotations
 
 import os
-from collections.abc import Iterator
 
-import pytest
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before numpy (see above)
+
+from collections.abc import Iterator  # noqa: E402
+
+import pytest  # noqa: E402
 
 
 @pytest.fixture(scope="session", autouse=True)

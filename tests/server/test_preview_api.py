@@ -75,7 +75,7 @@ def system() -> Iterator[dict[str, Any]]:
                 # enough history to prime from (64 records at 4x: 1.6 s)
                 wait_for(lambda: (http.get(f"/api/gliders/{SIM}").json()["telemetry"] or {}).get("seq", 0) > 80,
                          30.0, "the simulated glider's history")
-                yield {"http": http, "history": history}
+                yield {"http": http, "history": history, "app": app}
             finally:
                 token.undeclare()
                 fleet.stop()
@@ -89,11 +89,11 @@ def _preview(http: httpx.Client, glider: str = SIM, headers: dict[str, str] | No
 def test_candidates_and_a_sweep_answer_predictions_figures_and_the_trade_off(system: dict[str, Any]) -> None:
     http = system["http"]
     r = _preview(http, candidates=[{"w1": 1.0, "w2": 0.05}, {"w1": 1.0, "w2": 2.0, "heading_deg": 10.0}],
-                 sweep={"w2": [0.05, 0.5, 5.0]}, heading_deg=20.0, span_s=60.0)
+                 sweep={"w2": [0.05, 0.5, 5.0]}, heading_deg=20.0, span_s=40.0)
     assert r.status_code == 200, r.text
     doc = r.json()
-    assert doc["glider"] == SIM and doc["span_s"] == 60.0 and doc["dt_s"] == pytest.approx(0.1)
-    assert 2 <= len(doc["t_s"]) <= 241 and doc["t_s"][-1] == pytest.approx(60.0)
+    assert doc["glider"] == SIM and doc["span_s"] == 40.0 and doc["dt_s"] == pytest.approx(0.1)
+    assert 2 <= len(doc["t_s"]) <= 241 and doc["t_s"][-1] == pytest.approx(40.0)
     assert doc["start"]["history"] >= 64 and doc["start"]["order"] == 5
     assert doc["current"]["current"] is True and not any(c["current"] for c in doc["candidates"])
     assert [(c["w1"], c["w2"]) for c in doc["candidates"]] == [(1.0, 0.05), (1.0, 2.0), (1.0, 0.05), (1.0, 0.5),
@@ -171,21 +171,23 @@ def test_a_glider_without_an_estimate_is_409(system: dict[str, Any], glider: str
 
 
 def test_one_preview_at_a_time_per_client(system: dict[str, Any]) -> None:
-    http = system["http"]
-    big: dict[str, Any] = {"sweep": {"w2": [0.01 * (i + 1) for i in range(30)]}, "heading_deg": 30.0,
-                           "span_s": 120.0}
+    http, app = system["http"], system["app"]
+    big: dict[str, Any] = {"sweep": {"w2": [0.05 * (i + 1) for i in range(6)]}, "heading_deg": 30.0,
+                           "span_s": 60.0}
     results: dict[str, int] = {}
     worker = threading.Thread(target=lambda: results.update(big=_preview(http, **big).status_code))
     worker.start()
+    # the service's own record of running previews (read from this thread: a test's look, not an API)
+    running = wait_for(lambda: worker.is_alive() and set(getattr(app.state, "previews_running", ())), 30.0,
+                       "the big preview to start")
     small = {"candidates": [{"w1": 1.0, "w2": 0.1}], "span_s": 1.0}
-    seen: set[int] = set()
-    while worker.is_alive() and 429 not in seen:
-        seen.add(_preview(http, **small).status_code)
-    other = _preview(http, headers={**AUTH, "X-Client": "another panel"}, **small).status_code
+    refused = _preview(http, **small)
+    other = _preview(http, headers={**AUTH, "X-Client": "another panel"}, **small)
     worker.join(60)
-    assert results["big"] == 200
-    assert 429 in seen, "a second preview of the same client ran while the first was still running"
-    assert other == 200 or not worker.is_alive()   # another client is not refused
+    assert len(running) == 1 and results["big"] == 200
+    assert refused.status_code == 429 and "still running" in refused.json()["detail"]
+    assert other.status_code == 200   # another client is not refused
+    assert _preview(http, **small).status_code == 200   # and the first may preview again once it is done
 
 
 def test_measured_cost_restarts_with_a_new_setting_and_the_history_keeps_the_old_ones(
