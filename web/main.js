@@ -4,6 +4,7 @@ import { adoptToken, getJSON, gliderPath, hasToken } from "./api.js";
 import { Controls, describeChanges, headingOf } from "./controls.js";
 import { HelmView } from "./helm.js";
 import { Plots } from "./plots.js";
+import { Preview } from "./preview.js";
 import { Stream } from "./stream.js";
 
 const $ = (id) => document.getElementById(id);
@@ -14,6 +15,7 @@ const state = { glider: null, stream: null, streamOpen: false, lastTelMs: 0, ali
 const plots = new Plots($("plots"));
 const controls = new Controls();
 const helm = new HelmView();
+const preview = new Preview();
 
 function setPill(el, cls, text) {
   el.className = `pill ${cls}`;
@@ -82,6 +84,7 @@ function onTelemetry(tel) {
   state.lastTelMs = performance.now();
   plots.push(tel);
   controls.update(tel);
+  preview.update(tel);
   $("b-source").textContent = `source ${tel.source}`;
   $("b-mode").textContent = `mode ${tel.mode}`;
   $("b-mode").className = `badge mode-${tel.mode}`;
@@ -131,6 +134,7 @@ async function select(glider) {
   plots.reset();
   controls.select(glider);
   helm.select(glider);
+  preview.select(glider);
   $("history-body").replaceChildren();
   $("events").replaceChildren();
   if (state.stream) state.stream.close();

@@ -1,0 +1,73 @@
+"""The what-if preview in the panel (headless Chromium): candidates over the setting in force, the figure
+table, the trade-off curve with the current setting marked, "apply" on a row, and the measured cost."""
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import pytest
+from playwright.sync_api import Page, expect
+from support import wait_for
+
+pytestmark = [pytest.mark.browser, pytest.mark.timeout(120)]
+
+GLIDER = "wa"  # tests/web/conftest.py
+TOKEN = "panel-test-token-42"
+
+
+def _open(page: Page, service: dict[str, Any]) -> list[str]:
+    errors: list[str] = []
+    page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    page.goto(service["url"] + f"/#token={TOKEN}")
+    expect(page.locator("#glider-name")).to_have_text(GLIDER, timeout=10_000)
+    expect(page.locator("#conn")).to_have_text("live", timeout=10_000)
+    return errors
+
+
+def _telemetry(service: dict[str, Any]) -> dict[str, Any]:
+    return service["http"].get(f"/api/gliders/{GLIDER}").json()["telemetry"]
+
+
+def test_preview_draws_candidates_figures_and_the_curve_and_applies_a_row(page: Page,
+                                                                          service: dict[str, Any]) -> None:
+    errors = _open(page, service)
+    expect(page.locator("#weights-cost")).to_contain_text("this setting since t", timeout=5_000)
+    expect(page.locator("#weights-cost")).to_contain_text("RMS error")
+    page.locator("#pv-w2").fill("0.05, 1")
+    page.locator("#pv-heading").fill("30")
+    page.locator("#pv-span").fill("30")
+    page.locator("#pv-run").click()
+    expect(page.locator("#pv-status")).to_contain_text("2 candidates over 30 s", timeout=30_000)
+    rows = page.locator("#pv-body tr")
+    expect(rows).to_have_count(3)
+    expect(rows.first).to_have_class("current")
+    expect(rows.first).to_contain_text("now w1 1 w2")
+    expect(rows.nth(1)).to_contain_text("w1 1 w2 0.05")
+    expect(rows.nth(2)).to_contain_text("w1 1 w2 1")
+    assert rows.nth(2).locator("td").nth(1).inner_text() == "30°"
+    assert rows.first.locator("button.pv-apply").count() == 0, "the setting in force has nothing to apply"
+    plots = page.locator("#pv-plots")
+    expect(plots).to_have_attribute("data-rows", "3")
+    assert plots.locator("canvas").count() == 3
+    assert page.locator("#pv-heading-plot").get_attribute("data-series") == "4"   # 3 settings + the reference
+    assert int(plots.get_attribute("data-current") or -1) >= 0, "the current setting is marked on the curve"
+    # more move suppression: less energy (the energy column), as the curve shows
+    energy = [float(rows.nth(i).locator("td").nth(6).inner_text().split()[0]) for i in (1, 2)]
+    assert energy[0] > energy[1] > 0.0
+    # nothing was sent by the preview
+    assert _telemetry(service)["w2"] not in (0.05, 1.0)
+    rows.nth(2).locator("button.pv-apply").click()
+    expect(page.locator("#weights-status")).to_contain_text("acknowledged (preview row)", timeout=5_000)
+    expect(page.locator("#heading-status")).to_contain_text("acknowledged (preview row): heading 30°", timeout=5_000)
+    tel = wait_for(lambda: (t := _telemetry(service))["w2"] == 1.0 and t, 5.0, "the applied weights in telemetry")
+    assert math.degrees(tel["ref_yaw_rad"]) == pytest.approx(30.0, abs=1e-6)
+    assert not errors, errors
+
+
+def test_a_refused_preview_shows_the_field(page: Page, service: dict[str, Any]) -> None:
+    _open(page, service)
+    page.locator("#pv-w2").fill("-1")
+    page.locator("#pv-run").click()
+    expect(page.locator("#pv-status")).to_contain_text("refused (422)", timeout=10_000)
+    expect(page.locator("#pv-status")).to_contain_text("w2")
