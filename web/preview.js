@@ -2,7 +2,7 @@
 // "apply" on a row, and the trade-off curve (RMS heading error against energy, Table 5) with the current setting
 // marked. Also the measured cost of the setting in force (telemetry `cost`) beside the weights.
 import uPlot from "/vendor/uplot/uPlot.esm.js";
-import { gliderPath, send } from "./api.js";
+import { getJSON, gliderPath, send } from "./api.js";
 import { DEG } from "./plots.js";
 
 const $ = (id) => document.getElementById(id);
@@ -31,6 +31,17 @@ const axis = (label) => ({
 
 /** The label of a row, as in the table and the legends. */
 const nameOf = (row) => `${row.current ? "now " : ""}w1 ${fmt(row.w1)} w2 ${fmt(row.w2)}`;
+const HEALTH_MS = 2000; // model health is polled this often (GET .../model-health)
+
+/** "p = 50 ahead 0.8° (persistence 1.2°) · free run 2.1° (persistence 3.0°)", and the warning if any. */
+export function describeHealth(h) {
+  const pair = (m, p) => `${deg(m)} (persistence ${deg(p)})`;
+  const parts = [];
+  if (h.horizon != null) parts.push(`${h.horizon} steps ahead ${pair(h.pred_p_rms_rad, h.pred_p_persist_rms_rad)}`);
+  parts.push(`free run ${pair(h.free_run_rms_rad, h.free_run_persist_rms_rad)}`);
+  const text = `model health over ${(h.samples / 10).toFixed(0)} s: ${parts.join(" · ")}`;
+  return h.warning ? `⚠ ${h.warning} — ${text}` : text;
+}
 
 export class Preview {
   constructor() {
@@ -38,6 +49,23 @@ export class Preview {
     this.result = null;
     this.charts = [];
     $("pv-run").addEventListener("click", () => this.run());
+    setInterval(() => this.pollHealth(), HEALTH_MS);
+  }
+
+  async pollHealth() {
+    const glider = this.glider;
+    if (!glider) return;
+    try {
+      const h = await getJSON(gliderPath(glider, "model-health"));
+      if (glider === this.glider) this.showHealth(h);
+    } catch { /* no telemetry yet, or the service is away: the pills say so */ }
+  }
+
+  showHealth(h) {
+    const el = $("pv-health");
+    el.textContent = describeHealth(h);
+    el.className = `health${h.no_better_than_persistence ? " warn" : ""}`;
+    el.dataset.warn = String(!!h.no_better_than_persistence);
   }
 
   select(glider) {
@@ -49,6 +77,9 @@ export class Preview {
     this.charts = [];
     $("pv-plots").dataset.rows = "0";
     $("weights-cost").textContent = "";
+    $("pv-health").textContent = "";
+    $("pv-health").className = "health";
+    this.pollHealth();
   }
 
   setStatus(cls, text) {
@@ -77,6 +108,7 @@ export class Preview {
     if (glider !== this.glider) return;
     if (!r.ok) { this.setStatus("bad", `refused (${r.status || "offline"}): ${r.reason}`); return; }
     this.result = r.body;
+    this.showHealth(r.body.health);
     this.setStatus("ok", `${r.body.candidates.length} candidates over ${r.body.span_s} s beside the setting in force`
       + ` (${r.body.elapsed_ms.toFixed(0)} ms)`);
     this.render(r.body);

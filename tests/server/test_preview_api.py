@@ -216,3 +216,19 @@ def test_measured_cost_restarts_with_a_new_setting_and_the_history_keeps_the_old
     r = http.put(f"/api/gliders/{SIM}/weights", json={"w1": 1.0, "w2": 0.1}, headers=AUTH)
     assert r.status_code == 200
     assert system["history"].records(glider=SIM)[-1].setting_cost.since_t_s == cost["since_t_s"]
+
+
+def test_model_health_is_an_open_read_and_rides_along_with_the_preview(system: dict[str, Any]) -> None:
+    http = system["http"]
+    r = http.get(f"/api/gliders/{SIM}/model-health")   # no token: reads are open
+    assert r.status_code == 200, r.text
+    h = r.json()
+    assert 64 <= h["samples"] <= 600 and h["horizon"] == 50   # the recommended preset's p
+    for key in ("pred_p_persist_rms_rad", "free_run_rms_rad", "free_run_persist_rms_rad"):
+        assert h[key] is not None and h[key] >= 0.0
+    assert h["no_better_than_persistence"] in (True, False)
+    assert (h["warning"] is not None) == h["no_better_than_persistence"]
+    doc = _preview(http, candidates=[{"w1": 1.0, "w2": 0.1}], span_s=5.0).json()
+    assert set(doc["health"]) == set(h)
+    assert http.get(f"/api/gliders/{NO_TEL}/model-health").status_code == 409
+    assert http.get("/api/gliders/nobody/model-health").status_code == 404

@@ -34,6 +34,16 @@ def test_preview_draws_candidates_figures_and_the_curve_and_applies_a_row(page: 
     errors = _open(page, service)
     expect(page.locator("#weights-cost")).to_contain_text("this setting since t", timeout=5_000)
     expect(page.locator("#weights-cost")).to_contain_text("RMS error")
+    health = page.locator("#pv-health")
+    expect(health).to_contain_text("model health over", timeout=10_000)
+    expect(health).to_contain_text("50 steps ahead")
+    expect(health).to_contain_text("free run")
+
+    def agrees() -> bool:   # the panel's warning follows the service's verdict (which may change as it flies)
+        verdict = service["http"].get(f"/api/gliders/{GLIDER}/model-health").json()["no_better_than_persistence"]
+        return (health.get_attribute("data-warn") == "true") == bool(verdict)
+
+    wait_for(agrees, 10.0, "the panel's model-health warning to match the service's")
     page.locator("#pv-w2").fill("0.05, 1")
     page.locator("#pv-heading").fill("30")
     page.locator("#pv-span").fill("30")
@@ -59,9 +69,14 @@ def test_preview_draws_candidates_figures_and_the_curve_and_applies_a_row(page: 
     assert _telemetry(service)["w2"] not in (0.05, 1.0)
     rows.nth(2).locator("button.pv-apply").click()
     expect(page.locator("#weights-status")).to_contain_text("acknowledged (preview row)", timeout=5_000)
-    expect(page.locator("#heading-status")).to_contain_text("acknowledged (preview row): heading 30°", timeout=5_000)
-    tel = wait_for(lambda: (t := _telemetry(service))["w2"] == 1.0 and t, 5.0, "the applied weights in telemetry")
-    assert math.degrees(tel["ref_yaw_rad"]) == pytest.approx(30.0, abs=1e-6)
+    heading_status = page.locator("#heading-status")
+    expect(heading_status).to_contain_text("acknowledged (preview row): heading 30°", timeout=5_000)
+
+    def applied() -> bool:   # the weights and then the heading, each at the vehicle's next step
+        t = _telemetry(service)
+        return t["w2"] == 1.0 and abs(math.degrees(t["ref_yaw_rad"]) - 30.0) < 1e-6
+
+    wait_for(applied, 5.0, "the applied weights and heading in telemetry")
     assert not errors, errors
 
 
@@ -71,3 +86,18 @@ def test_a_refused_preview_shows_the_field(page: Page, service: dict[str, Any]) 
     page.locator("#pv-run").click()
     expect(page.locator("#pv-status")).to_contain_text("refused (422)", timeout=10_000)
     expect(page.locator("#pv-status")).to_contain_text("w2")
+
+
+def test_the_health_line_warns_when_the_model_is_no_better_than_persistence(page: Page,
+                                                                            service: dict[str, Any]) -> None:
+    _open(page, service)
+    out = page.evaluate("""async () => {
+        const { describeHealth } = await import("/preview.js");
+        const h = { samples: 600, horizon: 5, pred_p_rms_rad: 0.02, pred_p_persist_rms_rad: 0.01,
+                    free_run_rms_rad: 0.05, free_run_persist_rms_rad: 0.04, no_better_than_persistence: true,
+                    warning: "no better than persistence" };
+        return [describeHealth(h), describeHealth({ ...h, no_better_than_persistence: false, warning: null })];
+    }""")
+    assert out[0].startswith("⚠ no better than persistence — model health over 60 s: 5 steps ahead 1.15°")
+    assert "(persistence 0.573°)" in out[0] and "free run 2.86° (persistence 2.29°)" in out[0]
+    assert not out[1].startswith("⚠")

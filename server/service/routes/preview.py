@@ -14,6 +14,10 @@ address and ``X-Client`` label) runs one at a time. Answers:
   of a glider that is not simulated, or a vehicle configuration the autopilot refuses;
 * 422 naming the field: a weight or heading out of range, more than 100 settings, a span over 600 s;
 * 429 while the same client's previous preview runs (or :data:`MAX_RUNNING` previews run service-wide).
+
+``GET /api/gliders/{id}/model-health`` (open, like every read) answers :class:`ModelHealthOut`: the identified
+model against persistence over the fleet view's last minute of records (``control.model_health``); the
+preview's answer carries the same figures.
 """
 from __future__ import annotations
 
@@ -27,6 +31,7 @@ from fastapi import APIRouter, HTTPException, Request
 from pydantic import BaseModel, ConfigDict, Field
 
 from control.autopilot import AutopilotConfig
+from control.model_health import model_health
 from control.mpc import MpcWeights
 from server.schema import MpcStructure, PreviewBody, Telemetry, VehicleConfig, heading_to_yaw_rad
 from server.service.fleet import HistoryRow
@@ -34,7 +39,7 @@ from server.service.routes.deps import Authorized, FleetDep
 from server.service.routes.gliders import KnownGlider, known_glider
 from sim.preview import Candidate, Prediction, PreviewStart, SixDofStart, preview
 
-router = APIRouter(tags=["preview"], dependencies=[Authorized])
+router = APIRouter(tags=["preview"])  # the POST needs the token; the model-health read is open
 
 MAX_POINTS = 241  # samples per returned trajectory (decimated evenly; the figures use every step)
 MAX_RUNNING = 2   # previews at once, service-wide (the machine has few cores)
@@ -101,6 +106,19 @@ class PreviewStartInfo(_Out):
     history: int = Field(description="records the preview was primed from (at most 600)")
 
 
+class ModelHealthOut(_Out):
+    """The identified model against persistence over the last minute of records (control.model_health)."""
+
+    samples: int = Field(description="records of the window (consecutive, at most 600)")
+    horizon: int | None = Field(description="p of the p-step-ahead figure")
+    pred_p_rms_rad: float | None = Field(description="RMS of the MPC's y(k+p|k) minus the y(k+p) measured, rad")
+    pred_p_persist_rms_rad: float | None = Field(description="the same for the guess y(k+p) = y(k), rad")
+    free_run_rms_rad: float | None = Field(description="RMS of θ̂ run on the recorded inputs minus the yaw, rad")
+    free_run_persist_rms_rad: float | None = Field(description="the same for the window's first yaw held, rad")
+    no_better_than_persistence: bool | None
+    warning: str | None = Field(description="set when the model is no better than persistence")
+
+
 class PreviewResult(_Out):
     glider: str
     span_s: float
@@ -110,6 +128,7 @@ class PreviewResult(_Out):
     current: PreviewRow
     candidates: list[PreviewRow]
     curve: list[CurvePoint] = Field(description="the trade-off: every setting, in order of energy")
+    health: ModelHealthOut = Field(description="how far to trust the identified model's predictions")
     elapsed_ms: float = Field(description="compute time of the preview, ms")
 
 
@@ -148,6 +167,20 @@ def _trace(pred: Prediction, idx: np.ndarray) -> PreviewTrace:
                           energy_j=_num(f.energy_j), limit_s=_num(f.limit_s))
     return PreviewTrace(plant=pred.plant, figures=figs, yaw_rad=pred.yaw_rad[idx].tolist(),
                         u_m=pred.u_m[idx].tolist(), steps_solved=pred.steps_solved, primed=pred.primed)
+
+
+def health_of(tel: Telemetry, rows: list[HistoryRow]) -> ModelHealthOut:
+    """Model health over the fleet view's record of the glider (p: the longest horizon the records show)."""
+    p = max((r.p for r in rows), default=0)
+    theta = tuple(-a for a in tel.estimate.a) + tuple(tel.estimate.b)
+    h = model_health(theta, [r.yaw_rad for r in rows], [r.u_m for r in rows],
+                     [r.pred_p_rad if r.p == p else math.nan for r in rows], p or None)
+    bad = h.no_better_than_persistence
+    return ModelHealthOut(samples=h.samples, horizon=h.horizon, pred_p_rms_rad=h.pred_p_rms_rad,
+                          pred_p_persist_rms_rad=h.pred_p_persist_rms_rad, free_run_rms_rad=h.free_run_rms_rad,
+                          free_run_persist_rms_rad=h.free_run_persist_rms_rad, no_better_than_persistence=bad,
+                          warning="the identified model predicts no better than 'the yaw stays where it is': "
+                          "treat the preview with caution" if bad else None)
 
 
 def run_preview(glider: str, tel: Telemetry, cfg: VehicleConfig | None, rows: list[HistoryRow],
@@ -189,7 +222,7 @@ def run_preview(glider: str, tel: Telemetry, cfg: VehicleConfig | None, rows: li
                             history=len(rows))
     return PreviewResult(glider=glider, span_s=body.span_s, dt_s=pcfg.dt_s, t_s=t_s, start=info,
                          current=rows_out[0], candidates=rows_out[1:], curve=curve,
-                         elapsed_ms=(time.perf_counter() - t0) * 1e3)
+                         health=health_of(tel, rows), elapsed_ms=(time.perf_counter() - t0) * 1e3)
 
 
 def _client_key(request: Request) -> str:
@@ -198,6 +231,7 @@ def _client_key(request: Request) -> str:
 
 
 @router.post("/api/gliders/{glider}/preview", responses=_ERRORS, response_model=PreviewResult,
+             dependencies=[Authorized],
              summary="what-if: the closed loop simulated forward for candidate weights (sends nothing)")
 async def post_preview(glider: KnownGlider, body: PreviewBody, request: Request,
                        fleet: FleetDep) -> PreviewResult:
@@ -221,3 +255,13 @@ async def post_preview(glider: KnownGlider, body: PreviewBody, request: Request,
         return await asyncio.to_thread(run_preview, glider, tel, cfg, rows, body)
     finally:
         running.discard(key)
+
+
+@router.get("/api/gliders/{glider}/model-health", response_model=ModelHealthOut,
+            responses={404: _ERRORS[404], 409: {"description": "no telemetry of this glider yet"}},
+            summary="the identified model against persistence over the last minute (p steps ahead, free run)")
+def get_model_health(glider: KnownGlider, fleet: FleetDep) -> ModelHealthOut:
+    st = known_glider(fleet, glider)
+    if st.telemetry is None or not st.history:
+        raise HTTPException(409, "no estimate yet: no telemetry of this glider")
+    return health_of(st.telemetry, list(st.history))
