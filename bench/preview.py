@@ -1,0 +1,192 @@
+"""What-if preview speed: a 25-candidate sweep and one candidate over 120 s, at the API and in the numerics.
+
+Processes (the preview must not share a GIL with what feeds it):
+
+* the service: ``python -m server serve`` on a free port, listening on a loopback Zenoh endpoint;
+* one real simulated vehicle (``start_fleet``, the recommended preset, 10x real time) in a subprocess; the bench
+  turns it 20° and back first, so that its estimate has learnt from a manoeuvre, and waits for a full minute of
+  history (600 records);
+* this process: the HTTP client, timing ``POST /api/gliders/<id>/preview`` end to end (client side), and, as the
+  **baseline** of the same run, the numerics alone: ``sim.preview.preview`` for one candidate on a local start
+  of the same kind, and the bare ``Autopilot.step`` it repeats (a closed loop on the ARX plant, same preset).
+
+Targets (issue 17): the 25-candidate sweep answered within 250 ms; one candidate within 20 ms. Note that the API
+always simulates the setting in force too (the baseline row): "one candidate" is two closed loops.
+
+Run: ``.venv/bin/python bench/preview.py [--repeats 5]``; the last line is one JSON object.
+"""
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as server.cli sets it for every glider command
+
+import argparse
+import json
+import math
+import multiprocessing as mp
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+if sys.path and Path(sys.path[0]).resolve() == ROOT / "bench":
+    sys.path[0] = str(ROOT)  # run as a script: bench/sim.py must not shadow the sim package
+TOKEN = "bench-preview-token"
+GLIDER = "pv"
+SPAN_S = 120.0
+SWEEP = {"w1": [0.5, 1.0, 2.0, 4.0, 8.0], "w2": [0.01, 0.05, 0.1, 0.5, 1.0]}   # 25 settings, Table 5-like
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def vehicle_side(endpoint: str, ready: Any, done: Any) -> None:
+    from server.bus import ZenohOptions, open_session
+    from server.vehicle.runtime import start_fleet
+
+    with open_session(ZenohOptions(connect=(endpoint,))) as session:
+        fleet = start_fleet(session, [GLIDER], scenario="calm", speed=10.0, seed=0)
+        ready.set()
+        done.wait()
+        fleet.stop()
+
+
+def wait(cond: Any, timeout_s: float, what: str) -> Any:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if value := cond():
+            return value
+        time.sleep(0.05)
+    raise SystemExit(f"timed out waiting for {what}")
+
+
+def pure_baseline() -> dict[str, float]:
+    """The numerics alone: one preview (the recommended preset, a learnt θ̂) and the bare autopilot step."""
+    from control.arx import TABLE4_THETA, ArxModel, ArxPlant
+    from control.autopilot import Autopilot, AutopilotConfig
+    from sim.environment import Environment
+    from sim.linearize import trim
+    from sim.params import GliderParams
+    from sim.plant import SimulatedGlider
+    from sim.preview import Candidate, PreviewStart, preview
+
+    params = GliderParams()
+    cfg = AutopilotConfig.recommended(theta0=TABLE4_THETA)
+    glider = SimulatedGlider(params, Environment(), np.random.default_rng(0), trim(params, 4.9).copy())
+    pilot = Autopilot(cfg, 0.0)
+    ys, us = [], []
+    for ref_deg in (20.0, 0.0):
+        pilot.set_reference(math.radians(ref_deg))
+        for _ in range(400):
+            m = glider.measure()
+            u = pilot.step(m.yaw_rad).u_m
+            glider.step(u)
+            ys.append(m.yaw_rad)
+            us.append(u)
+    start = PreviewStart(pilot.theta, tuple(ys[-600:]), tuple(us[-600:]), 0.0, pilot.weights)
+    cand = Candidate(1.0, 0.1, math.radians(30.0))
+    runs = []
+    for _ in range(5):
+        t0 = time.perf_counter()
+        pred = preview(cfg, start, cand, SPAN_S)
+        runs.append((time.perf_counter() - t0) * 1e3)
+    # the floor: the same autopilot stepped 1200 times in a closed loop on the same (frozen) θ̂
+    frozen = AutopilotConfig.recommended(theta0=pilot.theta, adapting=False)
+    ap, plant = Autopilot(frozen, math.radians(30.0)), ArxPlant(ArxModel.from_theta(pilot.theta))
+    steps = round(SPAN_S / cfg.dt_s)
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        plant.step(ap.step(plant.yaw_rad).u_m)
+    step_us = (time.perf_counter() - t0) / steps * 1e6
+    return {"pure_one_candidate_ms_median": float(np.median(runs)), "pure_one_candidate_ms_min": min(runs),
+            "pure_steps_solved": pred.steps_solved, "autopilot_step_us": step_us,
+            "pure_us_per_step": float(np.median(runs)) * 1e3 / steps}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=5, help="timed requests per case")
+    args = ap.parse_args()
+    import httpx2 as httpx
+
+    load0 = os.getloadavg()[0]
+    endpoint, port = f"tcp/127.0.0.1:{free_port()}", free_port()
+    env = {**os.environ, "GLIDER_TOKEN": TOKEN}
+    service = subprocess.Popen([sys.executable, "-m", "server", "serve", "--port", str(port),
+                                "--zenoh-listen", endpoint], cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
+                               stderr=subprocess.DEVNULL)
+    ctx = mp.get_context("spawn")
+    ready, done = ctx.Event(), ctx.Event()
+    vehicle = ctx.Process(target=vehicle_side, args=(endpoint, ready, done), daemon=True)
+    auth = {"Authorization": f"Bearer {TOKEN}", "X-Client": "bench"}
+    out: dict[str, Any] = {"bench": "preview", "span_s": SPAN_S, "loadavg_1min": load0}
+    try:
+        with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=60.0) as http:
+            wait(lambda: _ok(http, "/api/health"), 30.0, "the service")
+            vehicle.start()
+            ready.wait(60)
+            tel = lambda: (http.get(f"/api/gliders/{GLIDER}").json() or {}).get("telemetry")  # noqa: E731
+            wait(lambda: _ok(http, f"/api/gliders/{GLIDER}") and tel(), 60.0, "the glider's telemetry")
+            for heading in (20.0, 0.0):   # a manoeuvre to learn from, then a minute of history after it
+                http.put(f"/api/gliders/{GLIDER}/reference", json={"heading_deg": heading}, headers=auth)
+                seq0 = tel()["seq"]
+                wait(lambda s=seq0: tel()["seq"] >= s + 600, 120.0, "a minute of history")
+            heading = (math.degrees(tel()["yaw_rad"]) + 30.0) % 360.0
+            cases = {"sweep25": {"sweep": SWEEP}, "one": {"candidates": [{"w1": 1.0, "w2": 0.5}]}}
+            for name, body in cases.items():
+                payload = {**body, "span_s": SPAN_S, "heading_deg": heading}
+                http.post(f"/api/gliders/{GLIDER}/preview", json=payload, headers=auth)   # warm-up
+                client_ms, server_ms = [], []
+                for _ in range(args.repeats):
+                    t0 = time.perf_counter()
+                    r = http.post(f"/api/gliders/{GLIDER}/preview", json=payload, headers=auth)
+                    client_ms.append((time.perf_counter() - t0) * 1e3)
+                    r.raise_for_status()
+                    server_ms.append(r.json()["elapsed_ms"])
+                doc = r.json()
+                out[f"{name}_ms_median"] = float(np.median(client_ms))
+                out[f"{name}_ms_min"] = min(client_ms)
+                out[f"{name}_compute_ms_median"] = float(np.median(server_ms))
+                out[f"{name}_settings"] = 1 + len(doc["candidates"])
+                loops = [doc["current"], *doc["candidates"]]
+                out[f"{name}_steps_solved_min"] = min(c["arx"]["steps_solved"] for c in loops)
+                print(f"{name:8s} median {out[f'{name}_ms_median']:8.1f} ms (compute "
+                      f"{out[f'{name}_compute_ms_median']:8.1f} ms, {out[f'{name}_settings']} closed loops)")
+            health = http.get(f"/api/gliders/{GLIDER}/model-health").json()
+            out["model_health"] = {k: health[k] for k in ("pred_p_rms_rad", "pred_p_persist_rms_rad",
+                                                          "free_run_rms_rad", "free_run_persist_rms_rad")}
+    finally:
+        done.set()
+        vehicle.join(20)
+        service.terminate()
+        service.wait(20)
+    out.update(pure_baseline())
+    loops = out["sweep25_settings"]
+    out["sweep25_over_floor"] = out["sweep25_ms_median"] / (loops * out["autopilot_step_us"] * SPAN_S / 0.1 / 1e3)
+    out["targets"] = {"sweep25_ms": 250.0, "one_ms": 20.0}
+    out["meets_sweep25"] = out["sweep25_ms_median"] <= 250.0
+    out["meets_one"] = out["one_ms_median"] <= 20.0
+    out["loadavg_1min_end"] = os.getloadavg()[0]
+    print(f"numerics: one candidate {out['pure_one_candidate_ms_median']:.1f} ms "
+          f"({out['pure_us_per_step']:.1f} us/step; bare autopilot step {out['autopilot_step_us']:.1f} us)")
+    print(json.dumps(out))
+
+
+def _ok(http: Any, path: str) -> bool:
+    try:
+        return bool(http.get(path).status_code == 200)
+    except Exception:  # not up yet
+        return False
+
+
+if __name__ == "__main__":
+    main()
