@@ -40,9 +40,11 @@ def test_columns_follow_the_schema() -> None:
         "mpc.horizon_u_m[1]", "mpc.horizon_u_m[2]", "mpc.horizon_u_m[3]"]
     # every scalar leaf of the schema has its column
     for name in Telemetry.model_fields:
-        if name not in ("estimate", "mpc", "counters", "alarms", "link"):
+        if name not in ("estimate", "mpc", "counters", "alarms", "link", "cost"):
             assert name in cols
     assert [c for c in cols if c.startswith("alarms[")] == [f"alarms[{i}]" for i in range(1, 7)]
+    assert [c for c in cols if c.startswith("cost.")] == ["cost.since_t_s", "cost.energy_j", "cost.energy_60s_j",
+                                                          "cost.rms_err_rad", "cost.limit_s"]
 
 
 def test_round_trip_is_exact() -> None:
