@@ -17,6 +17,7 @@ import pytest
 import uvicorn
 from support import free_port, wait_for
 
+from control.energy import inner_mass_work_j
 from server.bus import ZenohOptions, open_session
 from server.schema import Telemetry, alive_key, telemetry_key
 from server.service.app import create_app
@@ -232,3 +233,61 @@ def test_model_health_is_an_open_read_and_rides_along_with_the_preview(system: d
     assert set(doc["health"]) == set(h)
     assert http.get(f"/api/gliders/{NO_TEL}/model-health").status_code == 409
     assert http.get("/api/gliders/nobody/model-health").status_code == 404
+
+
+HONEST_SPAN_S = 30.0
+
+
+def test_honesty_end_to_end_the_preview_of_the_applied_setting_against_the_glider(system: dict[str, Any]) -> None:
+    """Through the service and the vehicle: preview a 20° turn with w2 = 0.3 on both models, apply it, and
+    compare with the records of the same span (docs/operator.md, *Preview honesty*)."""
+    http, app = system["http"], system["app"]
+    tel = http.get(f"/api/gliders/{SIM}").json()["telemetry"]
+    heading = (math.degrees(tel["ref_yaw_rad"]) + 20.0) % 360.0
+    r = _preview(http, candidates=[{"w1": 1.0, "w2": 0.3}], heading_deg=heading, span_s=HONEST_SPAN_S,
+                 sixdof=True)
+    assert r.status_code == 200, r.text
+    doc = r.json()
+    row = doc["candidates"][0]
+    assert http.put(f"/api/gliders/{SIM}/weights", json={"w1": 1.0, "w2": 0.3}, headers=AUTH).status_code == 200
+    ref = http.put(f"/api/gliders/{SIM}/reference", json={"heading_deg": heading}, headers=AUTH)
+    assert ref.status_code == 200
+    cmd_id = ref.json()["cmd_id"]
+    ack = wait_for(lambda: next((e for e in http.get(f"/api/gliders/{SIM}").json()["events"]
+                                 if e.get("cmd_id") == cmd_id), None), 5.0, "the reference's ack")
+    t_apply = ack["t_s"]
+    state = app.state.fleet.get(SIM)   # the service's own record of the glider (a test's look, loop-owned)
+
+    def span_recorded() -> list[Any] | None:
+        rows = [h for h in list(state.history) if h.t_s >= t_apply - 1e-9]
+        return rows if rows and rows[-1].t_s >= t_apply + HONEST_SPAN_S else None
+
+    rows = wait_for(span_recorded, 30.0, "the span after the change in the service's record")
+    by_t = {round(h.t_s, 3): h for h in rows}
+    actual_y = []
+    prev = None
+    for t in doc["t_s"]:     # the preview's t = 0.1 is the first step under the new settings
+        h = by_t[round(t_apply + t - doc["dt_s"], 3)]
+        prev = h.yaw_rad if prev is None else prev + math.remainder(h.yaw_rad - prev, 2 * math.pi)
+        actual_y.append(prev)
+    base = row["arx"]["yaw_rad"][0] - actual_y[0]   # both frames are continuous: align the first sample's turn
+    offset = 2 * math.pi * round(base / (2 * math.pi))
+    figures = {}
+    for plant in ("arx", "sixdof"):
+        pred = [y - offset for y in row[plant]["yaw_rad"]]
+        rms = math.sqrt(sum((a - b) ** 2 for a, b in zip(pred, actual_y, strict=True)) / len(pred))
+        figures[plant] = rms
+    u0 = by_t.get(round(t_apply - doc["dt_s"], 3)) or next(h for h in reversed(list(state.history))
+                                                             if h.t_s < t_apply)
+    steps = round(HONEST_SPAN_S / doc["dt_s"])
+    every_u = [by_t[round(t_apply + i * doc["dt_s"], 3)].u_m for i in range(steps)]   # all steps, not the samples
+    energy = inner_mass_work_j([u0.u_m, *every_u])
+    ratio = {p: row[p]["figures"]["energy_j"] / energy for p in ("arx", "sixdof")}
+    assert abs(math.degrees(actual_y[-1] - actual_y[0]) - 20.0) < 3.0, "the glider made the turn"
+    # This glider has only held its heading since it started: θ̂ is nearly Table 4's and learns during the
+    # turn, which the preview (θ̂ frozen) cannot know. Measured: six-DOF 2.2°, identified model 8.3°; energy
+    # ratio 0.47 on both (the learning glider's commands move more than the frozen plan's).
+    assert figures["sixdof"] < math.radians(3.5)
+    assert figures["sixdof"] < figures["arx"] < math.radians(15.0)
+    assert 0.25 < ratio["sixdof"] < 2.0 and 0.25 < ratio["arx"] < 2.0, ratio
+    system["honesty"] = {"rms_deg": {p: math.degrees(v) for p, v in figures.items()}, "energy_ratio": ratio}
