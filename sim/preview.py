@@ -49,7 +49,7 @@ from sim.params import FloatArray, GliderParams
 from sim.plant import SimulatedGlider
 
 __all__ = ["PRIME_STEPS", "Candidate", "Figures", "Prediction", "PreviewStart", "SixDofStart", "figures",
-           "preview", "preview_many"]
+           "preview", "preview_many", "sixdof_state"]
 
 Plant = Literal["arx", "sixdof"]
 PRIME_STEPS = 64                  # > u_max/du_max = 50 steps of slew, plus the order
@@ -178,7 +178,8 @@ def _primed_pilot(config: AutopilotConfig, start: PreviewStart, cand: Candidate,
 
 def preview(config: AutopilotConfig, start: PreviewStart, cand: Candidate, span_s: float, *,
             plant: Plant = "arx", sixdof: SixDofStart | None = None, params: GliderParams | None = None,
-            transient_s: float = 30.0, settle_tol_rad: float = math.radians(1.0)) -> Prediction:
+            transient_s: float = 30.0, settle_tol_rad: float = math.radians(1.0),
+            state0: FloatArray | None = None) -> Prediction:
     """Simulate the closed loop for one candidate over ``span_s`` (s) from ``start``.
 
     Parameters
@@ -200,6 +201,15 @@ def preview(config: AutopilotConfig, start: PreviewStart, cand: Candidate, span_
         Six-DOF parameters (the paper's by default).
     transient_s, settle_tol_rad : float
         Start of the "after the transient" RMS, s; the settling band, rad.
+    state0 : (12,) array, optional
+        The six-DOF start, if already solved (:func:`sixdof_state`); solved here otherwise.
+
+    Raises
+    ------
+    ValueError
+        On bad arguments, or when the six-DOF model has no steady motion at the start (``sim.linearize.trim``).
+    sim.integrate.NonFiniteStateError
+        If the six-DOF run diverged.
     """
     if not (math.isfinite(span_s) and span_s > 0.0):
         raise ValueError(f"span_s must be finite and > 0, got {span_s!r}")
@@ -216,7 +226,9 @@ def preview(config: AutopilotConfig, start: PreviewStart, cand: Candidate, span_
         yaw, u, solved = _run_arx(pilot, start, yaw_hist, steps)
     else:
         assert sixdof is not None
-        yaw, u = _run_sixdof(pilot, start, sixdof, params or GliderParams(), yaw_hist[-1], steps, dt)
+        p = params or GliderParams()
+        s0 = sixdof_state(sixdof, start, p) if state0 is None else state0
+        yaw, u = _run_sixdof(pilot, start, sixdof, p, s0, steps, dt)
         solved = steps
     t = dt * np.arange(1, steps + 1)
     ref_u = nearest_equivalent(ref, yaw_hist[-1])   # the reference as the controller tracks it
@@ -226,8 +238,22 @@ def preview(config: AutopilotConfig, start: PreviewStart, cand: Candidate, span_
 
 def preview_many(config: AutopilotConfig, start: PreviewStart, candidates: Sequence[Candidate], span_s: float,
                  **kwargs: object) -> list[Prediction]:
-    """:func:`preview` for each candidate, in order (keyword arguments as there)."""
+    """:func:`preview` for each candidate, in order (keyword arguments as there; the six-DOF start is solved
+    once for all)."""
+    if kwargs.get("plant") == "sixdof" and kwargs.get("state0") is None and isinstance(kwargs.get("sixdof"),
+                                                                                        SixDofStart):
+        params = kwargs.get("params")
+        kwargs["state0"] = sixdof_state(kwargs["sixdof"], start,  # type: ignore[arg-type]
+                                        params if isinstance(params, GliderParams) else GliderParams())
     return [preview(config, start, c, span_s, **kwargs) for c in candidates]  # type: ignore[arg-type]
+
+
+def sixdof_state(s6: SixDofStart, start: PreviewStart, params: GliderParams) -> FloatArray:
+    """The six-DOF start: the steady motion at the glider's buoyancy and current y_G (``sim.linearize.trim``),
+    on its current heading (the record's last yaw, in the preview's unwrapped frame), depth and position."""
+    state = trim(params, s6.buoyancy_n, start.u_m[-1]).copy()
+    state[_X], state[_Y], state[_Z], state[_PSI] = s6.x_m, s6.y_m, s6.depth_m, _unwrapped(start.yaw_rad)[-1]
+    return state
 
 
 def _run_arx(pilot: Autopilot, start: PreviewStart, yaw_hist: list[float], steps: int
@@ -254,17 +280,15 @@ def _run_arx(pilot: Autopilot, start: PreviewStart, yaw_hist: list[float], steps
     return yaw, u, steps
 
 
-def _run_sixdof(pilot: Autopilot, start: PreviewStart, s6: SixDofStart, params: GliderParams, yaw0: float,
+def _run_sixdof(pilot: Autopilot, start: PreviewStart, s6: SixDofStart, params: GliderParams, state0: FloatArray,
                 steps: int, dt: float) -> tuple[FloatArray, FloatArray]:
-    """Closed loop on the six-DOF model from the steady motion at the current y_G (module docstring)."""
+    """Closed loop on the six-DOF model from ``state0`` (:func:`sixdof_state`)."""
     u0 = start.u_m[-1]
-    state = trim(params, s6.buoyancy_n, u0).copy()
-    state[_X], state[_Y], state[_Z], state[_PSI] = s6.x_m, s6.y_m, s6.depth_m, yaw0
-    glider = SimulatedGlider(params, Environment(buoyancy0_n=s6.buoyancy_n), np.random.default_rng(0), state,
-                             dt_s=dt)
+    glider = SimulatedGlider(params, Environment(buoyancy0_n=s6.buoyancy_n), np.random.default_rng(0),
+                             np.array(state0, dtype=np.float64), dt_s=dt)
     glider.step(u0)   # u(k) is held over the interval that ends at the first predicted sample
     yaw, u = np.empty(steps), np.empty(steps)
-    prev = yaw0
+    prev = float(state0[_PSI])
     for i in range(steps):
         y = unwrap_next(glider.measure().yaw_rad, prev)
         ui = pilot.step(y).u_m

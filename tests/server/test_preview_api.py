@@ -31,6 +31,7 @@ AUTH = {"Authorization": f"Bearer {TOKEN}"}
 SIM = "pa"
 NO_TEL = "pnotel"    # liveliness only: known, no telemetry
 ZERO_B = "pzero"     # telemetry with b = 0
+BRIDGE = "pbridge"   # a hardware glider's records (put by the test): previewable on its identified model only
 
 
 class ServiceThread:
@@ -49,9 +50,9 @@ class ServiceThread:
         self.thread.join(10)
 
 
-def _zero_b_record(seq: int) -> str:
-    est = {"order": 2, "a": [-1.0, 0.0], "b": [0.0, 0.0], "pred_yaw_rad": None, "err_rad": None, "cov_trace": 1.0}
-    return Telemetry(glider=ZERO_B, source="sim", seq=seq, t_s=0.1 * seq, wall_time=0.0, yaw_rad=0.0,
+def _record(glider: str, seq: int, b: list[float], source: str = "sim") -> str:
+    est = {"order": 2, "a": [-1.9, 0.9], "b": b, "pred_yaw_rad": None, "err_rad": None, "cov_trace": 1.0}
+    return Telemetry(glider=glider, source=source, seq=seq, t_s=0.1 * seq, wall_time=0.0, yaw_rad=0.0,  # type: ignore[arg-type]
                      roll_rad=0.0, pitch_rad=0.0, depth_m=1.0, ref_yaw_rad=0.0, u_m=0.0, mode="auto", w1=1.0,
                      w2=0.1, estimate=est, mpc={"status": "solved"}).model_dump_json()
 
@@ -70,8 +71,11 @@ def system() -> Iterator[dict[str, Any]]:
         with ServiceThread(app, free_port()) as svc, httpx.Client(base_url=svc.url, timeout=60.0) as http:
             try:
                 for seq in range(3):
-                    vehicle_bus.put(telemetry_key(ZERO_B), _zero_b_record(seq))
-                known = lambda: {g["glider"] for g in http.get("/api/gliders").json()} >= {SIM, NO_TEL, ZERO_B}  # noqa: E731
+                    vehicle_bus.put(telemetry_key(ZERO_B), _record(ZERO_B, seq, [0.0, 0.0]))
+                for seq in range(70):
+                    vehicle_bus.put(telemetry_key(BRIDGE), _record(BRIDGE, seq, [-0.002, -0.002], "bridge"))
+                everyone = {SIM, NO_TEL, ZERO_B, BRIDGE}
+                known = lambda: {g["glider"] for g in http.get("/api/gliders").json()} >= everyone  # noqa: E731
                 wait_for(known, 20.0, "the gliders to appear")
                 # enough history to prime from (64 records at 4x: 1.6 s)
                 wait_for(lambda: (http.get(f"/api/gliders/{SIM}").json()["telemetry"] or {}).get("seq", 0) > 80,
@@ -169,6 +173,18 @@ def test_a_glider_without_an_estimate_is_409(system: dict[str, Any], glider: str
     r = _preview(system["http"], glider=glider, candidates=[{"w1": 1.0, "w2": 0.1}])
     assert r.status_code == 409
     assert "no estimate yet" in r.json()["detail"] and why in r.json()["detail"]
+
+
+def test_a_hardware_glider_is_previewed_on_its_identified_model_only(system: dict[str, Any]) -> None:
+    http = system["http"]
+    wait_for(lambda: http.get(f"/api/gliders/{BRIDGE}").json()["telemetry"]["seq"] == 69, 10.0, "its records")
+    r = _preview(http, glider=BRIDGE, candidates=[{"w1": 1.0, "w2": 0.1}], heading_deg=10.0, span_s=10.0)
+    assert r.status_code == 200, r.text
+    doc = r.json()
+    assert doc["start"]["history"] == 70 and doc["start"]["order"] == 2 and doc["candidates"][0]["sixdof"] is None
+    assert doc["candidates"][0]["arx"]["yaw_rad"][-1] > 0.0   # it turns toward 10° on its own model
+    r = _preview(http, glider=BRIDGE, candidates=[{"w1": 1.0, "w2": 0.1}], span_s=10.0, sixdof=True)
+    assert r.status_code == 409 and "simulated glider" in r.json()["detail"]
 
 
 def test_one_preview_at_a_time_per_client(system: dict[str, Any]) -> None:

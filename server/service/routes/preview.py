@@ -37,7 +37,7 @@ from server.schema import MpcStructure, PreviewBody, Telemetry, VehicleConfig, h
 from server.service.fleet import HistoryRow
 from server.service.routes.deps import Authorized, FleetDep
 from server.service.routes.gliders import KnownGlider, known_glider
-from sim.preview import Candidate, Prediction, PreviewStart, SixDofStart, preview
+from sim.preview import Candidate, Prediction, PreviewStart, SixDofStart, preview_many
 
 router = APIRouter(tags=["preview"])  # the POST needs the token; the model-health read is open
 
@@ -203,16 +203,18 @@ def run_preview(glider: str, tel: Telemetry, cfg: VehicleConfig | None, rows: li
     steps = max(1, round(body.span_s / pcfg.dt_s))
     every = max(1, math.ceil(steps / (MAX_POINTS - 1)))
     idx = np.arange(steps - 1, -1, -every)[::-1]   # evenly spaced, always ending at the span's last step
-    rows_out: list[PreviewRow] = []
-    t_s: list[float] = []
-    for w1, w2, ref, current in settings:
-        cand = Candidate(w1, w2, ref)
-        arx = preview(pcfg, start, cand, body.span_s)
-        sixdof = preview(pcfg, start, cand, body.span_s, plant="sixdof", sixdof=six) if six else None
-        t_s = arx.t_s[idx].tolist()
-        rows_out.append(PreviewRow(w1=w1, w2=w2, ref_yaw_rad=arx.ref_yaw_rad,
-                                   current=current, arx=_trace(arx, idx),
-                                   sixdof=_trace(sixdof, idx) if sixdof is not None else None))
+    cands = [Candidate(w1, w2, ref) for w1, w2, ref, _ in settings]
+    arx = preview_many(pcfg, start, cands, body.span_s)
+    sixdof: list[Prediction | None] = [None] * len(cands)
+    if six is not None:
+        try:
+            sixdof = list(preview_many(pcfg, start, cands, body.span_s, plant="sixdof", sixdof=six))
+        except (ValueError, FloatingPointError) as exc:   # no steady motion to start from, or it diverged
+            raise HTTPException(409, f"the six-DOF model cannot be previewed from here: {exc}") from None
+    t_s = arx[0].t_s[idx].tolist()
+    rows_out = [PreviewRow(w1=w1, w2=w2, ref_yaw_rad=a.ref_yaw_rad, current=current, arx=_trace(a, idx),
+                           sixdof=_trace(s6, idx) if s6 is not None else None)
+                for (w1, w2, _, current), a, s6 in zip(settings, arx, sixdof, strict=True)]
     curve = sorted((CurvePoint(w1=r.w1, w2=r.w2, rms_err_rad=r.arx.figures.rms_err_rad,
                                energy_j=r.arx.figures.energy_j, current=r.current) for r in rows_out),
                    key=lambda p: (math.inf if p.energy_j is None else p.energy_j))
