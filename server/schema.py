@@ -185,20 +185,21 @@ class Link(_Msg):
     rtt_s: Finite | None = Field(None, description="round trip of the last acknowledged command, s")
 
 
+NonNegative = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
+
+
 class SettingCost(_Msg):
     """The measured cost of the weights in force, since they took effect (the vehicle's own figures).
 
     A setting begins when ``w1``/``w2`` change (and when the vehicle starts); the figures restart then.
     """
 
-    since_t_s: Finite = Field(0.0, description="t_s of the first step under these weights, s")
-    energy_j: Annotated[float, Field(ge=0.0, allow_inf_nan=False)] = Field(
-        0.0, description="work moving the inner mass since then, Eq. (44), J")
-    energy_60s_j: Annotated[float, Field(ge=0.0, allow_inf_nan=False)] = Field(
-        0.0, description="the same over the last 60 s (or since the setting began, if later), J")
-    rms_err_rad: Finite | None = Field(None, description="RMS of wrap(yaw - ref) since then, rad")
-    limit_s: Annotated[float, Field(ge=0.0, allow_inf_nan=False)] = Field(
-        0.0, description="time at |u| = u_max or |du| = du_max since then, s")
+    since_t_s: Finite = Field(default=0.0, description="t_s of the first step under these weights, s")
+    energy_j: NonNegative = Field(default=0.0, description="work moving the inner mass since then, Eq. (44), J")
+    energy_60s_j: NonNegative = Field(
+        default=0.0, description="the same over the last 60 s (or since the setting began, if later), J")
+    rms_err_rad: Finite | None = Field(default=None, description="RMS of wrap(yaw - ref) since then, rad")
+    limit_s: NonNegative = Field(default=0.0, description="time at |u| = u_max or |du| = du_max since then, s")
 
 
 class Telemetry(_Msg):
@@ -429,9 +430,9 @@ class Limits(_Msg):
 class MpcStructure(_Msg):
     """The MPC's fixed structure beyond the horizon (``control.autopilot.AutopilotConfig``), for previews."""
 
-    s1_rad: Finite = Field(2 * math.pi, description="scale factor of Eq. (30), rad")
-    s2_m: Finite = Field(0.01, description="scale factor of Eq. (31), m")
-    blocks: list[Annotated[int, Field(ge=1)]] | None = Field(None, description="ramp move blocking, steps")
+    s1_rad: Finite = Field(default=2 * math.pi, description="scale factor of Eq. (30), rad")
+    s2_m: Finite = Field(default=0.01, description="scale factor of Eq. (31), m")
+    blocks: list[Annotated[int, Field(ge=1)]] | None = Field(default=None, description="ramp move blocking, steps")
     terminal_weight: Annotated[float, Field(ge=0.0, allow_inf_nan=False)] = 0.0
     backend: Literal["daqp", "osqp"] = "daqp"
 

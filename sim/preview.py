@@ -230,7 +230,7 @@ def preview(config: AutopilotConfig, start: PreviewStart, cand: Candidate, span_
         s0 = sixdof_state(sixdof, start, p) if state0 is None else state0
         yaw, u = _run_sixdof(pilot, start, sixdof, p, s0, steps, dt)
         solved = steps
-    t = dt * np.arange(1, steps + 1)
+    t: FloatArray = np.arange(1, steps + 1, dtype=np.float64) * dt
     ref_u = nearest_equivalent(ref, yaw_hist[-1])   # the reference as the controller tracks it
     figs = figures(t, yaw, u, ref_u, yaw_hist[-1], start.u_m[-1], config, transient_s, settle_tol_rad)
     return Prediction(cand, plant, ref_u, t, yaw, u, figs, solved, primed)
