@@ -136,9 +136,9 @@ class Figures:
 
 @dataclass(frozen=True, slots=True)
 class Prediction:
-    """The predicted span: ``t_s[i] = (i + 1) dt`` after now; ``yaw_rad`` unwrapped (continuous from the
-    record's first sample), ``u_m`` the command decided at each of those steps; ``ref_yaw_rad`` the reference
-    as the controller tracks it, in the same frame (the equivalent angle nearest the current yaw)."""
+    """The predicted span: ``t_s[i] = (i + 1) dt`` after now; ``yaw_rad`` unwrapped (continuous from the first
+    sample of the priming window), ``u_m`` the command decided at each of those steps; ``ref_yaw_rad`` the
+    reference as the controller tracks it, in the same frame (the equivalent angle nearest the current yaw)."""
 
     candidate: Candidate
     plant: Plant
@@ -151,11 +151,15 @@ class Prediction:
     primed: bool        # the autopilot's past inputs match the record (see the module docstring)
 
 
-def _unwrapped(yaw_rad: Sequence[float]) -> list[float]:
-    out = [float(yaw_rad[0])]
-    for v in yaw_rad[1:]:
+def _window(start: PreviewStart) -> tuple[list[float], tuple[float, ...], tuple[float, ...]]:
+    """The priming window: its yaw unwrapped from its first sample (the autopilot's own frame, so that the ARX
+    plant and the controller agree), and the recorded yaw and commands of it."""
+    k0 = max(0, len(start.yaw_rad) - PRIME_STEPS)
+    yaws, us = start.yaw_rad[k0:], start.u_m[k0:]
+    out = [float(yaws[0])]
+    for v in yaws[1:]:
         out.append(unwrap_next(float(v), out[-1]))
-    return out
+    return out, yaws, us
 
 
 def _primed_pilot(config: AutopilotConfig, start: PreviewStart, cand: Candidate, ref: float
@@ -164,9 +168,9 @@ def _primed_pilot(config: AutopilotConfig, start: PreviewStart, cand: Candidate,
     cfg = dataclasses.replace(config, order=start.order, theta0=tuple(start.theta), adapting=False,
                               mode="manual", weights=start.weights)
     pilot = Autopilot(cfg, ref_yaw_rad=start.ref_yaw_rad)
-    k0 = max(0, len(start.yaw_rad) - PRIME_STEPS)
+    _, yaws, us = _window(start)
     u_lim = cfg.u_max_m
-    for y, u in zip(start.yaw_rad[k0:], start.u_m[k0:], strict=True):
+    for y, u in zip(yaws, us, strict=True):
         pilot.set_manual(min(max(u, -u_lim), u_lim))
         pilot.step(y)
     primed = abs(pilot.u_m - start.u_m[-1]) <= 1e-12
@@ -221,7 +225,7 @@ def preview(config: AutopilotConfig, start: PreviewStart, cand: Candidate, span_
     steps = max(1, round(span_s / dt))
     ref = wrap_pi(start.ref_yaw_rad if cand.ref_yaw_rad is None else cand.ref_yaw_rad)
     pilot, primed = _primed_pilot(config, start, cand, ref)
-    yaw_hist = _unwrapped(start.yaw_rad)
+    yaw_hist = _window(start)[0]
     if plant == "arx":
         yaw, u, solved = _run_arx(pilot, start, yaw_hist, steps)
     else:
@@ -252,7 +256,7 @@ def sixdof_state(s6: SixDofStart, start: PreviewStart, params: GliderParams) -> 
     """The six-DOF start: the steady motion at the glider's buoyancy and current y_G (``sim.linearize.trim``),
     on its current heading (the record's last yaw, in the preview's unwrapped frame), depth and position."""
     state = trim(params, s6.buoyancy_n, start.u_m[-1]).copy()
-    state[_X], state[_Y], state[_Z], state[_PSI] = s6.x_m, s6.y_m, s6.depth_m, _unwrapped(start.yaw_rad)[-1]
+    state[_X], state[_Y], state[_Z], state[_PSI] = s6.x_m, s6.y_m, s6.depth_m, _window(start)[0][-1]
     return state
 
 

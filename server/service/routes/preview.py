@@ -71,7 +71,7 @@ class PreviewFigures(_Out):
 class PreviewTrace(_Out):
     plant: Literal["arx", "sixdof"]
     figures: PreviewFigures
-    yaw_rad: list[float] = Field(description="predicted yaw at t_s, unwrapped (continuous from the current yaw)")
+    yaw_rad: list[float] = Field(description="predicted yaw at t_s, unwrapped (continuous; ref_yaw_rad's frame)")
     u_m: list[float] = Field(description="predicted y_G command at t_s, m")
     steps_solved: int = Field(description="closed-loop steps computed; the rest held a fixed point")
     primed: bool = Field(description="the autopilot's past inputs matched the record exactly")
