@@ -47,12 +47,38 @@ def test_preview_on_the_exact_model_is_the_loop_that_follows(preset: str) -> Non
     pilot.set_reference(-10 * DEG)
     # the preview's t_s[0] is the first sample after now, y(k+1), and the command decided on it
     true_y, true_u = _loop(pilot, plant, 300)
-    assert pred.primed
-    assert pred.t_s[0] == pytest.approx(0.1) and pred.t_s.size == 300
-    np.testing.assert_allclose(pred.yaw_rad, true_y, rtol=0, atol=1e-9)
-    np.testing.assert_allclose(pred.u_m, true_u, rtol=0, atol=1e-12)
+    _assert_same_loop(pred, true_y, true_u)
     assert not pred.figures.settle_s <= 5.0     # a 35° turn takes time (NaN: not settled within the span)
     assert pred.figures.rms_err_rad > 10 * DEG
+
+
+def _assert_same_loop(pred, true_y: list[float], true_u: list[float]) -> None:
+    assert pred.primed
+    assert pred.t_s[0] == pytest.approx(0.1) and pred.t_s.size == len(true_y)
+    # equal up to the frame: the record is wrapped, so the preview's unwrapped frame may differ by 2π m
+    frame = 2 * math.pi * round((pred.yaw_rad[0] - true_y[0]) / (2 * math.pi))
+    np.testing.assert_allclose(pred.yaw_rad - frame, true_y, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(pred.u_m, true_u, rtol=0, atol=1e-12)
+
+
+def test_a_record_that_crosses_pi_is_previewed_like_any_other() -> None:
+    """The wrapped record crosses ±π inside the priming window (the turn from 170° to 195°)."""
+    cfg = AutopilotConfig.recommended(theta0=EXACT_THETA, adapting=False)
+    y0, ref = 170 * DEG, 195 * DEG
+    pilot, plant = Autopilot(cfg, ref_yaw_rad=ref), ArxPlant(EXACT, y0_rad=y0)
+    ys, us = [], []
+    while not ys or ys[-1] <= math.pi:
+        y, u = _loop(pilot, plant, 1)
+        ys += y
+        us += u
+    y, u = _loop(pilot, plant, 20)   # 20 steps past π: the 64-step priming window holds the crossing
+    ys, us = ys + y, us + u
+    assert ys[-64] < math.pi < ys[-1]
+    start = PreviewStart(EXACT_THETA, tuple(math.remainder(y, 2 * math.pi) for y in ys), tuple(us), ref,
+                         cfg.weights)
+    pred = preview(cfg, start, Candidate(1.0, 0.2), 20.0)
+    pilot.set_weights(1.0, 0.2)
+    _assert_same_loop(pred, *_loop(pilot, plant, 200))
 
 
 def test_a_glider_at_rest_on_its_reference_stays_there_and_costs_nothing() -> None:
