@@ -4,7 +4,7 @@ import { adoptToken, getJSON, gliderPath, hasToken } from "./api.js";
 import { Controls, describeChanges, headingOf } from "./controls.js";
 import { HelmView } from "./helm.js";
 import { Plots } from "./plots.js";
-import { Preview } from "./preview.js";
+import { Preview, describeCost } from "./preview.js";
 import { Stream } from "./stream.js";
 
 const $ = (id) => document.getElementById(id);
@@ -58,7 +58,8 @@ async function pollFleet() {
 
 function addHistoryRow(rec) {
   const tr = document.createElement("tr");
-  const cells = [rec.seq, new Date(rec.wall_time * 1000).toLocaleTimeString(), rec.type, describeChanges(rec.changes), rec.client];
+  const ended = rec.setting_cost ? ` (ended setting: ${describeCost(rec.setting_cost)})` : "";
+  const cells = [rec.seq, new Date(rec.wall_time * 1000).toLocaleTimeString(), rec.type, describeChanges(rec.changes) + ended, rec.client];
   for (const c of cells) { const td = document.createElement("td"); td.textContent = c; tr.append(td); }
   const body = $("history-body");
   body.prepend(tr);

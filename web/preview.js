@@ -43,6 +43,10 @@ export function describeHealth(h) {
   return h.warning ? `⚠ ${h.warning} — ${text}` : text;
 }
 
+/** A setting's measured cost (telemetry `cost`, or a history record's `setting_cost`) in a few words. */
+export const describeCost = (c) => `${mj(c.energy_j)} (last 60 s ${mj(c.energy_60s_j)}) · RMS error `
+  + `${deg(c.rms_err_rad)} · at limit ${c.limit_s.toFixed(1)} s`;
+
 export class Preview {
   constructor() {
     this.glider = null;
@@ -92,8 +96,7 @@ export class Preview {
   update(tel) {
     const c = tel.cost;
     if (!c) return;
-    $("weights-cost").textContent = `this setting since t ${c.since_t_s.toFixed(1)} s: ${mj(c.energy_j)} `
-      + `(last 60 s ${mj(c.energy_60s_j)}) · RMS error ${deg(c.rms_err_rad)} · at limit ${c.limit_s.toFixed(1)} s`;
+    $("weights-cost").textContent = `this setting since t ${c.since_t_s.toFixed(1)} s: ${describeCost(c)}`;
   }
 
   async run() {

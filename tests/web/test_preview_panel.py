@@ -77,6 +77,11 @@ def test_preview_draws_candidates_figures_and_the_curve_and_applies_a_row(page: 
         return t["w2"] == 1.0 and abs(math.degrees(t["ref_yaw_rad"]) - 30.0) < 1e-6
 
     wait_for(applied, 5.0, "the applied weights and heading in telemetry")
+    # the change history keeps the ended setting's measured figures
+    weights_row = page.locator("#history-body tr", has_text="weights").first
+    expect(weights_row).to_contain_text("w2", timeout=5_000)
+    expect(weights_row).to_contain_text("(ended setting: ")
+    expect(weights_row).to_contain_text("RMS error")
     assert not errors, errors
 
 
