@@ -7,8 +7,10 @@ Processes (the preview must not share a GIL with what feeds it):
   turns it 20° and back first, so that its estimate has learnt from a manoeuvre, and waits for a full minute of
   history (600 records);
 * this process: the HTTP client, timing ``POST /api/gliders/<id>/preview`` end to end (client side), and, as the
-  **baseline** of the same run, the numerics alone: ``sim.preview.preview`` for one candidate on a local start
-  of the same kind, and the bare ``Autopilot.step`` it repeats (a closed loop on the ARX plant, same preset).
+  **baseline** of the same run, timed just before each request (same load): the numerics alone,
+  ``sim.preview.preview`` for one candidate on a local start of the same kind, and the bare ``Autopilot.step``
+  it repeats (a closed loop on the ARX plant, same preset). ``*_over_floor`` = API time / (closed loops x
+  steps x bare step): what the service, priming and figures add to the autopilot's own cost.
 
 Targets (issue 17): the 25-candidate sweep answered within 250 ms; one candidate within 20 ms. Note that the API
 always simulates the setting in force too (the baseline row): "one candidate" is two closed loops.
@@ -69,47 +71,55 @@ def wait(cond: Any, timeout_s: float, what: str) -> Any:
     raise SystemExit(f"timed out waiting for {what}")
 
 
-def pure_baseline() -> dict[str, float]:
-    """The numerics alone: one preview (the recommended preset, a learnt θ̂) and the bare autopilot step."""
-    from control.arx import TABLE4_THETA, ArxModel, ArxPlant
-    from control.autopilot import Autopilot, AutopilotConfig
-    from sim.environment import Environment
-    from sim.linearize import trim
-    from sim.params import GliderParams
-    from sim.plant import SimulatedGlider
-    from sim.preview import Candidate, PreviewStart, preview
+class Baseline:
+    """The numerics alone, in this process: one preview (the recommended preset, a learnt θ̂, a 30° turn) and
+    the bare ``Autopilot.step`` it repeats, timed between the API requests so that both see the same load."""
 
-    params = GliderParams()
-    cfg = AutopilotConfig.recommended(theta0=TABLE4_THETA)
-    glider = SimulatedGlider(params, Environment(), np.random.default_rng(0), trim(params, 4.9).copy())
-    pilot = Autopilot(cfg, 0.0)
-    ys, us = [], []
-    for ref_deg in (20.0, 0.0):
-        pilot.set_reference(math.radians(ref_deg))
-        for _ in range(400):
-            m = glider.measure()
-            u = pilot.step(m.yaw_rad).u_m
-            glider.step(u)
-            ys.append(m.yaw_rad)
-            us.append(u)
-    start = PreviewStart(pilot.theta, tuple(ys[-600:]), tuple(us[-600:]), 0.0, pilot.weights)
-    cand = Candidate(1.0, 0.1, math.radians(30.0))
-    runs = []
-    for _ in range(5):
+    def __init__(self) -> None:
+        from control.arx import TABLE4_THETA
+        from control.autopilot import Autopilot, AutopilotConfig
+        from sim.environment import Environment
+        from sim.linearize import trim
+        from sim.params import GliderParams
+        from sim.plant import SimulatedGlider
+        from sim.preview import Candidate, PreviewStart
+
+        params = GliderParams()
+        self.cfg = cfg = AutopilotConfig.recommended(theta0=TABLE4_THETA)
+        glider = SimulatedGlider(params, Environment(), np.random.default_rng(0), trim(params, 4.9).copy())
+        pilot = Autopilot(cfg, 0.0)
+        ys, us = [], []
+        for ref_deg in (20.0, 0.0):
+            pilot.set_reference(math.radians(ref_deg))
+            for _ in range(400):
+                m = glider.measure()
+                u = pilot.step(m.yaw_rad).u_m
+                glider.step(u)
+                ys.append(m.yaw_rad)
+                us.append(u)
+        self.theta = pilot.theta
+        self.start = PreviewStart(pilot.theta, tuple(ys[-600:]), tuple(us[-600:]), 0.0, pilot.weights)
+        self.cand = Candidate(1.0, 0.1, math.radians(30.0))
+        self.steps = round(SPAN_S / cfg.dt_s)
+
+    def preview_ms(self) -> float:
+        from sim.preview import preview
+
         t0 = time.perf_counter()
-        pred = preview(cfg, start, cand, SPAN_S)
-        runs.append((time.perf_counter() - t0) * 1e3)
-    # the floor: the same autopilot stepped 1200 times in a closed loop on the same (frozen) θ̂
-    frozen = AutopilotConfig.recommended(theta0=pilot.theta, adapting=False)
-    ap, plant = Autopilot(frozen, math.radians(30.0)), ArxPlant(ArxModel.from_theta(pilot.theta))
-    steps = round(SPAN_S / cfg.dt_s)
-    t0 = time.perf_counter()
-    for _ in range(steps):
-        plant.step(ap.step(plant.yaw_rad).u_m)
-    step_us = (time.perf_counter() - t0) / steps * 1e6
-    return {"pure_one_candidate_ms_median": float(np.median(runs)), "pure_one_candidate_ms_min": min(runs),
-            "pure_steps_solved": pred.steps_solved, "autopilot_step_us": step_us,
-            "pure_us_per_step": float(np.median(runs)) * 1e3 / steps}
+        preview(self.cfg, self.start, self.cand, SPAN_S)
+        return (time.perf_counter() - t0) * 1e3
+
+    def step_us(self) -> float:
+        """The floor: the same autopilot stepped over the span in a closed loop on the same (frozen) θ̂."""
+        from control.arx import ArxModel, ArxPlant
+        from control.autopilot import Autopilot, AutopilotConfig
+
+        frozen = AutopilotConfig.recommended(theta0=self.theta, adapting=False)
+        ap, plant = Autopilot(frozen, math.radians(30.0)), ArxPlant(ArxModel.from_theta(self.theta))
+        t0 = time.perf_counter()
+        for _ in range(self.steps):
+            plant.step(ap.step(plant.yaw_rad).u_m)
+        return (time.perf_counter() - t0) / self.steps * 1e6
 
 
 def main() -> None:
@@ -141,18 +151,28 @@ def main() -> None:
                 seq0 = tel()["seq"]
                 wait(lambda s=seq0: tel()["seq"] >= s + 600, 120.0, "a minute of history")
             heading = (math.degrees(tel()["yaw_rad"]) + 30.0) % 360.0
+            base = Baseline()
+            floors: list[float] = []
+            pure: list[float] = []
             cases = {"sweep25": {"sweep": SWEEP}, "one": {"candidates": [{"w1": 1.0, "w2": 0.5}]}}
             for name, body in cases.items():
                 payload = {**body, "span_s": SPAN_S, "heading_deg": heading}
                 http.post(f"/api/gliders/{GLIDER}/preview", json=payload, headers=auth)   # warm-up
                 client_ms, server_ms = [], []
+                ratios = []
                 for _ in range(args.repeats):
+                    floor_us = base.step_us()
+                    floors.append(floor_us)
+                    pure.append(base.preview_ms())
                     t0 = time.perf_counter()
                     r = http.post(f"/api/gliders/{GLIDER}/preview", json=payload, headers=auth)
                     client_ms.append((time.perf_counter() - t0) * 1e3)
                     r.raise_for_status()
                     server_ms.append(r.json()["elapsed_ms"])
+                    loops_now = 1 + len(r.json()["candidates"])
+                    ratios.append(client_ms[-1] / (loops_now * base.steps * floor_us / 1e3))
                 doc = r.json()
+                out[f"{name}_over_floor_median"] = float(np.median(ratios))
                 out[f"{name}_ms_median"] = float(np.median(client_ms))
                 out[f"{name}_ms_min"] = min(client_ms)
                 out[f"{name}_compute_ms_median"] = float(np.median(server_ms))
@@ -169,15 +189,18 @@ def main() -> None:
         vehicle.join(20)
         service.terminate()
         service.wait(20)
-    out.update(pure_baseline())
-    loops = out["sweep25_settings"]
-    out["sweep25_over_floor"] = out["sweep25_ms_median"] / (loops * out["autopilot_step_us"] * SPAN_S / 0.1 / 1e3)
+    out["autopilot_step_us_median"] = float(np.median(floors))
+    out["pure_one_candidate_ms_median"] = float(np.median(pure))
+    out["pure_us_per_step"] = out["pure_one_candidate_ms_median"] * 1e3 / base.steps
+    # what the targets would need: the sweep's 26 closed loops of 1200 steps within 250 ms
+    out["us_per_step_needed_sweep25"] = 250.0 * 1e3 / (out["sweep25_settings"] * base.steps)
     out["targets"] = {"sweep25_ms": 250.0, "one_ms": 20.0}
     out["meets_sweep25"] = out["sweep25_ms_median"] <= 250.0
     out["meets_one"] = out["one_ms_median"] <= 20.0
     out["loadavg_1min_end"] = os.getloadavg()[0]
     print(f"numerics: one candidate {out['pure_one_candidate_ms_median']:.1f} ms "
-          f"({out['pure_us_per_step']:.1f} us/step; bare autopilot step {out['autopilot_step_us']:.1f} us)")
+          f"({out['pure_us_per_step']:.1f} us/step; bare autopilot step {out['autopilot_step_us_median']:.1f} us; "
+          f"the sweep target needs {out['us_per_step_needed_sweep25']:.1f} us/step)")
     print(json.dumps(out))
 
 
