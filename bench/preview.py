@@ -169,7 +169,7 @@ def main() -> None:
                     client_ms.append((time.perf_counter() - t0) * 1e3)
                     r.raise_for_status()
                     server_ms.append(r.json()["elapsed_ms"])
-                    loops_now = 1 + len(r.json()["candidates"])
+                    loops_now = len(_solved(r.json()))
                     ratios.append(client_ms[-1] / (loops_now * base.steps * floor_us / 1e3))
                 doc = r.json()
                 out[f"{name}_over_floor_median"] = float(np.median(ratios))
@@ -177,10 +177,12 @@ def main() -> None:
                 out[f"{name}_ms_min"] = min(client_ms)
                 out[f"{name}_compute_ms_median"] = float(np.median(server_ms))
                 out[f"{name}_settings"] = 1 + len(doc["candidates"])
-                loops = [doc["current"], *doc["candidates"]]
-                out[f"{name}_steps_solved_min"] = min(c["arx"]["steps_solved"] for c in loops)
+                solved = _solved(doc)
+                out[f"{name}_loops_solved"] = len(solved)   # distinct w2/w1 (the rest share a loop)
+                out[f"{name}_steps_solved_min"] = min(solved)
                 print(f"{name:8s} median {out[f'{name}_ms_median']:8.1f} ms (compute "
-                      f"{out[f'{name}_compute_ms_median']:8.1f} ms, {out[f'{name}_settings']} closed loops)")
+                      f"{out[f'{name}_compute_ms_median']:8.1f} ms, {out[f'{name}_settings']} settings, "
+                      f"{out[f'{name}_loops_solved']} closed loops)")
             health = http.get(f"/api/gliders/{GLIDER}/model-health").json()
             out["model_health"] = {k: health[k] for k in ("pred_p_rms_rad", "pred_p_persist_rms_rad",
                                                           "free_run_rms_rad", "free_run_persist_rms_rad")}
@@ -192,8 +194,8 @@ def main() -> None:
     out["autopilot_step_us_median"] = float(np.median(floors))
     out["pure_one_candidate_ms_median"] = float(np.median(pure))
     out["pure_us_per_step"] = out["pure_one_candidate_ms_median"] * 1e3 / base.steps
-    # what the targets would need: the sweep's 26 closed loops of 1200 steps within 250 ms
-    out["us_per_step_needed_sweep25"] = 250.0 * 1e3 / (out["sweep25_settings"] * base.steps)
+    # what the target would need: the sweep's distinct closed loops of 1200 steps within 250 ms
+    out["us_per_step_needed_sweep25"] = 250.0 * 1e3 / (out["sweep25_loops_solved"] * base.steps)
     out["targets"] = {"sweep25_ms": 250.0, "one_ms": 20.0}
     out["meets_sweep25"] = out["sweep25_ms_median"] <= 250.0
     out["meets_one"] = out["one_ms_median"] <= 20.0
@@ -202,6 +204,11 @@ def main() -> None:
           f"({out['pure_us_per_step']:.1f} us/step; bare autopilot step {out['autopilot_step_us_median']:.1f} us; "
           f"the sweep target needs {out['us_per_step_needed_sweep25']:.1f} us/step)")
     print(json.dumps(out))
+
+
+def _solved(doc: dict[str, Any]) -> list[int]:
+    """``steps_solved`` of the closed loops a preview computed (a setting with a repeated w2/w1 shares one)."""
+    return [c["arx"]["steps_solved"] for c in [doc["current"], *doc["candidates"]] if c["arx"]["steps_solved"]]
 
 
 def _ok(http: Any, path: str) -> bool:

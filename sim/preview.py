@@ -22,6 +22,10 @@ Decisions (docs/operator.md, *Preview*):
   and ``FIX_TOL_M`` the loop sits at its fixed point (the plant, θ̂ and the reference are time-invariant); the
   rest of the span is that point, held, instead of more identical QP solves. The six-DOF run is always stepped
   to the end.
+- **Only w2/w1 matters.** Eqs. (30)-(32) scale as a whole when w1 and w2 are scaled together (the terminal
+  weight, an option, is relative to w1), so the QP's minimizer, and hence the closed loop, depends on w2/w1
+  alone (tested: (1, 0.1) and (2, 0.2) give the same loop to round-off). :func:`preview_many` therefore runs
+  each distinct (w2/w1, reference) once; a repeat gets the same prediction with ``steps_solved = 0``.
 - **Figures** (:class:`Figures`): RMS heading error over the span and after ``transient_s``, settling into
   ±``settle_tol_rad`` for good (``sim.metrics.settle_time_s``), overshoot past the reference, the work of the
   inner mass over the span (Eqs. 44-46, ``control.energy``), and the time at the input or rate limit.
@@ -147,7 +151,7 @@ class Prediction:
     yaw_rad: FloatArray
     u_m: FloatArray
     figures: Figures
-    steps_solved: int   # closed-loop steps actually computed (the rest is the held fixed point)
+    steps_solved: int   # closed-loop steps computed (the rest held a fixed point; 0: shared, same w2/w1)
     primed: bool        # the autopilot's past inputs match the record (see the module docstring)
 
 
@@ -242,14 +246,23 @@ def preview(config: AutopilotConfig, start: PreviewStart, cand: Candidate, span_
 
 def preview_many(config: AutopilotConfig, start: PreviewStart, candidates: Sequence[Candidate], span_s: float,
                  **kwargs: object) -> list[Prediction]:
-    """:func:`preview` for each candidate, in order (keyword arguments as there; the six-DOF start is solved
-    once for all)."""
+    """:func:`preview` for each candidate, in order (keyword arguments as there): each distinct (w2/w1,
+    reference) is simulated once, and the six-DOF start is solved once for all."""
     if kwargs.get("plant") == "sixdof" and kwargs.get("state0") is None and isinstance(kwargs.get("sixdof"),
                                                                                         SixDofStart):
         params = kwargs.get("params")
         kwargs["state0"] = sixdof_state(kwargs["sixdof"], start,  # type: ignore[arg-type]
                                         params if isinstance(params, GliderParams) else GliderParams())
-    return [preview(config, start, c, span_s, **kwargs) for c in candidates]  # type: ignore[arg-type]
+    done: dict[tuple[float, float | None], Prediction] = {}
+    out = []
+    for c in candidates:
+        key = (math.inf if c.w1 == 0.0 else float(f"{c.w2 / c.w1:.12g}"), c.ref_yaw_rad)
+        first = done.get(key)
+        if first is None:
+            out.append(done.setdefault(key, preview(config, start, c, span_s, **kwargs)))  # type: ignore[arg-type]
+        else:   # the same loop (module docstring): shared, nothing solved for it
+            out.append(dataclasses.replace(first, candidate=c, steps_solved=0))
+    return out
 
 
 def sixdof_state(s6: SixDofStart, start: PreviewStart, params: GliderParams) -> FloatArray:

@@ -104,6 +104,24 @@ def test_more_move_suppression_costs_less_energy_and_tracks_slower() -> None:
     assert rms_err[0] < rms_err[1] < rms_err[2]
 
 
+def test_only_the_ratio_of_the_weights_matters_and_repeats_are_shared() -> None:
+    """Eqs. (30)-(32) scale as a whole: (1, 0.1) and (2, 0.2) are the same closed loop (to round-off)."""
+    cfg = AutopilotConfig.recommended(theta0=EXACT_THETA)
+    start = PreviewStart(EXACT_THETA, (0.0,) * 10, (0.0,) * 10, 0.0, cfg.weights)
+    turn = 30 * DEG
+    one, two = (preview(cfg, start, Candidate(w1, w2, turn), 60.0) for w1, w2 in ((1.0, 0.1), (2.0, 0.2)))
+    np.testing.assert_allclose(two.yaw_rad, one.yaw_rad, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(two.u_m, one.u_m, rtol=0, atol=1e-12)
+    other = preview(cfg, start, Candidate(1.0, 1.0, turn), 60.0)
+    assert np.max(np.abs(other.yaw_rad - one.yaw_rad)) > 1e-3           # a different ratio is another loop
+    assert other.figures.energy_j < 0.6 * one.figures.energy_j
+    many = preview_many(cfg, start, [Candidate(1.0, 0.1, turn), Candidate(2.0, 0.2, turn),
+                                     Candidate(1.0, 0.1, 0.0), Candidate(1.0, 1.0, turn)], 60.0)
+    assert [p.steps_solved > 0 for p in many] == [True, False, True, True]
+    assert many[1].candidate == Candidate(2.0, 0.2, turn) and np.array_equal(many[1].yaw_rad, many[0].yaw_rad)
+    np.testing.assert_allclose(many[3].yaw_rad, other.yaw_rad, rtol=0, atol=0)
+
+
 def test_figures_of_a_known_trajectory() -> None:
     cfg = AutopilotConfig.paper()
     t = 0.1 * np.arange(1, 11)
