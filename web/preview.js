@@ -197,9 +197,14 @@ export class Preview {
     };
     // yaw_rad is continuous from the current yaw and ref_yaw_rad is in its frame: degrees without a jump
     const ref = rows[0].ref_yaw_rad * DEG;
-    mk("pv-heading-plot", "Predicted heading (identified model)", "deg",
-      [...series, { label: "ref", stroke: "#ffb347", dash: [3, 3], width: 1 }],
-      [t, ...rows.map((r) => r.arx.yaw_rad.map((y) => y * DEG)), t.map(() => ref)]);
+    // with six-DOF traces (a simulated glider, on request): dotted, in each candidate's colour
+    const six = rows.filter((r) => r.sixdof);
+    const sixSeries = rows.flatMap((r, i) => (r.sixdof ? [{ label: `${nameOf(r)} six-DOF`, stroke: stroke(i),
+      width: 1.2, dash: [1, 3], points: { show: false } }] : []));
+    mk("pv-heading-plot", `Predicted heading (identified model${six.length ? "; dotted: six-DOF" : ""})`, "deg",
+      [...series, ...sixSeries, { label: "ref", stroke: "#ffb347", dash: [3, 3], width: 1 }],
+      [t, ...rows.map((r) => r.arx.yaw_rad.map((y) => y * DEG)), ...six.map((r) => r.sixdof.yaw_rad.map((y) => y * DEG)),
+        t.map(() => ref)]);
     mk("pv-u-plot", "Predicted y_G command", "mm", series, [t, ...rows.map((r) => r.arx.u_m.map((u) => u * 1e3))]);
     // the trade-off: x energy (mJ, sorted), y RMS heading error (deg); the current setting marked on its own
     const pts = res.curve.filter((p) => p.energy_j != null && p.rms_err_rad != null);

@@ -85,6 +85,20 @@ def test_preview_draws_candidates_figures_and_the_curve_and_applies_a_row(page: 
     assert not errors, errors
 
 
+def test_the_six_dof_traces_are_drawn_beside_the_identified_model(page: Page, service: dict[str, Any]) -> None:
+    _open(page, service)
+    page.locator("#pv-w2").fill("0.3")
+    page.locator("#pv-span").fill("10")
+    page.locator("#pv-sixdof").check()
+    page.locator("#pv-run").click()
+    expect(page.locator("#pv-status")).to_contain_text("1 candidates over 10 s", timeout=30_000)
+    plot = page.locator("#pv-heading-plot")
+    expect(plot).to_contain_text("dotted: six-DOF")
+    assert plot.get_attribute("data-series") == "5"   # 2 settings, their 2 six-DOF traces, the reference
+    expect(page.locator("#pv-six-head")).to_be_visible()
+    assert "mJ" in page.locator("#pv-body tr").nth(1).locator("td").nth(8).inner_text()
+
+
 def test_a_refused_preview_shows_the_field(page: Page, service: dict[str, Any]) -> None:
     _open(page, service)
     page.locator("#pv-w2").fill("-1")
