@@ -16,7 +16,7 @@ address and ``X-Client`` label) runs one at a time. Answers:
 * 429 while the same client's previous preview runs (or :data:`MAX_RUNNING` previews run service-wide).
 
 ``GET /api/gliders/{id}/model-health`` (open, like every read) answers :class:`ModelHealthOut`: the identified
-model against persistence over the fleet view's last minute of records (``control.model_health``); the
+model against persistence over the fleet view's last minute of records (``sim.model_health``); the
 preview's answer carries the same figures.
 """
 from __future__ import annotations
@@ -31,12 +31,12 @@ from fastapi import APIRouter, HTTPException, Request
 from pydantic import BaseModel, ConfigDict, Field
 
 from control.autopilot import AutopilotConfig
-from control.model_health import model_health
 from control.mpc import MpcWeights
 from server.schema import MpcStructure, PreviewBody, Telemetry, VehicleConfig, heading_to_yaw_rad
 from server.service.fleet import HistoryRow
 from server.service.routes.deps import Authorized, FleetDep
 from server.service.routes.gliders import KnownGlider, known_glider
+from sim.model_health import model_health
 from sim.preview import Candidate, Prediction, PreviewStart, SixDofStart, preview_many
 
 router = APIRouter(tags=["preview"])  # the POST needs the token; the model-health read is open
@@ -107,13 +107,14 @@ class PreviewStartInfo(_Out):
 
 
 class ModelHealthOut(_Out):
-    """The identified model against persistence over the last minute of records (control.model_health)."""
+    """The identified model against persistence over the last minute of records (sim.model_health)."""
 
     samples: int = Field(description="records of the window (consecutive, at most 600)")
     horizon: int | None = Field(description="p of the p-step-ahead figure")
     pred_p_rms_rad: float | None = Field(description="RMS of the MPC's y(k+p|k) minus the y(k+p) measured, rad")
     pred_p_persist_rms_rad: float | None = Field(description="the same for the guess y(k+p) = y(k), rad")
-    free_run_rms_rad: float | None = Field(description="RMS of θ̂ run on the recorded inputs minus the yaw, rad")
+    free_run_rms_rad: float | None = Field(
+        description="RMS of θ̂ run on the recorded inputs minus the yaw, rad (null: too few records, or diverges)")
     free_run_persist_rms_rad: float | None = Field(description="the same for the window's first yaw held, rad")
     no_better_than_persistence: bool | None
     warning: str | None = Field(description="set when the model is no better than persistence")
@@ -169,6 +170,11 @@ def _trace(pred: Prediction, idx: np.ndarray) -> PreviewTrace:
                         u_m=pred.u_m[idx].tolist(), steps_solved=pred.steps_solved, primed=pred.primed)
 
 
+_DIVERGES = "the identified model diverges in free run: do not trust the preview"
+_NO_BETTER = ("the identified model predicts no better than 'the yaw stays where it is': "
+              "treat the preview with caution")
+
+
 def health_of(tel: Telemetry, rows: list[HistoryRow]) -> ModelHealthOut:
     """Model health over the fleet view's record of the glider (p: the longest horizon the records show)."""
     p = max((r.p for r in rows), default=0)
@@ -176,11 +182,12 @@ def health_of(tel: Telemetry, rows: list[HistoryRow]) -> ModelHealthOut:
     h = model_health(theta, [r.yaw_rad for r in rows], [r.u_m for r in rows],
                      [r.pred_p_rad if r.p == p else math.nan for r in rows], p or None)
     bad = h.no_better_than_persistence
+    diverges = h.free_run_rms_rad == math.inf
     return ModelHealthOut(samples=h.samples, horizon=h.horizon, pred_p_rms_rad=h.pred_p_rms_rad,
-                          pred_p_persist_rms_rad=h.pred_p_persist_rms_rad, free_run_rms_rad=h.free_run_rms_rad,
+                          pred_p_persist_rms_rad=h.pred_p_persist_rms_rad,
+                          free_run_rms_rad=None if diverges else h.free_run_rms_rad,
                           free_run_persist_rms_rad=h.free_run_persist_rms_rad, no_better_than_persistence=bad,
-                          warning="the identified model predicts no better than 'the yaw stays where it is': "
-                          "treat the preview with caution" if bad else None)
+                          warning=_DIVERGES if diverges else _NO_BETTER if bad else None)
 
 
 def run_preview(glider: str, tel: Telemetry, cfg: VehicleConfig | None, rows: list[HistoryRow],

@@ -1,4 +1,4 @@
-"""control.model_health: the identified model against persistence, p steps ahead and in free run."""
+"""sim.model_health: the identified model against persistence, p steps ahead and in free run."""
 from __future__ import annotations
 
 import math
@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from control.arx import ArxPlant, paper_fs_zoh
-from control.model_health import model_health
+from sim.model_health import model_health
 
 EXACT = paper_fs_zoh()
 THETA = tuple(EXACT.theta.tolist())
@@ -45,6 +45,13 @@ def test_a_model_that_only_holds_the_yaw_is_flagged() -> None:
     h = model_health(hold, ys, us)
     assert h.free_run_rms_rad == pytest.approx(h.free_run_persist_rms_rad, rel=1e-12)
     assert h.pred_p_rms_rad is None and h.no_better_than_persistence is True
+
+
+def test_a_diverging_model_is_infinitely_bad_not_hidden() -> None:
+    ys, us = _record()
+    unstable = (2.5, -1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)   # poles at 2 and 0.5
+    h = model_health(unstable, ys, us)
+    assert h.free_run_rms_rad == math.inf and h.no_better_than_persistence is True
 
 
 def test_short_or_inconsistent_records() -> None:

@@ -10,7 +10,9 @@ persistence guess, over a recorded window (the last minute of records):
 * **free run**: Eq. (23) with the current θ̂ driven by the recorded inputs from the window's first n samples,
   against the recorded yaw; persistence holds the window's starting yaw.
 
-A model no better than persistence on either figure is flagged (``no_better_than_persistence``). Pure.
+A model no better than persistence on either figure is flagged (``no_better_than_persistence``); a θ̂ whose
+free run diverges has an infinite free-run error. The free run is ``sim.metrics.free_run_yaw``, the one the
+paper's experiments use. Pure.
 """
 from __future__ import annotations
 
@@ -21,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from control.angles import unwrap_next, wrap_pi
-from control.arx import ArxModel
+from sim.metrics import free_run_yaw
 
 __all__ = ["ModelHealth", "model_health"]
 
@@ -48,7 +50,8 @@ class ModelHealth:
 
 def _rms(x: np.ndarray) -> float | None:
     x = x[np.isfinite(x)]
-    return float(np.sqrt(np.mean(x * x))) if x.size else None
+    with np.errstate(over="ignore"):   # a huge (diverging) error squares to inf: that is its verdict
+        return float(np.sqrt(np.mean(x * x))) if x.size else None
 
 
 def model_health(theta: Sequence[float], yaw_rad: Sequence[float], u_m: Sequence[float],
@@ -80,10 +83,10 @@ def model_health(theta: Sequence[float], yaw_rad: Sequence[float], u_m: Sequence
                             for a, b in zip(pred_p_rad[:-p], y[p:], strict=True)])
         pred, pers = _rms(e_model), _rms(y[:-p] - y[p:])
     free = free_pers = None
-    model = ArxModel.from_theta(theta)
-    n = model.order
+    n = len(theta) // 2
     if n_rec > n:
-        # y(n), y(n+1), ... from the first n records only, then from its own outputs: the free run
-        sim = model.simulate(u[n:], y0_rad=y[n - 1::-1][:n], u0_m=u[n - 1::-1][:n])
-        free, free_pers = _rms(sim - y[n:]), _rms(y[n - 1] - y[n:])
+        # y(n), y(n+1), ... from the first n records only, then from its own outputs (sim.metrics.free_run_yaw)
+        sim = free_run_yaw(np.asarray(theta, dtype=np.float64), y, u, n, n_rec)
+        free = _rms(sim - y[n:]) if np.all(np.isfinite(sim)) else math.inf   # a diverging θ̂: infinitely bad
+        free_pers = _rms(y[n - 1] - y[n:])
     return ModelHealth(n_rec, horizon, pred, pers, free, free_pers)
