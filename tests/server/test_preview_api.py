@@ -32,6 +32,7 @@ SIM = "pa"
 NO_TEL = "pnotel"    # liveliness only: known, no telemetry
 ZERO_B = "pzero"     # telemetry with b = 0
 BRIDGE = "pbridge"   # a hardware glider's records (put by the test): previewable on its identified model only
+UNSTABLE = "punstable"   # records whose θ̂ has a pole at 2: its predictions diverge
 
 
 class ServiceThread:
@@ -50,11 +51,12 @@ class ServiceThread:
         self.thread.join(10)
 
 
-def _record(glider: str, seq: int, b: list[float], source: str = "sim") -> str:
-    est = {"order": 2, "a": [-1.9, 0.9], "b": b, "pred_yaw_rad": None, "err_rad": None, "cov_trace": 1.0}
-    return Telemetry(glider=glider, source=source, seq=seq, t_s=0.1 * seq, wall_time=0.0, yaw_rad=0.0,  # type: ignore[arg-type]
-                     roll_rad=0.0, pitch_rad=0.0, depth_m=1.0, ref_yaw_rad=0.0, u_m=0.0, mode="auto", w1=1.0,
-                     w2=0.1, estimate=est, mpc={"status": "solved"}).model_dump_json()
+def _record(glider: str, seq: int, b: list[float], source: str = "sim", a: tuple[float, float] = (-1.9, 0.9),
+            yaw_rad: float = 0.0, u_m: float = 0.0) -> str:
+    est = {"order": 2, "a": list(a), "b": b, "pred_yaw_rad": None, "err_rad": None, "cov_trace": 1.0}
+    return Telemetry(glider=glider, source=source, seq=seq, t_s=0.1 * seq, wall_time=0.0,  # type: ignore[arg-type]
+                     yaw_rad=yaw_rad, roll_rad=0.0, pitch_rad=0.0, depth_m=1.0, ref_yaw_rad=0.0, u_m=u_m,
+                     mode="auto", w1=1.0, w2=0.1, estimate=est, mpc={"status": "solved"}).model_dump_json()
 
 
 @pytest.fixture(scope="module")
@@ -74,7 +76,10 @@ def system() -> Iterator[dict[str, Any]]:
                     vehicle_bus.put(telemetry_key(ZERO_B), _record(ZERO_B, seq, [0.0, 0.0]))
                 for seq in range(70):
                     vehicle_bus.put(telemetry_key(BRIDGE), _record(BRIDGE, seq, [-0.002, -0.002], "bridge"))
-                everyone = {SIM, NO_TEL, ZERO_B, BRIDGE}
+                for seq in range(70):
+                    vehicle_bus.put(telemetry_key(UNSTABLE), _record(UNSTABLE, seq, [-0.002, -0.002], "bridge",
+                                                                     (-2.5, 1.0), 0.001 * seq, 0.001))
+                everyone = {SIM, NO_TEL, ZERO_B, BRIDGE, UNSTABLE}
                 known = lambda: {g["glider"] for g in http.get("/api/gliders").json()} >= everyone  # noqa: E731
                 wait_for(known, 20.0, "the gliders to appear")
                 # enough history to prime from (64 records at 4x: 1.6 s)
@@ -185,6 +190,19 @@ def test_a_hardware_glider_is_previewed_on_its_identified_model_only(system: dic
     assert doc["candidates"][0]["arx"]["yaw_rad"][-1] > 0.0   # it turns toward 10° on its own model
     r = _preview(http, glider=BRIDGE, candidates=[{"w1": 1.0, "w2": 0.1}], span_s=10.0, sixdof=True)
     assert r.status_code == 409 and "simulated glider" in r.json()["detail"]
+
+
+def test_a_diverging_estimate_answers_nulls_and_a_warning_not_a_500(system: dict[str, Any]) -> None:
+    http = system["http"]
+    last = lambda: http.get(f"/api/gliders/{UNSTABLE}").json()["telemetry"]  # noqa: E731
+    wait_for(lambda: last()["seq"] == 69, 10.0, f"its records ({last()})")
+    r = _preview(http, glider=UNSTABLE, candidates=[{"w1": 1.0, "w2": 0.1}], heading_deg=10.0, span_s=120.0)
+    assert r.status_code == 200, r.text
+    doc = r.json()
+    assert None in doc["candidates"][0]["arx"]["yaw_rad"]
+    # over its 7 s of records the free run grows like 2^k, far past persistence's error: flagged
+    assert doc["health"]["no_better_than_persistence"] is True and doc["health"]["warning"]
+    assert doc["health"]["free_run_rms_rad"] > 1e3 * doc["health"]["free_run_persist_rms_rad"]
 
 
 def test_one_preview_at_a_time_per_client(system: dict[str, Any]) -> None:

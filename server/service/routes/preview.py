@@ -71,8 +71,9 @@ class PreviewFigures(_Out):
 class PreviewTrace(_Out):
     plant: Literal["arx", "sixdof"]
     figures: PreviewFigures
-    yaw_rad: list[float] = Field(description="predicted yaw at t_s, unwrapped (continuous; ref_yaw_rad's frame)")
-    u_m: list[float] = Field(description="predicted y_G command at t_s, m")
+    yaw_rad: list[float | None] = Field(
+        description="predicted yaw at t_s, unwrapped (continuous; ref_yaw_rad's frame); null once it diverged")
+    u_m: list[float | None] = Field(description="predicted y_G command at t_s, m")
     steps_solved: int = Field(description="closed-loop steps computed; the rest held a fixed point")
     primed: bool = Field(description="the autopilot's past inputs matched the record exactly")
 
@@ -166,8 +167,13 @@ def _trace(pred: Prediction, idx: np.ndarray) -> PreviewTrace:
     figs = PreviewFigures(rms_err_rad=_num(f.rms_err_rad), rms_err_after_rad=_num(f.rms_err_after_rad),
                           settle_s=_num(f.settle_s), overshoot_rad=_num(f.overshoot_rad),
                           energy_j=_num(f.energy_j), limit_s=_num(f.limit_s))
-    return PreviewTrace(plant=pred.plant, figures=figs, yaw_rad=pred.yaw_rad[idx].tolist(),
-                        u_m=pred.u_m[idx].tolist(), steps_solved=pred.steps_solved, primed=pred.primed)
+    return PreviewTrace(plant=pred.plant, figures=figs, yaw_rad=_finite(pred.yaw_rad[idx]),
+                        u_m=_finite(pred.u_m[idx]), steps_solved=pred.steps_solved, primed=pred.primed)
+
+
+def _finite(values: np.ndarray) -> list[float | None]:
+    """JSON has no inf or NaN: a diverging prediction (an unstable θ̂) is null from where it diverged."""
+    return [v if math.isfinite(v) else None for v in values.tolist()]
 
 
 _DIVERGES = "the identified model diverges in free run: do not trust the preview"
