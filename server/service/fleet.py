@@ -42,6 +42,7 @@ from server.schema import (
     COMMAND,
     AckEvent,
     Command,
+    SettingCost,
     Telemetry,
     VehicleConfig,
     cmd_key,
@@ -102,6 +103,7 @@ class GliderState:
     notices: deque[dict[str, Any]] = field(default_factory=lambda: deque(maxlen=20))  # the service's own
     lock: asyncio.Lock = field(default_factory=asyncio.Lock)  # one command in flight per glider
     history: deque[HistoryRow] = field(default_factory=lambda: deque(maxlen=HISTORY_LEN))
+    ended_cost: SettingCost | None = None  # the final measured cost of the weights before the ones in force
 
     def remember(self, tel: Telemetry) -> None:
         """Append to ``history``; a seq gap, a restart or another source starts it afresh (a preview primes
@@ -109,6 +111,8 @@ class GliderState:
         h, last = self.history, self.telemetry
         if h and (tel.seq != h[-1].seq + 1 or (last is not None and tel.source != last.source)):
             h.clear()
+        if last is not None and (tel.w1, tel.w2) != (last.w1, last.w2):
+            self.ended_cost = last.cost
         yaws = tel.mpc.horizon_yaw_rad
         h.append(HistoryRow(tel.seq, tel.t_s, tel.yaw_rad, tel.u_m, yaws[-1] if yaws else math.nan, len(yaws)))
 

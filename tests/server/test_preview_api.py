@@ -251,6 +251,10 @@ def test_measured_cost_restarts_with_a_new_setting_and_the_history_keeps_the_old
     r = http.put(f"/api/gliders/{SIM}/weights", json={"w1": 1.0, "w2": 0.1}, headers=AUTH)
     assert r.status_code == 200
     assert system["history"].records(glider=SIM)[-1].setting_cost.since_t_s == cost["since_t_s"]
+    wait_for(lambda: http.get(f"/api/gliders/{SIM}").json()["telemetry"]["w2"] == 0.1, 10.0, "w2 = 0.1 applied")
+    # the same weights again end nothing: no figures
+    assert http.put(f"/api/gliders/{SIM}/weights", json={"w1": 1.0, "w2": 0.1}, headers=AUTH).status_code == 200
+    assert system["history"].records(glider=SIM)[-1].setting_cost is None
 
 
 def test_model_health_is_an_open_read_and_rides_along_with_the_preview(system: dict[str, Any]) -> None:
@@ -325,3 +329,21 @@ def test_honesty_end_to_end_the_preview_of_the_applied_setting_against_the_glide
     assert figures["sixdof"] < figures["arx"] < math.radians(15.0)
     assert 0.25 < ratio["sixdof"] < 2.0 and 0.25 < ratio["arx"] < 2.0, ratio
     system["honesty"] = {"rms_deg": {p: math.degrees(v) for p, v in figures.items()}, "energy_ratio": ratio}
+
+
+def test_the_fleet_view_keeps_the_last_figures_of_the_weights_before_the_ones_in_force() -> None:
+    """The race the history guards against: the new weights may show in telemetry before the ack's handler
+    runs; the fleet view then still has the old setting's final figures."""
+    from server.service.fleet import GliderState
+
+    st = GliderState("g")
+    recs = [Telemetry.model_validate_json(_record("g", k, [-0.002, -0.002])) for k in range(3)]
+    recs = [r.model_copy(update={"cost": r.cost.model_copy(update={"energy_j": 0.001 * r.seq})}) for r in recs]
+    recs.append(recs[2].model_copy(update={"seq": 3, "w2": 0.5}))
+    for r in recs:
+        st.remember(r)
+        st.telemetry = r
+    assert st.ended_cost is not None and st.ended_cost.energy_j == pytest.approx(0.002)
+    assert [h.seq for h in st.history] == [0, 1, 2, 3]
+    st.remember(recs[0].model_copy(update={"seq": 9}))   # a gap: the history starts afresh
+    assert [h.seq for h in st.history] == [9]

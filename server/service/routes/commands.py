@@ -91,7 +91,8 @@ async def _command(
         raise HTTPException(409, {"error": ack.error or "refused without a reason", "cmd_id": cmd.id})
     state = fleet.get(glider)
     dive = state.telemetry.dive if state is not None and state.telemetry is not None else None
-    ended = _ended_cost(fleet, glider, cmd) if ack.changes else None
+    moved = any(k in ("w1", "w2") and c.old != c.new for k, c in ack.changes.items())  # a new setting begins
+    ended = _ended_cost(fleet, glider, cmd) if moved else None
     record = history.append(
         wall_time=time.time(), glider=glider, dive=dive, cmd_id=cmd.id, type=cmd.type,
         request=cmd.model_dump(exclude={"id", "type"}), changes=ack.changes,
@@ -102,13 +103,13 @@ async def _command(
 
 
 def _ended_cost(fleet: FleetView, glider: str, cmd: Any) -> SettingCost | None:
-    """A weights change ends a setting: its final figures are those of the latest record under it (None if
-    the latest record already shows the new weights)."""
+    """A weights change ends a setting: its final figures are those of the latest record under it, or, if the
+    new weights already show in telemetry, those the fleet view kept from the last record before them."""
     st = fleet.get(glider)
     tel = st.telemetry if st is not None else None
-    if cmd.type != "weights" or tel is None or (tel.w1, tel.w2) == (cmd.w1, cmd.w2):
+    if cmd.type != "weights" or st is None or tel is None:
         return None
-    return tel.cost
+    return st.ended_cost if (tel.w1, tel.w2) == (cmd.w1, cmd.w2) else tel.cost
 
 
 @router.put("/api/gliders/{glider}/weights", responses=_ERRORS, summary="set the MPC weights w1, w2")
