@@ -269,9 +269,30 @@ def trace_columns(tr: Trace, experiment: str, epoch: float) -> dict[str, list[An
     for i in range(HORIZON):
         cols[f"mpc.horizon_u_m[{i + 1}]"] = cells(tr.horizon_u_m[:, i])
         cols[f"mpc.horizon_yaw_rad[{i + 1}]"] = cells(wrapped(tr.horizon_yaw_rad[:, i]))
+    cols.update(cost_columns(tr))
     for c in telemetry_columns():
         cols.setdefault(c, const(0) if c.startswith("counters.") else const(None))  # nothing to count offline
     return cols
+
+
+def cost_columns(tr: Trace) -> dict[str, list[Any]]:
+    """The ``cost.*`` columns of a run: the vehicle's measured cost of its setting (control.cost_meter), one
+    setting per run (its weights are constant), metered step by step as the vehicle would."""
+    from control.angles import wrap_pi
+    from control.autopilot import AutopilotConfig
+    from control.cost_meter import CostMeter
+    from sim.experiments import DT_S
+
+    meter = CostMeter(DT_S, AutopilotConfig().u_max_m, tr.spec.du_max_m)
+    out: dict[str, list[Any]] = {f"cost.{k}": [] for k in ("since_t_s", "energy_j", "energy_60s_j", "rms_err_rad",
+                                                             "limit_s")}
+    for y, r, u in zip(tr.yaw_rad.tolist(), tr.ref_yaw_rad.tolist(), tr.u_m.tolist(), strict=True):
+        meter.step(wrap_pi(y - r) if math.isfinite(y) else math.nan, u)
+        for key, value in (("since_t_s", meter.since_t_s), ("energy_j", meter.energy_j),
+                           ("energy_60s_j", meter.energy_window_j), ("rms_err_rad", meter.rms_err_rad),
+                           ("limit_s", meter.limit_s)):
+            out[f"cost.{key}"].append(value)
+    return out
 
 
 def trace_signals(tr: Trace) -> tuple[dict[str, Any], dict[str, Any]]:

@@ -49,6 +49,18 @@ def test_csv_round_trips_into_telemetry(quick_all: tuple[Path, object]) -> None:
     assert records[-1].mode == "manual" and records[-1].mpc.status == "off"
 
 
+def test_csv_carries_each_runs_measured_cost(quick_all: tuple[Path, object]) -> None:
+    """cost.* is what the vehicle would have published: Eq. (44) of the run's commands so far (one setting)."""
+    from control.energy import inner_mass_work_j
+
+    out, _ = quick_all
+    records = list(read_telemetry_csv(out / "weight-sweep" / "telemetry.csv"))
+    run = [r for r in records if r.glider == records[-1].glider]
+    u = [r.u_m for r in run]
+    assert run[-1].cost.since_t_s == 0.0 and run[-1].cost.energy_j == pytest.approx(inner_mass_work_j(u), rel=1e-9)
+    assert run[-1].cost.energy_60s_j <= run[-1].cost.energy_j and run[-1].cost.rms_err_rad > 0.0
+
+
 @pytest.mark.parametrize("name", NAMES)
 def test_summary_and_figures(quick_all: tuple[Path, object], name: str) -> None:
     out, _ = quick_all
