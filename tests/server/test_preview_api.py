@@ -59,6 +59,23 @@ def _record(glider: str, seq: int, b: list[float], source: str = "sim", a: tuple
                      mode="auto", w1=1.0, w2=0.1, estimate=est, mpc={"status": "solved"}).model_dump_json()
 
 
+def _feed(bus: Any, http: httpx.Client, glider: str, records: list[str]) -> None:
+    """Put a glider's records as a vehicle would, not as a flood: the first until the service knows the glider,
+    then a few at a time, each batch seen before the next (the ingest keeps a bounded queue per key)."""
+    def seen(seq: int) -> bool:
+        r = http.get(f"/api/gliders/{glider}")
+        return r.status_code == 200 and (r.json()["telemetry"] or {}).get("seq") == seq
+
+    bus.put(telemetry_key(glider), records[0])
+    wait_for(lambda: seen(0), 10.0, f"{glider}'s first record")
+    for k0 in range(1, len(records), 8):
+        batch = records[k0:k0 + 8]
+        last = k0 + len(batch) - 1
+        for rec in batch:
+            bus.put(telemetry_key(glider), rec)
+        wait_for(lambda last=last: seen(last), 10.0, f"{glider}'s records")
+
+
 @pytest.fixture(scope="module")
 def system() -> Iterator[dict[str, Any]]:
     from server.vehicle.runtime import start_fleet
@@ -72,13 +89,11 @@ def system() -> Iterator[dict[str, Any]]:
         app = create_app(Settings(token=TOKEN), service_bus, history)  # type: ignore[arg-type]
         with ServiceThread(app, free_port()) as svc, httpx.Client(base_url=svc.url, timeout=60.0) as http:
             try:
-                for seq in range(3):
-                    vehicle_bus.put(telemetry_key(ZERO_B), _record(ZERO_B, seq, [0.0, 0.0]))
-                for seq in range(70):
-                    vehicle_bus.put(telemetry_key(BRIDGE), _record(BRIDGE, seq, [-0.002, -0.002], "bridge"))
-                for seq in range(70):
-                    vehicle_bus.put(telemetry_key(UNSTABLE), _record(UNSTABLE, seq, [-0.002, -0.002], "bridge",
-                                                                     (-2.5, 1.0), 0.001 * seq, 0.001))
+                feed = lambda glider, make, n: _feed(vehicle_bus, http, glider, [make(k) for k in range(n)])  # noqa: E731
+                feed(ZERO_B, lambda k: _record(ZERO_B, k, [0.0, 0.0]), 3)
+                feed(BRIDGE, lambda k: _record(BRIDGE, k, [-0.002, -0.002], "bridge"), 70)
+                feed(UNSTABLE, lambda k: _record(UNSTABLE, k, [-0.002, -0.002], "bridge", (-2.5, 1.0), 0.001 * k,
+                                                 0.001), 70)
                 everyone = {SIM, NO_TEL, ZERO_B, BRIDGE, UNSTABLE}
                 known = lambda: {g["glider"] for g in http.get("/api/gliders").json()} >= everyone  # noqa: E731
                 wait_for(known, 20.0, "the gliders to appear")
@@ -186,7 +201,8 @@ def test_a_hardware_glider_is_previewed_on_its_identified_model_only(system: dic
     r = _preview(http, glider=BRIDGE, candidates=[{"w1": 1.0, "w2": 0.1}], heading_deg=10.0, span_s=10.0)
     assert r.status_code == 200, r.text
     doc = r.json()
-    assert doc["start"]["history"] == 70 and doc["start"]["order"] == 2 and doc["candidates"][0]["sixdof"] is None
+    assert doc["start"]["history"] == len(system["app"].state.fleet.get(BRIDGE).history) == 70
+    assert doc["start"]["order"] == 2 and doc["candidates"][0]["sixdof"] is None
     assert doc["candidates"][0]["arx"]["yaw_rad"][-1] > 0.0   # it turns toward 10° on its own model
     r = _preview(http, glider=BRIDGE, candidates=[{"w1": 1.0, "w2": 0.1}], span_s=10.0, sixdof=True)
     assert r.status_code == 409 and "simulated glider" in r.json()["detail"]
