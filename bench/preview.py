@@ -154,7 +154,8 @@ def main() -> None:
             base = Baseline()
             floors: list[float] = []
             pure: list[float] = []
-            cases = {"sweep25": {"sweep": SWEEP}, "one": {"candidates": [{"w1": 1.0, "w2": 0.5}]}}
+            grid = [{"w1": a, "w2": b} for a in SWEEP["w1"] for b in SWEEP["w2"]]
+            cases = {"sweep25": {"candidates": grid}, "one": {"candidates": [{"w1": 1.0, "w2": 0.5}]}}
             for name, body in cases.items():
                 payload = {**body, "span_s": SPAN_S, "heading_deg": heading}
                 http.post(f"/api/gliders/{GLIDER}/preview", json=payload, headers=auth)   # warm-up

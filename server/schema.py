@@ -569,7 +569,11 @@ def heading_to_yaw_rad(heading_deg: float) -> float:
     return yaw - 2 * math.pi if yaw > math.pi else yaw
 
 
-class PreviewCandidate(_Msg):
+class PreviewCandidate(_Body):
+    """One setting; not both weights zero (as :class:`WeightsBody`)."""
+
+    model_config = ConfigDict(json_schema_extra=WeightsBody.model_config["json_schema_extra"])
+
     w1: Weight
     w2: Weight
     heading_deg: HeadingDeg | None = Field(None, description="this candidate's reference (default: the body's)")
@@ -580,39 +584,15 @@ class PreviewCandidate(_Msg):
         return self
 
 
-class PreviewSweep(_Msg):
-    """A grid like the paper's Table 5: every (w1, w2) of the two lists."""
+class PreviewBody(_Body):
+    """1 to 100 candidate settings (a sweep like Table 5 is a list of them), simulated over ``span_s``."""
 
-    w1: list[Weight] = Field(default_factory=lambda: [1.0], min_length=1, max_length=MAX_PREVIEW_CANDIDATES)
-    w2: list[Weight] = Field(min_length=1, max_length=MAX_PREVIEW_CANDIDATES)
-
-
-class PreviewBody(_Msg):
-    """Candidates (and/or a sweep grid, at most 100 settings in all) simulated over ``span_s``."""
-
-    candidates: list[PreviewCandidate] = Field(default_factory=list, max_length=MAX_PREVIEW_CANDIDATES)
-    sweep: PreviewSweep | None = None
+    candidates: list[PreviewCandidate] = Field(min_length=1, max_length=MAX_PREVIEW_CANDIDATES)
     span_s: Annotated[float, Field(gt=0.0, le=MAX_PREVIEW_SPAN_S, allow_inf_nan=False)] = 120.0
     heading_deg: HeadingDeg | None = Field(None, description="reference of every candidate (default: the current)")
     sixdof: bool = Field(False, description="also on the six-DOF model (simulated gliders only)")
 
-    @model_validator(mode="after")
-    def _bounded(self) -> PreviewBody:
-        grid = len(self.sweep.w1) * len(self.sweep.w2) if self.sweep is not None else 0
-        total = len(self.candidates) + grid
-        if total == 0:
-            raise ValueError("candidates: give at least one candidate or a sweep")
-        if total > MAX_PREVIEW_CANDIDATES:
-            raise ValueError(f"candidates: {total} settings (candidates + sweep grid) exceed "
-                             f"{MAX_PREVIEW_CANDIDATES}")
-        if self.sweep is not None and any(a == 0.0 and b == 0.0 for a in self.sweep.w1 for b in self.sweep.w2):
-            raise ValueError("sweep: w1 and w2 cannot both be 0 in any pair")
-        return self
-
     def settings(self) -> list[tuple[float, float, float | None]]:
-        """Every setting as (w1, w2, heading_deg or None): the candidates, then the grid (w1-major)."""
-        out = [(c.w1, c.w2, c.heading_deg if c.heading_deg is not None else self.heading_deg)
-               for c in self.candidates]
-        if self.sweep is not None:
-            out += [(a, b, self.heading_deg) for a in self.sweep.w1 for b in self.sweep.w2]
-        return out
+        """Every setting as (w1, w2, heading_deg or None), in order."""
+        return [(c.w1, c.w2, c.heading_deg if c.heading_deg is not None else self.heading_deg)
+                for c in self.candidates]

@@ -17,9 +17,10 @@ const wrap180 = (d) => ((d % 360) + 540) % 360 - 180;
 /** Numbers out of "0.05, 0.1 0.3" (empty: none). */
 export const parseList = (text) => text.split(/[\s,;]+/).filter(Boolean).map(Number);
 
-/** The request body of the form's values: a grid of every (w1, w2). */
+/** The request body of the form's values: a candidate for every (w1, w2) of the two lists (the sweep). */
 export function previewBody({ w1, w2, headingDeg, spanS, sixdof }) {
-  const body = { sweep: { w1, w2 }, span_s: spanS, sixdof };
+  const candidates = w1.flatMap((a) => w2.map((b) => ({ w1: a, w2: b })));
+  const body = { candidates, span_s: spanS, sixdof };
   if (headingDeg !== null && headingDeg !== "" && !Number.isNaN(Number(headingDeg))) body.heading_deg = Number(headingDeg);
   return body;
 }

@@ -114,25 +114,29 @@ def _preview(http: httpx.Client, glider: str = SIM, headers: dict[str, str] | No
 def test_candidates_and_a_sweep_answer_predictions_figures_and_the_trade_off(system: dict[str, Any]) -> None:
     http = system["http"]
     r = _preview(http, candidates=[{"w1": 1.0, "w2": 0.05}, {"w1": 1.0, "w2": 2.0, "heading_deg": 10.0}],
-                 sweep={"w2": [0.05, 0.5, 5.0]}, heading_deg=20.0, span_s=40.0)
+                 heading_deg=20.0, span_s=40.0)
     assert r.status_code == 200, r.text
     doc = r.json()
     assert doc["glider"] == SIM and doc["span_s"] == 40.0 and doc["dt_s"] == pytest.approx(0.1)
     assert 2 <= len(doc["t_s"]) <= 241 and doc["t_s"][-1] == pytest.approx(40.0)
     assert doc["start"]["history"] >= 64 and doc["start"]["order"] == 5
     assert doc["current"]["current"] is True and not any(c["current"] for c in doc["candidates"])
-    assert [(c["w1"], c["w2"]) for c in doc["candidates"]] == [(1.0, 0.05), (1.0, 2.0), (1.0, 0.05), (1.0, 0.5),
-                                                               (1.0, 5.0)]
+    assert [(c["w1"], c["w2"]) for c in doc["candidates"]] == [(1.0, 0.05), (1.0, 2.0)]
+    # the per-candidate heading wins over the body's
+    assert math.degrees(doc["candidates"][0]["ref_yaw_rad"]) % 360 == pytest.approx(20.0)
+    assert math.degrees(doc["candidates"][1]["ref_yaw_rad"]) % 360 == pytest.approx(10.0)
+    sweep = [{"w1": 1.0, "w2": w2} for w2 in (0.05, 0.5, 5.0)]
+    r = _preview(http, candidates=sweep, heading_deg=20.0, span_s=40.0)
+    assert r.status_code == 200, r.text
+    doc = r.json()
+    assert [(c["w1"], c["w2"]) for c in doc["candidates"]] == [(1.0, 0.05), (1.0, 0.5), (1.0, 5.0)]
     rows = [doc["current"], *doc["candidates"]]
     for row in rows:
         assert len(row["arx"]["yaw_rad"]) == len(row["arx"]["u_m"]) == len(doc["t_s"])
         assert row["sixdof"] is None
         assert all(abs(u) <= 0.005 + 1e-12 for u in row["arx"]["u_m"])
-    # the per-candidate heading wins over the body's
-    assert math.degrees(doc["candidates"][1]["ref_yaw_rad"]) % 360 == pytest.approx(10.0)
-    assert math.degrees(doc["candidates"][2]["ref_yaw_rad"]) % 360 == pytest.approx(20.0)
     # Table 5's trade-off on the identified model: more move suppression, less energy, slower tracking
-    sweep = doc["candidates"][2:]
+    sweep = doc["candidates"]
     energy = [c["arx"]["figures"]["energy_j"] for c in sweep]
     rms_err = [c["arx"]["figures"]["rms_err_rad"] for c in sweep]
     assert energy[0] > energy[1] > energy[2] and rms_err[0] < rms_err[1] < rms_err[2]
@@ -161,6 +165,7 @@ def test_a_simulated_glider_is_previewed_on_the_six_dof_model_too(system: dict[s
     ({"candidates": [{"w1": 1.0, "w2": 0.1, "heading_deg": -1.0}]}, "heading_deg"),
     ({"candidates": [{"w1": 1.0, "w2": 0.1}] * 101}, "candidates"),
     ({"candidates": [{"w1": 1.0, "w2": 0.1, "colour": "red"}]}, "colour"),
+    ({"candidates": [{"w1": "1", "w2": 0.1}]}, "w1"),                     # strict: a string is not a number
 ])
 def test_out_of_range_input_is_422_naming_the_field(system: dict[str, Any], body: dict[str, Any],
                                                     field: str) -> None:
@@ -170,9 +175,10 @@ def test_out_of_range_input_is_422_naming_the_field(system: dict[str, Any], body
 
 
 @pytest.mark.parametrize("body", [
-    {"sweep": {"w1": [1.0] * 11, "w2": [0.1] * 10}},            # 110 settings in the grid
-    {"candidates": [{"w1": 1.0, "w2": 0.1}] * 60, "sweep": {"w2": [0.1] * 41}},
+    {"candidates": [{"w1": 1.0, "w2": 0.01 * (i + 1)} for i in range(101)]},
     {},
+    {"candidates": []},
+    {"sweep": {"w2": [0.1]}},          # not a field: a sweep is a list of candidates
 ])
 def test_too_many_or_no_settings_is_422_naming_candidates(system: dict[str, Any], body: dict[str, Any]) -> None:
     r = _preview(system["http"], **body)
@@ -223,8 +229,8 @@ def test_a_diverging_estimate_answers_nulls_and_a_warning_not_a_500(system: dict
 
 def test_one_preview_at_a_time_per_client(system: dict[str, Any]) -> None:
     http, app = system["http"], system["app"]
-    big: dict[str, Any] = {"sweep": {"w2": [0.05 * (i + 1) for i in range(6)]}, "heading_deg": 30.0,
-                           "span_s": 60.0}
+    big: dict[str, Any] = {"candidates": [{"w1": 1.0, "w2": 0.05 * (i + 1)} for i in range(6)],
+                           "heading_deg": 30.0, "span_s": 60.0}
     results: dict[str, int] = {}
     worker = threading.Thread(target=lambda: results.update(big=_preview(http, **big).status_code))
     worker.start()
