@@ -280,8 +280,9 @@ class TelemetryCsvWriter:
         self.close()
 
 
-def _unflatten(row: Mapping[str, str], widths: Mapping[str, int], line: int) -> dict[str, Any]:
-    nested = _unflatten_cells(row, widths, line)
+def _unflatten(row: Mapping[str, str], widths: Mapping[str, int], line: int,
+               absent: frozenset[str] = frozenset()) -> dict[str, Any]:
+    nested = _unflatten_cells(row, widths, line, absent)
     for name, info in Telemetry.model_fields.items():  # an optional object written as empty cells is null
         sub = nested.get(name)
         if isinstance(sub, dict) and _model_of(info.annotation) is not None and not info.is_required() \
@@ -290,9 +291,12 @@ def _unflatten(row: Mapping[str, str], widths: Mapping[str, int], line: int) -> 
     return nested
 
 
-def _unflatten_cells(row: Mapping[str, str], widths: Mapping[str, int], line: int) -> dict[str, Any]:
+def _unflatten_cells(row: Mapping[str, str], widths: Mapping[str, int], line: int,
+                     absent: frozenset[str] = frozenset()) -> dict[str, Any]:
     nested: dict[str, Any] = {}
     for path, width in _walk(Telemetry, "", widths):
+        if path in absent:  # a field newer than the file: the schema's default fills it
+            continue
         parts = path.split(".")
         node = nested
         for part in parts[:-1]:
@@ -420,16 +424,33 @@ def read_telemetry_csv(source: str | Path | TextIO, stride: int = 1) -> Iterator
         return
     horizon = sum(1 for c in header if c.startswith("mpc.horizon_u_m["))
     widths = list_widths(max(horizon, 1))
-    missing = set(telemetry_columns(max(horizon, 1))) - set(header)
-    if missing:
-        raise ValueError(f"telemetry.csv header lacks {sorted(missing)[:5]}")
+    missing = {c.split("[")[0] for c in set(telemetry_columns(max(horizon, 1))) - set(header)}
+    required = sorted(c for c in missing if not _has_default(c))
+    if required:
+        raise ValueError(f"telemetry.csv header lacks {required[:5]}")
+    if missing:  # written before these fields existed: read with their defaults (null, 0, [])
+        log.info("telemetry.csv: columns of newer fields absent, read with defaults: %s", sorted(missing)[:5])
+    absent = frozenset(missing)
     for line, row in enumerate(reader, start=2):
         if (line - 2) % stride:
             continue
         try:
-            yield Telemetry.model_validate(_unflatten(row, widths, line))
+            yield Telemetry.model_validate(_unflatten(row, widths, line, absent))
         except ValueError as exc:  # pydantic's ValidationError is a ValueError
             raise ValueError(f"line {line}: {exc}") from exc
+
+
+def _has_default(path: str) -> bool:
+    """True if the schema field at dotted ``path`` (or an object on the way to it) is optional."""
+    model: type[BaseModel] | None = Telemetry
+    for part in path.split("."):
+        info = model.model_fields[part] if model is not None else None
+        if info is None:
+            return False
+        if not info.is_required():
+            return True
+        model = _model_of(info.annotation)
+    return False
 
 
 def rows_to_text(records: Sequence[Telemetry], horizon: int = DEFAULT_HORIZON) -> str:

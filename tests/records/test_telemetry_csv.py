@@ -85,6 +85,25 @@ def test_too_long_horizon_is_refused_and_nothing_written(tmp_path: Path) -> None
     assert back.mpc.horizon_u_m == _record(0).mpc.horizon_u_m[:3]
 
 
+def test_a_file_older_than_the_schema_reads_with_the_defaults_of_the_new_fields() -> None:
+    """A dive recorded before ``alarms``, ``link``, ``cost`` and ``counters.estimate_resets`` existed."""
+    text = rows_to_text([_record(0), _record(1)])
+    header, *rows = text.splitlines()
+    cols = header.split(",")
+    newer_fields = ("alarms[", "link.", "cost.", "counters.estimate_resets")
+    newer = [i for i, c in enumerate(cols) if c.startswith(newer_fields)]
+    assert newer, "the schema has fields to drop"
+    keep = [i for i in range(len(cols)) if i not in newer]
+    old = "\n".join(",".join(line.split(",")[i] for i in keep) for line in [header, *rows]) + "\n"
+    back = list(read_telemetry_csv(io.StringIO(old)))
+    assert [r.seq for r in back] == [0, 1]
+    assert back[0].alarms == [] and back[0].link is None and back[0].counters.estimate_resets == 0
+    assert back[1].yaw_rad == _record(1).yaw_rad
+    dropped_required = ",".join(c for c in cols if c != "yaw_rad")
+    with pytest.raises(ValueError, match=r"header lacks.*yaw_rad"):
+        list(read_telemetry_csv(io.StringIO(dropped_required + "\n")))
+
+
 def test_malformed_rows_name_their_line() -> None:
     text = rows_to_text([_record(0), _record(1)])
     header, row0, row1 = text.splitlines()
