@@ -320,8 +320,8 @@ def _item5(study: dict[str, Any]) -> list[str]:
           f"that answers late changes it by {delays}: "
           + ("a late link makes the cycle larger, further from Fig. 16" if v["delays"] and
              min(v["delays"].values()) > 1.0 else "a late link does not make the cycle larger everywhere")
-          + ". The PIL runs through the serial bridge (`glider board` / "
-          "`glider bridge`, issue 13) are not done yet; the delay rows model the link as whole steps.", "",
+          + ". The delay rows model the link as whole steps; the run through the serial bridge itself "
+          "(`glider board` / `glider bridge`) is in [pil.md](pil.md).", "",
           "![the limit cycle](results/findings-limit-cycle.png)", ""]
     return L
 
@@ -371,9 +371,10 @@ def findings_markdown(results: dict[str, Any], *, quick: bool, seeds: Sequence[i
          "paper themselves are in [results.md](results.md). This page is separate from that one because its "
          "studies (about 200 runs) take minutes while `glider experiment all` stays short; both pages are "
          "generated, so regenerating either keeps the other.", "",
-         "**Not here yet:** the processor-in-loop runs through `glider board` / `glider bridge` (they wait for "
-         "the "
-         "serial bridge, issue 13); the link is modelled as a delay of whole control steps instead.", ""]
+         "Here the processor-in-loop link is modelled as a delay of whole control steps. The Sec. 5.2-5.3 runs "
+         "through a real `glider board` and `glider bridge` are in [pil.md](pil.md) (`bench/pil.py`, items 1, "
+         "3 and 5): their figures depend on the link's timing on the machine that ran them, so that page holds "
+         "a measured run and is not regenerated here.", ""]
     items = {"order": _item1, "convergence": _item2, "energy": _item3, "table6": _item4, "limit_cycle": _item5,
              "equilibrium": _item6}
     for key, item in items.items():
