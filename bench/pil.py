@@ -50,7 +50,7 @@ sys.path[:0] = [str(ROOT), str(ROOT / "tests")]
 from nullmodem import NullModem  # noqa: E402
 from support import free_port  # noqa: E402
 
-from control.angles import nearest_equivalent, unwrap_next  # noqa: E402
+from control.angles import nearest_equivalent, unwrap_next, wrap_pi  # noqa: E402
 from control.autopilot import AutopilotConfig  # noqa: E402
 from control.mpc import MpcWeights  # noqa: E402
 from server import bus, schema  # noqa: E402
@@ -75,15 +75,19 @@ class SpecPlant:
 
     def __init__(self, spec: ex.RunSpec, seed: int) -> None:
         self.glider = SimulatedGlider(ex.paper_params(), spec.env, ex.rng_for(seed, spec), dt_s=ex.DT_S)
+        self.yaw_rad: list[float] = []       # per tick, the measurement sent (wrapped)
         self.true_yaw_rad: list[float] = []  # per tick, the 6-DOF psi (unwrapped)
+        self.y_g_m: list[float] = []         # per tick, where the board's servo held the mass
 
     def measure(self) -> PlantSample:
         m = self.glider.measure()
+        self.yaw_rad.append(m.yaw_rad)
         self.true_yaw_rad.append(float(self.glider.state[8]))
         return PlantSample(yaw_rad=m.yaw_rad, roll_rad=m.roll_rad, pitch_rad=m.pitch_rad, depth_m=m.depth_m,
                            buoyancy_n=m.buoyancy_n)
 
     def apply(self, u_m: float) -> None:
+        self.y_g_m.append(u_m)
         self.glider.step(u_m)
 
     def restart_dive(self) -> None:  # the in-process run is one glide; the board's depth limit is set out of reach
@@ -176,35 +180,35 @@ def run_pil(spec: ex.RunSpec, seed: int, theta0: np.ndarray, *, speed: float = 2
             board.stop()
             modem.close()
         wall_s = time.monotonic() - t0
-    return _trace(spec, records, board.plant.true_yaw_rad, theta0), _link_figures(plant, records, n, wall_s)
+    return _trace(spec, records, board.plant, theta0), _link_figures(plant, records, n, wall_s, spec.reference)
 
 
-def _trace(spec: ex.RunSpec, records: dict[int, schema.Telemetry], true_yaw: list[float],
+def _trace(spec: ex.RunSpec, records: dict[int, schema.Telemetry], board: SpecPlant,
            theta0: np.ndarray) -> ex.Trace:
-    """The run's :class:`sim.experiments.Trace` from the bus records (a tick without a record, a step the host
-    held, keeps the previous row: the mass held its command)."""
+    """The run's :class:`sim.experiments.Trace`, per board tick: the yaw measured and the true yaw, and as
+    ``u_m`` where the board's servo held the mass over the tick (what moved, as ``u_m`` is in-process, where the
+    plant holds it); the reference of the schedule at the tick; the MPC's status and estimate from the bus record
+    of the host's step on that tick's sample (a sample the host skipped keeps the previous record's)."""
     n = spec.steps
+    if len(board.y_g_m) < n or not records:
+        raise RuntimeError(f"the board ran {len(board.y_g_m)} of {n} ticks, {len(records)} records came")
     tr = ex._empty(spec, n, theta0)
-    if not records:
-        raise RuntimeError("no telemetry came over the bus")
-    first = records[min(records)]
-    prev, y_prev = first, None
+    prev, y_prev = records[min(records)], None
     for k in range(n):
-        rec = records.get(k, prev)
-        prev = rec
-        y = rec.yaw_rad if y_prev is None else unwrap_next(rec.yaw_rad, y_prev)
+        rec = prev = records.get(k, prev)
+        y = board.yaw_rad[k] if y_prev is None else unwrap_next(board.yaw_rad[k], y_prev)
         y_prev = y
-        tr.yaw_rad[k], tr.yaw_unwrapped_rad[k] = rec.yaw_rad, y
-        tr.ref_yaw_rad[k] = nearest_equivalent(rec.ref_yaw_rad, y)
-        tr.u_m[k] = rec.u_m
+        tr.yaw_rad[k], tr.yaw_unwrapped_rad[k] = board.yaw_rad[k], y
+        tr.true_yaw_rad[k], tr.u_m[k] = board.true_yaw_rad[k], board.y_g_m[k]
+        tr.ref_yaw_rad[k] = nearest_equivalent(spec.reference.at(float(tr.t_s[k])), y)
         tr.mode[k], tr.mpc_status[k] = rec.mode, rec.mpc.status
         tr.solve_us[k] = np.nan if rec.mpc.solve_us is None else rec.mpc.solve_us
         tr.theta[k] = [-a for a in rec.estimate.a] + list(rec.estimate.b)
-    tr.true_yaw_rad[:] = np.asarray(true_yaw[:n] + [true_yaw[-1]] * max(0, n - len(true_yaw)))
     return tr
 
 
-def _link_figures(plant: PilPlant, records: dict[int, schema.Telemetry], n: int, wall_s: float) -> dict[str, Any]:
+def _link_figures(plant: PilPlant, records: dict[int, schema.Telemetry], n: int, wall_s: float,
+                  schedule: ex.Schedule) -> dict[str, Any]:
     in_force = {k: c for k, c in plant.status.items() if k < n}
     first_tick: dict[int, int] = {}
     for k, c in sorted(in_force.items(), reverse=True):
@@ -216,7 +220,10 @@ def _link_figures(plant: PilPlant, records: dict[int, schema.Telemetry], n: int,
     return {
         "dead_ticks": {str(k): v for k, v in sorted(dead.items())},
         "dead_1_share": round(dead[1] / total, 4) if total else None,
-        "missing_records": len(missing), "missing_first": missing[:10],
+        "missing_records": len(missing),
+        "ref_mismatches": sum(1 for k, r in records.items() if k < n and abs(r.ref_yaw_rad - wrap_pi(
+            schedule.at(k * ex.DT_S))) > 1e-9),  # host steps whose reference was not the schedule's at the tick
+        "missing_first": missing[:10],
         "stale_holds": plant.stale_holds,
         "timeouts": last.timeouts if last else None, "bad_checksums": last.bad_checksums if last else None,
         "wall_s": round(wall_s, 1),

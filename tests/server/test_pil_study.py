@@ -49,13 +49,13 @@ def test_pil_runner_gives_the_findings_metrics_of_the_in_process_run_with_one_ti
     r = pil.row(tr)
     assert all(math.isfinite(v) for v in r.values()), r
     assert r["work_j"] > 0.0 and r["reversals_per_min"] > 0.0, r
-    undelayed = st._run(spec, SEED, theta0)
-    assert np.degrees(np.max(np.abs(tr.ref_yaw_rad - undelayed.ref_yaw_rad))) < 1e-9, "the run's schedule"
+    assert link["ref_mismatches"] == 0, "the host followed the run's schedule on the board's clock"
     # the same spec in-process with the command one step late: the bridge's run, to a small part of the 10° turn
     model = st._run(dataclasses.replace(spec, delay_steps=1), SEED, theta0)
     diff = _rms_deg(tr.yaw_unwrapped_rad, model.yaw_unwrapped_rad)
     assert diff <= 0.3, f"bridge vs the 1-step model: {diff:.3f}° RMS; link {link}"
     assert _rms_deg(tr.true_yaw_rad, model.true_yaw_rad) <= 0.3, "the board's true yaw is the model's"
+    assert abs(r["work_j"] - pil.row(model)["work_j"]) <= 0.5 * pil.row(model)["work_j"], "the mass moved alike"
 
 
 def test_verdicts_compare_the_bridge_with_the_in_process_run_against_the_paper() -> None:
