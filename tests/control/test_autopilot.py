@@ -28,6 +28,18 @@ def _run(ap: Autopilot, plant: ArxPlant, n: int) -> list:
     return out
 
 
+def _run_tracking(ap: Autopilot, plant: ArxPlant, n: int) -> tuple[list, np.ndarray]:
+    """``_run`` plus the plant's own yaw after each step: tracking is judged by the plant, not by the
+    estimator's prediction (which a wrong estimate could make agree with the reference)."""
+    out, yaw = [], []
+    for _ in range(n):
+        s = ap.step(plant.yaw_rad)
+        plant.step(s.u_m)
+        out.append(s)
+        yaw.append(plant.yaw_rad)
+    return out, np.asarray(yaw)
+
+
 def _assert_bounds(steps: list, u0: float = 0.0) -> None:
     u = np.array([u0] + [s.u_m for s in steps])
     assert np.max(np.abs(u)) <= U_MAX
@@ -37,10 +49,10 @@ def _assert_bounds(steps: list, u0: float = 0.0) -> None:
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_closed_loop_30deg_step_respects_bounds_and_tracks(backend: str) -> None:
     ap = Autopilot(AutopilotConfig.paper(theta0=EXACT, backend=backend), ref_yaw_rad=math.radians(30))
-    steps = _run(ap, ArxPlant(PLANT), 1500)
+    steps, plant_yaw = _run_tracking(ap, ArxPlant(PLANT), 1500)
     _assert_bounds(steps)
     assert all(s.mpc.status == "solved" for s in steps)
-    yaw = np.degrees([s.estimate.pred_yaw_rad for s in steps[-50:]])
+    yaw = np.degrees(plant_yaw[-50:])
     assert np.all(np.abs(yaw - 30.0) < 1.0)
     s = steps[-1]
     assert len(s.mpc.horizon_u_m) == 5 and len(s.mpc.horizon_yaw_rad) == 5
@@ -50,10 +62,10 @@ def test_closed_loop_30deg_step_respects_bounds_and_tracks(backend: str) -> None
 
 def test_recommended_preset_closed_loop() -> None:
     ap = Autopilot(AutopilotConfig.recommended(theta0=EXACT), ref_yaw_rad=math.radians(30))
-    steps = _run(ap, ArxPlant(PLANT), 600)
+    steps, plant_yaw = _run_tracking(ap, ArxPlant(PLANT), 600)
     _assert_bounds(steps)
     assert len(steps[-1].mpc.horizon_u_m) == 50
-    yaw = np.degrees([s.estimate.pred_yaw_rad for s in steps[-50:]])
+    yaw = np.degrees(plant_yaw[-50:])
     assert np.all(np.abs(yaw - 30.0) < 1.0)
 
 

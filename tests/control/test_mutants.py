@@ -1,0 +1,207 @@
+"""Tests written against deliberate bugs that survived the rest of tests/control (docs/testing.md).
+
+Each test targets public behaviour only (no private names), so that it survives a rewrite of the modules:
+
+- the RLS guards reset a non-finite θ̂ to θ(0), and a numerically rank-deficient factor to ``p0 I``;
+- the cost an MPC solution reports is Eq. (32) *with* its constant term, evaluated here from a step-by-step
+  Eq. (29) prediction written in this file;
+- every backend's answer is optimal by the KKT conditions of Eqs. (30)-(34), checked by an oracle written in
+  this file (its own prediction, gradient and multipliers by scipy's NNLS), not by the certification code the
+  backends themselves use (control.qp).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.optimize import nnls
+
+from control.arx import TABLE4_THETA, ArxModel, paper_fs_zoh
+from control.mpc import Mpc, MpcSettings, MpcWeights
+from control.rls import RlsEstimator, RlsSettings
+
+U_MAX, DU_MAX = 0.005, 1e-4
+
+
+# --- RLS guards -----------------------------------------------------------------------------------------------
+def test_a_non_finite_estimate_is_reset_to_theta0_and_the_estimator_goes_on() -> None:
+    """A finite sample whose gain overflows: |ΔΘ| <= sqrt(p0)/2 · |e| (max over Ψ of |PΨ|/(1 + ΨᵀPΨ)), so with
+    p0 = 1e24 and e = 1e300 the update is 5e311 = inf. The guard must put θ̂ back to θ(0) and P to p0 I."""
+    theta0 = (0.5, 0.1)
+    est = RlsEstimator(RlsSettings(order=1, p0=1e24, theta0=theta0))
+    est.update(np.array([1e-12, 0.0]), 1e300)
+    assert est.resets == 1 and est.skipped == 0
+    assert est.notice is not None and "non-finite" in est.notice
+    np.testing.assert_array_equal(est.theta, theta0)
+    np.testing.assert_array_equal(est.P, 1e24 * np.eye(2))
+    est.update(np.array([0.2, 0.01]), 0.3)                     # and it learns on from there
+    assert np.all(np.isfinite(est.theta)) and not np.array_equal(est.theta, theta0)
+    assert est.pred == pytest.approx(0.5 * 0.2 + 0.1 * 0.01)
+
+
+def test_a_rank_deficient_factor_is_reset_to_p0_identity() -> None:
+    """One sample with a huge regressor makes P in its direction p0/(1 + p0|Ψ|²) ≈ 1e-20 next to 1e24: cond(S)
+    ~1e22, numerically singular. The check (every update here) must reset P to p0 I and say so."""
+    est = RlsEstimator(RlsSettings(order=1, p0=1e24, check_every=1))
+    est.update(np.array([1e10, 0.0]), 0.0)
+    assert est.resets == 1
+    assert est.notice is not None and "positive definite" in est.notice
+    np.testing.assert_array_equal(est.P, 1e24 * np.eye(2))
+    # the same factor checked only every 100 updates is left alone after one: the reset above is the check's
+    late = RlsEstimator(RlsSettings(order=1, p0=1e24, check_every=100))
+    late.update(np.array([1e10, 0.0]), 0.0)
+    assert late.resets == 0 and late.P[0, 0] < 1.0
+
+
+def test_a_well_conditioned_factor_is_not_reset_by_the_check() -> None:
+    rng = np.random.default_rng(4)
+    est = RlsEstimator(RlsSettings(order=2, p0=10.0, check_every=1))
+    for _ in range(50):
+        est.update(rng.normal(size=4), float(rng.normal()))
+    assert est.resets == 0 and est.notice is None
+
+
+# --- an independent model of Eqs. (29)-(34) -------------------------------------------------------------------
+def _predict(theta: np.ndarray, y_hist: list[float], u_hist: list[float], z: np.ndarray) -> np.ndarray:
+    """Eq. (29) step by step: ``y_hist = [y(k), y(k-1), …]``, ``u_hist = [u(k-1), u(k-2), …]``."""
+    n = theta.size // 2
+    a, b = -theta[:n], theta[n:]
+    ys, us, out = list(y_hist), list(u_hist), []
+    for zi in z:
+        us = [float(zi), *us]
+        y = sum(b[j] * us[j] for j in range(n)) - sum(a[j] * ys[j] for j in range(n))
+        out.append(y)
+        ys = [y, *ys]
+    return np.array(out)
+
+
+class Problem:
+    """One MPC step's QP in the planned inputs z (m): cost Eqs. (30)-(32), bounds Eqs. (33)-(34)."""
+
+    def __init__(self, s: MpcSettings, w: MpcWeights, theta: np.ndarray, y_now: float, y_past: np.ndarray,
+                 u_past: np.ndarray, ref: float) -> None:
+        n, p = theta.size // 2, s.horizon
+        self.s, self.w, self.ref, self.u_prev = s, w, ref, float(u_past[0])
+        hist = [y_now, *y_past[: n - 1]]
+        self.y_free = _predict(theta, hist, list(u_past), np.zeros(p))
+        self.G = np.column_stack([_predict(theta, hist, list(u_past), np.eye(p)[j]) - self.y_free
+                                  for j in range(p)])
+        self.D = np.eye(p) - np.eye(p, k=-1)                  # Δu = D z - e1 u(k-1)
+        self.e1 = np.eye(p)[0]
+
+    def parts(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return self.ref - (self.y_free + self.G @ z), self.D @ z - self.e1 * self.u_prev
+
+    def cost(self, z: np.ndarray) -> float:
+        s, w = self.s, self.w
+        e, du = self.parts(z)
+        j = (w.w1 / s.s1_rad) ** 2 * float(e @ e) + (w.w2 / s.s2_m) ** 2 * float(du @ du)
+        return j + (w.w1 * s.terminal_weight / s.s1_rad) ** 2 * float(e[-1]) ** 2
+
+    def gradient_terms(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """∇J(z) split in its tracking and move parts (their sizes scale the optimality residual)."""
+        s, w = self.s, self.w
+        e, du = self.parts(z)
+        track = -2 * (w.w1 / s.s1_rad) ** 2 * (self.G.T @ e)
+        track -= 2 * (w.w1 * s.terminal_weight / s.s1_rad) ** 2 * e[-1] * self.G[-1]
+        return track, 2 * (w.w2 / s.s2_m) ** 2 * (self.D.T @ du)
+
+    def kkt_residual(self, z: np.ndarray, active_tol_m: float = 1e-10) -> float:
+        """Relative residual of stationarity with the best non-negative multipliers of the bounds that z
+        touches (NNLS). Listing a bound that is not binding is harmless (its multiplier may be 0)."""
+        lhs = np.vstack([np.eye(z.size), self.D])
+        val = np.r_[z, self.D @ z - self.e1 * self.u_prev]
+        bound = np.r_[np.full(z.size, self.s.u_max_m), np.full(z.size, self.s.du_max_m)]
+        cols = []
+        for r in range(lhs.shape[0]):
+            if val[r] >= bound[r] - active_tol_m:
+                cols.append(lhs[r])
+            elif val[r] <= -bound[r] + active_tol_m:
+                cols.append(-lhs[r])
+        track, move = self.gradient_terms(z)
+        g = track + move
+        scale = float(np.linalg.norm(track) + np.linalg.norm(move)) or 1.0
+        if not cols:
+            return float(np.linalg.norm(g)) / scale
+        _, res = nnls(np.array(cols).T, -g)
+        return float(res) / scale
+
+    def feasible(self, z: np.ndarray, tol_m: float = 1e-12) -> bool:
+        du = self.D @ z - self.e1 * self.u_prev
+        return bool(np.max(np.abs(z)) <= self.s.u_max_m + tol_m and np.max(np.abs(du)) <= self.s.du_max_m + tol_m)
+
+
+def _case(rng: np.random.Generator, n: int) -> tuple[np.ndarray, float, np.ndarray, np.ndarray]:
+    base = paper_fs_zoh().theta if n == 5 else ArxModel(a=(-1.6, 0.64), b=(-0.1, -0.05)).theta
+    if n == 5 and rng.random() < 0.3:
+        base = np.asarray(TABLE4_THETA)
+    theta = base.copy()
+    theta[:n] += rng.normal(0, 0.02, n)
+    theta[n:] *= 1 + rng.normal(0, 0.3, n)
+    y_now = float(rng.normal(0, 1.0))
+    y_past = y_now + np.cumsum(rng.normal(0, 0.01, n))
+    u_past = np.clip(rng.uniform(-U_MAX, U_MAX) + np.cumsum(rng.normal(0, DU_MAX, n)), -U_MAX, U_MAX)
+    return theta, y_now, y_past, u_past
+
+
+# --- the reported cost ----------------------------------------------------------------------------------------
+@pytest.mark.parametrize("backend", ["osqp", "daqp"])
+@pytest.mark.parametrize("terminal", [0.0, 2.0])
+def test_the_reported_cost_is_eq_32_at_the_plan_including_its_constant(backend: str, terminal: float) -> None:
+    """``solution.cost`` is J(z*) of Eqs. (30)-(32), not the QP's objective without the terms that do not
+    depend on z (dropping them leaves ``cost`` a number, often negative, and the plan unchanged)."""
+    rng = np.random.default_rng(11)
+    s = MpcSettings(horizon=6, terminal_weight=terminal, backend=backend)
+    for _ in range(20):
+        theta, y_now, y_past, u_past = _case(rng, 5)
+        w = MpcWeights(float(rng.choice([0.5, 1.0, 2.0])), float(rng.choice([0.0, 0.1, 1.0])))
+        ref = y_now + float(rng.choice([-1.0, -0.01, 0.002, 0.3]))
+        sol = Mpc(5, s, w).solve(theta, y_now, y_past, u_past, ref)
+        assert sol.status == "solved" and sol.cost is not None
+        j = Problem(s, w, theta, y_now, y_past, u_past, ref).cost(np.asarray(sol.z_m))
+        assert sol.cost >= 0.0
+        assert sol.cost == pytest.approx(j, rel=1e-7, abs=1e-15)
+
+
+# --- the backends' answers judged by an independent oracle ------------------------------------------------------
+@pytest.mark.parametrize(("n", "p", "count"), [(5, 5, 60), (2, 5, 40), (5, 12, 30)])
+@pytest.mark.parametrize("backend", ["osqp", "daqp"])
+def test_each_backend_answer_is_a_kkt_point_of_eqs_30_34(backend: str, n: int, p: int, count: int) -> None:
+    """Convex QP: z* is optimal iff it is feasible and -∇J(z*) is a non-negative combination of the normals of
+    the bounds it touches. The gradient comes from this file's Eq. (29); the multipliers from NNLS."""
+    rng = np.random.default_rng(1000 * n + p)
+    s = MpcSettings(horizon=p, backend=backend)
+    mpc = Mpc(n, s)
+    active = 0
+    for i in range(count):
+        theta, y_now, y_past, u_past = _case(rng, n)
+        w = MpcWeights(float(rng.choice([1.0, 0.3, 2.0])), float(rng.choice([0.0, 0.01, 0.1, 0.4, 5.0])))
+        ref = y_now + float(rng.choice([1e-4, 1e-3, 0.05, 1.0])) * float(rng.choice([-1, 1]))
+        mpc.weights = w
+        sol = mpc.solve(theta, y_now, y_past, u_past, ref)
+        assert sol.status == "solved", (i, sol.notice)
+        z = np.asarray(sol.z_m)
+        qp = Problem(s, w, theta, y_now, y_past, u_past, ref)
+        assert qp.feasible(z), i
+        assert qp.kkt_residual(z) < 1e-6, (i, qp.kkt_residual(z))
+        active += qp.kkt_residual(z, active_tol_m=-1.0) > 1e-3    # no bound listed: ∇J(z*) is not 0 there
+    assert active >= count // 4                                   # bounds were binding in many cases
+
+
+def test_the_oracle_has_teeth() -> None:
+    """A plan moved off the optimum along a feasible direction fails the oracle's KKT test, and costs more."""
+    rng = np.random.default_rng(2)
+    s, w = MpcSettings(horizon=5), MpcWeights(1.0, 0.1)
+    theta, y_now, y_past, u_past = _case(rng, 5)
+    u_past[:] = 0.0
+    ref = y_now + 1e-3
+    sol = Mpc(5, s, w).solve(theta, y_now, y_past, u_past, ref)
+    qp = Problem(s, w, theta, y_now, y_past, u_past, ref)
+    z = np.asarray(sol.z_m)
+    assert qp.kkt_residual(z) < 1e-6
+    worse = z * 0.9
+    assert qp.feasible(worse) and qp.cost(worse) > qp.cost(z)
+    assert qp.kkt_residual(worse) > 1e-3
+    assert math.isfinite(qp.cost(z))
