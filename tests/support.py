@@ -26,3 +26,18 @@ def wait_for(
     if value := cond():  # one last look: the deadline may have passed while the condition came true
         return value
     raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+
+
+def wait_matched(session: Any, *keys: str, timeout_s: float = 10.0) -> None:
+    """Wait until ``session`` knows a subscriber on each of ``keys`` (a put from it would be delivered).
+
+    Zenoh routes a put by the subscriber declarations the putting session has heard of; a put made before a
+    declaration arrived is not delivered. A probe publisher's matching status says when it has arrived, instead
+    of a fixed sleep that cannot tell slow from never.
+    """
+    for key in keys:
+        probe = session.declare_publisher(key)
+        try:
+            wait_for(lambda p=probe: p.matching_status.matching, timeout_s, f"a subscriber on {key}")
+        finally:
+            probe.undeclare()

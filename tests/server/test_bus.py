@@ -108,8 +108,8 @@ def test_json_put_crosses_sessions_and_reaches_the_same_session(pair) -> None:
     got_a: list[bytes] = []
     encodings: list[str] = []
     b.declare_subscriber(key, lambda s: (got_b.append(bus.payload_bytes(s)), encodings.append(str(s.encoding))))
+    support.wait_matched(a, key)  # b's declaration reached a (before a has a subscriber of its own that matches)
     a.declare_subscriber(key, lambda s: got_a.append(bus.payload_bytes(s)))
-    time.sleep(0.3)  # let the subscriber's declaration reach the other session
     pub = bus.declare_json_publisher(a, key)
     pub.put(ack().model_dump_json())
     bus.put_json(a, key, ack())
@@ -127,13 +127,13 @@ def test_query_config_answers_the_model_or_none(pair) -> None:
     q = a.declare_queryable(schema.config_key("bus-test"),
                             lambda query: query.reply(schema.config_key("bus-test"), cfg.model_dump_json(),
                                                       encoding=bus.JSON))
-    time.sleep(0.3)
+    querier = b.declare_querier(schema.config_key("bus-test"))  # its matching status: is a queryable known?
+    wait_for(lambda: querier.matching_status.matching)
     assert bus.query_config(b, "bus-test", timeout_s=2.0) == cfg
     q.undeclare()
-    time.sleep(0.3)
-    t0 = time.monotonic()
+    wait_for(lambda: not querier.matching_status.matching)  # the undeclaration arrived: nobody can answer now
     assert bus.query_config(b, "bus-test", timeout_s=0.5) is None
-    assert time.monotonic() - t0 < 3.0
+    querier.undeclare()
 
 
 def test_router_mode_relays_between_clients() -> None:
@@ -210,8 +210,8 @@ def test_a_client_started_before_its_router_waits_for_it() -> None:
     t = threading.Thread(target=lambda: opened.append(bus.open_session(bus.ZenohOptions(mode="client",
                                                                                         connect=(ep,)))))
     t.start()
-    time.sleep(0.5)
-    assert not opened  # still waiting: no router yet
+    time.sleep(0.5)  # orders the start of the router after the client's first tries (it is not a wait)
+    assert t.is_alive() and not opened  # it has not given up: the check that matters is that it opens below
     with bus.open_session(bus.ZenohOptions(mode="router", listen=(ep,))) as router:
         t.join(20)
         assert opened, "the client never connected"

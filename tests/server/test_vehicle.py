@@ -11,7 +11,6 @@ import itertools
 import json
 import math
 import threading
-import time
 from collections.abc import Callable
 from typing import Any
 
@@ -24,7 +23,7 @@ from support import free_port
 from control.autopilot import Autopilot
 from server import bus, schema
 from server.vehicle.plant import SimPlant
-from server.vehicle.runtime import Vehicle, VehicleOptions, pilot_config, start_fleet
+from server.vehicle.runtime import Fleet, Vehicle, VehicleOptions, pilot_config, start_fleet
 
 pytestmark = pytest.mark.timeout(90)
 
@@ -72,6 +71,13 @@ def sessions():
         veh.close()
 
 
+def wait_ready(veh_session, op, glider: str) -> None:
+    """Until the declarations have crossed both ways: the operator's puts reach the vehicle's command
+    subscriber, and the vehicle's telemetry and events reach the operator's subscribers."""
+    support.wait_matched(op, schema.cmd_key(glider))
+    support.wait_matched(veh_session, schema.telemetry_key(glider), schema.event_key(glider))
+
+
 def make_vehicle(session, glider: str = "v1", **options) -> Vehicle:
     config = pilot_config("recommended")
     plant = SimPlant("calm", rng=np.random.default_rng(0), dt_s=config.dt_s)
@@ -84,7 +90,7 @@ def rig(sessions):
     veh_session, op = sessions
     col = Collector(op)
     v = make_vehicle(veh_session)
-    time.sleep(0.3)  # declarations propagate both ways
+    wait_ready(veh_session, op, v.glider)
     try:
         yield v, op, col
     finally:
@@ -226,7 +232,7 @@ def test_the_vehicle_steers_to_a_commanded_heading(sessions, pilot: str) -> None
     col = Collector(op)
     config = pilot_config(pilot)
     v = Vehicle(veh_session, "steer", SimPlant("calm", rng=np.random.default_rng(0)), Autopilot(config))
-    time.sleep(0.3)
+    wait_ready(veh_session, op, v.glider)
     send(op, v, cmd(type="reference", id="turn", yaw_rad=0.5))
     for k in range(900):
         v.step(k)
@@ -271,7 +277,7 @@ def test_a_flood_is_bounded_dropped_and_counted(sessions) -> None:
     veh_session, op = sessions
     col = Collector(op)
     v = make_vehicle(veh_session, cmd_queue=20, cmds_per_step=5)
-    time.sleep(0.3)
+    wait_ready(veh_session, op, v.glider)
     try:
         # Answered on receipt, but at most cmds_per_step per control step: the first 5 use up this step's budget
         send(op, v, *[b"first %d" % i for i in range(5)])
@@ -326,7 +332,7 @@ def test_dives_end_at_max_depth_and_restart_at_the_surface(sessions) -> None:
     veh_session, op = sessions
     col = Collector(op)
     v = make_vehicle(veh_session, "diver", max_depth_m=2.0, surface_m=0.5)
-    time.sleep(0.3)
+    wait_ready(veh_session, op, v.glider)
     try:
         k, seen = 0, set()
         while len(seen) < 3 and k < 2000:  # until the vehicle itself starts its third dive
@@ -377,3 +383,88 @@ def test_a_fleet_steps_all_its_gliders_on_one_thread(sessions) -> None:
 def test_start_fleet_refuses_bad_arguments(sessions, ids, kwargs) -> None:
     with pytest.raises(ValueError):
         start_fleet(sessions[0], ids, **kwargs)
+
+
+# --- claims of the docs, each with its test -----------------------------------------------------------------
+class FlakyPlant:
+    """A real simulator behind the Plant protocol that has no fresh reading at the steps in ``stale`` and
+    raises from ``measure`` at every step from ``broken_from`` on; it records every command applied."""
+
+    def __init__(self, stale: set[int] = frozenset(), broken_from: int | None = None) -> None:  # type: ignore[assignment]
+        self.sim = SimPlant("calm", rng=np.random.default_rng(0))
+        self.source, self.dt_s = self.sim.source, self.sim.dt_s
+        self.stale, self.broken_from = stale, broken_from
+        self.k = 0
+        self.applied: list[float] = []
+
+    def measure(self):
+        k = self.k
+        if self.broken_from is not None and k >= self.broken_from:
+            self.k += 1
+            raise RuntimeError(f"sensor bus fault at step {k}")
+        return None if k in self.stale else self.sim.measure()
+
+    def apply(self, u_m: float) -> None:
+        self.applied.append(u_m)
+        self.k += 1
+        if self.k - 1 not in self.stale:
+            self.sim.apply(u_m)
+
+    def restart_dive(self) -> None:
+        self.sim.restart_dive()
+
+    def close(self) -> None:
+        self.sim.close()
+
+
+def test_a_step_without_a_fresh_reading_holds_the_command_counts_it_and_publishes_nothing(sessions) -> None:
+    veh_session, op = sessions
+    col = Collector(op)
+    plant = FlakyPlant(stale={6, 7})
+    v = Vehicle(veh_session, "stale", plant, Autopilot(pilot_config("recommended")))
+    wait_ready(veh_session, op, "stale")
+    try:
+        send(op, v, cmd(type="reference", id="turn", yaw_rad=0.5))  # so the command moves from step to step
+        for k in range(10):
+            v.step(k)
+        # records arrive in order: once step 9's is here, a record of step 6 or 7 would have arrived before it
+        assert wait_for(lambda: col.telemetry and col.telemetry[-1].t_s == pytest.approx(0.9))
+    finally:
+        v.close()
+    recs = col.telemetry
+    assert [r.seq for r in recs] == list(range(8))  # nothing published for the two steps, and no seq gap
+    assert [round(r.t_s, 6) for r in recs] == [0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.8, 0.9]
+    assert len(plant.applied) == 10  # the plant got a command at every step, fresh reading or not
+    assert plant.applied[6] == plant.applied[7] == plant.applied[5] == recs[5].u_m  # the last command, held
+    assert plant.applied[5] != plant.applied[4]  # (held, not a command that happened not to change)
+    assert [r.counters.samples_skipped for r in recs] == [0] * 6 + [2, 2]
+    assert {type(e) for e in col.events} <= {schema.AckEvent, schema.DiveEvent}  # no notice for a stale step
+
+
+def test_one_vehicles_failing_step_leaves_the_others_running(sessions) -> None:
+    veh_session, op = sessions
+    col = Collector(op)
+    config = pilot_config("recommended")
+    vehicles = [Vehicle(veh_session, "ok-0", SimPlant("calm", rng=np.random.default_rng(1)), Autopilot(config)),
+                Vehicle(veh_session, "broken", FlakyPlant(broken_from=3), Autopilot(config)),
+                Vehicle(veh_session, "ok-1", SimPlant("calm", rng=np.random.default_rng(2)), Autopilot(config))]
+    for v in vehicles:
+        wait_ready(veh_session, op, v.glider)
+    fleet = Fleet(vehicles, speed=0.0).start()
+    try:
+        assert wait_for(lambda: all(any(r.glider == g and r.seq >= 40 for r in col.telemetry)
+                                    for g in ("ok-0", "ok-1")), 30.0)
+        assert wait_for(lambda: any(e.glider == "broken" and e.type == "error" and "control step" in e.detail
+                                    for e in col.of_type(schema.NoticeEvent)))
+    finally:
+        fleet.stop()
+    for g in ("ok-0", "ok-1", "broken"):
+        seqs = [r.seq for r in col.telemetry if r.glider == g]
+        assert seqs == list(range(len(seqs))), g
+    assert [r.seq for r in col.telemetry if r.glider == "broken"] == [0, 1, 2]  # it stopped at the fault ...
+    notice = next(e for e in col.of_type(schema.NoticeEvent) if e.glider == "broken")
+    assert "sensor bus fault at step 3" in notice.detail
+    # ... and was still closed in order with the others: every dive ended, every token withdrawn
+    assert wait_for(lambda: sorted(e.glider for e in col.of_type(schema.DiveEvent) if e.phase == "end")
+                    == ["broken", "ok-0", "ok-1"])
+    assert wait_for(lambda: list(op.liveliness().get(schema.ALL_ALIVE, timeout=1.0)) == [])

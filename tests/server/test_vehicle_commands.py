@@ -12,7 +12,7 @@ import math
 import threading
 
 import pytest
-from test_vehicle import Collector, make_vehicle, sessions, wait_for  # noqa: F401 (fixture)
+from test_vehicle import Collector, make_vehicle, sessions, wait_for, wait_ready  # noqa: F401 (fixture)
 
 from control.autopilot import Autopilot, AutopilotConfig
 from control.mpc import MpcWeights
@@ -63,6 +63,7 @@ def gated(sessions):  # noqa: F811
     clock = GateClock()
     fleet = start_fleet(veh_session, ["g1"], clock=clock, options=VehicleOptions(cmd_queue=20, cmds_per_step=5))
     try:
+        wait_ready(veh_session, op, "g1")
         clock.release(3)
         assert clock.wait_parked(4) and wait_for(lambda: len(col.telemetry) == 3)
         yield fleet, clock, op, col
@@ -178,6 +179,7 @@ def test_an_accepted_command_that_fails_when_applied_is_reported_not_fatal(sessi
     col = Collector(op)
     v = make_vehicle(veh_session, "brk")
     v.pilot = RefusingPilot(v.pilot.config)
+    wait_ready(veh_session, op, "brk")
     fleet = Fleet([v], speed=0.0)  # the vehicle's own desk answers; the fleet only steps it
     try:
         put(op, "brk", type="weights", id="w", w1=2.0, w2=0.2)
