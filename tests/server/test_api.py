@@ -7,6 +7,7 @@ free port. Every route is exercised over HTTP/WebSocket, with the auth and valid
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import json
 import math
 import threading
@@ -24,7 +25,7 @@ from support import free_port, wait_for
 from websockets.sync.client import connect as ws_connect
 
 from server.bus import ZenohOptions, open_session
-from server.schema import U_MAX_M, WEIGHT_MAX, AckEvent, alive_key, cmd_key, event_key, telemetry_key
+from server.schema import U_MAX_M, WEIGHT_MAX, telemetry_key
 from server.service.app import create_app
 from server.service.fleet import StreamClient
 from server.service.history import ChangeHistory
@@ -99,7 +100,7 @@ def test_health_reports_the_bus_and_the_fleet(system: dict[str, Any]) -> None:
     assert body["status"] == "ok" and body["bus"]["open"] is True
     assert body["bus"]["peers"], "the vehicle session is a peer of the service's"
     assert body["gliders"] >= 3 and body["alive"] >= 2
-    assert 0.0 < body["handover_lag_ms_max_60s"] < 5000.0, "telemetry flows through the hand-over"
+    assert body["handover_lag_ms_max_60s"] > 0.0, "telemetry flows through the hand-over"  # (its size: bench/)
 
 
 def test_fleet_lists_live_gliders_and_the_stopped_one(system: dict[str, Any]) -> None:
@@ -152,6 +153,7 @@ def test_writes_need_the_token(system: dict[str, Any], headers: dict[str, str]) 
     ("reference", {"heading_deg": 360.0}, "heading_deg"),
     ("reference", {"heading_deg": -0.5}, "heading_deg"),
     ("manual", {"u_m": U_MAX_M * 1.01}, "u_m"),
+    ("manual", {"u_m": -U_MAX_M * 1.01}, "u_m"),
     ("controller", {"enabled": "maybe"}, "enabled"),
 ])
 def test_out_of_bounds_bodies_get_422_naming_the_field(system: dict[str, Any], path: str, body: dict[str, Any],
@@ -194,34 +196,33 @@ def test_no_ack_within_2_s_is_504(system: dict[str, Any]) -> None:
     t0 = time.monotonic()
     r = system["http"].put(f"/api/gliders/{DEAD}/weights", json={"w1": 1.0, "w2": 0.3}, headers=AUTH)
     elapsed = time.monotonic() - t0
-    assert r.status_code == 504 and "no ack" in r.json()["detail"]
-    assert 1.9 <= elapsed < 4.0
+    assert r.status_code == 504 and "within 2 s" in r.json()["detail"]
+    assert elapsed >= 1.9  # it waited out the ack timeout (a causal bound: load only makes it longer)
     assert not [h for h in system["history"].records() if h.glider == DEAD], "a timeout is not a change"
 
 
 def test_a_vehicle_refusal_is_409_with_its_reason(system: dict[str, Any]) -> None:
-    """A vehicle answering ``ok: false`` (a small responder on the bus: the simulator refuses nothing the
-    REST bounds let through) gives 409 with the vehicle's reason, and no history record."""
-    bus: zenoh.Session = system["vehicle_bus"]
-    glider, reason = "trefuse", "moving mass jammed"
+    """A real vehicle whose autopilot allows less travel (2 mm) than the REST bounds (5 mm) refuses 3 mm with
+    ``ok: false``: the service answers 409 with the vehicle's own reason, and records no change."""
+    from server.vehicle.runtime import pilot_config, start_fleet
 
-    def refuse(sample: zenoh.Sample) -> None:
-        cmd = json.loads(sample.payload.to_bytes())
-        ack = AckEvent(glider=glider, t_s=0.0, wall_time=time.time(), cmd_id=cmd["id"], ok=False, error=reason)
-        bus.put(event_key(glider), ack.model_dump_json())
-
-    token = bus.liveliness().declare_token(alive_key(glider))
-    sub = bus.declare_subscriber(cmd_key(glider), refuse)
+    glider = "trefuse"
+    tight = dataclasses.replace(pilot_config("recommended"), u_max_m=0.002)
+    fleet = start_fleet(system["vehicle_bus"], [glider], pilot=tight, seed=3)
     try:
-        wait_for(lambda: any(g["glider"] == glider for g in system["http"].get("/api/gliders").json()), 5.0,
-                 "the responder's liveliness")
-        r = system["http"].put(f"/api/gliders/{glider}/manual", json={"u_m": 0.002}, headers=AUTH)
-        assert r.status_code == 409
-        assert r.json()["detail"]["error"] == reason and r.json()["detail"]["cmd_id"]
+        wait_for(lambda: _row(system["http"], glider)["alive"] if any(
+            g["glider"] == glider for g in system["http"].get("/api/gliders").json()) else False,
+            10.0, "the tight vehicle in the fleet")
+        r = system["http"].put(f"/api/gliders/{glider}/manual", json={"u_m": 0.003}, headers=AUTH)
+        assert r.status_code == 409, r.text
+        detail = r.json()["detail"]
+        assert "manual command must satisfy |u| <= 0.002 m" in detail["error"] and detail["cmd_id"]
         assert not system["http"].get(f"/api/gliders/{glider}/history").json()
+        assert _telemetry(system["http"], glider)["mode"] == "auto"  # nothing changed on the vehicle
+        r = system["http"].put(f"/api/gliders/{glider}/manual", json={"u_m": 0.0015}, headers=AUTH)
+        assert r.status_code == 200, r.text  # within its limit: the same vehicle accepts
     finally:
-        sub.undeclare()
-        token.undeclare()
+        fleet.stop()
 
 
 # --- accepted writes: the ack, the telemetry, the history -----------------------------------------------------

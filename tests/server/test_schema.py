@@ -83,6 +83,7 @@ def test_extra_fields_are_refused_everywhere() -> None:
 
 
 @pytest.mark.parametrize(("field", "value"), [("yaw_rad", 3.2), ("yaw_rad", float("nan")), ("u_m", 0.0051),
+                                              ("u_m", -0.0051), ("yaw_rad", -3.2),
                                               ("w1", -1.0), ("seq", -1), ("glider", "SG 42"), ("mode", "cruise"),
                                               ("source", "radio"), ("depth_m", float("inf"))])
 def test_telemetry_refuses_out_of_range_and_non_finite(field: str, value: object) -> None:
@@ -104,6 +105,7 @@ BAD_COMMANDS = [
     (b'{"type": "weights", "id": "w7", "w1": "1", "w2": 1}', "valid number", "w7"),
     (b'{"type": "weights", "id": "w8", "w1": 1, "w2": 1, "x": 0}', "Extra inputs", "w8"),
     (b'{"type": "manual", "id": "m1", "u_m": 0.0051}', "less than or equal to 0.005", "m1"),
+    (b'{"type": "manual", "id": "m2", "u_m": -0.0051}', "greater than or equal to -0.005", "m2"),
     (b'{"type": "reference", "id": "r1", "yaw_rad": 7.0}', "less than or equal to 6.28", "r1"),
     (b'{"type": "controller", "id": "k1", "enabled": "yes"}', "valid boolean", "k1"),
     (b'{"type": "estimator", "id": "e1", "order": 3}', "estimator.order", "e1"),
@@ -124,6 +126,22 @@ def test_parse_command_refuses_bad_input_with_a_reason(raw: bytes, reason: str, 
     assert reason in info.value.reason
     assert info.value.cmd_id == cmd_id
     assert len(info.value.reason) < 300
+
+
+@pytest.mark.parametrize("u_m", [-schema.U_MAX_M, schema.U_MAX_M])
+def test_the_travel_bounds_are_inclusive_on_both_sides_everywhere(u_m: float) -> None:
+    """Telemetry, the manual command on the bus and its REST body accept +-5 mm and refuse 0.1 mm beyond, on
+    the negative side as on the positive one (a loosened lower bound went unnoticed before)."""
+    assert schema.Telemetry.model_validate({**fixture("telemetry.json"), "u_m": u_m}).u_m == u_m
+    assert schema.parse_command(json.dumps({"type": "manual", "id": "m", "u_m": u_m}).encode(), "g").u_m == u_m
+    assert schema.ManualBody(u_m=u_m).u_m == u_m
+    beyond = u_m * 1.02
+    with pytest.raises(ValidationError):
+        schema.Telemetry.model_validate({**fixture("telemetry.json"), "u_m": beyond})
+    with pytest.raises(schema.CommandError, match="u_m"):
+        schema.parse_command(json.dumps({"type": "manual", "id": "m", "u_m": beyond}).encode(), "g")
+    with pytest.raises(ValidationError):
+        schema.ManualBody(u_m=beyond)
 
 
 def test_parse_command_accepts_its_own_glider() -> None:

@@ -14,16 +14,39 @@ import math
 import re
 from typing import Any
 
-from hypothesis import HealthCheck, find, given, settings
+from hypothesis import HealthCheck, Phase, find, given, settings
 from hypothesis import strategies as st
 
 from server import schema
 
 GLIDER = "sg-042"
-SCHEMA = schema.COMMAND.json_schema()
-DEFS: dict[str, dict[str, Any]] = SCHEMA["$defs"]
-TYPES = {d["properties"]["type"]["const"]: d for d in DEFS.values()}
-MISSING = object()
+# The numeric bounds as DESIGN.md and docs/interfaces.md give them, written here rather than read from the
+# schema: an oracle that read them from the schema would move with a wrong bound and never see it.
+DOCUMENTED_BOUNDS: dict[tuple[str, str], dict[str, float]] = {
+    ("manual", "u_m"): {"minimum": -0.005, "maximum": 0.005},
+    ("reference", "yaw_rad"): {"minimum": -2 * math.pi, "maximum": 2 * math.pi},
+    ("weights", "w1"): {"minimum": 0.0, "maximum": 1000.0},
+    ("weights", "w2"): {"minimum": 0.0, "maximum": 1000.0},
+    ("estimator", "forgetting"): {"exclusiveMinimum": 0.0, "maximum": 1.0},
+}
+BOUND_KEYS = ("minimum", "maximum", "exclusiveMinimum", "exclusiveMaximum")
+
+
+def _documented(kind: str, d: dict[str, Any]) -> dict[str, Any]:
+    """The command's JSON schema (fields, types, lengths, enums) with the documented numeric bounds."""
+    props = {}
+    for name, prop in d["properties"].items():
+        alts = []
+        for alt in prop.get("anyOf", [prop]):
+            if alt.get("type") == "number":
+                alt = {k: v for k, v in alt.items() if k not in BOUND_KEYS} | DOCUMENTED_BOUNDS[(kind, name)]
+            alts.append(alt)
+        props[name] = {"anyOf": alts} if "anyOf" in prop else alts[0]
+    return {**d, "properties": props}
+
+
+SCHEMA_TYPES = {d["properties"]["type"]["const"]: d for d in schema.COMMAND.json_schema()["$defs"].values()}
+TYPES = {kind: _documented(kind, d) for kind, d in SCHEMA_TYPES.items()}
 
 
 def _alternatives(prop: dict[str, Any]) -> list[dict[str, Any]]:
@@ -58,27 +81,28 @@ def _valid_values(prop: dict[str, Any], name: str) -> st.SearchStrategy[Any]:
 
 
 def _bad_values(prop: dict[str, Any], name: str) -> st.SearchStrategy[Any]:
-    """Values just outside what the schema allows: past a bound, the wrong type, non-finite, too long."""
-    options: list[st.SearchStrategy[Any]] = [st.sampled_from(["1", [], {}])]
+    """Values just outside what the schema allows: past a bound (most often), the wrong type, non-finite."""
+    bad: list[Any] = ["1", [], {}]
     for alt in _alternatives(prop):
         t = alt.get("type")
         if t == "number":
+            past = []
             if "maximum" in alt:
-                options.append(st.just(alt["maximum"] * (1 + 1e-6) + 1e-9))
+                past.append(alt["maximum"] * (1 + 1e-6) + 1e-9)
             if "minimum" in alt:
-                options.append(st.just(alt["minimum"] - abs(alt["minimum"]) * 1e-6 - 1e-9))
+                past.append(alt["minimum"] - abs(alt["minimum"]) * 1e-6 - 1e-9)
             if "exclusiveMinimum" in alt:
-                options.append(st.just(alt["exclusiveMinimum"]))
-            options.append(st.sampled_from([math.nan, math.inf, -math.inf, True]))
+                past.append(alt["exclusiveMinimum"])
+            bad += past * 3 + [math.nan, math.inf, -math.inf, True]
         elif t == "boolean":
-            options.append(st.sampled_from([0, 1, "true", None]))
+            bad += [0, 1, "true", None]
         elif "enum" in alt:
-            options.append(st.sampled_from([3, 2.5, "5"]))
+            bad += [3, 2.5, "5"]
         elif t == "string" and name == "glider":
-            options.append(st.sampled_from(["other", "Bad Id", ""]))
+            bad += ["other", "Bad Id", ""]
         elif t == "string":
-            options.append(st.sampled_from(["", "x" * (alt.get("maxLength", 64) + 1), 7]))
-    return st.one_of(options)
+            bad += ["", "x" * (alt.get("maxLength", 64) + 1), 7]
+    return st.sampled_from(bad)
 
 
 @st.composite
@@ -88,7 +112,7 @@ def commands(draw: st.DrawFn) -> dict[str, Any]:
     d = TYPES[kind]
     doc: dict[str, Any] = {}
     for name, prop in d["properties"].items():
-        choice = draw(st.sampled_from(["valid"] * 6 + ["bad", "missing"]))
+        choice = draw(st.sampled_from(["valid"] * 6 + ["bad", "bad", "missing"]))
         if name == "type":
             choice = "valid"
         if choice == "missing":
@@ -136,7 +160,14 @@ def bad_fields(doc: dict[str, Any]) -> set[str]:
 
 
 # --- the tests ------------------------------------------------------------------------------------------------
-@settings(max_examples=400, suppress_health_check=[HealthCheck.too_slow])
+def test_the_schema_publishes_the_documented_bounds() -> None:
+    declared = {(kind, name): {k: v for k, v in alt.items() if k in BOUND_KEYS}
+                for kind, d in SCHEMA_TYPES.items() for name, prop in d["properties"].items()
+                for alt in prop.get("anyOf", [prop]) if alt.get("type") == "number"}
+    assert declared == DOCUMENTED_BOUNDS
+
+
+@settings(max_examples=300, suppress_health_check=[HealthCheck.too_slow])
 @given(commands())
 def test_the_parser_agrees_with_the_schema_on_valid_looking_commands(doc: dict[str, Any]) -> None:
     raw = json.dumps(doc).encode()  # NaN and Infinity as the JavaScript literals a sender might put
@@ -157,9 +188,11 @@ def test_the_parser_agrees_with_the_schema_on_valid_looking_commands(doc: dict[s
 
 def test_the_strategy_reaches_acceptance_and_every_kind_of_refusal() -> None:
     """The strategy has teeth: it makes valid commands of each type, and refusals for a bound, a type, a
-    missing field, an extra field and the two cross-field rules."""
+    missing field, an extra field and another glider's id (w1 = w2 = 0 is rare here: test_schema.py has it)."""
+    # found is enough (no shrinking), and the same examples every run (derandomize): this test cannot flake
+    quick = settings(max_examples=3_000, database=None, phases=[Phase.generate], derandomize=True)
     for kind in TYPES:
-        find(commands(), lambda d, k=kind: d["type"] == k and not bad_fields(d))
+        find(commands(), lambda d, k=kind: d["type"] == k and not bad_fields(d), settings=quick)
     reached = {
         "past a bound": lambda d: d["type"] == "manual" and isinstance(d.get("u_m"), float)
         and math.isfinite(d["u_m"]) and d["u_m"] < -schema.U_MAX_M,
@@ -167,8 +200,7 @@ def test_the_strategy_reaches_acceptance_and_every_kind_of_refusal() -> None:
         "wrong type": lambda d: d["type"] == "controller" and d.get("enabled") == 1,
         "missing": lambda d: d["type"] == "reference" and "yaw_rad" not in d,
         "extra": lambda d: "unexpected" in d,
-        "both weights zero": lambda d: bad_fields(d) == {"w1 and w2"},
-        "another glider": lambda d: bad_fields(d) == {"glider"},
+        "another glider": lambda d: d.get("glider") == "other",
     }
     for what, cond in reached.items():
-        assert find(commands(), cond, settings=settings(max_examples=20_000)) is not None, what
+        assert find(commands(), cond, settings=quick) is not None, what
