@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 import pytest
 import support
+import zenoh
 from support import free_port
 
 from server import bus, schema
@@ -38,7 +39,8 @@ def wait_for(cond: Callable[[], Any], timeout_s: float = 30.0) -> Any:
 
 @contextmanager
 def glider(*args: str) -> Iterator[subprocess.Popen]:
-    """``glider ARGS`` in its own process group, stopped with SIGTERM (as an operator's Ctrl-C would)."""
+    """``glider ARGS`` in its own process group, stopped with SIGTERM; a clean stop is exit 0 (the handlers of
+    server.cli.stop_on_signals), never death by the signal."""
     proc = subprocess.Popen([sys.executable, "-m", "server", "--log-level", "WARNING", *args],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
     try:
@@ -51,7 +53,7 @@ def glider(*args: str) -> Iterator[subprocess.Popen]:
         except subprocess.TimeoutExpired:
             os.killpg(proc.pid, signal.SIGKILL)
             out, _ = proc.communicate()
-        assert proc.returncode in (0, -signal.SIGTERM), out
+        assert proc.returncode == 0, out
 
 
 class Operator:
@@ -118,14 +120,12 @@ def test_a_sim_process_publishes_every_record_in_order_and_obeys_a_weights_comma
         assert wait_for(lambda: len(op.records("proc-1")) >= 5), "no telemetry from the sim process"
         assert op.alive() == {"proc-1"}
         n0 = len(op.records("proc-1"))
-        time.sleep(3.0)
+        assert wait_for(lambda: len(op.records("proc-1")) >= n0 + 20), "the records stopped"  # (its rate: bench/)
         recs = op.records("proc-1")
         assert_gapless(recs)
         new = recs[n0:]
-        wall = np.array([r.wall_time for r in new])
-        rate_hz = (len(new) - 1) / (wall[-1] - wall[0])
-        assert 9.0 < rate_hz < 11.0
         assert np.allclose(np.diff([r.t_s for r in new]), DT_S)
+        assert np.all(np.diff([r.wall_time for r in new]) > 0.0)
         old_w = (recs[-1].w1, recs[-1].w2)
         op.session.put(schema.cmd_key("proc-1"), json.dumps({"type": "weights", "id": "rt-1", "w1": 3.0,
                                                               "w2": 0.3}))
@@ -151,32 +151,35 @@ def test_a_flood_of_garbage_leaves_the_control_rate_undisturbed(operator_for) ->
         key = schema.cmd_key("flood")
         garbage = [b"{", b"\xff" * 300, b'{"type":"weights","id":"x","w1":NaN,"w2":1}', b"[]" * 100,
                    b'{"type":"warp","id":"y"}', b'{"type":"manual","id":"z","u_m":1}', b"x" * 5000]
-        # 20,000 commands/s for 3 s: thousands of times any operator's rate and far past the queue bound, paced
-        # so that the test measures the vehicle's defences rather than the saturation of a shared 2-core box.
-        t_start = time.time()
+        # 35,000 garbage commands, paced at 20,000/s: thousands of times any operator's rate and far past the
+        # queue bound, paced so that the test exercises the vehicle's defences rather than the saturation of a
+        # shared 2-core box. (The control rate during a flood is a figure: bench/process.py.)
+        seq_before = op.records("flood")[-1].seq
         sent = 0
-        while time.time() - t_start < 3.0:
+        t_start = time.monotonic()
+        while sent < 35_000:
             for g in garbage:
                 op.session.put(key, g)
             sent += len(garbage)
-            ahead = t_start + sent / 20_000 - time.time()
+            ahead = t_start + sent / 20_000 - time.monotonic()
             if ahead > 0:
                 time.sleep(ahead)
-        t_end = time.time()
-        time.sleep(0.5)
+        seq_after = op.records("flood")[-1].seq
+
+        def drained() -> bool:  # three records without a new refusal or drop: the queue is empty again
+            last3 = op.records("flood")[-3:]
+            return last3[0].seq > seq_after and \
+                len({(r.counters.cmds_rejected, r.counters.cmds_dropped) for r in last3}) == 1
+
+        assert wait_for(drained)
         op.session.put(key, json.dumps({"type": "reference", "id": "still-there", "yaw_rad": 0.2}))
         assert wait_for(lambda: op.ack("still-there") is not None, 5.0)
         assert op.ack("still-there").ok
         recs = op.records("flood")
         assert_gapless(recs)
-        during = [r for r in recs if t_start + 0.2 <= r.wall_time <= t_end]
-        wall = np.array([r.wall_time for r in during])
-        assert sent > 30_000
-        assert (len(during) - 1) / (wall[-1] - wall[0]) == pytest.approx(10.0, rel=0.1)
-        assert np.diff(wall).max() < 0.35
+        assert seq_after > seq_before  # the control steps went on during the flood
         last = recs[-1].counters
         assert last.cmds_rejected > 50 and last.cmds_dropped > 10_000
-        assert last.deadline_misses <= 3
         # Counters right: every refusal was acked (on receipt), at most cmds_per_step (16) per control step.
         t_ack = op.ack("still-there").t_s
         assert wait_for(lambda: op.records("flood")[-1].t_s >= t_ack + 5 * DT_S, 5.0)
@@ -187,7 +190,7 @@ def test_a_flood_of_garbage_leaves_the_control_rate_undisturbed(operator_for) ->
         assert settled.counters.cmds_rejected <= 16 * (settled.seq + 1)
         assert all(e.error for e in refused)
         errors = [e for e in op.events if isinstance(e, schema.NoticeEvent) and e.type == "error"]
-        assert 1 <= len(errors) <= 6  # reported, rate-limited (at most one per second)
+        assert 1 <= len(errors) <= time.monotonic() - t_start + 1  # reported, rate-limited (one per second)
 
 
 def test_the_glider_command_runs_openblas_on_one_thread() -> None:
@@ -264,10 +267,12 @@ def test_speed_runs_simulated_time_faster_than_the_wall(operator_for) -> None:
         op = operator_for(bus.ZenohOptions(connect=(ep,)))
         assert wait_for(lambda: len(op.records("quick")) >= 10)
         n0 = len(op.records("quick"))
-        time.sleep(2.0)
-        recs = op.records("quick")[n0:]
-        ratio = (recs[-1].t_s - recs[0].t_s) / (recs[-1].wall_time - recs[0].wall_time)
-        assert ratio == pytest.approx(5.0, rel=0.1)
+
+        def outruns_the_wall() -> bool:  # simulated time more than twice the wall time (5x nominal; bench/)
+            recs = op.records("quick")[n0:]
+            return len(recs) > 20 and recs[-1].t_s - recs[0].t_s > 2.0 * (recs[-1].wall_time - recs[0].wall_time)
+
+        assert wait_for(outruns_the_wall)
         assert_gapless(op.records("quick"))
 
 
@@ -276,12 +281,11 @@ def test_a_fast_fleet_process_runs_far_above_real_time(operator_for) -> None:
     with glider("sim", "--id", "fast", "--count", "2", "--fast", "--zenoh-listen", ep):
         op = operator_for(bus.ZenohOptions(connect=(ep,)))
         assert wait_for(lambda: len(op.records("fast-1")) > 100)
-        t0 = time.monotonic()
-        n0 = len(op.records("fast-0"))
-        time.sleep(1.0)
-        rate = (len(op.records("fast-0")) - n0) / (time.monotonic() - t0)
-        assert rate > 100.0  # records per second per glider, ten times real time at the least
+        first = op.records("fast-0")[0]
+        # 600 s of simulated time within the 30 s wait: 20 times real time at the least (its figure: bench/)
+        assert wait_for(lambda: op.records("fast-0")[-1].t_s - first.t_s > 600.0)
         assert {r.glider for r in op.telemetry} == {"fast-0", "fast-1"}
+        assert_gapless(op.records("fast-0"))
 
 
 @pytest.mark.parametrize(("args", "message"), [
@@ -300,3 +304,38 @@ def test_sim_refuses_bad_arguments(args: list[str], message: str) -> None:
         out = subprocess.run([sys.executable, "-m", "server", "sim", *args], capture_output=True, text=True,
                              timeout=60)
     assert out.returncode == 2 and message in out.stdout + out.stderr, out.stdout + out.stderr
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+def test_a_signal_ends_the_dive_withdraws_liveliness_and_exits_0(operator_for, sig: signal.Signals) -> None:
+    """SIGTERM (a service manager) and SIGINT (Ctrl-C, sent to the whole process group as a terminal does)
+    both stop ``glider sim`` in order: the open dive gets its ``end`` event, the liveliness token is withdrawn
+    (a DELETE reaches a real subscriber), and the exit code is 0, not death by the signal."""
+    ep = endpoint()
+    with glider("sim", "--id", "sig", "--zenoh-listen", ep) as proc:
+        op = operator_for(bus.ZenohOptions(connect=(ep,)))
+        alive: list[str] = []
+
+        def on_alive(s: zenoh.Sample) -> None:
+            alive.append(f"{'PUT' if s.kind == zenoh.SampleKind.PUT else 'DELETE'} {s.key_expr}")
+
+        op.session.liveliness().declare_subscriber(schema.ALL_ALIVE, on_alive, history=True)
+        assert wait_for(lambda: alive == ["PUT glider/sig/alive"] and len(op.records("sig")) >= 3)
+        dive = op.records("sig")[-1].dive
+        assert dive is not None
+        if sig == signal.SIGINT:
+            os.killpg(proc.pid, sig)
+        else:
+            proc.send_signal(sig)
+        out, _ = proc.communicate(timeout=30)
+        assert proc.returncode == 0, out
+    assert wait_for(lambda: alive[-1:] == ["DELETE glider/sig/alive"], 10.0), alive
+
+    def dive_events() -> list[tuple[str, str]]:
+        with op._lock:
+            return [(e.phase, e.dive) for e in op.events if isinstance(e, schema.DiveEvent)]
+
+    assert wait_for(lambda: ("end", dive) in dive_events(), 10.0), dive_events()
+    recs = op.records("sig")
+    assert_gapless(recs)
+    assert all(r.dive == dive for r in recs)

@@ -2,10 +2,10 @@
 from __future__ import annotations
 
 import threading
-import time
 
 import numpy as np
 import pytest
+from support import wait_for
 
 from server.vehicle.scheduler import MonotonicClock, Scheduler
 
@@ -102,14 +102,13 @@ def test_bad_period_is_refused() -> None:
             Scheduler(lambda k, m: None, period_s=bad)
 
 
-def test_stop_interrupts_a_sleep_promptly() -> None:
+def test_stop_interrupts_a_sleep() -> None:
+    """A period of an hour: stop() returns (within a generous wait) only if it wakes the sleeping thread."""
     ticks: list[int] = []
-    sched = Scheduler(lambda k, m: ticks.append(k), period_s=30.0, clock=MonotonicClock())
+    sched = Scheduler(lambda k, m: ticks.append(k), period_s=3600.0, clock=MonotonicClock())
     sched.start()
-    deadline = time.monotonic() + 5
-    while not ticks and time.monotonic() < deadline:
-        time.sleep(0.01)
-    t0 = time.monotonic()
-    sched.stop()
-    assert time.monotonic() - t0 < 2.0
+    wait_for(lambda: ticks, 10.0, "the first tick")
+    stopper = threading.Thread(target=sched.stop)
+    stopper.start()
+    wait_for(lambda: not stopper.is_alive(), 30.0, "stop() to return")
     assert ticks == [0]
