@@ -1,0 +1,87 @@
+"""The write-token check (server.service.routes.deps.require_token) on a small real FastAPI app: fast enough to
+run for every mutant of the auth path (docs/testing.md), where test_api.py needs a whole system.
+"""
+from __future__ import annotations
+
+import secrets
+import sys
+from typing import Any
+
+import pytest
+from fastapi import FastAPI, HTTPException
+from fastapi.security import HTTPAuthorizationCredentials
+from fastapi.testclient import TestClient
+from starlette.requests import Request
+
+from server.service.routes.deps import Authorized, require_token
+
+TOKEN = "s3cret-token-0123456789"
+
+
+@pytest.fixture(scope="module")
+def client() -> TestClient:
+    app = FastAPI()
+    app.state.token_bytes = TOKEN.encode()
+
+    @app.put("/write", dependencies=[Authorized])
+    def write() -> dict[str, bool]:
+        return {"written": True}
+
+    return TestClient(app)
+
+
+@pytest.mark.parametrize(("header", "status"), [
+    (f"Bearer {TOKEN}", 200),
+    (None, 401),
+    ("Bearer wrong", 401),
+    (f"Bearer {TOKEN}x", 401),          # a longer token that starts with the right one
+    (f"Bearer {TOKEN[:-1]}", 401),      # a prefix of the right one
+    ("Bearer ", 401),
+    (f"Basic {TOKEN}", 401),
+    (f"bearer {TOKEN}", 200),           # the scheme is case-insensitive (RFC 7235)
+])
+def test_only_the_exact_bearer_token_writes(client: TestClient, header: str | None, status: int) -> None:
+    r = client.put("/write", headers={} if header is None else {"Authorization": header})
+    assert r.status_code == status, r.text
+    if status == 401:
+        assert r.headers["www-authenticate"] == "Bearer"
+        assert TOKEN not in r.text  # the secret is never echoed
+
+
+def _request(token: bytes) -> Request:
+    app = FastAPI()
+    app.state.token_bytes = token
+    return Request({"type": "http", "app": app, "headers": [], "method": "PUT", "path": "/"})
+
+
+def test_a_non_ascii_token_is_refused_not_a_server_error() -> None:
+    """HTTP headers are bytes; a token with characters outside ASCII arrives decoded as Latin-1: it is compared
+    as UTF-8 bytes and refused like any other wrong token (compare_digest on str would raise TypeError)."""
+    with pytest.raises(HTTPException) as info:
+        require_token(_request(TOKEN.encode()), HTTPAuthorizationCredentials(scheme="Bearer", credentials="tökén"))
+    assert info.value.status_code == 401
+    require_token(_request("tökén".encode()), HTTPAuthorizationCredentials(scheme="Bearer", credentials="tökén"))
+
+
+def test_the_comparison_is_constant_time() -> None:
+    """``given != expected`` gives the same answers as ``secrets.compare_digest`` on bytes, only faster for an
+    early mismatch, which leaks the token's prefix through timing. Timing is not asserted in unit tests, so the
+    code path is: the check must reach the constant-time comparison (a C function, seen by a profile hook) with
+    the two byte strings, for a right and a wrong token alike."""
+    calls: list[Any] = []
+
+    def profile(frame: Any, event: str, arg: Any) -> None:
+        if event == "c_call" and arg is secrets.compare_digest:
+            calls.append(arg)
+
+    for given in (TOKEN, "wrong"):
+        cred = HTTPAuthorizationCredentials(scheme="Bearer", credentials=given)
+        old = sys.getprofile()
+        sys.setprofile(profile)
+        try:
+            require_token(_request(TOKEN.encode()), cred)
+        except HTTPException:
+            pass
+        finally:
+            sys.setprofile(old)
+    assert len(calls) == 2, "the token check does not use secrets.compare_digest"
