@@ -179,13 +179,15 @@ def test_keys_and_their_inverse() -> None:
         with pytest.raises(ValueError):
             fn("sg/042")
     for bad in ["glider/sg-042", "glider//cmd", "robot/a/cmd", "glider/A B/cmd", "glider/" + "a" * 33 + "/cmd"]:
-        with pytest.raises(ValueError):
+        with pytest.raises(ValueError, match=f"not a glider key: {re.escape(repr(bad))}"):  # it says which
             schema.glider_of_key(bad)
 
 
 def test_reference_body_converts_degrees_once() -> None:
     assert schema.ReferenceBody(heading_deg=90.0).to_yaw_rad() == pytest.approx(math.pi / 2)
     assert schema.ReferenceBody(heading_deg=270.0).to_yaw_rad() == pytest.approx(-math.pi / 2)
+    assert schema.ReferenceBody(heading_deg=180.0).to_yaw_rad() == math.pi  # (-pi, pi]: south is +pi, not -pi
+    assert schema.ReferenceBody(heading_deg=180.0 + 1e-9).to_yaw_rad() < 0.0
     assert schema.ReferenceBody(yaw_rad=1.0).to_yaw_rad() == 1.0
     with pytest.raises(ValidationError):
         schema.ReferenceBody(heading_deg=10.0, yaw_rad=1.0)
