@@ -205,3 +205,64 @@ def test_the_oracle_has_teeth() -> None:
     assert qp.feasible(worse) and qp.cost(worse) > qp.cost(z)
     assert qp.kkt_residual(worse) > 1e-3
     assert math.isfinite(qp.cost(z))
+
+
+# --- survivors of the mutmut run (docs/testing.md), killed here -----------------------------------------------
+def test_observe_predicts_and_reports_the_error_without_learning() -> None:
+    est = RlsEstimator(RlsSettings(order=1, theta0=(0.5, 2.0)))
+    theta, p = est.theta.copy(), est.P
+    est.observe(np.array([0.4, 0.1]), 1.0)
+    assert est.pred == pytest.approx(0.4) and est.err == pytest.approx(0.6) and est.notice is None
+    np.testing.assert_array_equal(est.theta, theta)
+    np.testing.assert_array_equal(est.P, p)
+    assert (est.skipped, est.resets) == (0, 0)
+    est.observe(np.array([0.4, 0.1]), math.nan)                  # a non-finite output: a prediction, no error
+    assert est.pred == pytest.approx(0.4) and est.err is None
+    est.observe(np.array([math.inf, 0.1]), 1.0)                  # a non-finite regressor: neither
+    assert est.pred is None and est.err is None
+
+
+def test_a_skipped_sample_keeps_its_finite_prediction() -> None:
+    est = RlsEstimator(RlsSettings(order=1, theta0=(0.5, 2.0)))
+    est.update(np.array([0.4, 0.1]), math.nan)
+    assert est.pred == pytest.approx(0.4) and est.err is None and est.skipped == 1
+    assert est.notice == "skipped non-finite sample"
+    est.update(np.array([math.nan, 0.1]), 1.0)
+    assert est.pred is None and est.err is None and est.skipped == 2
+
+
+@pytest.mark.parametrize("every", [1, 2, 3, 7])
+def test_the_rank_check_runs_exactly_every_check_every_updates(every: int) -> None:
+    """Make the factor singular at the first update, then feed Ψ = 0 (which leaves S as it is): the reset
+    comes at update ``every`` exactly, and the next one ``every`` updates after a fresh singular factor."""
+    est = RlsEstimator(RlsSettings(order=1, p0=1e24, check_every=every))
+    resets_at = []
+    for k in range(1, 2 * every + 1):
+        psi = np.array([1e10, 0.0]) if k in (1, every + 1) else np.zeros(2)
+        est.update(psi, 0.0)
+        if est.notice and "positive definite" in est.notice:
+            resets_at.append(k)
+    assert resets_at == [every, 2 * every]
+
+
+@pytest.mark.parametrize("terminal", [0.5, 1.0, 2.0])
+def test_cost_of_a_plan_is_eq_32_with_any_terminal_weight(terminal: float) -> None:
+    rng = np.random.default_rng(5)
+    s, w = MpcSettings(horizon=6, terminal_weight=terminal), MpcWeights(1.3, 0.2)
+    mpc = Mpc(5, s, w)
+    theta, y_now, y_past, u_past = _case(rng, 5)
+    ref = y_now + 0.2
+    mpc.build(theta, y_now, y_past, u_past, ref)
+    qp = Problem(s, w, theta, y_now, y_past, u_past, ref)
+    for _ in range(3):
+        z = rng.uniform(-U_MAX, U_MAX, 6)
+        assert mpc.cost(z) == pytest.approx(qp.cost(z), rel=1e-9)
+
+
+@pytest.mark.parametrize("backend", ["osqp", "daqp"])
+def test_a_held_step_still_reports_the_solvers_effort(backend: str) -> None:
+    """u(k-1) = 5.5 mm makes Eqs. (33)-(34) infeasible: held, with the solver's iterations and time kept."""
+    sol = Mpc(5, MpcSettings(backend=backend)).solve(paper_fs_zoh().theta, 0.0, np.zeros(5), np.full(5, 0.0055),
+                                                     0.5)
+    assert sol.status == "held" and sol.cost is None
+    assert sol.iters is not None and sol.iters > 0 and sol.solve_us is not None and sol.solve_us > 0.0

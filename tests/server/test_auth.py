@@ -45,6 +45,7 @@ def test_only_the_exact_bearer_token_writes(client: TestClient, header: str | No
     assert r.status_code == status, r.text
     if status == 401:
         assert r.headers["www-authenticate"] == "Bearer"
+        assert r.json() == {"detail": "missing or wrong bearer token"}
         assert TOKEN not in r.text  # the secret is never echoed
 
 

@@ -144,6 +144,27 @@ def test_the_travel_bounds_are_inclusive_on_both_sides_everywhere(u_m: float) ->
         schema.ManualBody(u_m=beyond)
 
 
+def test_a_refusal_reason_is_the_first_error_with_a_count_of_the_rest() -> None:
+    def reason(raw: bytes) -> str:
+        with pytest.raises(schema.CommandError) as info:
+            schema.parse_command(raw, "g")
+        return info.value.reason
+
+    assert reason(b'{"type": "weights", "id": "a", "w1": -1, "w2": 1}') == \
+        "weights.w1: Input should be greater than or equal to 0"  # one error: no count
+    assert reason(b'{"type": "weights", "id": "a", "w1": -1, "w2": -1, "x": 0}').endswith(" (+2 more)")
+    assert reason(b"{").startswith("Invalid JSON: ")  # no field: no "loc: " prefix
+    assert reason(b'{"type": "weights", "id": "a", "w1": 0, "w2": 0}') == \
+        "weights: Value error, w1 and w2 cannot both be 0: the cost of Eq. (32) would vanish"
+
+
+def test_a_refused_command_keeps_an_id_of_the_longest_allowed_length() -> None:
+    for cmd_id, expected in [("x" * 64, "x" * 64), ("x" * 65, None), ("", None)]:
+        with pytest.raises(schema.CommandError) as info:
+            schema.parse_command(json.dumps({"type": "weights", "id": cmd_id, "w1": -1, "w2": 1}).encode(), "g")
+        assert info.value.cmd_id == expected
+
+
 def test_parse_command_accepts_its_own_glider() -> None:
     cmd = schema.parse_command(b'{"type":"weights","id":"a","glider":"sg-042","w1":2,"w2":0}', "sg-042")
     assert isinstance(cmd, schema.WeightsCmd) and (cmd.w1, cmd.w2) == (2.0, 0.0)
@@ -176,7 +197,7 @@ def test_keys_and_their_inverse() -> None:
                      (schema.config_key, "config"), (schema.alive_key, "alive")]:
         assert fn("sg-042") == f"glider/sg-042/{leaf}"
         assert schema.glider_of_key(fn("sg-042")) == "sg-042"
-        with pytest.raises(ValueError):
+        with pytest.raises(ValueError, match="invalid glider id 'sg/042'"):
             fn("sg/042")
     for bad in ["glider/sg-042", "glider//cmd", "robot/a/cmd", "glider/A B/cmd", "glider/" + "a" * 33 + "/cmd"]:
         with pytest.raises(ValueError, match=f"not a glider key: {re.escape(repr(bad))}"):  # it says which
