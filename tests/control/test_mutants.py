@@ -266,3 +266,23 @@ def test_a_held_step_still_reports_the_solvers_effort(backend: str) -> None:
                                                      0.5)
     assert sol.status == "held" and sol.cost is None
     assert sol.iters is not None and sol.iters > 0 and sol.solve_us is not None and sol.solve_us > 0.0
+
+
+def test_a_trace_exactly_at_the_limit_is_kept_and_one_above_is_reset() -> None:
+    """With λ = 1/4 and Ψ = 0, S doubles each update (1/sqrt(λ) = 2, exact in floating point): trace 2 · 4^k.
+    At the limit (32, after 2 updates) nothing happens; past it (128) P is reset to p0 I."""
+    for every in (1, 100):  # the limit is tested inline (between checks) and in the full check alike
+        est = RlsEstimator(RlsSettings(order=1, p0=1.0, forgetting=0.25, trace_max=32.0, check_every=every))
+        traces, resets = [], []
+        for _ in range(3):
+            est.update(np.zeros(2), 0.0)
+            traces.append(est.cov_trace)
+            resets.append(est.resets)
+        assert traces[:2] == [8.0, 32.0] and resets == [0, 0, 1], every
+        assert traces[2] == 2.0 and est.notice is not None and est.notice.startswith("covariance reset: trace")
+
+
+def test_a_new_estimator_has_no_prediction_error_or_notice_yet() -> None:
+    est = RlsEstimator(RlsSettings(order=2, theta0=(0.1, 0.2, 0.3, 0.4)))
+    assert (est.pred, est.err, est.notice, est.skipped, est.resets) == (None, None, None, 0, 0)
+    assert est.cov_trace == pytest.approx(4 * 1000.0)
