@@ -41,14 +41,21 @@ def test_a_non_finite_estimate_is_reset_to_theta0_and_the_estimator_goes_on() ->
     assert est.pred == pytest.approx(0.5 * 0.2 + 0.1 * 0.01)
 
 
-def test_a_rank_deficient_factor_is_reset_to_p0_identity() -> None:
-    """One sample with a huge regressor makes P in its direction p0/(1 + p0|Ψ|²) ≈ 1e-20 next to 1e24: cond(S)
-    ~1e22, numerically singular. The check (every update here) must reset P to p0 I and say so."""
-    est = RlsEstimator(RlsSettings(order=1, p0=1e24, check_every=1))
-    est.update(np.array([1e10, 0.0]), 0.0)
+@pytest.mark.parametrize("order", [1, 2])
+def test_a_rank_deficient_factor_is_reset_to_p0_identity(order: int) -> None:
+    """One sample with a huge regressor makes P in its direction p0/(1 + p0|Ψ|²) ≈ 1e-20 next to 1e24, cond(S)
+    far above 1e15: numerically singular in one direction (of 2, or of 4: then only the smallest singular value
+    shows it). The check (every update here) must reset P to p0 I and say so, with the condition number."""
+    est = RlsEstimator(RlsSettings(order=order, p0=1e24, check_every=1))
+    psi = np.zeros(2 * order)
+    psi[0] = 1e10
+    est.update(psi, 0.0)
     assert est.resets == 1
     assert est.notice is not None and "positive definite" in est.notice
-    np.testing.assert_array_equal(est.P, 1e24 * np.eye(2))
+    assert float(est.notice.split("cond(S) ")[1].rstrip(")")) > 1e15
+    np.testing.assert_array_equal(est.P, 1e24 * np.eye(2 * order))
+    if order > 1:
+        return
     # the same factor checked only every 100 updates is left alone after one: the reset above is the check's
     late = RlsEstimator(RlsSettings(order=1, p0=1e24, check_every=100))
     late.update(np.array([1e10, 0.0]), 0.0)
