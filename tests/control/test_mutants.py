@@ -32,8 +32,8 @@ def test_a_non_finite_estimate_is_reset_to_theta0_and_the_estimator_goes_on() ->
     theta0 = (0.5, 0.1)
     est = RlsEstimator(RlsSettings(order=1, p0=1e24, theta0=theta0))
     est.update(np.array([1e-12, 0.0]), 1e300)
-    assert est.resets == 1 and est.skipped == 0
-    assert est.notice is not None and "non-finite" in est.notice
+    assert est.theta_resets == 1 and est.skipped == 0
+    assert est.notice is not None and "θ(0)" in est.notice
     np.testing.assert_array_equal(est.theta, theta0)
     np.testing.assert_array_equal(est.P, 1e24 * np.eye(2))
     est.update(np.array([0.2, 0.01]), 0.3)                     # and it learns on from there
@@ -277,8 +277,9 @@ def test_a_held_step_still_reports_the_solvers_effort(backend: str) -> None:
 
 def test_a_trace_exactly_at_the_limit_is_kept_and_one_above_is_reset() -> None:
     """With λ = 1/4 and Ψ = 0, S doubles each update (1/sqrt(λ) = 2, exact in floating point): trace 2 · 4^k.
-    At the limit (32, after 2 updates) nothing happens; past it (128) P is reset to p0 I."""
-    for every in (1, 100):  # the limit is tested inline (between checks) and in the full check alike
+    At the limit (32, after 2 updates) nothing happens; past it (128), with regressors that excite nothing, P is
+    reset to p0 I. (check_every = 1: the regressor window of the wind-up test is one sample, full at once.)"""
+    for every in (1,):
         est = RlsEstimator(RlsSettings(order=1, p0=1.0, forgetting=0.25, trace_max=32.0, check_every=every))
         traces, resets = [], []
         for _ in range(3):
