@@ -28,6 +28,13 @@ DOCUMENTED_BOUNDS: dict[tuple[str, str], dict[str, float]] = {
     ("weights", "w1"): {"minimum": 0.0, "maximum": 1000.0},
     ("weights", "w2"): {"minimum": 0.0, "maximum": 1000.0},
     ("estimator", "forgetting"): {"exclusiveMinimum": 0.0, "maximum": 1.0},
+    # the alarm thresholds (docs/operations.md gives their defaults; these ranges are AlarmThresholds')
+    ("alarms", "solver_hold_steps"): {"minimum": 1, "maximum": 36000},
+    ("alarms", "saturated_s"): {"exclusiveMinimum": 0.0, "maximum": 3600.0},
+    ("alarms", "heading_error_deg"): {"exclusiveMinimum": 0.0, "maximum": 180.0},
+    ("alarms", "heading_error_s"): {"exclusiveMinimum": 0.0, "maximum": 3600.0},
+    ("alarms", "estimator_reset_s"): {"exclusiveMinimum": 0.0, "maximum": 3600.0},
+    ("alarms", "stale_s"): {"exclusiveMinimum": 0.0, "maximum": 3600.0},
 }
 BOUND_KEYS = ("minimum", "maximum", "exclusiveMinimum", "exclusiveMaximum")
 
@@ -38,7 +45,7 @@ def _documented(kind: str, d: dict[str, Any]) -> dict[str, Any]:
     for name, prop in d["properties"].items():
         alts = []
         for alt in prop.get("anyOf", [prop]):
-            if alt.get("type") == "number":
+            if alt.get("type") in ("number", "integer") and "enum" not in alt:
                 alt = {k: v for k, v in alt.items() if k not in BOUND_KEYS} | DOCUMENTED_BOUNDS[(kind, name)]
             alts.append(alt)
         props[name] = {"anyOf": alts} if "anyOf" in prop else alts[0]
@@ -72,6 +79,9 @@ def _valid_values(prop: dict[str, Any], name: str) -> st.SearchStrategy[Any]:
             ends = [hi] + ([] if "exclusiveMinimum" in alt else [lo])
             options.append(st.one_of(inner, st.sampled_from(ends), st.integers(math.ceil(lo), math.floor(hi))
                                      .filter(lambda v, a=alt: v > a.get("exclusiveMinimum", -math.inf))))
+        elif t == "integer":
+            options.append(st.one_of(st.integers(alt["minimum"], alt["maximum"]),
+                                     st.sampled_from([alt["minimum"], alt["maximum"]])))
         elif t == "string" and name == "glider":
             options.append(st.just(GLIDER))
         elif t == "string":
@@ -94,6 +104,8 @@ def _bad_values(prop: dict[str, Any], name: str) -> st.SearchStrategy[Any]:
             if "exclusiveMinimum" in alt:
                 past.append(alt["exclusiveMinimum"])
             bad += past * 3 + [math.nan, math.inf, -math.inf, True]
+        elif t == "integer" and "enum" not in alt:
+            bad += [alt["minimum"] - 1, alt["maximum"] + 1] * 3 + [1.5, 2.0, True]
         elif t == "boolean":
             bad += [0, 1, "true", None]
         elif "enum" in alt:
@@ -139,6 +151,8 @@ def _fits(alt: dict[str, Any], v: Any) -> bool:
             return False
         return (v <= alt.get("maximum", math.inf) and v >= alt.get("minimum", -math.inf)
                 and v > alt.get("exclusiveMinimum", -math.inf))
+    if t == "integer":  # strict: 2.0 is not an integer
+        return isinstance(v, int) and not isinstance(v, bool) and alt["minimum"] <= v <= alt["maximum"]
     if t == "string":
         return (isinstance(v, str) and alt.get("minLength", 0) <= len(v) <= alt.get("maxLength", math.inf)
                 and ("pattern" not in alt or re.search(alt["pattern"], v) is not None))
@@ -163,7 +177,8 @@ def bad_fields(doc: dict[str, Any]) -> set[str]:
 def test_the_schema_publishes_the_documented_bounds() -> None:
     declared = {(kind, name): {k: v for k, v in alt.items() if k in BOUND_KEYS}
                 for kind, d in SCHEMA_TYPES.items() for name, prop in d["properties"].items()
-                for alt in prop.get("anyOf", [prop]) if alt.get("type") == "number"}
+                for alt in prop.get("anyOf", [prop])
+                if alt.get("type") in ("number", "integer") and "enum" not in alt}
     assert declared == DOCUMENTED_BOUNDS
 
 
