@@ -13,6 +13,7 @@ Each test targets public behaviour only (no private names), so that it survives 
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -294,3 +295,21 @@ def test_a_new_estimator_has_no_prediction_error_or_notice_yet() -> None:
     est = RlsEstimator(RlsSettings(order=2, theta0=(0.1, 0.2, 0.3, 0.4)))
     assert (est.pred, est.err, est.notice, est.skipped, est.resets) == (None, None, None, 0, 0)
     assert est.cov_trace == pytest.approx(4 * 1000.0)
+
+
+@pytest.mark.parametrize(("kwargs", "message"), [
+    ({"order": 0}, "order must be an int >= 1"),
+    ({"order": 2.0}, "order must be an int >= 1"),
+    ({"p0": 0.0}, "p0 must be finite and > 0"),
+    ({"p0": -1.0}, "p0 must be finite and > 0"),
+    ({"p0": math.inf}, "p0 must be finite and > 0"),
+    ({"order": 2, "p0": 10.0, "trace_max": 40.0}, "trace_max must exceed the initial trace 40.0"),  # = 2n p0
+    ({"trace_max": math.inf}, "trace_max must exceed"),
+    ({"trace_max": math.nan}, "trace_max must exceed"),
+    ({"order": 2, "theta0": (0.1, 0.2)}, "theta0 needs 4 values for order 2, got 2"),
+    ({"order": 1, "theta0": (0.1, math.nan)}, "theta0 must be finite"),
+])
+def test_rls_settings_refuse_bad_values_and_say_which(kwargs: dict, message: str) -> None:
+    with pytest.raises(ValueError, match=re.escape(message)):
+        RlsSettings(**kwargs)
+    RlsSettings(order=2, p0=10.0, trace_max=40.0 * (1 + 1e-12))  # just above the initial trace: fine
