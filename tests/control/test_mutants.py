@@ -250,7 +250,7 @@ def test_the_rank_check_runs_exactly_every_check_every_updates(every: int) -> No
         est.update(psi, 0.0)
         if est.notice and "positive definite" in est.notice:
             resets_at.append(k)
-    assert resets_at == [every, 2 * every]
+    assert resets_at == [every, 2 * every] and est.resets == 2  # counted, each one
 
 
 @pytest.mark.parametrize("terminal", [0.5, 1.0, 2.0])
