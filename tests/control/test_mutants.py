@@ -40,6 +40,9 @@ def test_a_non_finite_estimate_is_reset_to_theta0_and_the_estimator_goes_on() ->
     est.update(np.array([0.2, 0.01]), 0.3)                     # and it learns on from there
     assert np.all(np.isfinite(est.theta)) and not np.array_equal(est.theta, theta0)
     assert est.pred == pytest.approx(0.5 * 0.2 + 0.1 * 0.01)
+    est.update(np.array([1e-12, 0.0]), 1e300)                  # again: counted again
+    assert est.theta_resets == 2
+    np.testing.assert_array_equal(est.theta, theta0)
 
 
 @pytest.mark.parametrize("order", [1, 2])
@@ -308,6 +311,10 @@ def test_a_new_estimator_has_no_prediction_error_or_notice_yet() -> None:
     ({"trace_max": math.nan}, "trace_max must exceed"),
     ({"order": 2, "theta0": (0.1, 0.2)}, "theta0 needs 4 values for order 2, got 2"),
     ({"order": 1, "theta0": (0.1, math.nan)}, "theta0 must be finite"),
+    ({"excitation_tol": 0.0}, "excitation_tol must lie in (0, 1)"),
+    ({"excitation_tol": 1.0}, "excitation_tol must lie in (0, 1)"),
+    ({"forgetting": 0.0}, "forgetting factor must lie in (0, 1]"),
+    ({"check_every": 0}, "check_every must be an int >= 1"),
 ])
 def test_rls_settings_refuse_bad_values_and_say_which(kwargs: dict, message: str) -> None:
     with pytest.raises(ValueError, match=re.escape(message)):

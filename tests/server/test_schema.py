@@ -153,9 +153,21 @@ def test_a_refusal_reason_is_the_first_error_with_a_count_of_the_rest() -> None:
     assert reason(b'{"type": "weights", "id": "a", "w1": -1, "w2": 1}') == \
         "weights.w1: Input should be greater than or equal to 0"  # one error: no count
     assert reason(b'{"type": "weights", "id": "a", "w1": -1, "w2": -1, "x": 0}').endswith(" (+2 more)")
+    assert reason(b'{"type": "weights", "id": "a", "w1": -1, "w2": -1}').endswith(" (+1 more)")
     assert reason(b"{").startswith("Invalid JSON: ")  # no field: no "loc: " prefix
     assert reason(b'{"type": "weights", "id": "a", "w1": 0, "w2": 0}') == \
         "weights: Value error, w1 and w2 cannot both be 0: the cost of Eq. (32) would vanish"
+
+
+def test_a_command_of_exactly_the_size_limit_is_read() -> None:
+    head = b'{"type": "controller", "id": "'
+    tail = b'", "enabled": true}'
+    cid = "x" * 64
+    raw = (head + cid.encode() + tail).ljust(schema.MAX_COMMAND_BYTES, b" ")  # JSON allows trailing blanks
+    assert len(raw) == schema.MAX_COMMAND_BYTES
+    assert schema.parse_command(raw, "g").id == cid
+    with pytest.raises(schema.CommandError, match="exceeds 4096"):
+        schema.parse_command(raw + b" ", "g")
 
 
 def test_a_refused_command_keeps_an_id_of_the_longest_allowed_length() -> None:
