@@ -49,19 +49,27 @@ def test_only_the_exact_bearer_token_writes(client: TestClient, header: str | No
         assert TOKEN not in r.text  # the secret is never echoed
 
 
-def _request(token: bytes) -> Request:
+def _request(token: bytes, authorization: bytes) -> Request:
+    """A request as uvicorn hands it over: the header as raw bytes."""
     app = FastAPI()
     app.state.token_bytes = token
-    return Request({"type": "http", "app": app, "headers": [], "method": "PUT", "path": "/"})
+    return Request({"type": "http", "app": app, "headers": [(b"authorization", authorization)], "method": "PUT",
+                    "path": "/"})
+
+
+def _cred(request: Request) -> HTTPAuthorizationCredentials:
+    scheme, _, given = request.headers["authorization"].partition(" ")
+    return HTTPAuthorizationCredentials(scheme=scheme, credentials=given)
 
 
 def test_a_non_ascii_token_is_refused_not_a_server_error() -> None:
-    """HTTP headers are bytes; a token with characters outside ASCII arrives decoded as Latin-1: it is compared
-    as UTF-8 bytes and refused like any other wrong token (compare_digest on str would raise TypeError)."""
-    with pytest.raises(HTTPException) as info:
-        require_token(_request(TOKEN.encode()), HTTPAuthorizationCredentials(scheme="Bearer", credentials="tökén"))
-    assert info.value.status_code == 401
-    require_token(_request("tökén".encode()), HTTPAuthorizationCredentials(scheme="Bearer", credentials="tökén"))
+    """Header bytes outside ASCII (a token typed with an accent, sent as UTF-8) are refused like any other wrong
+    token, not a 500 (compare_digest on str would raise TypeError for them)."""
+    for header in ("Bearer tökén".encode(), "Bearer tökén".encode("latin-1"), b"Bearer \xff\xfe"):
+        request = _request(TOKEN.encode(), header)
+        with pytest.raises(HTTPException) as info:
+            require_token(request, _cred(request))
+        assert info.value.status_code == 401
 
 
 def test_the_comparison_is_constant_time() -> None:
@@ -76,11 +84,12 @@ def test_the_comparison_is_constant_time() -> None:
             calls.append(arg)
 
     for given in (TOKEN, "wrong"):
-        cred = HTTPAuthorizationCredentials(scheme="Bearer", credentials=given)
+        request = _request(TOKEN.encode(), f"Bearer {given}".encode())
+        cred = _cred(request)
         old = sys.getprofile()
         sys.setprofile(profile)
         try:
-            require_token(_request(TOKEN.encode()), cred)
+            require_token(request, cred)
         except HTTPException:
             pass
         finally:
