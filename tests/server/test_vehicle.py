@@ -413,11 +413,14 @@ class FlakyPlant:
     def restart_dive(self) -> None:
         self.sim.restart_dive()
 
+    def link_status(self) -> None:
+        return None  # no serial link
+
     def close(self) -> None:
         self.sim.close()
 
 
-def test_a_step_without_a_fresh_reading_holds_the_command_counts_it_and_publishes_nothing(sessions) -> None:
+def test_a_step_without_a_fresh_reading_holds_the_command_counts_it_and_publishes_no_record(sessions) -> None:
     veh_session, op = sessions
     col = Collector(op)
     plant = FlakyPlant(stale={6, 7})
@@ -438,7 +441,10 @@ def test_a_step_without_a_fresh_reading_holds_the_command_counts_it_and_publishe
     assert plant.applied[6] == plant.applied[7] == plant.applied[5] == recs[5].u_m  # the last command, held
     assert plant.applied[5] != plant.applied[4]  # (held, not a command that happened not to change)
     assert [r.counters.samples_skipped for r in recs] == [0] * 6 + [2, 2]
-    assert {type(e) for e in col.events} <= {schema.AckEvent, schema.DiveEvent}  # no notice for a stale step
+    assert wait_for(lambda: len(col.of_type(schema.NoticeEvent)) == 2)
+    notices = col.of_type(schema.NoticeEvent)  # no record for a stale step: an event on hold, one on resuming
+    assert [(n.type, round(n.t_s, 6)) for n in notices] == [("stale", 0.6), ("stale", 0.8)], notices
+    assert {type(e) for e in col.events} == {schema.AckEvent, schema.DiveEvent, schema.NoticeEvent}
 
 
 def test_one_vehicles_failing_step_leaves_the_others_running(sessions) -> None:

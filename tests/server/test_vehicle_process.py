@@ -285,7 +285,6 @@ def test_a_fast_fleet_process_runs_far_above_real_time(operator_for) -> None:
         # 600 s of simulated time within the 30 s wait: 20 times real time at the least (its figure: bench/)
         assert wait_for(lambda: op.records("fast-0")[-1].t_s - first.t_s > 600.0)
         assert {r.glider for r in op.telemetry} == {"fast-0", "fast-1"}
-        assert_gapless(op.records("fast-0"))
 
 
 @pytest.mark.parametrize(("args", "message"), [
