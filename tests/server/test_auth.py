@@ -1,4 +1,5 @@
-"""The write-token check (server.service.routes.deps.require_token) on a small real FastAPI app: fast enough to
+"""The write-token check (server.service.routes.deps.require_token, server.service.auth.Users) on a small real
+FastAPI app: fast enough to
 run for every mutant of the auth path (docs/testing.md), where test_api.py needs a whole system.
 """
 from __future__ import annotations
@@ -13,6 +14,8 @@ from fastapi.security import HTTPAuthorizationCredentials
 from fastapi.testclient import TestClient
 from starlette.requests import Request
 
+from server.service.auth import Users
+from server.service.helm import Helm
 from server.service.routes.deps import Authorized, require_token
 
 TOKEN = "s3cret-token-0123456789"
@@ -21,7 +24,7 @@ TOKEN = "s3cret-token-0123456789"
 @pytest.fixture(scope="module")
 def client() -> TestClient:
     app = FastAPI()
-    app.state.token_bytes = TOKEN.encode()
+    app.state.users, app.state.helm = Users.single(TOKEN), Helm(60.0)
 
     @app.put("/write", dependencies=[Authorized])
     def write() -> dict[str, bool]:
@@ -52,7 +55,7 @@ def test_only_the_exact_bearer_token_writes(client: TestClient, header: str | No
 def _request(token: bytes, authorization: bytes) -> Request:
     """A request as uvicorn hands it over: the header as raw bytes."""
     app = FastAPI()
-    app.state.token_bytes = token
+    app.state.users, app.state.helm = Users.single(token.decode()), Helm(60.0)
     return Request({"type": "http", "app": app, "headers": [(b"authorization", authorization)], "method": "PUT",
                     "path": "/"})
 
@@ -73,10 +76,10 @@ def test_a_non_ascii_token_is_refused_not_a_server_error() -> None:
 
 
 def test_the_comparison_is_constant_time() -> None:
-    """``given != expected`` gives the same answers as ``secrets.compare_digest`` on bytes, only faster for an
-    early mismatch, which leaks the token's prefix through timing. Timing is not asserted in unit tests, so the
-    code path is: the check must reach the constant-time comparison (a C function, seen by a profile hook) with
-    the two byte strings, for a right and a wrong token alike."""
+    """``given != expected`` gives the same answers as ``hmac.compare_digest`` (``secrets.compare_digest``),
+    only faster for an early mismatch, which leaks the token's prefix through timing. Timing is not asserted in
+    unit tests, so the code path is: the check must reach the constant-time comparison (a C function, seen by a
+    profile hook), for a right and a wrong token alike."""
     calls: list[Any] = []
 
     def profile(frame: Any, event: str, arg: Any) -> None:
@@ -94,4 +97,4 @@ def test_the_comparison_is_constant_time() -> None:
             pass
         finally:
             sys.setprofile(old)
-    assert len(calls) == 2, "the token check does not use secrets.compare_digest"
+    assert len(calls) >= 2, "the token check does not use a constant-time comparison"
