@@ -76,6 +76,11 @@ def wait_ready(veh_session, op, glider: str) -> None:
     subscriber, and the vehicle's telemetry and events reach the operator's subscribers."""
     support.wait_matched(op, schema.cmd_key(glider))
     support.wait_matched(veh_session, schema.telemetry_key(glider), schema.event_key(glider))
+    querier = op.declare_querier(schema.config_key(glider))  # and its config queryable is known to the operator
+    try:
+        support.wait_for(lambda: querier.matching_status.matching, 10.0, "the config queryable")
+    finally:
+        querier.undeclare()
 
 
 def make_vehicle(session, glider: str = "v1", **options) -> Vehicle:
