@@ -41,3 +41,31 @@ def wait_matched(session: Any, *keys: str, timeout_s: float = 10.0) -> None:
             wait_for(lambda p=probe: p.matching_status.matching, timeout_s, f"a subscriber on {key}")
         finally:
             probe.undeclare()
+
+
+class ServiceThread:
+    """uvicorn serving ``app`` on loopback ``port`` with the service's own uvicorn options, on its own loop in a
+    thread; a context manager that waits until it listens and stops it on exit."""
+
+    def __init__(self, app: Any, port: int | None = None) -> None:
+        import asyncio
+        import threading
+
+        import uvicorn
+
+        from server.service.app import UVICORN_OPTIONS
+
+        self.port = port if port is not None else free_port()
+        self.server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=self.port, log_level="warning",
+                                                    lifespan="on", **UVICORN_OPTIONS))
+        self.thread = threading.Thread(target=lambda: asyncio.run(self.server.serve()), daemon=True)
+        self.url = f"http://127.0.0.1:{self.port}"
+
+    def __enter__(self) -> ServiceThread:
+        self.thread.start()
+        wait_for(lambda: self.server.started, 15.0, "uvicorn to start")
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.server.should_exit = True
+        self.thread.join(10)

@@ -2,7 +2,6 @@
 and the service's own presence alarms (stale, lost) — a real uvicorn server and real vehicles on Zenoh."""
 from __future__ import annotations
 
-import asyncio
 import threading
 import time
 from collections.abc import Iterator
@@ -10,8 +9,7 @@ from typing import Any
 
 import httpx2 as httpx
 import pytest
-import uvicorn
-from support import free_port, wait_for
+from support import ServiceThread, free_port, wait_for
 
 from server import schema
 from server.bus import ZenohOptions, open_session
@@ -51,20 +49,14 @@ def system() -> Iterator[dict[str, Any]]:
         clock = HoldableClock()
         held = start_fleet(vehicle_bus, ["al-2"], clock=clock)
         app = create_app(Settings(token=TOKEN), service_bus)  # type: ignore[arg-type]
-        server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
-        thread = threading.Thread(target=lambda: asyncio.run(server.serve()), daemon=True)
-        thread.start()
         try:
-            wait_for(lambda: server.started, 15.0, "uvicorn")
-            with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=10.0) as http:
+            with ServiceThread(app, port) as svc, httpx.Client(base_url=svc.url, timeout=10.0) as http:
                 wait_for(lambda: {g["glider"] for g in http.get("/api/gliders").json()} >= {"al-1", "al-2"}, 20.0)
                 yield {"http": http, "held": held, "clock": clock}
         finally:
             clock.held.clear()
             live.stop()
             held.stop()
-            server.should_exit = True
-            thread.join(10)
 
 
 def alarms(http: httpx.Client, glider: str) -> dict[str, dict[str, Any]]:

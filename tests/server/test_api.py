@@ -6,22 +6,19 @@ free port. Every route is exercised over HTTP/WebSocket, with the auth and valid
 """
 from __future__ import annotations
 
-import asyncio
 import dataclasses
 import json
 import math
-import threading
 import time
 from collections.abc import Callable, Iterator
 from typing import Any
 
 import httpx2 as httpx
 import pytest
-import uvicorn
 import zenoh
 from fastapi import APIRouter, Request
 from fastapi.testclient import TestClient
-from support import free_port, wait_for
+from support import ServiceThread, free_port, wait_for
 from websockets.sync.client import connect as ws_connect
 
 from server.bus import ZenohOptions, open_session
@@ -37,25 +34,6 @@ TOKEN = "test-token-0123456789"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
 GLIDERS = ["ta", "tb"]
 DEAD = "tdead"  # a glider whose vehicle is stopped: known to the service, never answers
-
-
-class ServiceThread:
-    """uvicorn serving ``app`` on its own loop in a thread (the test's main thread stays free)."""
-
-    def __init__(self, app: Any, port: int) -> None:
-        self.server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning",
-                                                    lifespan="on"))
-        self.thread = threading.Thread(target=lambda: asyncio.run(self.server.serve()), daemon=True)
-        self.url = f"http://127.0.0.1:{port}"
-
-    def __enter__(self) -> ServiceThread:
-        self.thread.start()
-        wait_for(lambda: self.server.started, 15.0, "uvicorn to start")
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.server.should_exit = True
-        self.thread.join(10)
 
 
 @pytest.fixture(scope="module")

@@ -18,16 +18,15 @@ from typing import Any
 
 import httpx2 as httpx
 import pytest
-import uvicorn
 import zenoh
-from support import free_port, wait_for
+from support import ServiceThread, free_port, wait_for
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.frames import Frame, Opcode
 from websockets.sync.client import connect as ws_connect
 
 from server.bus import ZenohOptions, open_session
 from server.schema import AckEvent, Change, NoticeEvent, alive_key, cmd_key, config_key, event_key, telemetry_key
-from server.service.app import UVICORN_OPTIONS, create_app
+from server.service.app import create_app
 from server.service.history import ChangeHistory
 from server.service.ingest import Ingest, KeyedMailbox
 from server.service.settings import Settings
@@ -38,25 +37,6 @@ TOKEN = "hostile-test-token-0123456789"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
 GLIDERS = ["ha", "hb"]
 FIXTURES = Path(__file__).resolve().parents[1] / "fixtures"
-
-
-class ServiceThread:
-    """uvicorn serving ``app`` with the service's own uvicorn options, on its own loop in a thread."""
-
-    def __init__(self, app: Any, port: int) -> None:
-        self.server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning",
-                                                    lifespan="on", **UVICORN_OPTIONS))
-        self.thread = threading.Thread(target=lambda: asyncio.run(self.server.serve()), daemon=True)
-        self.url = f"http://127.0.0.1:{port}"
-
-    def __enter__(self) -> ServiceThread:
-        self.thread.start()
-        wait_for(lambda: self.server.started, 15.0, "uvicorn to start")
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.server.should_exit = True
-        self.thread.join(10)
 
 
 @pytest.fixture(scope="module")

@@ -6,7 +6,6 @@ liveliness token, one whose estimate has no input effect).
 """
 from __future__ import annotations
 
-import asyncio
 import math
 import threading
 from collections.abc import Iterator
@@ -14,8 +13,7 @@ from typing import Any
 
 import httpx2 as httpx
 import pytest
-import uvicorn
-from support import free_port, wait_for
+from support import ServiceThread, free_port, wait_for
 
 from control.energy import inner_mass_work_j
 from server.bus import ZenohOptions, open_session
@@ -33,22 +31,6 @@ NO_TEL = "pnotel"    # liveliness only: known, no telemetry
 ZERO_B = "pzero"     # telemetry with b = 0
 BRIDGE = "pbridge"   # a hardware glider's records (put by the test): previewable on its identified model only
 UNSTABLE = "punstable"   # records whose θ̂ has a pole at 2: its predictions diverge
-
-
-class ServiceThread:
-    def __init__(self, app: Any, port: int) -> None:
-        self.server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
-        self.thread = threading.Thread(target=lambda: asyncio.run(self.server.serve()), daemon=True)
-        self.url = f"http://127.0.0.1:{port}"
-
-    def __enter__(self) -> ServiceThread:
-        self.thread.start()
-        wait_for(lambda: self.server.started, 15.0, "uvicorn to start")
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.server.should_exit = True
-        self.thread.join(10)
 
 
 def _record(glider: str, seq: int, b: list[float], source: str = "sim", a: tuple[float, float] = (-1.9, 0.9),

@@ -2,13 +2,11 @@
 uvicorn server, a real vehicle on Zenoh, and a WebSocket client that sees a takeover as it happens."""
 from __future__ import annotations
 
-import asyncio
 import json
 import os
 import stat
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -16,9 +14,8 @@ from typing import Any
 
 import httpx2 as httpx
 import pytest
-import uvicorn
 import websockets.sync.client as ws_client
-from support import free_port, wait_for
+from support import ServiceThread, free_port, wait_for
 
 from server.bus import ZenohOptions, open_session
 from server.service.app import create_app
@@ -55,18 +52,13 @@ def system(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]
             open_session(ZenohOptions(connect=(endpoint,))) as vehicle_bus:
         fleet = start_fleet(vehicle_bus, [GLIDER], speed=1.0)
         app = create_app(Settings(auth_file=auth, helm_timeout_s=HELM_TIMEOUT_S), service_bus)
-        server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
-        thread = threading.Thread(target=lambda: asyncio.run(server.serve()), daemon=True)
-        thread.start()
         try:
-            wait_for(lambda: server.started, 15.0, "uvicorn")
-            with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=10.0) as http:
-                wait_for(lambda: any(g["glider"] == GLIDER for g in http.get("/api/gliders").json()), 20.0)
-                yield {"http": http, "tokens": tokens, "auth": auth, "port": port}
+            with ServiceThread(app, port) as svc:
+                with httpx.Client(base_url=svc.url, timeout=10.0) as http:
+                    wait_for(lambda: any(g["glider"] == GLIDER for g in http.get("/api/gliders").json()), 20.0)
+                    yield {"http": http, "tokens": tokens, "auth": auth, "port": port}
         finally:
             fleet.stop()
-            server.should_exit = True
-            thread.join(10)
 
 
 def as_(system: dict[str, Any], name: str) -> dict[str, str]:

@@ -6,17 +6,14 @@ fail when ``CI`` is set and are skipped otherwise.
 """
 from __future__ import annotations
 
-import asyncio
 import os
-import threading
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import httpx2 as httpx
 import pytest
-import uvicorn
-from support import free_port, wait_for
+from support import ServiceThread, free_port, wait_for
 
 from server.bus import ZenohOptions, open_session
 from server.service.app import create_app
@@ -58,18 +55,14 @@ def service() -> Iterator[dict[str, Any]]:
             open_session(ZenohOptions(connect=(endpoint,))) as vehicle_bus:
         fleet = start_fleet(vehicle_bus, [GLIDER], scenario="calm", speed=1.0, seed=3)
         app = create_app(Settings(token=TOKEN), service_bus)  # type: ignore[arg-type]
-        server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
-        thread = threading.Thread(target=lambda: asyncio.run(server.serve()), daemon=True)
-        thread.start()
-        url = f"http://127.0.0.1:{port}"
         try:
-            wait_for(lambda: server.started, 15.0, "uvicorn")
-            with httpx.Client(base_url=url, timeout=10.0) as http:
-                wait_for(lambda: any(g["glider"] == GLIDER for g in http.get("/api/gliders").json()), 20.0,
-                         "the glider on the bus")
-                yield {"url": url, "http": http, "fleet": fleet, "server": server, "glider": GLIDER,
-                       "token": TOKEN}
+            with ServiceThread(app, port) as svc:
+                url = svc.url
+                server = svc.server
+                with httpx.Client(base_url=url, timeout=10.0) as http:
+                    wait_for(lambda: any(g["glider"] == GLIDER for g in http.get("/api/gliders").json()), 20.0,
+                             "the glider on the bus")
+                    yield {"url": url, "http": http, "fleet": fleet, "server": server, "glider": GLIDER,
+                           "token": TOKEN}
         finally:
             fleet.stop()
-            server.should_exit = True
-            thread.join(10)

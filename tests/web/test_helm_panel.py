@@ -2,16 +2,13 @@
 over, and the first sees it at once."""
 from __future__ import annotations
 
-import asyncio
-import threading
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import pytest
-import uvicorn
 from playwright.sync_api import Browser, expect
-from support import free_port, wait_for
+from support import ServiceThread, free_port
 
 from server.bus import ZenohOptions, open_session
 from server.service.app import create_app
@@ -32,17 +29,11 @@ def helm_service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str,
     with open_session(ZenohOptions(listen=(endpoint,))) as service_bus, \
             open_session(ZenohOptions(connect=(endpoint,))) as vehicle_bus:
         fleet = start_fleet(vehicle_bus, [GLIDER], speed=1.0)
-        server = uvicorn.Server(uvicorn.Config(create_app(Settings(auth_file=auth), service_bus), host="127.0.0.1",
-                                               port=port, log_level="warning"))
-        thread = threading.Thread(target=lambda: asyncio.run(server.serve()), daemon=True)
-        thread.start()
         try:
-            wait_for(lambda: server.started, 15.0, "uvicorn")
-            yield {"url": f"http://127.0.0.1:{port}", "tokens": tokens}
+            with ServiceThread(create_app(Settings(auth_file=auth), service_bus), port) as svc:
+                yield {"url": svc.url, "tokens": tokens}
         finally:
             fleet.stop()
-            server.should_exit = True
-            thread.join(10)
 
 
 def test_a_takeover_is_shown_at_once_to_the_operator_who_lost_the_helm(browser: Browser,

@@ -5,20 +5,17 @@ board (``server.vehicle.board.Board``) through a null-modem pair of real ptys, a
 """
 from __future__ import annotations
 
-import asyncio
 import re
-import threading
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import httpx2 as httpx
 import pytest
-import uvicorn
 from conftest import TOKEN
 from nullmodem import NullModem
 from playwright.sync_api import Page, expect
-from support import free_port, wait_for
+from support import ServiceThread, free_port, wait_for
 
 from server.bus import ZenohOptions, open_session
 from server.service.app import create_app
@@ -42,20 +39,15 @@ def bridge_service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[st
             open_session(ZenohOptions(connect=(endpoint,))) as vehicle_bus:
         fleet = start_vehicle(vehicle_bus, GLIDER, SerialPlant(modem.host_path), pilot="paper")
         app = create_app(Settings(token=TOKEN), service_bus)  # type: ignore[arg-type]
-        server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
-        thread = threading.Thread(target=lambda: asyncio.run(server.serve()), daemon=True)
-        thread.start()
-        url = f"http://127.0.0.1:{port}"
         try:
-            wait_for(lambda: server.started, 15.0, "uvicorn")
-            with httpx.Client(base_url=url, timeout=10.0) as http:
-                wait_for(lambda: any(g["glider"] == GLIDER for g in http.get("/api/gliders").json()), 20.0,
-                         "the bridge glider on the bus")
-                yield {"url": url, "modem": modem}
+            with ServiceThread(app, port) as svc:
+                url = svc.url
+                with httpx.Client(base_url=url, timeout=10.0) as http:
+                    wait_for(lambda: any(g["glider"] == GLIDER for g in http.get("/api/gliders").json()), 20.0,
+                             "the bridge glider on the bus")
+                    yield {"url": url, "modem": modem}
         finally:
             fleet.stop()
-            server.should_exit = True
-            thread.join(10)
             board.stop()
             modem.close()
 

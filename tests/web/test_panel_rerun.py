@@ -1,16 +1,13 @@
 """The panel's header links to the Rerun web viewer the recorder serves, and embeds it on request (Chromium)."""
 from __future__ import annotations
 
-import asyncio
-import threading
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import pytest
-import uvicorn
 from playwright.sync_api import Page, expect
-from support import free_port, wait_for
+from support import ServiceThread, free_port
 
 from server.bus import ZenohOptions, open_session
 from server.records.archive import DiveArchive
@@ -36,15 +33,10 @@ def rerun_service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str
         history = ChangeHistory(catalog)
         app = create_app(Settings(token="panel-rerun-token-0123"), bus, history,  # type: ignore[arg-type]
                          routers=[router_for(DiveArchive(data, catalog), history, live.info)])
-        server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
-        thread = threading.Thread(target=lambda: asyncio.run(server.serve()), daemon=True)
-        thread.start()
         try:
-            wait_for(lambda: server.started, 15.0, "uvicorn")
-            yield {"url": f"http://127.0.0.1:{port}", "live": live}
+            with ServiceThread(app, port) as svc:
+                yield {"url": svc.url, "live": live}
         finally:
-            server.should_exit = True
-            thread.join(10)
             live.close()
 
 
