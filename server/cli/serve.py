@@ -68,6 +68,17 @@ def settings_from_args(args: argparse.Namespace) -> Any:
     try:
         return Settings(**overrides).with_token()
     except ValidationError as exc:
+        errors = exc.errors(include_input=False)
+        if {e["loc"][0] for e in errors} == {"token"}:
+            # A weak token is never used; the service still starts, with a strong token of its own, printed
+            # once in the dashboard link as when none was given (the refused one is not repeated).
+            logging.getLogger("server.cli").error(
+                "the given token is refused (%s); a new token is generated and printed in the dashboard link",
+                errors[0]["msg"])
+            try:
+                return Settings(**{**overrides, "token": None}).with_token()
+            except ValidationError as again:
+                exc = again
         reasons = "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors(include_input=False))
         raise SystemExit(f"glider {getattr(args, 'command', 'serve')}: {reasons}") from None
 

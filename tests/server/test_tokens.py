@@ -48,8 +48,8 @@ def test_token_on_the_command_line_warns_without_showing_it(caplog: pytest.LogCa
 
 
 @pytest.mark.parametrize("source", ["flag", "file", "env"])
-def test_a_short_token_is_refused_without_echoing_it(source: str, tmp_path: Path,
-                                                     monkeypatch: pytest.MonkeyPatch) -> None:
+def test_a_short_token_is_refused_without_echoing_it(source: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                                     caplog: pytest.LogCaptureFixture) -> None:
     short = "k7" * ((MIN_TOKEN_CHARS - 1) // 2)
     f = tmp_path / "token"
     f.write_text(short)
@@ -57,9 +57,11 @@ def test_a_short_token_is_refused_without_echoing_it(source: str, tmp_path: Path
     argv = {"flag": ["--token", short], "file": ["--token-file", str(f)], "env": []}[source]
     if source == "env":
         monkeypatch.setenv("GLIDER_TOKEN", short)
-    with pytest.raises(SystemExit) as err:
-        settings_from_args(_args(*argv))
-    assert f"at least {MIN_TOKEN_CHARS} characters" in str(err.value) and short not in str(err.value)
+    with caplog.at_level(logging.ERROR):
+        s = settings_from_args(_args(*argv))
+    assert s.token is not None and s.token.get_secret_value() != short, "the weak token is never used"
+    assert s.token_generated and len(s.token.get_secret_value()) >= MIN_TOKEN_CHARS, "a strong one replaces it"
+    assert f"at least {MIN_TOKEN_CHARS} characters" in caplog.text and short not in caplog.text
 
 
 def test_an_unreadable_token_file_is_a_clear_error(tmp_path: Path) -> None:
