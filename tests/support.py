@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import socket
+import threading
 import time
 from collections.abc import Callable
 from typing import Any
@@ -49,7 +50,6 @@ class ServiceThread:
 
     def __init__(self, app: Any, port: int | None = None) -> None:
         import asyncio
-        import threading
 
         import uvicorn
 
@@ -69,3 +69,17 @@ class ServiceThread:
     def __exit__(self, *exc: object) -> None:
         self.server.should_exit = True
         self.thread.join(10)
+
+
+class HoldableClock:
+    """Real time, until the test holds it: then the vehicle's scheduler waits (alive, but silent)."""
+
+    def __init__(self) -> None:
+        self.held = threading.Event()
+
+    def now(self) -> float:
+        return time.monotonic()
+
+    def sleep_until(self, t: float, stop: threading.Event) -> None:
+        while not stop.is_set() and (self.held.is_set() or time.monotonic() < t):
+            stop.wait(min(0.05, max(t - time.monotonic(), 0.001)))

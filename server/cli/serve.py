@@ -101,7 +101,8 @@ def recorded_app(session: Any, settings: Any, rec: Any) -> Any:
     origin = rec.viewer_origin()
     if origin and origin not in settings.cors_origins:
         settings = settings.model_copy(update={"cors_origins": [*settings.cors_origins, origin]})
-    return create_app(settings, session, rec.history, routers=rec.routers())
+    listeners = [rec.recorder.note_alarm] if rec.recorder is not None else []
+    return create_app(settings, session, rec.history, routers=rec.routers(), alarm_listeners=listeners)
 
 
 def is_loopback(host: str) -> bool:

@@ -75,7 +75,7 @@ from server.records.dive_files import (
 )
 from server.records.rerun_live import RerunLive, RerunWorker, rebuild_rrd
 from server.records.telemetry_csv import DEFAULT_HORIZON, drop_torn_tail, read_telemetry_csv
-from server.schema import ALL_EVENTS, ALL_TELEMETRY, EVENT, DiveEvent, Event, Telemetry, glider_of_key
+from server.schema import ALL_EVENTS, ALL_TELEMETRY, EVENT, AlarmEvent, DiveEvent, Event, Telemetry, glider_of_key
 
 log = logging.getLogger(__name__)
 _bad_input = bus.RateLimitedLog(log)
@@ -83,7 +83,7 @@ _bad_input = bus.RateLimitedLog(log)
 LOCK_FILE = "recorder.lock"
 STATUS_FILE = "recorder.json"
 STATUS_PERIOD_S = 2.0  # closing ended or idle dives and rewriting recorder.json
-_CHANGE, _CONFIG = "change", "config"
+_CHANGE, _CONFIG, _ALARM = "change", "config", "alarm"
 
 
 class RecorderBusy(RuntimeError):
@@ -236,6 +236,11 @@ class Recorder:
         """A change of the history (``ChangeRecord`` fields): appended to its dive's ``events.jsonl``."""
         self._inbox.offer((_CHANGE, str(change.get("glider")), change))
 
+    def note_alarm(self, event: AlarmEvent) -> None:
+        """An alarm the operator service raised or cleared (stale, lost: not on the bus): into its dive's
+        ``events.jsonl`` beside the vehicle's own events."""
+        self._inbox.offer((_ALARM, event.glider, event))
+
     def stats(self) -> dict[str, Any]:
         """Counts since the start and the put -> flushed delay of the last rows (s)."""
         lags = sorted(self._lags)
@@ -285,6 +290,8 @@ class Recorder:
                     self._on_change(payload)
                 elif kind == _CONFIG:
                     self._on_config(*payload)
+                elif kind == _ALARM:
+                    self._on_alarm(payload)
             except (OSError, ValueError) as exc:
                 _bad_input.warning("write", "recorder: could not write a %s of %s: %s", kind, key, exc)
                 self.counts["write_errors"] += 1
@@ -369,6 +376,17 @@ class Recorder:
             d.ending_at = time.monotonic()
             if self._current.get(glider) == dive:
                 del self._current[glider]
+
+    def _on_alarm(self, event: AlarmEvent) -> None:
+        dive = self._current.get(event.glider)
+        d = self._open.get(dive) if dive else None
+        if d is None:
+            self.counts["events_outside_dive"] += 1
+            return
+        self.counts["events"] += 1
+        d.files.write_event(event.model_dump_json())
+        if self._rerun is not None:
+            self._rerun.event(d.files.dive, event)
 
     def _on_change(self, change: dict[str, Any]) -> None:
         self.counts["changes"] += 1

@@ -19,10 +19,11 @@ from __future__ import annotations
 import asyncio
 import json
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from server.schema import ALARM_LEVELS, AlarmEvent, AlarmId, AlarmThresholds
+from server.schema import ALARM_LEVELS, SERVICE_ALARMS, AlarmEvent, AlarmId, AlarmThresholds
 from server.service.fleet import FleetView, GliderState
 
 CHECK_PERIOD_S = 0.5
@@ -46,8 +47,9 @@ class ActiveAlarm:
 class AlarmBoard:
     """Active alarms per glider (loop thread only)."""
 
-    def __init__(self, fleet: FleetView) -> None:
+    def __init__(self, fleet: FleetView, listeners: Sequence[Callable[[AlarmEvent], None]] = ()) -> None:
         self.fleet = fleet
+        self.listeners = tuple(listeners)  # e.g. the recorder: the service's alarms into the dive's events
         self._active: dict[str, dict[AlarmId, ActiveAlarm]] = {}
         self._task: asyncio.Task[None] | None = None
         self._asked: set[str] = set()  # gliders whose configuration (their stale_s) was asked for
@@ -109,10 +111,15 @@ class AlarmBoard:
         return causes
 
     def _announce(self, glider: str, a: ActiveAlarm, *, active: bool) -> None:
-        ev = AlarmEvent(glider=glider, t_s=0.0, wall_time=time.time(), alarm=a.alarm, level=ALARM_LEVELS[a.alarm],
+        st = self.fleet.get(glider)
+        t_s = st.telemetry.t_s if st is not None and st.telemetry is not None else 0.0  # the glider's last step
+        ev = AlarmEvent(glider=glider, t_s=t_s, wall_time=time.time(), alarm=a.alarm, level=ALARM_LEVELS[a.alarm],
                         active=active, detail=a.detail)
         data = {**json.loads(ev.model_dump_json()), "acked_by": a.acked_by, "since": a.since_wall}
         self.fleet.publish_local("alarm", glider, json.dumps(data))
+        if a.alarm in SERVICE_ALARMS:  # the vehicle's own alarms reach the recorder as bus events already
+            for listener in self.listeners:
+                listener(ev)
 
     # --- reads and the operator's acknowledgement -------------------------------------------------------
     def active(self, glider: str | None = None) -> list[dict[str, Any]]:

@@ -10,7 +10,7 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
-from collections.abc import AsyncIterator, Sequence
+from collections.abc import AsyncIterator, Callable, Sequence
 from contextlib import asynccontextmanager
 from html import escape
 from typing import Any
@@ -24,6 +24,7 @@ from fastapi.responses import HTMLResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 
 from server.bus import RateLimitedLog
+from server.schema import AlarmEvent
 from server.service.alarms import AlarmBoard
 from server.service.auth import Users
 from server.service.fleet import FleetView
@@ -66,6 +67,7 @@ def create_app(
     session: zenoh.Session,
     change_history: ChangeHistory | None = None,
     routers: Sequence[APIRouter] = (),
+    alarm_listeners: Sequence[Callable[[AlarmEvent], None]] = (),
 ) -> FastAPI:
     """Build the service.
 
@@ -81,6 +83,9 @@ def create_app(
     routers
         More routers, included after the built-in ones and before the panel (e.g. the recorder's
         ``/api/dives*``); their handlers find the fleet view and the history on ``request.app.state``.
+    alarm_listeners
+        Called (on the loop thread) with each alarm the service itself raises or clears (stale, lost), e.g. the
+        recorder's ``note_alarm``, which keeps them in the dive's events.
     """
     users = _users(settings)
     hist = change_history if change_history is not None else ChangeHistory()
@@ -98,7 +103,7 @@ def create_app(
             loop.call_soon_threadsafe(fleet.publish_local, "change", record.glider, record.model_dump_json())
 
         fleet.start()
-        board = AlarmBoard(fleet)
+        board = AlarmBoard(fleet, alarm_listeners)
         board.start()
         hist.add_listener(on_change)
         app.state.fleet = fleet

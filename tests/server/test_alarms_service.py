@@ -2,14 +2,12 @@
 and the service's own presence alarms (stale, lost) — a real uvicorn server and real vehicles on Zenoh."""
 from __future__ import annotations
 
-import threading
-import time
 from collections.abc import Iterator
 from typing import Any
 
 import httpx2 as httpx
 import pytest
-from support import ServiceThread, free_port, wait_for
+from support import HoldableClock, ServiceThread, free_port, wait_for
 
 from server import schema
 from server.bus import ZenohOptions, open_session
@@ -21,20 +19,6 @@ pytestmark = pytest.mark.timeout(120)
 
 TOKEN = "alarm-test-token-0123456789abcdef"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
-
-
-class HoldableClock:
-    """Real time, until the test holds it: then the vehicle's scheduler waits (alive, but silent)."""
-
-    def __init__(self) -> None:
-        self.held = threading.Event()
-
-    def now(self) -> float:
-        return time.monotonic()
-
-    def sleep_until(self, t: float, stop: threading.Event) -> None:
-        while not stop.is_set() and (self.held.is_set() or time.monotonic() < t):
-            stop.wait(min(0.05, max(t - time.monotonic(), 0.001)))
 
 
 @pytest.fixture(scope="module")
