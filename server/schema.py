@@ -27,6 +27,8 @@ from pydantic import (
     NonNegativeInt,
     TypeAdapter,
     ValidationError,
+    ValidationInfo,
+    field_validator,
     model_validator,
 )
 
@@ -517,8 +519,43 @@ class EstimatorBody(_Body):
     forgetting: Annotated[float, Field(gt=0.0, le=1.0, allow_inf_nan=False)] | None = None
 
 
+# A replay's speed: dive seconds per second (server.records.replay; the panel offers 0.25x-100x).
+ReplaySpeed = Annotated[float, Field(ge=0.25, le=1000.0, allow_inf_nan=False, description="dive s per s")]
+
+
 class ReplayBody(_Body):
-    speed: Annotated[float, Field(gt=0.0, le=1000.0, allow_inf_nan=False)] = 1.0
+    """Play a recorded dive back onto the bus (``from_s < to_s`` when both are given)."""
+
+    speed: ReplaySpeed = 1.0
+    from_s: Finite | None = Field(None, description="start at this t_s of the dive, s (default: its first)")
+    to_s: Finite | None = Field(None, description="end at this t_s, s (default: the dive's last)")
+    loop: bool = Field(False, description="start again at from_s after to_s")
+    glider: GliderId | None = Field(None, description="the replay's glider id (default replay-<glider>)")
+
+    @field_validator("to_s")
+    @classmethod
+    def _after_from(cls, to_s: float | None, info: ValidationInfo) -> float | None:
+        from_s = info.data.get("from_s")
+        if to_s is not None and from_s is not None and not from_s < to_s:
+            raise ValueError(f"to_s must be greater than from_s ({from_s})")
+        return to_s
+
+
+class ReplayPatchBody(_Body):
+    """Change a running replay: at least one of ``speed``, ``paused``, ``seek_s``."""
+
+    model_config = ConfigDict(json_schema_extra={"anyOf": [
+        {"required": [f], "properties": {f: {"not": {"type": "null"}}}} for f in ("speed", "paused", "seek_s")]})
+
+    speed: ReplaySpeed | None = None
+    paused: bool | None = None
+    seek_s: Finite | None = Field(None, description="go to this t_s of the dive (within the replay's window), s")
+
+    @model_validator(mode="after")
+    def _at_least_one(self) -> ReplayPatchBody:
+        if not self.model_dump(exclude_none=True):
+            raise ValueError("give at least one of speed, paused, seek_s")
+        return self
 
 
 _ALARM_FIELDS = ("solver_hold_steps", "saturated_s", "heading_error_deg", "heading_error_s", "estimator_reset_s",

@@ -8,6 +8,9 @@ service raises what only it knows (docs/operations.md):
   glider's configuration, 5 s by default);
 * ``lost`` (critical): its liveliness token went away (the process ended, or the bus to it broke).
 
+A replay (telemetry ``source: "replay"``) raises neither: a paused or deleted replay is not a glider in trouble;
+the alarms its records carry show as they were.
+
 :meth:`AlarmBoard.check` runs every ``CHECK_PERIOD_S`` on the loop thread: it derives each glider's active set
 from the fleet view, and each alarm raised or cleared since the last check is fanned out to the stream clients
 as an ``alarm`` message (an :class:`server.schema.AlarmEvent` plus who acknowledged it). An operator may
@@ -98,6 +101,8 @@ class AlarmBoard:
     @staticmethod
     def _causes(st: GliderState, now: float) -> dict[AlarmId, str]:
         causes: dict[AlarmId, str] = {}
+        if st.telemetry is not None and st.telemetry.source == "replay":  # not at sea: paused or ended, not lost
+            return {alarm: _vehicle_detail(st, alarm) for alarm in st.telemetry.alarms}
         if not st.alive and st.last_seen is not None:
             causes["lost"] = "left the bus (its liveliness token went away)"
         else:

@@ -24,6 +24,7 @@ from fastapi.responses import HTMLResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 
 from server.bus import RateLimitedLog
+from server.records.replay_bus import ReplaySet
 from server.schema import AlarmEvent
 from server.service.alarms import AlarmBoard
 from server.service.auth import Users
@@ -31,7 +32,19 @@ from server.service.fleet import FleetView
 from server.service.guards import HostCheck
 from server.service.helm import Helm
 from server.service.history import ChangeHistory, ChangeRecord
-from server.service.routes import alarms, commands, dives, docs, gliders, health, helm, history, preview, streams
+from server.service.routes import (
+    alarms,
+    commands,
+    dives,
+    docs,
+    gliders,
+    health,
+    helm,
+    history,
+    preview,
+    replays,
+    streams,
+)
 from server.service.settings import Settings
 
 log = logging.getLogger(__name__)
@@ -109,9 +122,11 @@ def create_app(
         app.state.fleet = fleet
         app.state.alarms = board
         app.state.helm.publish = lambda glider, data: fleet.publish_local("helm", glider, data)
+        app.state.replays = ReplaySet(session, settings.data)  # dives of the data folder played back (routes)
         try:
             yield
         finally:
+            await asyncio.to_thread(app.state.replays.close)
             hist.remove_listener(on_change)
             await board.close()
             fleet.close()
@@ -133,6 +148,8 @@ def create_app(
     for module in (health, gliders, commands, alarms, helm, history, streams, preview):
         app.include_router(module.router)
     app.include_router(helm.writes)
+    app.include_router(replays.reads)
+    app.include_router(replays.writes)
     for router in routers:
         app.include_router(router)
     app.include_router(dives.fallback_router)  # /api/rerun when no recorder router answered it first

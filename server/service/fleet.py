@@ -357,6 +357,11 @@ class FleetView:
     def get(self, glider: str) -> GliderState | None:
         return self._gliders.get(glider)
 
+    def is_replay(self, glider: str) -> bool:
+        """Whether the glider's latest telemetry is a replay's (``source: "replay"``): it takes no commands."""
+        st = self._gliders.get(glider)
+        return st is not None and st.telemetry is not None and st.telemetry.source == "replay"
+
     def summaries(self) -> list[dict[str, Any]]:
         now = time.monotonic()
         return [self._gliders[g].summary(now, self.stale_after_s) for g in self.ids()]

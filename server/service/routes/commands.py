@@ -6,6 +6,8 @@ vehicle puts on receipt (the change applies at its next control step, the ack's 
 * 200 ``CommandResult`` when the vehicle accepted it (and the change enters the history),
 * 409 ``{"detail": {"error": <the vehicle's reason>, "cmd_id": ...}}`` when the vehicle refused it, or
   ``{"detail": {"error", "holder", "cmd_id"}}`` when another operator holds the glider's helm (nothing is sent),
+  or ``{"detail": {"error", "cmd_id": null}}`` when the glider is a replay (its telemetry's source is
+  ``replay``: a replay takes no commands; nothing is sent),
 * 502 when the ack cannot be trusted: a second, different ack came for the command, or the vehicle's config
   reply (queried after every accepted ack) does not show the changes (on an open bus anyone can put an ack);
   nothing enters the history, and a notice says why,
@@ -42,7 +44,7 @@ from server.service.fleet import AckTimeout, AckUnconfirmed, FleetView
 from server.service.helm import HelmHeld
 from server.service.history import ChangeHistory
 from server.service.routes.deps import AdminOnly, AuthFirst, Authorized, FleetDep, HistoryDep, client_label
-from server.service.routes.gliders import KnownGlider
+from server.service.routes.gliders import CommandableGlider
 
 router = APIRouter(tags=["commands"], dependencies=[Authorized], route_class=AuthFirst)
 
@@ -50,8 +52,9 @@ _ERRORS: dict[int | str, dict[str, Any]] = {
     401: {"description": "missing or wrong bearer token (checked before the body)"},
     403: {"description": "the user's role does not allow this write"},
     404: {"description": "unknown glider"},
-    409: {"description": "the vehicle refused the command (`detail.error` is its reason), or another operator "
-                         "holds the helm (`detail.holder` names them)"},
+    409: {"description": "the vehicle refused the command (`detail.error` is its reason), another operator "
+                         "holds the helm (`detail.holder` names them), or the glider is a replay (nothing is "
+                         "sent)"},
     413: {"description": "body over 16 KiB"},
     502: {"description": "the ack is not trusted: a second, different ack, or the vehicle's config does not "
                          "show the change; `detail.error` says which"},
@@ -113,7 +116,7 @@ def _ended_cost(fleet: FleetView, glider: str, cmd: Any) -> SettingCost | None:
 
 
 @router.put("/api/gliders/{glider}/weights", responses=_ERRORS, summary="set the MPC weights w1, w2")
-async def put_weights(glider: KnownGlider, body: WeightsBody, request: Request, fleet: FleetDep,
+async def put_weights(glider: CommandableGlider, body: WeightsBody, request: Request, fleet: FleetDep,
                       history: HistoryDep) -> CommandResult:
     cmd = WeightsCmd(type="weights", id=fleet.new_cmd_id(), glider=glider, w1=body.w1, w2=body.w2)
     return await _command(request, fleet, history, glider, cmd)
@@ -121,28 +124,28 @@ async def put_weights(glider: KnownGlider, body: WeightsBody, request: Request, 
 
 @router.put("/api/gliders/{glider}/reference", responses=_ERRORS,
             summary="set the reference heading (heading_deg in [0, 360) or yaw_rad in (-pi, pi])")
-async def put_reference(glider: KnownGlider, body: ReferenceBody, request: Request, fleet: FleetDep,
+async def put_reference(glider: CommandableGlider, body: ReferenceBody, request: Request, fleet: FleetDep,
                         history: HistoryDep) -> CommandResult:
     cmd = ReferenceCmd(type="reference", id=fleet.new_cmd_id(), glider=glider, yaw_rad=body.to_yaw_rad())
     return await _command(request, fleet, history, glider, cmd)
 
 
 @router.put("/api/gliders/{glider}/controller", responses=_ERRORS, summary="switch the MPC on (auto) or off")
-async def put_controller(glider: KnownGlider, body: ControllerBody, request: Request, fleet: FleetDep,
+async def put_controller(glider: CommandableGlider, body: ControllerBody, request: Request, fleet: FleetDep,
                          history: HistoryDep) -> CommandResult:
     cmd = ControllerCmd(type="controller", id=fleet.new_cmd_id(), glider=glider, enabled=body.enabled)
     return await _command(request, fleet, history, glider, cmd)
 
 
 @router.put("/api/gliders/{glider}/manual", responses=_ERRORS, summary="command the moving mass y_G directly")
-async def put_manual(glider: KnownGlider, body: ManualBody, request: Request, fleet: FleetDep,
+async def put_manual(glider: CommandableGlider, body: ManualBody, request: Request, fleet: FleetDep,
                      history: HistoryDep) -> CommandResult:
     cmd = ManualCmd(type="manual", id=fleet.new_cmd_id(), glider=glider, u_m=body.u_m)
     return await _command(request, fleet, history, glider, cmd)
 
 
 @router.post("/api/gliders/{glider}/estimator", responses=_ERRORS, summary="reset or reconfigure the estimator")
-async def post_estimator(glider: KnownGlider, body: EstimatorBody, request: Request, fleet: FleetDep,
+async def post_estimator(glider: CommandableGlider, body: EstimatorBody, request: Request, fleet: FleetDep,
                          history: HistoryDep) -> CommandResult:
     cmd = EstimatorCmd(type="estimator", id=fleet.new_cmd_id(), glider=glider, reset=body.reset,
                        order=body.order, forgetting=body.forgetting)
@@ -151,7 +154,7 @@ async def post_estimator(glider: KnownGlider, body: EstimatorBody, request: Requ
 
 @router.put("/api/gliders/{glider}/alarms", responses=_ERRORS, dependencies=[AdminOnly],
             summary="change some of the glider's alarm thresholds (docs/operations.md)")
-async def put_alarm_thresholds(glider: KnownGlider, body: AlarmsBody, request: Request, fleet: FleetDep,
+async def put_alarm_thresholds(glider: CommandableGlider, body: AlarmsBody, request: Request, fleet: FleetDep,
                                history: HistoryDep) -> CommandResult:
     cmd = AlarmsCmd(type="alarms", id=fleet.new_cmd_id(), glider=glider, **body.model_dump(exclude_none=True))
     result = await _command(request, fleet, history, glider, cmd)

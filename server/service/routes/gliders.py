@@ -28,6 +28,19 @@ def _known(glider: str, fleet: FleetDep) -> str:
 # A path ``{glider}`` the bus has shown; 404 before anything else (a malformed id can never reach a key).
 KnownGlider = Annotated[str, Depends(_known)]
 
+REPLAY_REFUSAL = "is a replay of a recorded dive: a replay takes no commands"
+
+
+def _commandable(glider: str, fleet: FleetDep) -> str:
+    known_glider(fleet, glider)
+    if fleet.is_replay(glider):  # nothing goes on the bus: the replay would only refuse it
+        raise HTTPException(409, {"error": f"glider {glider!r} {REPLAY_REFUSAL}", "cmd_id": None})
+    return glider
+
+
+# A known glider that takes commands: 404 if unknown, 409 if it is a replay (source "replay").
+CommandableGlider = Annotated[str, Depends(_commandable)]
+
 
 @router.get("/api/gliders", summary="the fleet: one row per glider seen on the bus, with its alarms in force")
 def list_gliders(request: Request, fleet: FleetDep, board: AlarmsDep) -> list[dict[str, Any]]:

@@ -13,7 +13,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from server.service.helm import Helm, HelmHeld
 from server.service.routes.deps import AuthFirst, OperatorUser, require_token
-from server.service.routes.gliders import KnownGlider
+from server.service.routes.gliders import CommandableGlider
 
 router = APIRouter(tags=["helm"])
 writes = APIRouter(tags=["helm"], route_class=AuthFirst)
@@ -21,7 +21,8 @@ writes = APIRouter(tags=["helm"], route_class=AuthFirst)
 _HELD = {401: {"description": "missing or wrong bearer token"},
          403: {"description": "the user's role does not allow it (observers cannot take the helm)"},
          404: {"description": "unknown glider"},
-         409: {"description": "another operator holds the helm; `detail.holder` names them"}}
+         409: {"description": "another operator holds the helm (`detail.holder` names them), or the glider is a "
+                             "replay"}}
 
 
 class TakeBody(BaseModel):
@@ -43,7 +44,7 @@ def whoami(request: Request) -> dict[str, Any]:
 
 @writes.post("/api/gliders/{glider}/helm", responses=_HELD,
              summary="take the helm (again: refresh it); a takeover needs {\"takeover\": true}")
-def take_helm(glider: KnownGlider, request: Request, user: OperatorUser,
+def take_helm(glider: CommandableGlider, request: Request, user: OperatorUser,
               body: TakeBody | None = None) -> dict[str, Any]:
     try:
         return _helm(request).take(glider, user, takeover=body is not None and body.takeover)
@@ -53,7 +54,7 @@ def take_helm(glider: KnownGlider, request: Request, user: OperatorUser,
 
 @writes.post("/api/gliders/{glider}/helm/release", responses=_HELD,
                summary="release the helm (its holder, or an admin)")
-def release_helm(glider: KnownGlider, request: Request, user: OperatorUser) -> dict[str, Any]:
+def release_helm(glider: CommandableGlider, request: Request, user: OperatorUser) -> dict[str, Any]:
     try:
         return _helm(request).release(glider, user)
     except HelmHeld as exc:
