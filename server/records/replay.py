@@ -115,7 +115,8 @@ class Replay:
         self._anchor_mono = 0.0
         self._anchor_t = self.start_s
         self._pause_t: float | None = None
-        self._prime_at: float | None = self.start_s
+        self._prime_at: float | None = self.start_s  # publish the record in force at this time first
+        self._reanchor = True
         self._row = 0  # next record to publish
         self._event = 0  # next event to publish
         self._buf: list[Telemetry] = []
@@ -195,7 +196,7 @@ class Replay:
             self._anchor_t, self._anchor_mono = float(t_s), self.clock.now()
             if self._pause_t is not None:
                 self._pause_t = float(t_s)
-            self._prime_at = float(t_s)
+            self._prime_at, self._reanchor = float(t_s), True
             self.seeks += 1
             if self.state == "finished":
                 self.state = "paused" if self._pause_t is not None else "playing"
@@ -254,15 +255,14 @@ class Replay:
     def _turn(self) -> float | None:
         """Publish what is due; the clock time to wake at (0: at once, ``None``: when told)."""
         if self._prime_at is not None:
-            self._prime(self._prime_at)
+            self._prime(self._prime_at, reanchor=self._reanchor)
         if self._pause_t is not None or self.state != "playing":
             return None
         now = self.clock.now()
-        pos = self._anchor_t + (now - self._anchor_mono) * self.speed
         published = 0
         while published < BATCH:
             nxt = self._next()
-            if nxt is None or nxt[0] > pos:
+            if nxt is None or self._due(nxt[0]) > now:  # due times, as slept to (no rounding through t_s)
                 break
             self._emit(nxt)
             published += 1
@@ -278,7 +278,7 @@ class Replay:
         if self.loop and self.end_s > self.start_s:
             self.loops += 1
             self._anchor_mono, self._anchor_t = end_due, self.start_s
-            self._prime_at = self.start_s
+            self._prime_at, self._reanchor = self.start_s, False
             return 0.0
         self.state = "finished"
         return None
@@ -286,8 +286,10 @@ class Replay:
     def _due(self, t_s: float) -> float:
         return self._anchor_mono + (t_s - self._anchor_t) / self.speed
 
-    def _prime(self, t_s: float) -> None:
-        """Position the cursors at ``t_s`` and publish the last record at or before it."""
+    def _prime(self, t_s: float, reanchor: bool) -> None:
+        """Position the cursors at ``t_s`` and publish the last record at or before it; with ``reanchor`` (a
+        start or a seek, not a loop: its anchor is where the last pass was due to end), the schedule starts
+        when that record is out (reading its chunk must not make the next ones late)."""
         self._prime_at = None
         i = max(self.index.last_at_or_before(t_s), 0)
         rec = self._record(i)
@@ -298,6 +300,8 @@ class Replay:
         if rec is not None:
             self._publish("telemetry", rec, None)
         self._event = self.dive.events.first_at_or_after(t_s)
+        if reanchor:
+            self._anchor_t, self._anchor_mono = t_s, self.clock.now()
 
     def _next(self) -> tuple[float, Kind, int] | None:
         """The next item in the window: (t_s, kind, index); events first at equal times (as a vehicle puts an
