@@ -32,6 +32,7 @@ COMMANDS: dict[str, str] = {
     "board": "board",
     "serve": "serve",
     "record": "record",
+    "replay": "replay",
     "router": "router",
     "user": "user",
     "linearize": "linearize",
