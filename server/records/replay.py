@@ -292,10 +292,10 @@ class Replay:
         when that record is out (reading its chunk must not make the next ones late)."""
         self._prime_at = None
         i = max(self.index.last_at_or_before(t_s), 0)
-        rec = self._record(i)
+        rec = self._record(i, chunk=1)  # that row alone: a seek answers in one row's parse, not a chunk's
         if rec is None:  # that row is refused: the index now ends before it
             i = len(self.index) - 1
-            rec = self._record(i)
+            rec = self._record(i, chunk=1)
         self._row = i + 1
         if rec is not None:
             self._publish("telemetry", rec, None)
@@ -338,10 +338,10 @@ class Replay:
         else:
             self.events += 1
 
-    def _record(self, i: int) -> Telemetry | None:
-        """Record ``i``, parsed a chunk at a time; ``None`` if it is refused (the index is cut before it)."""
+    def _record(self, i: int, chunk: int = CHUNK_ROWS) -> Telemetry | None:
+        """Record ``i``, parsed ``chunk`` rows at a time; ``None`` if it is refused (the index is then cut)."""
         if not (self._buf_start <= i < self._buf_start + len(self._buf)):
-            stop = min(i + CHUNK_ROWS, len(self.index))
+            stop = min(i + chunk, len(self.index))
             recs, damage = self.index.records(i, stop, self._file)
             self._buf, self._buf_start = recs, i
             if damage is not None:

@@ -294,7 +294,7 @@ def _unflatten(row: Mapping[str, str], widths: Mapping[str, int], line: int,
 def _unflatten_cells(row: Mapping[str, str], widths: Mapping[str, int], line: int,
                      absent: frozenset[str] = frozenset()) -> dict[str, Any]:
     nested: dict[str, Any] = {}
-    for path, width in _walk(Telemetry, "", widths):
+    for path, width in _leaves(tuple(sorted(widths.items()))):
         if path in absent:  # a field newer than the file: the schema's default fills it
             continue
         parts = path.split(".")
@@ -313,6 +313,13 @@ def _unflatten_cells(row: Mapping[str, str], widths: Mapping[str, int], line: in
             raise ValueError(f"line {line}: {path} has a gap (empty cell before a value)")
         node[parts[-1]] = cells[:n]
     return nested
+
+
+@functools.cache
+def _leaves(widths: tuple[tuple[str, int], ...]) -> tuple[tuple[str, int | None], ...]:
+    """:func:`_walk` of Telemetry, once per column set (a reader walked the schema for every row: most of its
+    cost, measured in bench/replay.py)."""
+    return tuple(_walk(Telemetry, "", dict(widths)))
 
 
 def complete_lines(lines: Iterator[str] | TextIO, what: str = "telemetry.csv") -> Iterator[str]:
