@@ -2,8 +2,9 @@
 
 ``create_app(settings, session)`` builds the app on a Zenoh session owned by the caller (``glider serve`` or
 ``glider up``, or a test fixture). The lifespan starts a ``FleetView`` on the serving loop and closes it at
-shutdown; the session itself stays the caller's. Dive routes (``/api/dives*``, replay) come with the recorder
-and are added as their own routers.
+shutdown; the session itself stays the caller's. Dive routes (``/api/dives*``) come with the recorder and are
+added as their own routers; the replay routes are built in (``app.state.replays``, made and closed by the
+lifespan, plays the dives of ``settings.data`` on the session).
 """
 from __future__ import annotations
 
