@@ -175,3 +175,8 @@ def test_replays_stop_when_the_service_shuts_down(tmp_path: Any) -> None:
             (_, rep), = replays.items()
             assert rep.replay.state == "playing"
         assert replays.closed and replays.items() == [] and rep.replay.state == "stopped"
+
+
+def test_a_method_the_path_does_not_take_is_405_naming_every_method_it_takes(service: dict[str, Any]) -> None:
+    r = service["http"].request("OPTIONS", "/api/replays/r-1")
+    assert r.status_code == 405 and r.headers["allow"] == "DELETE, GET, PATCH"

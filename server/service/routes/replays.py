@@ -23,14 +23,36 @@ import asyncio
 from typing import Annotated, Any
 
 from fastapi import APIRouter, HTTPException, Path, Request, Response
+from fastapi.routing import APIRoute
+from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.types import Receive, Scope, Send
 
 from server.records.dive_files import DIVE_ID_RE, DiveFileError
 from server.records.replay_bus import ReplayLimit, ReplaySet, UnknownDive
 from server.schema import ReplayBody, ReplayPatchBody
 from server.service.routes.deps import AuthFirst, Authorized, FleetDep
 
-reads = APIRouter(tags=["replays"])
-writes = APIRouter(tags=["replays"], dependencies=[Authorized], route_class=AuthFirst)
+
+class SharedPath(APIRoute):
+    """A route whose 405 (a method no route of its path takes) names every method of this module's routes on
+    the path in ``Allow``: Starlette names only those of the first route that matched the path, and
+    ``/api/replays/{id}`` has three."""
+
+    async def handle(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if self.methods and scope["method"] not in self.methods:
+            methods = sorted({m for r in (*reads.routes, *writes.routes)
+                              if getattr(r, "path_format", None) == self.path_format
+                              for m in (getattr(r, "methods", None) or ())})
+            raise StarletteHTTPException(405, headers={"Allow": ", ".join(methods)})
+        await super().handle(scope, receive, send)
+
+
+class SharedPathAuthFirst(SharedPath, AuthFirst):
+    """:class:`SharedPath` for the writes (token checked before the body, as every write)."""
+
+
+reads = APIRouter(tags=["replays"], route_class=SharedPath)
+writes = APIRouter(tags=["replays"], dependencies=[Authorized], route_class=SharedPathAuthFirst)
 
 DiveName = Annotated[str, Path(pattern=DIVE_ID_RE.pattern, description="a dive id, as listed by /api/dives")]
 ReplayId = Annotated[str, Path(max_length=32, description="a replay id, as POST answered it")]
