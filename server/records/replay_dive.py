@@ -29,7 +29,6 @@ import json
 import logging
 import math
 import time
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -38,7 +37,7 @@ import numpy as np
 import numpy.typing as npt
 from pydantic import ValidationError
 
-from server.records.dive_files import EVENTS_JSONL, META_JSON, TELEMETRY_CSV, DiveFileError, read_meta
+from server.records.dive_files import EVENTS_JSONL, TELEMETRY_CSV, DiveFileError, read_meta
 from server.records.telemetry_csv import read_telemetry_csv
 from server.schema import EVENT, AckEvent, DiveEvent, Event, Telemetry, VehicleConfig
 
@@ -315,21 +314,21 @@ class ReplayDive:
                    ref_yaw_rad=record.ref_yaw_rad)
         doc.setdefault("horizon", max(1, len(record.mpc.horizon_u_m)))
         doc.setdefault("manual_u_m", record.u_m if record.mode == "manual" else 0.0)
-        est = doc.get("estimator") if isinstance(doc.get("estimator"), dict) else {}
+        found = doc.get("estimator")
+        est: dict[str, Any] = dict(found) if isinstance(found, dict) else {}
         est.pop("reset", None)  # an action in an ack's changes, not a setting
+        # not recorded (no meta.json config): the estimator's forgetting reads 1.0 (none), adapting true
         doc["estimator"] = {"forgetting": 1.0, "adapting": True, **est, "order": record.estimate.order}
         try:
             return VehicleConfig.model_validate(doc)
         except ValidationError as exc:  # an older meta.json: keep what the records say
             log.debug("%s: recorded config not usable for replay (%s); from the records only", self.dive, exc)
-            return VehicleConfig(glider=glider, source="replay", dt_s=self.dt_s,
-                                 horizon=max(1, len(record.mpc.horizon_u_m)), mode=record.mode, w1=record.w1,
-                                 w2=record.w2, ref_yaw_rad=record.ref_yaw_rad,
-                                 manual_u_m=record.u_m if record.mode == "manual" else 0.0,
-                                 estimator={"order": record.estimate.order, "forgetting": 1.0, "adapting": True})
-
-    def files(self) -> Sequence[str]:
-        return [n for n in (TELEMETRY_CSV, EVENTS_JSONL, META_JSON) if (self.folder / n).exists()]
+            return VehicleConfig.model_validate({
+                "glider": glider, "source": "replay", "dt_s": self.dt_s,
+                "horizon": max(1, len(record.mpc.horizon_u_m)), "mode": record.mode, "w1": record.w1,
+                "w2": record.w2, "ref_yaw_rad": record.ref_yaw_rad,
+                "manual_u_m": record.u_m if record.mode == "manual" else 0.0,
+                "estimator": {"order": record.estimate.order, "forgetting": 1.0, "adapting": True}})
 
 
 def _set_path(doc: dict[str, Any], path: str, value: object) -> None:

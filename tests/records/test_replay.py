@@ -306,3 +306,18 @@ def test_a_damaged_dive_on_the_bus_ends_with_a_notice_saying_where(buses: Any, t
         rep.close()
     assert "telemetry.csv line 42" in notice[0].detail and len(heard.records) == 40
     assert json.loads(json.dumps(rep.status()["stopped_at"]))["line"] == 42
+
+
+def test_without_meta_json_the_configuration_comes_from_the_records(tmp_path: Path) -> None:
+    folder = write_dive(tmp_path, "sg-042-d6", 100)
+    (folder / "meta.json").unlink()
+    with (folder / "events.jsonl").open("a") as f:  # a reset: an action in the ack's changes, not a setting
+        f.write(json.dumps({"type": "ack", "glider": "sg-042", "t_s": 7.0, "wall_time": 1.0, "cmd_id": "e-1",
+                            "ok": True, "changes": {"estimator.reset": {"old": False, "new": True}}}) + "\n")
+        f.write("not json\n")
+    dive = ReplayDive(folder)
+    assert dive.meta_error is not None and dive.glider == "sg-042" and dive.dt_s == pytest.approx(DT_S)
+    assert dive.events.unreadable == 1 and dive.events.not_replayed == {"dive": 1, "change": 1}
+    late = dive.index.records(80, 81)[0][0]
+    config = dive.config_at(late, "replay-x")
+    assert (config.w2, config.horizon, config.estimator.order, config.source) == (0.4, 5, 2, "replay")
