@@ -119,8 +119,12 @@ def _rerun(dive: Any, args: argparse.Namespace) -> int:
 
     lo = dive.t_first if args.from_s is None else args.from_s
     hi = dive.t_last if args.to_s is None else args.to_s
-    how = "its recording.rrd" if viewer_command(dive.folder) else "its rows (it has no recording.rrd)"
+    has_rrd = viewer_command(dive.folder) is not None
+    how = "its recording.rrd" if has_rrd else "its rows (it has no recording.rrd)"
     print(f"glider replay: opening dive {dive.dive} in a Rerun viewer from {how}", flush=True)
+    if has_rrd and (args.from_s is not None or args.to_s is not None or args.speed != 1.0):
+        print("glider replay: the whole recording opens; set the speed and the range in the viewer's time panel",
+              flush=True)
     viewer = open_in_viewer(dive, lo, hi, args.speed)
     if viewer is not None:
         viewer.wait()
