@@ -20,6 +20,24 @@ export function describeChanges(changes) {
   }).join(", ") || "no change";
 }
 
+/** Every command control of the live view disabled with `reason` shown (a replayed glider: it takes no
+ * commands), or enabled again (reason ""). The helm and the what-if preview's apply buttons too. */
+export function setReadOnly(reason) {
+  const controls = document.querySelector(".controls");
+  controls.classList.toggle("read-only", !!reason);
+  const els = [...controls.querySelectorAll("input, select, button"), $("helm-take"), $("helm-release"), $("pv-run"),
+    ...document.querySelectorAll("#pv-body button")];
+  for (const el of els) {
+    el.disabled = !!reason;
+    if (reason) el.title = reason;
+    else if (el.title === el.dataset.roReason) el.removeAttribute("title");
+    el.dataset.roReason = reason;
+  }
+  const banner = $("replay-banner");
+  banner.hidden = !reason;
+  banner.textContent = reason;
+}
+
 function setStatus(el, cls, text) {
   el.className = `status ${cls}`;
   el.textContent = text;

@@ -1,7 +1,8 @@
 // The control panel: fleet list (polled), one glider's live stream, plots, controls, history and events.
 import { alarmBadge, renderAlarmBanner } from "./alarms.js";
 import { adoptToken, getJSON, gliderPath, hasToken } from "./api.js";
-import { Controls, describeChanges, headingOf } from "./controls.js";
+import { Controls, describeChanges, headingOf, setReadOnly } from "./controls.js";
+import { DiveView } from "./dives.js";
 import { HelmView } from "./helm.js";
 import { Plots } from "./plots.js";
 import { Preview, describeCost } from "./preview.js";
@@ -16,6 +17,7 @@ const plots = new Plots($("plots"));
 const controls = new Controls();
 const helm = new HelmView();
 const preview = new Preview();
+const dives = new DiveView();
 
 function setPill(el, cls, text) {
   el.className = `pill ${cls}`;
@@ -86,7 +88,14 @@ function onTelemetry(tel) {
   plots.push(tel);
   controls.update(tel);
   preview.update(tel);
-  $("b-source").textContent = `source ${tel.source}`;
+  $("b-source").textContent = tel.source === "replay" ? `source replay (recorded dive ${tel.dive ?? "—"})`
+    : `source ${tel.source}`;
+  $("b-source").className = `badge${tel.source === "replay" ? " replay" : ""}`;
+  const replay = tel.source === "replay";
+  if (replay !== state.readOnly) {
+    state.readOnly = replay;
+    setReadOnly(replay ? `${tel.glider} is a replay of a recorded dive: it takes no commands (read-only).` : "");
+  }
   $("b-mode").textContent = `mode ${tel.mode}`;
   $("b-mode").className = `badge mode-${tel.mode}`;
   const st = tel.mpc.status;
@@ -126,6 +135,8 @@ async function select(glider) {
   if (glider === state.glider) return;
   state.glider = glider;
   state.tel = null;
+  state.readOnly = false;
+  setReadOnly("");
   showLink(null);
   state.lastTelMs = 0;
   state.alive = null;
@@ -198,7 +209,23 @@ async function setupRerun() {
   });
 }
 
+/** #dives: the recorded dives; #dive/<id>: one dive; anything else: the live view. */
+function route() {
+  const hash = window.location.hash;
+  const one = /^#dive\/(.+)$/.exec(hash);
+  const diveMode = hash === "#dives" || !!one;
+  $("live-view").hidden = diveMode;
+  $("dive-view").hidden = !diveMode;
+  $("nav-live").classList.toggle("active", !diveMode);
+  $("nav-dives").classList.toggle("active", diveMode);
+  if (one) dives.open(decodeURIComponent(one[1]));
+  else if (diveMode) dives.showList();
+  else dives.close();
+}
+
 adoptToken();
+window.addEventListener("hashchange", route);
+route();
 setupRerun();
 setPill($("auth"), hasToken() ? "pill-ok" : "pill-warn", hasToken() ? "write access" : "read only (no token)");
 helm.whoami();

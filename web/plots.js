@@ -1,31 +1,41 @@
 // Live strip charts (uPlot) of one glider's telemetry; degrees and millimetres at this edge only.
 import uPlot from "/vendor/uplot/uPlot.esm.js";
+import { tickOptions, yScaleRange } from "./axes.js";
 
 export const DEG = 180 / Math.PI;
 const WINDOW_S = 60;
 const U_MAX_MM = 5; // hardware limit of y_G, Eq. (33) (server.schema.U_MAX_M), until the vehicle's config says
 
-const C = {
+export const C = {
   yaw: "#4cc3ff", ref: "#ffb347", horizon: "#c792ea", roll: "#7ee787", pitch: "#79c0ff", depth: "#56d4dd",
   u: "#4cc3ff", limit: "#ff6b6b", buoy: "#d2a8ff", err: "#ffa657", solve: "#7ee787",
   est: ["#4cc3ff", "#79c0ff", "#56d4dd", "#7ee787", "#a5d6ff", "#ffb347", "#ffa657", "#ff7b72", "#d2a8ff", "#f2cc60"],
 };
 
-const axis = (label) => ({
-  label, stroke: "#8b9bb0", size: 46, labelSize: 16, font: "11px system-ui", labelFont: "11px system-ui",
+export const axis = (label, extra = {}) => ({
+  label, stroke: "#8b9bb0", size: 56, labelSize: 16, font: "11px system-ui", labelFont: "11px system-ui",
   grid: { stroke: "rgba(120,140,160,0.14)", width: 1 }, ticks: { stroke: "rgba(120,140,160,0.25)", width: 1 },
+  ...extra,
 });
 
-const line = (label, stroke, extra = {}) => ({ label, stroke, width: 1.6, points: { show: false }, ...extra });
+export const line = (label, stroke, extra = {}) => ({ label, stroke, width: 1.6, points: { show: false }, ...extra });
 
 /** A chart's pixel size in its card: full width, taller for the `tall` ones. */
-const sizeOf = (box, spec) => ({ width: Math.max(200, box.clientWidth - 16), height: spec.tall ? 220 : 150 });
+export const sizeOf = (box, spec) => ({ width: Math.max(200, box.clientWidth - 16), height: spec.tall ? 220 : 150 });
+
+/** The y scale and axis of a chart spec (web/axes.js: a range that fits the data with the unit's minimum span,
+ * 1-2-5 ticks whose labels differ); the y_G chart keeps its fixed span of the limits. */
+export function yOptions(spec, uMaxMm) {
+  const scale = { auto: true, dir: spec.dir || 1,
+    range: spec.range === "uLimit" ? () => [-uMaxMm() * 1.15, uMaxMm() * 1.15] : yScaleRange(spec.y, spec.minSpan) };
+  return { scale, axis: axis(spec.y, tickOptions(30)) };
+}
 
 /** Unwrap `deg` so that it stays within 180° of `near` (plots of angles would jump at ±180° otherwise). */
 const unwrapNear = (deg, near) => deg - 360 * Math.round((deg - near) / 360);
 
 /** Chart specs: title, y label, series (after x), and how to pull values from the buffer. */
-function specs(order) {
+export function specs(order) {
   const est = [];
   for (let i = 0; i < order; i++) est.push(line(`a${i + 1}`, C.est[i % 10]));
   for (let i = 0; i < order; i++) est.push(line(`b${i + 1}`, C.est[(i + 5) % 10], { dash: [4, 3] }));
@@ -40,7 +50,8 @@ function specs(order) {
     { id: "depth", title: "Depth", y: "m", series: [line("depth", C.depth)], dir: -1 },
     { id: "buoy", title: "Net buoyancy", y: "N", series: [line("buoyancy", C.buoy)] },
     { id: "est", title: "Parameter estimates θ̂ = [a, b]", y: "", series: est, wide: true },
-    { id: "err", title: "Prediction error y − ŷ", y: "deg", series: [line("error", C.err)] },
+    // small by nature: its own minimum span (1e-4 deg), so that 1e-3 deg errors are drawn, not flattened
+    { id: "err", title: "Prediction error y − ŷ", y: "deg", minSpan: 1e-4, series: [line("error", C.err)] },
     { id: "solve", title: "QP solve time", y: "µs", wide: true, series: [line("solve", C.solve, { points: { show: true, size: 3 } })] },
   ];
 }
@@ -79,12 +90,12 @@ export class Plots {
       h.textContent = s.title;
       box.append(h);
       this.root.append(box);
+      const y = yOptions(s, () => this.uMaxMm);
       const opts = {
         ...sizeOf(box, s),
         legend: { show: true, live: false }, cursor: { drag: { x: false, y: false } },
-        scales: { x: { time: false }, y: { auto: !s.range, dir: s.dir || 1,
-          range: s.range === "uLimit" ? () => [-this.uMaxMm * 1.15, this.uMaxMm * 1.15] : undefined } },
-        axes: [axis("t (s)"), axis(s.y)],
+        scales: { x: { time: false }, y: y.scale },
+        axes: [axis("t (s)"), y.axis],
         series: [{ label: "t" }, ...s.series],
       };
       const data = [[], ...s.series.map(() => [])];

@@ -1,4 +1,4 @@
-"""server.records.dive_series: columns of a telemetry.csv, min/max decimation, at-or-before, torn and corrupt files."""
+"""server.records.dive_series: columns of a CSV, min/max decimation, at-or-before, torn and corrupt files."""
 from __future__ import annotations
 
 import logging

@@ -77,7 +77,8 @@ def test_marks_place_the_weight_change_at_its_step(dive: dict[str, Any]) -> None
     assert len(change) == 1 and change[0]["t_s"] == rec.change_t_s and change[0]["type"] == "weights"
     assert change[0]["changes"]["w2"] == {"old": W2_OLD, "new": W2_NEW}
     assert change[0]["client"] == "127.0.0.1:5 (panel)"
-    assert [m["text"] for m in marks if m["type"] == "dive"] == [f"dive start: {rec.dive}", f"dive end: {rec.dive}"]
+    dives = [m["text"] for m in marks if m["type"] == "dive"]
+    assert dives == [f"dive start: {rec.dive}", f"dive end: {rec.dive}"]
 
 
 @pytest.mark.parametrize(("path", "params", "field"), [

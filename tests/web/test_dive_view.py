@@ -1,0 +1,230 @@
+"""The panel's dive view in headless Chromium over a dive the real recorder wrote, served by real uvicorn; the
+axis rules of the shared plot code; the live view read-only for a replayed glider."""
+from __future__ import annotations
+
+import json
+import math
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+from dive_fixture import W2_NEW, W2_OLD, record_dive
+from playwright.sync_api import Page, expect
+from support import ServiceThread, free_port
+
+from server.bus import ZenohOptions, open_session, put_json
+from server.records.archive import DiveArchive
+from server.records.telemetry_csv import read_telemetry_csv
+from server.schema import Telemetry, telemetry_key
+from server.service.app import create_app
+from server.service.routes.dives import router_for
+from server.service.settings import Settings
+
+pytestmark = [pytest.mark.browser, pytest.mark.timeout(120)]
+TOKEN = "dive-view-token-0123"
+FIXTURES = Path(__file__).resolve().parents[1] / "fixtures"
+
+
+@pytest.fixture(scope="module")
+def dive_service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]:
+    """A data folder with one recorded dive (60 s, a weights change at 25 s), the service over it, and a
+    publisher that can put a replayed glider's telemetry on the service's bus."""
+    rec = record_dive(tmp_path_factory.mktemp("data"))
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    with open_session(ZenohOptions(listen=(endpoint,))) as bus, \
+            open_session(ZenohOptions(connect=(endpoint,))) as publisher:
+        app = create_app(Settings(token=TOKEN), bus, rec.history,  # type: ignore[arg-type]
+                         routers=[router_for(DiveArchive(rec.data, rec.catalog), rec.history)])
+        with ServiceThread(app) as svc:
+            rows = list(read_telemetry_csv(rec.data / "dives" / rec.dive / "telemetry.csv"))
+            yield {"url": svc.url, "rec": rec, "rows": rows, "publisher": publisher}
+
+
+def _errors(page: Page) -> list[str]:
+    errors: list[str] = []
+    page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    page.on("request", lambda r: None if r.url.startswith(("http://127.0.0.1:", "ws://127.0.0.1:", "data:"))
+            else errors.append(f"external request {r.url}"))
+    return errors
+
+
+def _cursor(page: Page) -> float:
+    return float(page.evaluate("window.diveView.cursor"))
+
+
+def test_list_open_play_seek_marks_and_export(page: Page, dive_service: dict[str, Any]) -> None:
+    rec, rows = dive_service["rec"], dive_service["rows"]
+    errors = _errors(page)
+    page.goto(dive_service["url"] + f"/#token={TOKEN}")
+    page.locator("#nav-dives").click()
+    row = page.locator(f'#dive-list tr[data-dive="{rec.dive}"]')
+    expect(row).to_be_visible(timeout=10_000)
+    cells = row.locator("td").all_inner_texts()
+    assert cells[0] == rec.glider and cells[1] == rec.dive and cells[4:] == ["sim", "ended", str(rec.rows)]
+    row.click()
+    expect(page.locator("#dv-plots")).to_have_attribute("data-drawn", "1", timeout=10_000)
+    assert page.locator("#dv-plots .plot canvas").count() == 10, "the live view's 9 plots and the weights"
+    expect(page.locator("#dv-info")).to_contain_text(f"{rec.rows} rows")
+
+    # play, then pause: the cursor moves while playing and stays while paused
+    page.keyboard.press("+")  # 2x
+    expect(page.locator("#dv-speed")).to_have_text("2×")
+    page.keyboard.press("Space")
+    expect(page.locator("#dv-play")).to_have_attribute("data-playing", "1")
+    page.wait_for_function("window.diveView.cursor > 0.5", timeout=10_000)
+    page.keyboard.press("Space")
+    expect(page.locator("#dv-play")).to_have_attribute("data-playing", "0")
+    held = _cursor(page)
+    page.wait_for_timeout(300)
+    assert _cursor(page) == held
+
+    # seek to a typed time: every value shown is the CSV row at or before it
+    for typed, t in (("25.05", 25.05), ("0:24.93", 24.93), ("0:00:40.04", 40.04)):
+        page.locator("#dv-time").fill(typed)
+        page.locator("#dv-time").press("Enter")
+        expect(page.locator("#dv-values")).to_have_attribute("data-t", str(t), timeout=5_000)
+        want = [r for r in rows if r.t_s <= t][-1]
+        shown = {k: page.locator(f'#dv-values tr[data-signal="{k}"]').get_attribute("data-si")
+                 for k in ("t_s", "seq", "yaw_rad", "depth_m", "w2", "estimate.err_rad", "mode")}
+        assert float(shown["t_s"]) == want.t_s and int(float(shown["seq"])) == want.seq
+        assert float(shown["yaw_rad"]) == want.yaw_rad and float(shown["depth_m"]) == want.depth_m
+        assert float(shown["estimate.err_rad"]) == want.estimate.err_rad and shown["mode"] == want.mode
+        heading = page.locator('#dv-values tr[data-signal="yaw_rad"] td').inner_text()
+        assert heading == f"{math.degrees(want.yaw_rad) % 360:.2f}°"
+        w2 = page.locator('#dv-config tr[data-key="w2"] td')
+        expect(w2).to_have_text(str(W2_NEW if t >= rec.change_t_s else W2_OLD))
+
+    # step with the arrows (0.1 s, Shift 1 s)
+    page.locator("#dv-time").fill("10")
+    page.locator("#dv-time").press("Enter")
+    page.locator("#dv-plots").click(position={"x": 5, "y": 5})  # focus off the input (no seek: not a plot)
+    page.keyboard.press("ArrowRight")
+    page.keyboard.press("Shift+ArrowRight")
+    assert abs(_cursor(page) - 11.1) < 1e-9
+    expect(page.locator("#dv-values")).to_have_attribute("data-t", "11.1", timeout=5_000)
+    page.keyboard.press("ArrowLeft")
+    assert abs(_cursor(page) - 11.0) < 1e-9
+
+    # the weights change: on the timeline at its time, and a line on every plot where it happened, old -> new
+    mark = page.locator("#dv-timeline .dv-mark.change")
+    expect(mark).to_have_count(1)
+    expect(mark).to_contain_text(f"w2 {W2_OLD} → {W2_NEW}")
+    assert float(mark.get_attribute("data-t") or "nan") == rec.change_t_s
+    left = float((mark.get_attribute("style") or "").split("left:")[1].split("%")[0])
+    span = rows[-1].t_s - rows[0].t_s
+    assert abs(left - 100 * (rec.change_t_s - rows[0].t_s) / span) < 1e-3  # CSS keeps 4 decimals
+    line = page.locator("#dv-plot-yaw .dv-mark-line.change")
+    expect(line).to_contain_text(f"w2 {W2_OLD} → {W2_NEW}")
+    want_px = page.evaluate(f"window.diveView.charts.get('yaw').plot.valToPos({rec.change_t_s}, 'x')")
+    assert abs(float(line.evaluate("e => parseFloat(e.style.left)")) - want_px) < 0.5
+    assert page.locator(".dv-mark-line.change").count() == 10
+
+    # zoom by dragging on a plot, then export the visible range: exactly the rows in it
+    over = page.locator("#dv-plot-depth .u-over")
+    box = over.bounding_box()
+    assert box is not None
+    page.mouse.move(box["x"] + box["width"] * 0.2, box["y"] + 20)
+    page.mouse.down()
+    page.mouse.move(box["x"] + box["width"] * 0.5, box["y"] + 20, steps=5)
+    page.mouse.up()
+    page.wait_for_function("window.diveView.view[1] - window.diveView.view[0] < 30", timeout=5_000)
+    lo, hi = page.evaluate("window.diveView.view")
+    expect(page.locator("#dv-plots")).to_have_attribute("data-decimated", "false")  # 180 rows: drawn as rows
+    with page.expect_download() as dl:
+        page.locator("#dv-export").click()
+    got = list(read_telemetry_csv(Path(dl.value.path())))
+    assert [r.seq for r in got] == [r.seq for r in rows if lo <= r.t_s <= hi] and len(got) > 100
+    assert not errors, errors
+
+
+def test_a_long_dive_is_drawn_decimated_keeping_its_extremes(page: Page, dive_service: dict[str, Any]) -> None:
+    rec, rows = dive_service["rec"], dive_service["rows"]
+    page.goto(dive_service["url"] + f"/#dive/{rec.dive}")
+    expect(page.locator("#dv-plots")).to_have_attribute("data-drawn", "1", timeout=10_000)
+    page.evaluate("window.diveView.zoom(0, 59.9)")
+    out = page.evaluate("""async () => {
+        const r = await fetch('/api/dives/dv-1/series?buckets=40&signals=yaw_rad');
+        const body = await r.json();
+        const { seriesToData } = await import('/dives.js');
+        const data = seriesToData(body, [['yaw_rad', (v) => v]]);
+        return { n: data[0].length, max: Math.max(...data[1]), min: Math.min(...data[1]), dec: body.decimated };
+    }""")
+    yaws = [r.yaw_rad for r in rows]
+    assert out["dec"] and out["n"] == 80, "two points (min, max) per bucket"
+    assert out["max"] == max(yaws) and out["min"] == min(yaws)
+
+
+def test_axes_fit_flat_and_small_signals_with_ticks_that_differ(page: Page, dive_service: dict[str, Any]) -> None:
+    errors = _errors(page)
+    page.goto(dive_service["url"] + "/")
+    tel = json.loads((FIXTURES / "telemetry.json").read_text())
+    out = page.evaluate("""async (tel) => {
+        const ax = await import('/axes.js');
+        const { Plots } = await import('/plots.js');
+        const box = document.createElement('div');
+        box.style.width = '900px';
+        document.body.append(box);
+        const plots = new Plots(box);
+        for (let k = 0; k < 30; k++) {  // yaw flat at 0 deg; prediction error about 1e-3 deg
+          plots.push({ ...tel, seq: k, t_s: 0.1 * k, yaw_rad: 0, ref_yaw_rad: 0,
+            mpc: { ...tel.mpc, horizon_yaw_rad: [0, 0, 0, 0, 0] },
+            estimate: { ...tel.estimate, err_rad: (1e-3 * Math.sin(k)) * Math.PI / 180 } });
+        }
+        plots.draw();
+        await new Promise((r) => requestAnimationFrame(() => requestAnimationFrame(r)));
+        const ticksOf = (id) => { const u = plots.charts.get(id).plot; return { labels: u.axes[1]._values,
+            min: u.scales.y.min, max: u.scales.y.max }; };
+        return { yaw: ticksOf('yaw'), err: ticksOf('err'), depth: ticksOf('depth'),
+          fit0: ax.fitRange(0, 0, 1), fitNull: ax.fitRange(null, null, 0.1), step: ax.niceStep(0.004, 4),
+          fmt: [ax.formatTick(-0.0000001, 0.0005), ax.formatTick(-0.0005, 0.0005), ax.formatTick(2, 0.5)],
+          span: [ax.minSpanOf('deg'), ax.minSpanOf('', 2), ax.minSpanOf('', 0)],
+          clock: [ax.formatClock(3723.45), ax.formatClock(59.96), ax.parseClock('1:02:03.5'),
+                  ax.parseClock('x')] };
+    }""", tel)
+    yaw, err = out["yaw"], out["err"]
+    assert -1 <= yaw["min"] < 0 < yaw["max"] <= 1 and yaw["max"] - yaw["min"] >= 1, yaw  # not 0..100
+    for axis in (yaw, err, out["depth"]):
+        labels = axis["labels"]
+        assert len(labels) >= 3 and len(set(labels)) == len(labels), labels
+        assert not any(lb.startswith("-0") and float(lb) == 0 for lb in labels), labels
+    assert err["max"] - err["min"] < 0.01 and "0" in err["labels"], err  # the 1e-3 deg error fills its axis
+    assert out["fit0"] == [-0.5, 0.5] and out["fitNull"] == [-0.05, 0.05] and out["step"] == 0.001
+    assert out["fmt"] == ["0", "-0.0005", "2.0"]
+    assert out["span"] == [1, 0.2, 1]
+    assert out["clock"][:3] == ["1:02:03.5", "1:00.0", 3723.5] and math.isnan(out["clock"][3])
+    assert not errors, errors
+
+
+def test_a_replayed_glider_is_shown_read_only(page: Page, dive_service: dict[str, Any]) -> None:
+    doc = json.loads((FIXTURES / "telemetry.json").read_text())
+    stop = threading.Event()
+
+    def publish() -> None:
+        seq = 0
+        while not stop.is_set():
+            put_json(dive_service["publisher"], telemetry_key("replay-dv"), Telemetry.model_validate(
+                {**doc, "glider": "replay-dv", "source": "replay", "dive": "dv-1", "seq": seq, "t_s": 0.1 * seq,
+                 "wall_time": time.time()}))
+            seq += 1
+            stop.wait(0.1)
+
+    thread = threading.Thread(target=publish, daemon=True)
+    thread.start()
+    try:
+        page.goto(dive_service["url"] + f"/#token={TOKEN}")
+        expect(page.locator("#glider-name")).to_have_text("replay-dv", timeout=15_000)
+        banner = page.locator("#replay-banner")
+        expect(banner).to_be_visible(timeout=10_000)
+        expect(banner).to_contain_text("replay of a recorded dive: it takes no commands")
+        expect(page.locator("#b-source")).to_contain_text("replay")
+        for sel in ("#w1", "#w2", "#w1-range", "#heading", "#ctl-on", "#ctl-off", "#manual", "#est-apply",
+                    "#pv-run"):
+            expect(page.locator(sel)).to_be_disabled()
+            assert "read-only" in (page.locator(sel).get_attribute("title") or "")
+    finally:
+        stop.set()
+        thread.join(5)
