@@ -164,6 +164,7 @@ export class DiveView {
     $("dv-name").textContent = dive;
     $("dv-status").textContent = "loading…";
     $("dv-plots").dataset.drawn = "0";
+    performance.mark("dive-open");
     const width = Math.max(200, $("dv-plots").clientWidth - 80);
     let body;
     try {
@@ -173,6 +174,7 @@ export class DiveView {
       return;
     }
     if (seq !== this.seq) return;
+    performance.mark("dive-series");
     this.span = body.span;
     this.available = body.available;
     const order = Math.max(1, ...body.available.map((s) => Number(/^estimate\.a\[(\d+)\]$/.exec(s)?.[1] ?? 0)));
@@ -181,7 +183,12 @@ export class DiveView {
     this.cursor = body.span.t0_s ?? 0;
     this.draw(body);
     this.drawProfile(body);
-    $("dv-plots").dataset.drawn = "1";
+    // Drawn once the frame with the charts is painted (uPlot commits its canvases before the next frame).
+    requestAnimationFrame(() => requestAnimationFrame(() => {
+      if (seq !== this.seq) return;
+      performance.mark("dive-drawn");
+      $("dv-plots").dataset.drawn = "1";
+    }));
     $("dv-status").textContent = body.error ? `the file stops at a corrupt line: ${body.error}` : "";
     this.setupScrub();
     this.renderSpeed();
@@ -364,7 +371,10 @@ export class DiveView {
   }
 
   resize() {
-    for (const { box, plot, spec } of this.charts.values()) plot.setSize(sizeOf(box, spec));
+    for (const { box, plot, spec } of this.charts.values()) {
+      const size = sizeOf(box, spec);
+      if (size.width !== plot.width || size.height !== plot.height) plot.setSize(size);
+    }
     if (this.profile) { this.profile.setSize({ ...sizeOf($("dv-profile"), {}), height: 120 }); this.placeProfileWindow(); }
   }
 
