@@ -13,11 +13,12 @@ holding one weights change, and its catalog row. Then:
 * **/series** (1,400 buckets: a plot's pixel columns, every signal) and **/at** (a seek), answered by the real
   app under uvicorn on loopback, client-side time: the first ``/series`` (which loads the dive) and the median
   of later ones;
-* **first draw in Chromium**: navigation to ``/#dive/<id>`` until every plot is drawn (``data-drawn``), from
-  the page's navigation start to the frame that paints them (the page's ``dive-drawn`` mark), on a service that has not read the dive yet, its CSV
-  out of the page cache (cold), and again (warm: the service has the dive in memory). The browser has loaded
-  the panel once before (``/#dives``), so its own start is not counted. ``*_series_ms``: the ``/series``
-  request's part. Target (issue 16): within 1 s.
+* **first draw in Chromium**: navigation to ``/#dive/<id>`` until every plot is drawn, from the page's
+  navigation start to the frame that paints them (the page's ``dive-drawn`` mark), on a fresh service that has
+  not read the dive yet (``first_draw_cold``) and again (``first_draw_warm``: the service has the dive in
+  memory); ``*_disk``: the CSV out of the page cache first (a dive of last week), ``*_recent``: in it (a dive
+  just recorded: the usual look after a dive). The browser has loaded the panel once before (``/#dives``), so
+  its own start is not counted. ``*_series_ms``: the ``/series`` request's part. Target (issue 16): within 1 s.
 
 Run: ``.venv/bin/python bench/dive_view.py [--rows 216000]``; the last line is one JSON object (``loadavg``
 included). :func:`measure` returns the same dict (for ``bench/replay.py``).
@@ -259,16 +260,23 @@ def measure(rows: int = 216_000, repeats: int = 5, browser: bool = True) -> dict
         out["baseline_csv_module_s"] = round(_csv_module_s(path), 2)
         out["load_speedup"] = round(out["baseline_csv_module_s"] / out["load_warm_s"], 1)
         del series, cache
-        for phase in ("api", "browser"):
-            if phase == "browser" and not (browser and Path(CHROMIUM).exists()):
+        # A fresh service for each: its first read of the dive is in the figures. "disk": the CSV out of the page
+        # cache (a dive of last week); "recent": in it (a dive just recorded, the usual look after a dive).
+        phases = [("api", True), ("disk", True), ("recent", False)]
+        for phase, drop in phases:
+            if phase != "api" and not (browser and Path(CHROMIUM).exists()):
                 continue
-            _drop_page_cache(path)
-            app, session = _service(data)  # a fresh service: its first read of the dive is in the figures
+            if drop:
+                _drop_page_cache(path)
+            app, session = _service(data)
             port = _free_port()
             try:
                 with _Server(app, port):
                     url = f"http://127.0.0.1:{port}"
-                    out.update(_api(url, repeats) if phase == "api" else _first_draw(url))
+                    if phase == "api":
+                        out.update(_api(url, repeats))
+                    else:
+                        out.update({f"{k}_{phase}": v for k, v in _first_draw(url).items()})
             finally:
                 session.close()
     out["target_first_draw_ms"] = 1000
