@@ -12,6 +12,7 @@ import { C, DEG, axis, line, sizeOf, specs, yOptions } from "./plots.js";
 const $ = (id) => document.getElementById(id);
 export const SPEEDS = [0.25, 0.5, 1, 2, 5, 10, 20, 50, 100];
 const AT_MIN_MS = 100; // while playing, the values at the cursor are asked at most this often
+const FOLLOW_MS = 2000; // a dive still recording is asked again this often (the service reads only what was added)
 const divePath = (dive, rest = "") => `/api/dives/${encodeURIComponent(dive)}${rest ? `/${rest}` : ""}`;
 const fmt = (v, digits = 4) => (v == null ? "—" : String(Number(v.toPrecision(digits))));
 
@@ -208,6 +209,29 @@ export class DiveView {
     }
     this.renderMarks();
     this.rerunLink(dive, rerun, detail);
+    if (detail?.dive.state === "recording" && !this.follow) this.follow = setInterval(() => this.refresh(), FOLLOW_MS);
+    else if (detail && detail.dive.state !== "recording" && this.follow) { clearInterval(this.follow); this.follow = null; }
+  }
+
+  /** A dive still recording: its new rows drawn (the view follows the end if it showed the end), its marks. */
+  async refresh() {
+    if (!this.dive || !this.span) return;
+    const seq = this.seq;
+    const atEnd = this.view[1] >= this.span.t1_s - 1e-9;
+    const width = Math.round(this.charts.get("yaw")?.plot.bbox.width / devicePixelRatio || 1000);
+    const q = new URLSearchParams({ from_s: this.view[0], buckets: Math.min(4000, Math.max(1, width)) });
+    if (!atEnd) q.set("to_s", this.view[1]);
+    const [body, whole] = await Promise.all([getJSON(`${divePath(this.dive, "series")}?${q}`),
+      getJSON(`${divePath(this.dive, "series")}?signals=depth_m&buckets=${Math.min(4000, Math.max(1, width))}`)])
+      .catch(() => [null, null]);
+    if (!body || seq !== this.seq) return;
+    this.span = body.span;
+    this.view = [body.from_s, body.to_s];
+    this.draw(body);
+    this.profile?.setData(seriesToData(whole, [["depth_m", ONE]]));
+    this.placeProfileWindow();
+    this.setupScrub();
+    this.details(this.dive, seq);
   }
 
   /** The .rrd in the Rerun web viewer the service serves (GET /api/rerun), else the .rrd download. */
@@ -230,6 +254,7 @@ export class DiveView {
 
   close() {
     this.pause();
+    if (this.follow) { clearInterval(this.follow); this.follow = null; }
     this.seq++;
     this.dive = null;
     this.marks = [];

@@ -228,3 +228,30 @@ def test_a_replayed_glider_is_shown_read_only(page: Page, dive_service: dict[str
     finally:
         stop.set()
         thread.join(5)
+
+
+def test_a_dive_still_recording_grows_in_the_view(page: Page, dive_service: dict[str, Any]) -> None:
+    """Rows appended to a recording dive's CSV (as the recorder appends them) appear without a reload."""
+    from server.records.dive_files import catalog_fields, dive_dir, write_json_atomic
+    from server.records.telemetry_csv import TelemetryCsvWriter
+
+    rec, rows = dive_service["rec"], dive_service["rows"]
+    folder = dive_dir(rec.data, "dv-live")
+    folder.mkdir(parents=True)
+    recs = [r.model_copy(update={"dive": "dv-live"}) for r in rows[:100]]
+    with TelemetryCsvWriter(folder / "telemetry.csv") as w:
+        w.write_many(recs)
+    meta = {"dive": "dv-live", "glider": rec.glider, "source": "sim", "start_wall": recs[0].wall_time,
+            "state": "recording", "rows": 100}
+    write_json_atomic(folder / "meta.json", meta)
+    rec.catalog.upsert_dive("dv-live", **catalog_fields(meta))
+    errors = _errors(page)
+    page.goto(dive_service["url"] + "/#dive/dv-live")
+    expect(page.locator("#dv-plots")).to_have_attribute("data-drawn", "1", timeout=10_000)
+    assert page.evaluate("window.diveView.span.rows") == 100
+    with TelemetryCsvWriter(folder / "telemetry.csv", append=True) as w:
+        w.write_many([r.model_copy(update={"dive": "dv-live"}) for r in rows[100:300]])
+    page.wait_for_function("window.diveView.span.rows === 300", timeout=15_000)
+    assert page.evaluate("window.diveView.view[1]") == rows[299].t_s, "the view follows the end"
+    assert float(page.locator("#dv-scrub").get_attribute("max") or 0) == rows[299].t_s
+    assert not errors, errors
