@@ -151,6 +151,13 @@ export class DiveView {
         tr.append(td);
       }
       tr.addEventListener("click", () => { window.location.hash = `#dive/${encodeURIComponent(d.dive)}`; });
+      // A pointer resting on a row: the service starts reading that dive (a 6-hour CSV takes 0.4-1 s to parse),
+      // so that the click's first draw finds it in memory. One tiny answer; nothing else happens.
+      let dwell = null;
+      tr.addEventListener("mouseenter", () => {
+        dwell = setTimeout(() => fetch(`${divePath(d.dive, "series")}?buckets=1&signals=seq`).catch(() => null), 150);
+      });
+      tr.addEventListener("mouseleave", () => clearTimeout(dwell));
       return tr;
     }));
   }
