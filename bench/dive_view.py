@@ -18,7 +18,9 @@ holding one weights change, and its catalog row. Then:
   not read the dive yet (``first_draw_cold``) and again (``first_draw_warm``: the service has the dive in
   memory); ``*_disk``: the CSV out of the page cache first (a dive of last week), ``*_recent``: in it (a dive
   just recorded: the usual look after a dive). The browser has loaded the panel once before (``/#dives``), so
-  its own start is not counted. ``*_series_ms``: the ``/series`` request's part. Target (issue 16): within 1 s.
+  its own start is not counted. ``*_series_ms``: the ``/series`` request's part. ``click_to_draw_ms_via_list``:
+  the operator's path on a fresh service: the dive list (whose answer starts reading the newest dive in the
+  background), 1.5 s to read it, a click on the dive, until its plots are painted. Target (issue 16): 1 s.
 
 Run: ``.venv/bin/python bench/dive_view.py [--rows 216000]``; the last line is one JSON object (``loadavg``
 included). :func:`measure` returns the same dict (for ``bench/replay.py``).
@@ -209,22 +211,32 @@ def _api(url: str, repeats: int) -> dict[str, Any]:
     return out
 
 
-def _first_draw(url: str) -> dict[str, Any]:
+def _first_draw(url: str, via_list: bool = False) -> dict[str, Any]:
     from playwright.sync_api import sync_playwright
 
     out: dict[str, Any] = {}
+    drawn = "performance.getEntriesByName('dive-drawn').at(-1).startTime"
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, headless=True,
                                     args=["--no-sandbox", "--disable-gpu", "--disable-background-networking"])
         page = browser.new_page(viewport={"width": 1500, "height": 1250})
-        page.goto(f"{url}/#dives")  # the browser's own first start and the panel's modules: not the dive's cost
-        page.wait_for_selector(f'#dive-list tr[data-dive="{DIVE}"]', timeout=60_000)
+        page.goto(f"{url}/vendor/uplot/uPlot.esm.js")  # the browser's own first start: not the dive's cost
+        if via_list:  # the operator's path: the list (which starts the newest dive's read), a look, a click
+            page.goto(f"{url}/#dives")
+            row = page.locator(f'#dive-list tr[data-dive="{DIVE}"]')
+            row.wait_for(timeout=60_000)
+            page.wait_for_timeout(1500)
+            t_click = float(page.evaluate("performance.now()"))
+            row.click()
+            page.wait_for_selector('#dv-plots[data-drawn="1"]', timeout=60_000)
+            out["click_to_draw_ms"] = round(float(page.evaluate(drawn)) - t_click, 1)
+            browser.close()
+            return out
         for name in ("cold", "warm"):
             page.goto("about:blank")
             page.goto(f"{url}/#dive/{DIVE}")
             page.wait_for_selector('#dv-plots[data-drawn="1"]', timeout=60_000)
-            out[f"first_draw_{name}_ms"] = round(float(page.evaluate(
-                "performance.getEntriesByName('dive-drawn')[0].startTime")), 1)
+            out[f"first_draw_{name}_ms"] = round(float(page.evaluate(drawn)), 1)
             out[f"first_draw_{name}_series_ms"] = round(float(page.evaluate(
                 "performance.getEntriesByType('resource').find((e) => e.name.includes('/series')).duration")), 1)
         out["first_draw_points"] = int(page.locator("#dv-plots").get_attribute("data-points") or 0)
@@ -262,7 +274,7 @@ def measure(rows: int = 216_000, repeats: int = 5, browser: bool = True) -> dict
         del series, cache
         # A fresh service for each: its first read of the dive is in the figures. "disk": the CSV out of the page
         # cache (a dive of last week); "recent": in it (a dive just recorded, the usual look after a dive).
-        phases = [("api", True), ("disk", True), ("recent", False)]
+        phases = [("api", True), ("disk", True), ("recent", False), ("list", False)]
         for phase, drop in phases:
             if phase != "api" and not (browser and Path(CHROMIUM).exists()):
                 continue
@@ -275,6 +287,8 @@ def measure(rows: int = 216_000, repeats: int = 5, browser: bool = True) -> dict
                     url = f"http://127.0.0.1:{port}"
                     if phase == "api":
                         out.update(_api(url, repeats))
+                    elif phase == "list":
+                        out.update({f"{k}_via_list": v for k, v in _first_draw(url, via_list=True).items()})
                     else:
                         out.update({f"{k}_{phase}": v for k, v in _first_draw(url).items()})
             finally:

@@ -8,6 +8,7 @@ from typing import Any
 import pytest
 from dive_fixture import W2_NEW, W2_OLD, record_dive, yaw_at
 from fastapi.testclient import TestClient
+from support import wait_for
 
 from server.bus import ZenohOptions, open_session
 from server.records.archive import DiveArchive
@@ -79,6 +80,21 @@ def test_marks_place_the_weight_change_at_its_step(dive: dict[str, Any]) -> None
     assert change[0]["client"] == "127.0.0.1:5 (panel)"
     dives = [m["text"] for m in marks if m["type"] == "dive"]
     assert dives == [f"dive start: {rec.dive}", f"dive end: {rec.dive}"]
+
+
+def test_listing_the_dives_starts_reading_the_newest(dive: dict[str, Any]) -> None:
+    rec = dive["rec"]
+    router = router_for(DiveArchive(rec.data, rec.catalog), rec.history)
+    with open_session(ZenohOptions(listen=())) as session:
+        app = create_app(Settings(token="dive-series-token"), session, rec.history,  # type: ignore[arg-type]
+                         routers=[router])
+        with TestClient(app, base_url="http://127.0.0.1") as client:
+            cache = router.dive_reads.cache  # type: ignore[attr-defined]
+            assert cache.loads["full"] == 0
+            assert client.get("/api/dives").json()[0]["dive"] == rec.dive
+            wait_for(lambda: cache.loads["full"] == 1, 20.0, "the newest dive read in the background")
+            client.get(f"/api/dives/{rec.dive}/series", params={"buckets": 10})
+            assert cache.loads == {"full": 1, "appended": 0, "cached": 1}, "the open finds it in memory"
 
 
 @pytest.mark.parametrize(("path", "params", "field"), [

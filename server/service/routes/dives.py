@@ -20,6 +20,8 @@ A ``meta.json`` that cannot be read is reported in ``meta_error``, not as an err
 from __future__ import annotations
 
 import json
+import logging
+import threading
 from collections.abc import Callable
 from typing import Annotated, Any
 
@@ -41,6 +43,7 @@ from server.service.history import ChangeHistory
 
 TimeS = Annotated[float | None, Query(allow_inf_nan=False, description="vehicle time t_s, s")]
 DiveName = Annotated[str, Path(pattern=DIVE_ID_RE.pattern, description="a dive id, as listed by /api/dives")]
+log = logging.getLogger(__name__)
 Buckets = Annotated[int, Query(ge=1, le=MAX_BUCKETS, description="time buckets (the plot's pixel columns)")]
 Signals = Annotated[str | None, Query(max_length=4000, description="comma-separated telemetry.csv columns")]
 _404: dict[int | str, dict[str, Any]] = {404: {"description": "unknown dive, or the dive has no such file"}}
@@ -73,6 +76,7 @@ class _DiveReads:
     def __init__(self, archive: DiveArchive) -> None:
         self.archive = archive
         self.cache = SeriesCache()
+        self._warming = threading.Lock()
         self._marks: dict[str, tuple[tuple[int, int, int], list[dict[str, Any]]]] = {}
 
     def series(self, dive: str) -> DiveSeries:
@@ -82,6 +86,22 @@ class _DiveReads:
             raise HTTPException(404, f"dive {dive!r} has no {TELEMETRY_CSV}") from None
         except ValueError as exc:
             raise HTTPException(422, f"dive {dive!r}: {exc}") from None
+
+    def warm(self, dive: str) -> None:
+        """Read ``dive`` into the cache in a background thread (one at a time): the dive a list's reader is
+        likely to open next (the newest) is then in memory when they do (a 6-hour CSV parses in 0.4-1 s)."""
+        if not self._warming.acquire(blocking=False):
+            return
+
+        def run() -> None:
+            try:
+                self.cache.get(self.archive.file(dive, TELEMETRY_CSV))
+            except (UnknownDive, OSError, ValueError) as exc:
+                log.debug("warming %s: %s", dive, exc)
+            finally:
+                self._warming.release()
+
+        threading.Thread(target=run, name="dive-series-warm", daemon=True).start()
 
     def marks(self, dive: str, series: DiveSeries) -> list[dict[str, Any]]:
         path = self.archive.folder(dive) / EVENTS_JSONL
@@ -109,12 +129,16 @@ def router_for(archive: DiveArchive, history: ChangeHistory,
     what ``/api/rerun`` answers (the live viewer's links, for the panel)."""
     router = APIRouter(tags=["dives"])
     reads = _DiveReads(archive)
+    router.dive_reads = reads  # type: ignore[attr-defined]  # the series cache, for tests and benches
 
     @router.get("/api/dives", summary="recorded dives, newest first")
     def list_dives(glider: Annotated[str | None, Query(max_length=32)] = None,
                    state: Annotated[str | None, Query(pattern="^(recording|ended|interrupted)$")] = None,
                    limit: Annotated[int, Query(ge=1, le=10_000)] = 1000) -> list[dict[str, Any]]:
-        return archive.dives(glider=glider, state=state, limit=limit)
+        rows = archive.dives(glider=glider, state=state, limit=limit)
+        if rows:
+            reads.warm(rows[0]["dive"])
+        return rows
 
     @router.get("/api/dives/{dive}", responses=_404,
                 summary="one dive: its catalog row, meta.json, its changes and a summary of its events")
