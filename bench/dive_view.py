@@ -17,10 +17,11 @@ holding one weights change, and its catalog row. Then:
   navigation start to the frame that paints them (the page's ``dive-drawn`` mark), on a fresh service that has
   not read the dive yet (``first_draw_cold``) and again (``first_draw_warm``: the service has the dive in
   memory); ``*_disk``: the CSV out of the page cache first (a dive of last week), ``*_recent``: in it (a dive
-  just recorded: the usual look after a dive). The browser has loaded the panel once before (``/#dives``), so
-  its own start is not counted. ``*_series_ms``: the ``/series`` request's part. ``click_to_draw_ms_via_list``:
-  the operator's path on a fresh service: the dive list (whose answer starts reading the newest dive in the
-  background), 1.5 s to read it, a click on the dive, until its plots are painted. Target (issue 16): 1 s.
+  just recorded: the usual look after a dive). The browser has loaded the panel once before (``/``, the live
+  view), so its own start is not counted. ``*_series_ms``: the ``/series`` request's part.
+  ``click_to_draw_ms_via_list``: the operator's path on a fresh service: the dive list (whose answer starts
+  reading the newest dive in the background), 1.5 s to read it, a click on the dive, until its plots are
+  painted. Target (issue 16): 1 s.
 
 Run: ``.venv/bin/python bench/dive_view.py [--rows 216000]``; the last line is one JSON object (``loadavg``
 included). :func:`measure` returns the same dict (for ``bench/replay.py``).
@@ -220,7 +221,7 @@ def _first_draw(url: str, via_list: bool = False) -> dict[str, Any]:
         browser = p.chromium.launch(executable_path=CHROMIUM, headless=True,
                                     args=["--no-sandbox", "--disable-gpu", "--disable-background-networking"])
         page = browser.new_page(viewport={"width": 1500, "height": 1250})
-        page.goto(f"{url}/vendor/uplot/uPlot.esm.js")  # the browser's own first start: not the dive's cost
+        page.goto(f"{url}/")  # the browser's own first start and the modules (the live view reads no dive)
         if via_list:  # the operator's path: the list (which starts the newest dive's read), a look, a click
             page.goto(f"{url}/#dives")
             row = page.locator(f'#dive-list tr[data-dive="{DIVE}"]')
