@@ -112,6 +112,10 @@ export class DiveView {
     $("dv-zoom-all").addEventListener("click", () => this.zoom(this.span.t0_s, this.span.t1_s));
     $("dv-replay").addEventListener("click", () => this.replayOnBus());
     document.addEventListener("keydown", (ev) => this.onKey(ev));
+    // Space on a focused button (play, after a click) would click it too on key-up: Space is the view's key.
+    document.addEventListener("keyup", (ev) => {
+      if (ev.key === " " && ev.target?.tagName === "BUTTON" && !$("dive-view").hidden) ev.preventDefault();
+    });
   }
 
   onKey(ev) {

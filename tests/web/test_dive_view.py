@@ -81,6 +81,12 @@ def test_list_open_play_seek_marks_and_export(page: Page, dive_service: dict[str
     held = _cursor(page)
     page.wait_for_timeout(300)
     assert _cursor(page) == held
+    page.locator("#dv-play").click()  # the button plays too, and Space with it focused pauses once
+    expect(page.locator("#dv-play")).to_have_attribute("data-playing", "1")
+    page.keyboard.press("Space")
+    expect(page.locator("#dv-play")).to_have_attribute("data-playing", "0")
+    page.wait_for_timeout(200)
+    expect(page.locator("#dv-play")).to_have_attribute("data-playing", "0")
 
     # seek to a typed time: every value shown is the CSV row at or before it
     for typed, t in (("25.05", 25.05), ("0:24.93", 24.93), ("0:00:40.04", 40.04)):
