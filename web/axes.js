@@ -70,12 +70,26 @@ export function yScaleRange(unit, minSpan) {
   };
 }
 
+/** The next smaller 1-2-5 step (0.5 -> 0.2, 0.2 -> 0.1, 0.1 -> 0.05). */
+export function smallerStep(step) {
+  const mag = 10 ** Math.floor(Math.log10(step) + 1e-9);
+  const m = Math.round(step / mag);
+  return m >= 5 ? 2 * mag : m >= 2 ? mag : 0.5 * mag;
+}
+
+/** A step for [lo, hi] with about `target` intervals and at least 3 ticks (a short axis still reads). */
+export function axisStep(lo, hi, target) {
+  let step = niceStep(hi - lo, target);
+  for (let i = 0; i < 4 && ticks(lo, hi, step).length < 3; i++) step = smallerStep(step);
+  return step;
+}
+
 /** Splits and labels for a uPlot axis (`space`: about one tick per this many pixels). */
 export function tickOptions(space = 40) {
   const stepOf = (u, axisIdx, lo, hi) => {
     const ax = u.axes[axisIdx];
     const px = ax.side % 2 ? u.bbox.height / devicePixelRatio : u.bbox.width / devicePixelRatio;
-    return niceStep(hi - lo, Math.max(2, Math.floor(px / space)));
+    return axisStep(lo, hi, Math.max(2, Math.floor(px / space)));
   };
   return {
     splits: (u, axisIdx, lo, hi) => ticks(lo, hi, stepOf(u, axisIdx, lo, hi)),

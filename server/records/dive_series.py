@@ -118,7 +118,7 @@ class DiveSeries:
             if name in TEXT_CODES:
                 out[name] = None if math.isnan(x) else TEXT_CODES[name][int(x)]
             else:
-                out[name] = None if math.isnan(x) else x
+                out[name] = x if math.isfinite(x) else None
         return out
 
     def drawn(self, name: str) -> FloatArray:
@@ -173,8 +173,8 @@ class DiveSeries:
 
 
 def _json_floats(a: FloatArray) -> list[float | None]:
-    """A float array as a JSON-ready list, NaN as None."""
-    nan = np.isnan(a)
+    """A float array as a JSON-ready list, NaN (and a non-finite value, which JSON cannot carry) as None."""
+    nan = ~np.isfinite(a)
     if not nan.any():
         return a.tolist()  # type: ignore[no-any-return]
     out = a.astype(object)

@@ -188,6 +188,7 @@ def test_axes_fit_flat_and_small_signals_with_ticks_that_differ(page: Page, dive
           fit0: ax.fitRange(0, 0, 1), fitNull: ax.fitRange(null, null, 0.1), step: ax.niceStep(0.004, 4),
           fmt: [ax.formatTick(-0.0000001, 0.0005), ax.formatTick(-0.0005, 0.0005), ax.formatTick(2, 0.5)],
           span: [ax.minSpanOf('deg'), ax.minSpanOf('', 2), ax.minSpanOf('', 0)],
+          short: ax.ticks(1.85, 2.15, ax.axisStep(1.85, 2.15, 2)), smaller: [0.5, 0.2, 0.1].map(ax.smallerStep),
           clock: [ax.formatClock(3723.45), ax.formatClock(59.96), ax.parseClock('1:02:03.5'),
                   ax.parseClock('x')] };
     }""", tel)
@@ -201,6 +202,7 @@ def test_axes_fit_flat_and_small_signals_with_ticks_that_differ(page: Page, dive
     assert out["fit0"] == [-0.5, 0.5] and out["fitNull"] == [-0.05, 0.05] and out["step"] == 0.001
     assert out["fmt"] == ["0", "-0.0005", "2.0"]
     assert out["span"] == [1, 0.2, 1]
+    assert out["short"] == [1.9, 2, 2.1] and out["smaller"] == [0.2, 0.1, 0.05], "a short axis gets 3 ticks"
     assert out["clock"][:3] == ["1:02:03.5", "1:00.0", 3723.5] and math.isnan(out["clock"][3])
     assert not errors, errors
 
