@@ -9,6 +9,7 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
+from urllib.parse import quote
 
 import pytest
 from dive_fixture import W2_NEW, W2_OLD, record_dive
@@ -128,6 +129,17 @@ def test_list_open_play_seek_marks_and_export(page: Page, dive_service: dict[str
     want_px = page.evaluate(f"window.diveView.charts.get('yaw').plot.valToPos({rec.change_t_s}, 'x')")
     assert abs(float(line.evaluate("e => parseFloat(e.style.left)")) - want_px) < 0.5
     assert page.locator(".dv-mark-line.change").count() == 10
+
+    # no Rerun viewer served here: the link downloads the dive's .rrd; with one, it opens it in the viewer
+    rrd = page.locator("#dv-rerun")
+    assert (rrd.get_attribute("href") or "").endswith(f"/api/dives/{rec.dive}/recording.rrd")
+    assert rrd.get_attribute("download") == f"{rec.dive}.rrd"
+    assert page.evaluate("async (u) => (await fetch(u)).status", rrd.get_attribute("href")) == 200
+    viewer = "http://127.0.0.1:9090/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A9876%2Fproxy"
+    page.evaluate("(v) => window.diveView.rerunLink('dv-1', { viewer_url: v, running: true }, null)", viewer)
+    want = f"{dive_service['url']}/api/dives/{rec.dive}/recording.rrd"
+    assert rrd.get_attribute("href") == f"http://127.0.0.1:9090/?url={quote(want, safe='')}"
+    assert rrd.get_attribute("download") is None and rrd.inner_text() == "open in Rerun ↗"
 
     # zoom by dragging on a plot, then export the visible range: exactly the rows in it
     over = page.locator("#dv-plot-depth .u-over")
