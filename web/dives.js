@@ -353,7 +353,11 @@ export class DiveView {
     const seq = this.seq;
     const width = this.charts.get("yaw")?.plot.bbox.width / devicePixelRatio || 1000;
     const q = new URLSearchParams({ from_s: from, to_s: to, buckets: Math.min(4000, Math.max(1, Math.round(width))) });
-    const body = await getJSON(`${divePath(this.dive, "series")}?${q}`);
+    this.pendingView = [from, to];
+    let body;
+    try { body = await getJSON(`${divePath(this.dive, "series")}?${q}`); } finally {
+      if (this.pendingView?.[0] === from && this.pendingView?.[1] === to) this.pendingView = null;
+    }
     if (seq !== this.seq) return;
     this.view = [from, to];
     this.draw(body);
@@ -476,7 +480,7 @@ export class DiveView {
   }
 
   afterMove(exact) {
-    const [a, b] = this.view;
+    const [a, b] = this.pendingView || this.view; // a window asked for and not answered yet counts
     if (this.cursor < a || this.cursor > b) { // keep the cursor in sight: the window follows it
       const w = b - a;
       const from = Math.max(this.span.t0_s, Math.min(this.cursor - 0.1 * w, this.span.t1_s - w));

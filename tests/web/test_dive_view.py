@@ -275,3 +275,34 @@ def test_a_dive_still_recording_grows_in_the_view(page: Page, dive_service: dict
     assert page.evaluate("window.diveView.view[1]") == rows[299].t_s, "the view follows the end"
     assert float(page.locator("#dv-scrub").get_attribute("max") or 0) == rows[299].t_s
     assert not errors, errors
+
+
+def test_playback_keeps_the_cursor_in_sight_and_loops(page: Page, dive_service: dict[str, Any]) -> None:
+    rec = dive_service["rec"]
+    errors = _errors(page)
+    page.goto(dive_service["url"] + f"/#dive/{rec.dive}")
+    expect(page.locator("#dv-plots")).to_have_attribute("data-drawn", "1", timeout=10_000)
+    page.evaluate("window.diveView.zoom(0, 5)")
+    page.wait_for_function("window.diveView.view[1] === 5")
+    series: list[str] = []
+    page.on("request", lambda r: series.append(r.url) if "/series" in r.url else None)
+    for _ in range(4):
+        page.keyboard.press("+")  # 1 -> 2 -> 5 -> 10 -> 20
+    expect(page.locator("#dv-speed")).to_have_text("20×")
+    page.keyboard.press("Space")
+    page.wait_for_function("window.diveView.cursor > 20", timeout=10_000)
+    page.keyboard.press("Space")
+    page.wait_for_function("(d => d.view[0] <= d.cursor && d.cursor <= d.view[1])(window.diveView)",
+                           timeout=5_000)  # the last window asked for has come
+    cursor, (lo, hi) = page.evaluate("[window.diveView.cursor, window.diveView.view]")
+    assert lo <= cursor <= hi and abs(hi - lo - 5) < 1e-9, "the window followed the cursor, its width kept"
+    assert 3 <= len(series) <= 12, f"one request per shift of the window, not per frame: {len(series)}"
+    # loop the visible range: the cursor stays inside it
+    page.locator("#dv-loop").check()
+    lo, hi = page.evaluate("window.diveView.loop")
+    page.keyboard.press("Space")
+    page.wait_for_timeout(1200)  # 24 s of dive at 20x: several turns of the 5 s loop
+    cursor = page.evaluate("window.diveView.cursor")
+    page.keyboard.press("Space")
+    assert lo <= cursor <= hi
+    assert not errors, errors
