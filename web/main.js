@@ -88,8 +88,7 @@ function onTelemetry(tel) {
   plots.push(tel);
   controls.update(tel);
   preview.update(tel);
-  $("b-source").textContent = tel.source === "replay" ? `source replay (recorded dive ${tel.dive ?? "—"})`
-    : `source ${tel.source}`;
+  $("b-source").textContent = tel.source === "replay" ? "source replay (a recorded dive)" : `source ${tel.source}`;
   $("b-source").className = `badge${tel.source === "replay" ? " replay" : ""}`;
   const replay = tel.source === "replay";
   if (replay !== state.readOnly) {

@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import json
 import math
-import threading
-import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -16,10 +14,9 @@ from dive_fixture import W2_NEW, W2_OLD, record_dive
 from playwright.sync_api import Page, expect
 from support import ServiceThread, free_port
 
-from server.bus import ZenohOptions, open_session, put_json
+from server.bus import ZenohOptions, open_session
 from server.records.archive import DiveArchive
 from server.records.telemetry_csv import read_telemetry_csv
-from server.schema import Telemetry, telemetry_key
 from server.service.app import create_app
 from server.service.routes.dives import router_for
 from server.service.settings import Settings
@@ -31,17 +28,15 @@ FIXTURES = Path(__file__).resolve().parents[1] / "fixtures"
 
 @pytest.fixture(scope="module")
 def dive_service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]:
-    """A data folder with one recorded dive (60 s, a weights change at 25 s), the service over it, and a
-    publisher that can put a replayed glider's telemetry on the service's bus."""
+    """A data folder with one recorded dive (60 s, a weights change at 25 s) and the service over it (its
+    replays play the dives of that folder)."""
     rec = record_dive(tmp_path_factory.mktemp("data"))
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    with open_session(ZenohOptions(listen=(endpoint,))) as bus, \
-            open_session(ZenohOptions(connect=(endpoint,))) as publisher:
-        app = create_app(Settings(token=TOKEN), bus, rec.history,  # type: ignore[arg-type]
+    with open_session(ZenohOptions(listen=(f"tcp/127.0.0.1:{free_port()}",))) as bus:
+        app = create_app(Settings(token=TOKEN, data=rec.data), bus, rec.history,  # type: ignore[arg-type]
                          routers=[router_for(DiveArchive(rec.data, rec.catalog), rec.history)])
         with ServiceThread(app) as svc:
             rows = list(read_telemetry_csv(rec.data / "dives" / rec.dive / "telemetry.csv"))
-            yield {"url": svc.url, "rec": rec, "rows": rows, "publisher": publisher}
+            yield {"url": svc.url, "rec": rec, "rows": rows}
 
 
 def _errors(page: Page) -> list[str]:
@@ -219,35 +214,36 @@ def test_axes_fit_flat_and_small_signals_with_ticks_that_differ(page: Page, dive
     assert not errors, errors
 
 
-def test_a_replayed_glider_is_shown_read_only(page: Page, dive_service: dict[str, Any]) -> None:
-    doc = json.loads((FIXTURES / "telemetry.json").read_text())
-    stop = threading.Event()
+def test_replay_on_bus_and_the_replayed_glider_shown_read_only(page: Page, dive_service: dict[str, Any]) -> None:
+    """The dive view's *replay on bus* starts the service's replay (replay-dv, source replay); the live view then
+    shows that glider as a replay with every command control disabled and the reason."""
+    import httpx2 as httpx
 
-    def publish() -> None:
-        seq = 0
-        while not stop.is_set():
-            put_json(dive_service["publisher"], telemetry_key("replay-dv"), Telemetry.model_validate(
-                {**doc, "glider": "replay-dv", "source": "replay", "dive": "dv-1", "seq": seq, "t_s": 0.1 * seq,
-                 "wall_time": time.time()}))
-            seq += 1
-            stop.wait(0.1)
-
-    thread = threading.Thread(target=publish, daemon=True)
-    thread.start()
+    rec = dive_service["rec"]
+    errors = _errors(page)
+    page.goto(dive_service["url"] + f"/#token={TOKEN}")
+    page.goto(dive_service["url"] + f"/#dive/{rec.dive}")
+    expect(page.locator("#dv-plots")).to_have_attribute("data-drawn", "1", timeout=10_000)
+    page.locator("#dv-time").fill("5")
+    page.locator("#dv-time").press("Enter")
+    page.locator("#dv-replay").click()
+    expect(page.locator("#dv-replay-status")).to_contain_text("on the bus as replay-dv", timeout=10_000)
     try:
-        page.goto(dive_service["url"] + f"/#token={TOKEN}")
+        page.locator("#nav-live").click()
         expect(page.locator("#glider-name")).to_have_text("replay-dv", timeout=15_000)
         banner = page.locator("#replay-banner")
         expect(banner).to_be_visible(timeout=10_000)
         expect(banner).to_contain_text("replay of a recorded dive: it takes no commands")
-        expect(page.locator("#b-source")).to_contain_text("replay")
+        expect(page.locator("#b-source")).to_have_text("source replay (a recorded dive)")
         for sel in ("#w1", "#w2", "#w1-range", "#heading", "#ctl-on", "#ctl-off", "#manual", "#est-apply",
                     "#pv-run"):
             expect(page.locator(sel)).to_be_disabled()
             assert "read-only" in (page.locator(sel).get_attribute("title") or "")
+        assert not errors, errors
     finally:
-        stop.set()
-        thread.join(5)
+        with httpx.Client(base_url=dive_service["url"], headers={"Authorization": f"Bearer {TOKEN}"}) as http:
+            for r in http.get("/api/replays").json():
+                http.delete(f"/api/replays/{r['id']}")
 
 
 def test_a_dive_still_recording_grows_in_the_view(page: Page, dive_service: dict[str, Any]) -> None:
