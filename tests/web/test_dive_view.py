@@ -162,7 +162,7 @@ def test_a_long_dive_is_drawn_decimated_keeping_its_extremes(page: Page, dive_se
     out = page.evaluate("""async () => {
         const r = await fetch('/api/dives/dv-1/series?buckets=40&signals=yaw_rad');
         const body = await r.json();
-        const { seriesToData } = await import('/dives.js');
+        const { seriesToData } = await import('/dive_plots.js');
         const data = seriesToData(body, [['yaw_rad', (v) => v]]);
         return { n: data[0].length, max: Math.max(...data[1]), min: Math.min(...data[1]), dec: body.decimated };
     }""")

@@ -69,3 +69,13 @@ def test_without_a_recorder_the_header_has_no_viewer_link(page: Page, service: d
     assert service["http"].get("/api/rerun").json()["mode"] == "off"
     expect(page.locator("#rerun-link")).to_be_hidden()
     expect(page.locator("#rerun-embed-toggle")).to_be_hidden()
+
+
+def test_without_a_recorder_the_dives_tab_says_why_it_is_empty(page: Page, service: dict[str, Any]) -> None:
+    page.goto(service["url"] + "/#dives")
+    expect(page.locator("#dive-list-status")).to_have_text(
+        "This service records no dives (it runs without a data folder: --no-record).", timeout=10_000)
+    expect(page.locator("#live-view")).to_be_hidden()
+    page.locator("#nav-live").click()
+    expect(page.locator("#glider-name")).to_have_text(service["glider"], timeout=10_000)
+    expect(page.locator("#dive-view")).to_be_hidden()
