@@ -283,10 +283,15 @@ export class DiveView {
     const cur = layer.querySelector(".dv-cursor");
     cur.style.left = `${x(this.cursor)}px`;
     cur.hidden = !inView(this.cursor);
+    let labelEnd = -Infinity; // right edge (px) of the last label shown: a label that would overlap it is hidden
     for (const el of layer.querySelectorAll(".dv-mark-line")) {
       const t = Number(el.dataset.t);
       el.style.left = `${x(t)}px`;
       el.hidden = !inView(t);
+      const label = el.querySelector("span");
+      if (!label || el.hidden) continue;
+      label.hidden = x(t) < labelEnd;
+      if (!label.hidden) labelEnd = x(t) + 4 + label.offsetWidth;
     }
   }
 

@@ -28,7 +28,13 @@ export const sizeOf = (box, spec) => ({ width: Math.max(200, box.clientWidth - 1
 export function yOptions(spec, uMaxMm) {
   const scale = { auto: true, dir: spec.dir || 1,
     range: spec.range === "uLimit" ? () => [-uMaxMm() * 1.15, uMaxMm() * 1.15] : yScaleRange(spec.y, spec.minSpan) };
-  return { scale, axis: axis(spec.y, tickOptions(30)) };
+  return { scale, axis: axis(spec.y, { ...tickOptions(30), size: yAxisSize }) };
+}
+
+/** A y axis wide enough for its longest tick label (11 px font), so that "0.00012" does not run into the unit. */
+function yAxisSize(u, values) {
+  const longest = values ? Math.max(0, ...values.map((v) => String(v ?? "").length)) : 4;
+  return Math.max(40, Math.ceil(longest * 6.5) + 18);
 }
 
 /** Unwrap `deg` so that it stays within 180° of `near` (plots of angles would jump at ±180° otherwise). */
