@@ -15,6 +15,14 @@ The rules, as for every reader of the records (docs/records.md):
 - a dive still being recorded grows: :class:`SeriesCache` keys each load by the file's (size, mtime) and, when
   the file only grew, parses just the appended bytes; anything else (a shorter file, a changed prefix) reloads.
 
+**The columnar copy** (``series.arrow`` beside the CSV, :func:`write_copy`, written by the recorder when a dive
+closes: :mod:`server.records.series_copy`): the same columns as an Arrow IPC file, float64 (the values exactly
+as parsed), the CSV's size and mtime, the rows' checksum and the load's own account (bytes and lines read, the
+corrupt line) in its schema's metadata. :func:`read_copy` memory-maps it: a 6-hour dive's columns in tens of
+ms instead of the parse of 91 MB of text. It is used only while the CSV's (size, mtime) are the recorded ones
+(a dive that went on after a restart has a stale copy: the CSV is read); a copy that cannot be read, or whose
+checksum differs, is logged and counted, and the CSV is read (:class:`SeriesCache`).
+
 :meth:`DiveSeries.decimate` gives min and max per time bucket (so extremes are never dropped, whatever the
 zoom); :meth:`DiveSeries.index_at` is the last row at or before a time (``searchsorted``). :func:`dive_marks`
 and :func:`config_at` read the dive's ``events.jsonl``: the changes and events as marks on the time axis, and
@@ -26,9 +34,12 @@ import copy
 import csv
 import dataclasses
 import io
+import json
 import logging
 import math
+import os
 import threading
+import zlib
 from collections import OrderedDict
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
@@ -38,6 +49,7 @@ import numpy as np
 import numpy.typing as npt
 import pyarrow as pa
 import pyarrow.csv as pacsv
+import pyarrow.ipc as paipc
 
 from server.records.telemetry_csv import MAX_ORDER
 
@@ -311,18 +323,143 @@ def _first_bad_line(header: list[str], body: bytes) -> tuple[int, int, str]:
     return k + 1, used, "unreadable"  # pragma: no cover - pyarrow refused what Python reads
 
 
+# --- the columnar copy (series.arrow) ---------------------------------------------------------------------------
+COPY_FILE = "series.arrow"
+COPY_VERSION = 1
+_COPY_KEY = b"glider.series"
+
+
+class CopyError(ValueError):
+    """A ``series.arrow`` that cannot be used (unreadable, another version, a checksum that differs)."""
+
+
+def copy_path(csv_path: str | Path) -> Path:
+    """Where the columnar copy of a ``telemetry.csv`` is: ``series.arrow`` beside it."""
+    return Path(csv_path).with_name(COPY_FILE)
+
+
+def _checksum(columns: Iterable[FloatArray]) -> int:
+    crc = 0
+    for v in columns:  # about 30 ms for a 6-hour dive's 55 MB: a flipped byte is not served as a value
+        crc = zlib.crc32(np.ascontiguousarray(v).data, crc)
+    return crc
+
+
+def write_copy(csv_path: str | Path) -> Path | None:
+    """Write the columnar copy of ``csv_path`` (atomically: a temporary file, fsync, rename); its path, or None
+    when the CSV changed while it was read (a dive still written to: its copy would be stale at once)."""
+    csv_path = Path(csv_path)
+    series = load_series(csv_path)
+    st = csv_path.stat()
+    if (st.st_size, st.st_mtime_ns) != (series.size, series.mtime_ns):
+        return None
+    empty = [c for c, v in series.values.items() if not v.size or np.isnan(v).all()]  # an order-2 dive's a[3..]
+    kept = {"t_s": series.t_s, **{c: v for c, v in series.values.items() if c not in empty}}
+    info = {"version": COPY_VERSION, "csv_size": series.size, "csv_mtime_ns": series.mtime_ns,
+            "offset": series.offset, "lines": series.lines, "error": series.error, "header": series.header,
+            "unsorted": series.unsorted, "rows": series.rows, "columns": list(series.values), "empty": empty,
+            "crc32": _checksum(kept.values())}
+    table = pa.table({c: pa.array(v, type=pa.float64()) for c, v in kept.items()},
+                     metadata={_COPY_KEY: json.dumps(info).encode()})
+    final = copy_path(csv_path)
+    tmp = final.with_name(f".{COPY_FILE}.{os.getpid()}.{threading.get_ident()}.tmp")
+    try:
+        with pa.OSFile(str(tmp), "wb") as sink, paipc.new_file(sink, table.schema) as writer:
+            writer.write_table(table, max_chunksize=max(series.rows, 1))  # one batch: one buffer a column
+        fd = os.open(tmp, os.O_RDONLY)
+        try:
+            os.fsync(fd)  # the rename never makes visible a file whose bytes a power cut could lose
+        finally:
+            os.close(fd)
+        os.replace(tmp, final)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return final
+
+
+def copy_info(csv_path: str | Path) -> dict[str, Any] | None:
+    """The metadata of the copy of ``csv_path`` (its schema only, no rows read); None without a copy.
+
+    Raises
+    ------
+    CopyError
+        The file is not a readable copy of this version.
+    """
+    path = copy_path(csv_path)
+    try:
+        with pa.memory_map(str(path)) as source:
+            schema = paipc.open_file(source).schema
+    except FileNotFoundError:
+        return None
+    except (OSError, pa.ArrowException) as exc:
+        raise CopyError(f"{path}: unreadable ({exc})") from None
+    return _info(path, schema)
+
+
+def _info(path: Path, schema: pa.Schema) -> dict[str, Any]:
+    try:
+        info = json.loads((schema.metadata or {})[_COPY_KEY])
+    except (KeyError, ValueError) as exc:
+        raise CopyError(f"{path}: no series metadata ({exc!r})") from None
+    if not isinstance(info, dict) or info.get("version") != COPY_VERSION:
+        raise CopyError(f"{path}: not a version {COPY_VERSION} copy")
+    return info
+
+
+def is_current(info: Mapping[str, Any] | None, st: os.stat_result) -> bool:
+    """The copy whose metadata is ``info`` was written from the CSV as it is now (``st``: its stat)."""
+    return info is not None and (info.get("csv_size"), info.get("csv_mtime_ns")) == (st.st_size, st.st_mtime_ns)
+
+
+def read_copy(csv_path: str | Path, st: os.stat_result | None = None) -> DiveSeries | None:
+    """The series of ``csv_path`` from its copy, memory-mapped (read-only arrays); None when there is no copy or
+    it is stale (the CSV's size or mtime are not the recorded ones).
+
+    Raises
+    ------
+    CopyError
+        The copy is unreadable, of another version, or its rows do not match its checksum.
+    """
+    csv_path, path = Path(csv_path), copy_path(csv_path)
+    st = st if st is not None else csv_path.stat()
+    try:
+        with pa.memory_map(str(path)) as source:
+            reader = paipc.open_file(source)
+            info = _info(path, reader.schema)
+            if not is_current(info, st):
+                return None
+            table = reader.read_all()
+            cols = {c: table.column(c).chunk(0).to_numpy(zero_copy_only=True) if table.column(c).num_chunks == 1
+                    else table.column(c).to_numpy() for c in table.column_names}
+    except FileNotFoundError:
+        return None
+    except (OSError, KeyError, pa.ArrowException) as exc:
+        raise CopyError(f"{path}: unreadable ({exc})") from None
+    rows = int(info["rows"])
+    if "t_s" not in cols or any(v.size != rows or v.dtype != np.float64 for v in cols.values()):
+        raise CopyError(f"{path}: columns of another shape than its {rows} rows")
+    if _checksum(cols.values()) != info["crc32"]:
+        raise CopyError(f"{path}: the rows do not match their checksum")
+    values = {c: cols[c] if c in cols else np.full(rows, np.nan) for c in info["columns"]}
+    return DiveSeries(cols["t_s"], values, list(info["header"]), offset=int(info["offset"]),
+                      error=info["error"], lines=int(info["lines"]), size=st.st_size, mtime_ns=st.st_mtime_ns,
+                      unsorted=bool(info["unsorted"]))
+
+
 class SeriesCache:
     """Loaded dives by path, kept while their file is unchanged, extended when it only grew.
 
-    Bounded by rows (about 300 bytes a row: 650,000 rows are about 200 MB): the least recently used dives are
-    dropped first. Thread-safe; one load per path at a time.
+    A dive read anew comes from its columnar copy when there is a current one (``loads["copy"]``), else from the
+    CSV (``"full"``); a stale copy is not used (``"copy_stale"``), an unusable one is logged and counted
+    (``"copy_errors"``) and the CSV read instead. Bounded by rows (about 300 bytes a row: 650,000 rows are
+    about 200 MB): the least recently used dives are dropped first. Thread-safe; one load per path at a time.
     """
 
     def __init__(self, max_rows: int = 650_000) -> None:
         self.max_rows = max_rows
         self._items: OrderedDict[Path, DiveSeries] = OrderedDict()
         self._lock = threading.Lock()
-        self.loads = {"full": 0, "appended": 0, "cached": 0}
+        self.loads = {"full": 0, "appended": 0, "cached": 0, "copy": 0, "copy_stale": 0, "copy_errors": 0}
 
     def get(self, path: str | Path) -> DiveSeries:
         path = Path(path)
@@ -336,13 +473,28 @@ class SeriesCache:
                 self.loads["appended"] += 1
                 series = extend(old, path)
             else:
-                self.loads["full"] += 1
-                series = load_series(path)
+                copied = self._from_copy(path, st)
+                if copied is None:
+                    self.loads["full"] += 1
+                series = copied if copied is not None else load_series(path)
             self._items[path] = series
             self._items.move_to_end(path)
             while len(self._items) > 1 and sum(s.rows for s in self._items.values()) > self.max_rows:
                 self._items.popitem(last=False)
             return series
+
+    def _from_copy(self, path: Path, st: os.stat_result) -> DiveSeries | None:
+        """The dive from its current columnar copy; None (counted) without one, when stale, or unusable."""
+        if not copy_path(path).exists():
+            return None
+        try:
+            series = read_copy(path, st)
+        except CopyError as exc:
+            self.loads["copy_errors"] += 1
+            log.warning("%s; reading %s instead", exc, path.name)
+            return None
+        self.loads["copy" if series is not None else "copy_stale"] += 1
+        return series
 
 
 def _same_prefix(path: Path, series: DiveSeries) -> bool:

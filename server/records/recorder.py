@@ -74,6 +74,7 @@ from server.records.dive_files import (
     write_json_atomic,
 )
 from server.records.rerun_live import RerunLive, RerunWorker, rebuild_rrd
+from server.records.series_copy import SeriesCopier
 from server.records.telemetry_csv import DEFAULT_HORIZON, drop_torn_tail, read_telemetry_csv
 from server.schema import ALL_EVENTS, ALL_TELEMETRY, EVENT, AlarmEvent, DiveEvent, Event, Telemetry, glider_of_key
 
@@ -174,6 +175,7 @@ class Recorder:
         self.counts: collections.Counter[str] = collections.Counter()
         self._next_status = 0.0
         self.started_wall = time.time()
+        self.copies = SeriesCopier()  # closed dives' series.arrow, on a thread of its own (series_copy.py)
 
     # --- life cycle ---------------------------------------------------------------------------------------
     def start(self) -> Recorder:
@@ -207,6 +209,7 @@ class Recorder:
         self._subs = []
         for dive in list(self._open):
             self._close(dive, "interrupted", "the recorder stopped while the dive went on")
+        self.copies.stop()
         if self._rerun is not None:
             self._rerun.stop()
         self._write_status()
@@ -483,6 +486,7 @@ class Recorder:
             meta["interrupted"] = reason
             meta["end_wall"] = d.files.track.last_wall
         d.files.close()
+        self.copies.build(d.files.folder)
         _fsync(d.files.folder)
         doc = d.files.write_meta()
         self.catalog.upsert_dive(dive, **catalog_fields(doc))
@@ -529,6 +533,7 @@ class Recorder:
                     log.error("dive %s: repair failed: %s", folder.name, exc)
             elif row is None:
                 self.catalog.upsert_dive(folder.name, **catalog_fields(meta))
+        self.copies.refresh(self.data_dir / DIVES_DIR)  # the repaired dives', and any missing or stale
         return repaired
 
     def _repair(self, folder: Path, meta: dict[str, Any]) -> None:
