@@ -25,6 +25,7 @@ from support import free_port, wait_for
 from server.bus import ZenohOptions, open_session, put_json
 from server.records.catalog import Catalog
 from server.records.dive_files import read_meta
+from server.records.dive_series import read_copy
 from server.records.telemetry_csv import read_telemetry_csv
 from server.schema import DiveEvent, Telemetry, event_key, telemetry_key
 
@@ -143,6 +144,8 @@ def test_kill9_then_the_glider_goes_quiet_marks_the_dive_interrupted(bus, tmp_pa
         store = RrdReader(data / "dives" / DIVE / "recording.rrd").stream().collect()  # rebuilt from the CSV
         frame = store.reader(index="sim_time", contents="/glider/**", fill_latest_at=False).to_pandas()
         assert frame[f"/glider/{GLIDER}/yaw_rad:Scalars:scalars"].notna().sum() == len(got)
+        copy = wait_for(lambda: read_copy(csv_path), 20.0, "series.arrow written after the repair")
+        assert copy.values["seq"].tolist() == got, "the dive view's columnar copy, from the repaired CSV"
     finally:
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(20) == 0

@@ -3,13 +3,23 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 from pathlib import Path
 
 import numpy as np
 import pytest
 from test_telemetry_csv import _record
 
-from server.records.dive_series import SeriesCache, config_at, dive_marks, load_series
+from server.records.dive_series import (
+    CopyError,
+    DiveSeries,
+    SeriesCache,
+    config_at,
+    dive_marks,
+    load_series,
+    read_copy,
+    write_copy,
+)
 from server.records.telemetry_csv import TelemetryCsvWriter, read_telemetry_csv
 
 
@@ -145,7 +155,8 @@ def test_a_growing_file_reads_only_what_was_appended(tmp_path: Path) -> None:
     _write(path, [_rec(i, yaw=0.01 * i) for i in range(50)])
     cache = SeriesCache()
     first = cache.get(path)
-    assert first.rows == 50 and cache.loads == {"full": 1, "appended": 0, "cached": 0}
+    assert first.rows == 50 and cache.loads == {"full": 1, "appended": 0, "cached": 0, "copy": 0, "copy_stale": 0,
+                                             "copy_errors": 0}
     assert cache.get(path) is first and cache.loads["cached"] == 1
     _write(path, [_rec(i, yaw=0.01 * i) for i in range(50, 80)], append=True)
     grown = cache.get(path)
@@ -194,3 +205,85 @@ def test_marks_and_the_configuration_in_force(tmp_path: Path) -> None:
     row = s.values_at(0.5)
     assert config_at(start, marks, 0.5, row)["w2"] == row["w2"], "the row's own account wins"
     assert start["w2"] == 0.1, "the start configuration is not modified"
+
+
+# --- the columnar copy (series.arrow) ----------------------------------------------------------------------------
+def _same(a: DiveSeries, b: DiveSeries) -> None:
+    """Every array bit for bit (NaN where NaN) and the load's own account."""
+    assert list(a.values) == list(b.values) and a.header == b.header
+    assert np.array_equal(a.t_s, b.t_s)
+    for c in a.values:
+        assert a.values[c].dtype == b.values[c].dtype == np.float64
+        assert np.array_equal(a.values[c], b.values[c], equal_nan=True), c
+    assert (a.offset, a.lines, a.error, a.size, a.mtime_ns, a.unsorted) == \
+        (b.offset, b.lines, b.error, b.size, b.mtime_ns, b.unsorted)
+
+
+def test_the_copy_equals_the_csv_read_exactly(tmp_path: Path) -> None:
+    path = tmp_path / "telemetry.csv"
+    recs = [_rec(i, yaw=math.sin(i / 7) / 3, depth=None if i % 5 == 0 else 0.1 * i + 1e-13,
+                 mode="manual" if i > 20 else "auto") for i in range(60)]
+    recs += [_rec(i).model_copy(update={"t_s": 0.05 * (i - 60)}) for i in range(60, 70)]  # t_s going back
+    _write(path, recs)
+    assert write_copy(path) == tmp_path / "series.arrow"
+    csv_read, copy = load_series(path), read_copy(path)
+    assert copy is not None and copy.rows == 70 and copy.unsorted
+    _same(csv_read, copy)
+    assert "estimate.a[3]" in copy.values and "estimate.a[3]" not in copy.signals(), "order 2: kept, all empty"
+    assert copy.values_at(copy.t_s[40]) == csv_read.values_at(csv_read.t_s[40])
+    d = {"from_s": 0.0, "to_s": 6.0, "buckets": 7, "signals": ["yaw_rad", "depth_m", "mode"]}
+    assert copy.decimate(**d) == csv_read.decimate(**d)  # type: ignore[arg-type]
+    cache = SeriesCache()
+    assert cache.get(path).values_at(2.0) == csv_read.values_at(2.0)
+    assert cache.loads["copy"] == 1 and cache.loads["full"] == 0, "the service reads the copy, not the CSV"
+    # a CSV that stops at a corrupt line: the copy says so too
+    lines = path.read_text().splitlines(keepends=True)
+    lines[10] = lines[10].replace(",auto,", ",auto,oops,", 1)
+    path.write_text("".join(lines))
+    write_copy(path)
+    copy = read_copy(path)
+    assert copy is not None and copy.rows == 9 and copy.error is not None and copy.error.startswith("line 11:")
+    _same(load_series(path), copy)
+
+
+def test_a_stale_copy_is_not_used(tmp_path: Path) -> None:
+    path = tmp_path / "telemetry.csv"
+    _write(path, [_rec(i, yaw=0.01 * i) for i in range(30)])
+    write_copy(path)
+    _write(path, [_rec(i, yaw=0.01 * i) for i in range(30, 40)], append=True)  # the dive went on after a restart
+    assert read_copy(path) is None, "the CSV is longer than the copy says"
+    cache = SeriesCache()
+    s = cache.get(path)
+    assert s.rows == 40 and s.values["yaw_rad"][-1] == 0.39
+    assert cache.loads["copy_stale"] == 1 and cache.loads["full"] == 1 and cache.loads["copy"] == 0
+    write_copy(path)
+    st = path.stat()
+    os.utime(path, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000_000))  # same size, another mtime: rewritten
+    assert read_copy(path) is None
+    s = SeriesCache().get(path)
+    assert s.rows == 40 and s.mtime_ns == path.stat().st_mtime_ns
+
+
+def test_a_corrupt_copy_falls_back_to_the_csv(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    path = tmp_path / "telemetry.csv"
+    _write(path, [_rec(i, yaw=0.01 * i) for i in range(50)])
+    good = load_series(path)
+    write_copy(path)
+    blob = (tmp_path / "series.arrow").read_bytes()
+    yaw = np.ascontiguousarray(good.values["yaw_rad"]).tobytes()
+    at = blob.index(yaw)  # the yaw column's bytes in the file
+    flipped = blob[:at + 81] + bytes([blob[at + 81] ^ 0x10]) + blob[at + 82:]
+    cases = {"checksum": flipped, "unreadable": blob[: len(blob) // 2], "unreadable ": b"x" * 200,
+             " unreadable": b""}  # a flipped bit in the rows, truncated, not Arrow, empty
+    for k, (case, data) in enumerate(cases.items(), start=1):
+        (tmp_path / "series.arrow").write_bytes(data)
+        with pytest.raises(CopyError, match=case.strip()):
+            read_copy(path)
+        cache = SeriesCache()
+        with caplog.at_level(logging.WARNING):
+            s = cache.get(path)
+        _same(good, s)
+        assert cache.loads["copy_errors"] == 1 and cache.loads["full"] == 1, case
+        assert "series.arrow" in caplog.text and len(caplog.records) >= k, case
+    (tmp_path / "series.arrow").write_bytes(blob)
+    assert read_copy(path) is not None, "the intact copy itself reads"
