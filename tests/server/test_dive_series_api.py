@@ -90,11 +90,12 @@ def test_listing_the_dives_starts_reading_the_newest(dive: dict[str, Any]) -> No
                          routers=[router])
         with TestClient(app, base_url="http://127.0.0.1") as client:
             cache = router.dive_reads.cache  # type: ignore[attr-defined]
-            assert cache.loads["full"] == 0
+            assert cache.loads["copy"] == cache.loads["full"] == 0
             assert client.get("/api/dives").json()[0]["dive"] == rec.dive
-            wait_for(lambda: cache.loads["full"] == 1, 20.0, "the newest dive read in the background")
+            wait_for(lambda: cache.loads["copy"] == 1, 20.0, "the newest dive read in the background")
             client.get(f"/api/dives/{rec.dive}/series", params={"buckets": 10})
-            assert cache.loads == {"full": 1, "appended": 0, "cached": 1}, "the open finds it in memory"
+            assert cache.loads == {"full": 0, "appended": 0, "cached": 1, "copy": 1, "copy_stale": 0,
+                                   "copy_errors": 0}, "the open finds it in memory, read from its series.arrow"
 
 
 @pytest.mark.parametrize(("path", "params", "field"), [
