@@ -22,6 +22,11 @@ holding one weights change, and its catalog row. Then:
   ``click_to_draw_ms_via_list``: the operator's path on a fresh service: the dive list (whose answer starts
   reading the newest dive in the background), 1.5 s to read it, a click on the dive, until its plots are
   painted. Target (issue 16): 1 s.
+* **the columnar copy**: the dive's ``series.arrow`` written as the recorder writes it when a dive closes
+  (``copy_write_s``, ``copy_mb``), read back memory-mapped from a cold disk and warm (``copy_load_*_s``;
+  ``copy_load_speedup`` = the CSV's warm load / the copy's), then the direct link on a fresh service again with
+  the copy present (``first_draw_*_disk_copy``: CSV and copy out of the page cache, ``*_recent_copy``: in it).
+  ``first_read_<phase>`` says what the service read the dive from (``copy`` or ``csv``).
 
 Run: ``.venv/bin/python bench/dive_view.py [--rows 216000]``; the last line is one JSON object (``loadavg``
 included). :func:`measure` returns the same dict (for ``bench/replay.py``).
@@ -47,7 +52,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from server.records.dive_series import SIGNALS, SeriesCache, load_series  # noqa: E402
+from server.records.dive_series import SIGNALS, SeriesCache, copy_path, load_series, read_copy, write_copy  # noqa: E402
 from server.records.telemetry_csv import TelemetryCsvWriter, flatten  # noqa: E402
 
 DIVE = "bench-20261215T000000Z-001"
@@ -152,7 +157,7 @@ class _Server:
         self.thread.join(10)
 
 
-def _service(data: Path) -> tuple[Any, Any]:
+def _service(data: Path) -> tuple[Any, Any, SeriesCache]:
     from server.bus import ZenohOptions, open_session
     from server.records.archive import DiveArchive
     from server.records.catalog import Catalog
@@ -164,9 +169,10 @@ def _service(data: Path) -> tuple[Any, Any]:
     session = open_session(ZenohOptions(listen=()))
     catalog = Catalog(data / "catalog.sqlite")
     history = ChangeHistory(catalog)
+    router = router_for(DiveArchive(data, catalog), history)
     app = create_app(Settings(token="bench-dive-view-token"), session, history,  # type: ignore[arg-type]
-                     routers=[router_for(DiveArchive(data, catalog), history)])
-    return app, session
+                     routers=[router])
+    return app, session, router.dive_reads.cache  # type: ignore[attr-defined]
 
 
 def _free_port() -> int:
@@ -274,14 +280,21 @@ def measure(rows: int = 216_000, repeats: int = 5, browser: bool = True) -> dict
         out["load_speedup"] = round(out["baseline_csv_module_s"] / out["load_warm_s"], 1)
         del series, cache
         # A fresh service for each: its first read of the dive is in the figures. "disk": the CSV out of the page
-        # cache (a dive of last week); "recent": in it (a dive just recorded, the usual look after a dive).
-        phases = [("api", True), ("disk", True), ("recent", False), ("list", False)]
+        # cache (a dive of last week); "recent": in it (a dive just recorded, the usual look after a dive). Then
+        # the same with the dive's columnar copy (series.arrow, as the recorder writes it when a dive closes).
+        phases = [("api", True), ("disk", True), ("recent", False), ("list", False), ("copy", None),
+                  ("disk_copy", True), ("recent_copy", False)]
         for phase, drop in phases:
+            if phase == "copy":
+                out.update(_copy_figures(path, out["load_warm_s"]))
+                continue
             if phase != "api" and not (browser and Path(CHROMIUM).exists()):
                 continue
             if drop:
                 _drop_page_cache(path)
-            app, session = _service(data)
+                if copy_path(path).exists():
+                    _drop_page_cache(copy_path(path))
+            app, session, reads = _service(data)
             port = _free_port()
             try:
                 with _Server(app, port):
@@ -292,10 +305,30 @@ def measure(rows: int = 216_000, repeats: int = 5, browser: bool = True) -> dict
                         out.update({f"{k}_via_list": v for k, v in _first_draw(url, via_list=True).items()})
                     else:
                         out.update({f"{k}_{phase}": v for k, v in _first_draw(url).items()})
+                        out[f"first_read_{phase}"] = "copy" if reads.loads["copy"] else "csv"
             finally:
                 session.close()
     out["target_first_draw_ms"] = 1000
     out["loadavg_end"] = list(os.getloadavg())
+    return out
+
+
+def _copy_figures(path: Path, csv_warm_s: float) -> dict[str, Any]:
+    """Write the dive's ``series.arrow`` (what the recorder does when the dive closes) and time its reads."""
+    out: dict[str, Any] = {}
+    t0 = time.perf_counter()
+    write_copy(path)
+    out["copy_write_s"] = round(time.perf_counter() - t0, 3)
+    out["copy_mb"] = round(copy_path(path).stat().st_size / 1e6, 1)
+    _drop_page_cache(copy_path(path))
+    t0 = time.perf_counter()
+    copy = read_copy(path)
+    out["copy_load_cold_s"] = round(time.perf_counter() - t0, 3)
+    assert copy is not None and copy.rows == load_series(path).rows
+    t0 = time.perf_counter()
+    read_copy(path)
+    out["copy_load_warm_s"] = round(time.perf_counter() - t0, 3)
+    out["copy_load_speedup"] = round(csv_warm_s / out["copy_load_warm_s"], 1)
     return out
 
 
