@@ -15,7 +15,13 @@ is written into a temporary data folder with the recorder's own ``DiveFiles``, s
 Baseline of the same run: the machine's wake-up latency (``Event.wait(0.01)`` overshoot, p99), which bounds what
 any schedule here can hold. ``/proc/loadavg`` is recorded before and after.
 
-Run: ``.venv/bin/python bench/replay.py [--rows 216000] [--seeks 200]``; the last line is one JSON object.
+Then the dive view's figures of the same length of dive (``bench/dive_view.py``'s :func:`measure`, after the
+replay is done: series load, ``/series`` and ``/at``, the first draw in Chromium with and without the dive's
+columnar copy), each key prefixed ``view_`` (``view_first_draw_cold_ms_disk_copy``: a direct link to a dive the
+service has not read, from a cold disk; target 1,000 ms). ``--no-browser`` leaves that part out.
+
+Run: ``.venv/bin/python bench/replay.py [--rows 216000] [--seeks 200] [--no-browser]``; the last line is one flat
+JSON object.
 """
 from __future__ import annotations
 
@@ -186,6 +192,7 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rows", type=int, default=216_000, help="records of the dive (default 6 h at 10 Hz)")
     parser.add_argument("--seeks", type=int, default=200)
+    parser.add_argument("--no-browser", action="store_true", help="leave out the dive view (Chromium) figures")
     args = parser.parse_args()
     load0 = loadavg()
     baseline = wake_overshoot_ms()
@@ -230,8 +237,23 @@ def main() -> int:
           f"({ten['error_pct']:+.2f}%); 300 s at 100x: {hundred['received']}/{hundred['expected']} received, "
           f"{hundred['skipped']} skipped, {hundred['duration_s']:.3f} s ({hundred['error_pct']:+.2f}%); "
           f"load {summary['loadavg_start']}", file=sys.stderr)
+    if not args.no_browser:
+        summary.update(dive_view(args.rows))
     print(json.dumps(summary))
     return 0
+
+
+def dive_view(rows: int) -> dict[str, Any]:
+    """``bench/dive_view.py``'s figures for a dive of ``rows`` records, keys prefixed ``view_`` (lists as text:
+    the summary stays one flat object)."""
+    from bench.dive_view import measure
+
+    view = measure(rows)
+    print(f"dive view: first draw, direct link, cold disk: {view.get('first_draw_cold_ms_disk')} ms from the CSV, "
+          f"{view.get('first_draw_cold_ms_disk_copy')} ms with series.arrow (target "
+          f"{view['target_first_draw_ms']} ms)", file=sys.stderr)
+    return {f"view_{k}": " ".join(f"{x:.2f}" for x in v) if isinstance(v, list) else v
+            for k, v in view.items() if k != "bench"}
 
 
 if __name__ == "__main__":
