@@ -53,7 +53,9 @@ class SeriesCopier:
             self._start()
 
     def stop(self, timeout_s: float = 60.0) -> None:
-        """Finish the copies of the dives closed so far (the backlog waits for the next start) and stop."""
+        """Finish the copies of the dives closed so far (the backlog waits for the next start) and stop; after
+        ``timeout_s`` the thread is left to the process's exit (a half-written copy is a temporary file, removed
+        and written again at the next start)."""
         with self._cond:
             self._stopping = True
             self._cond.notify_all()
