@@ -89,7 +89,8 @@ class _DiveReads:
 
     def warm(self, dive: str) -> None:
         """Read ``dive`` into the cache in a background thread (one at a time): the dive a list's reader is
-        likely to open next (the newest) is then in memory when they do (a 6-hour CSV parses in 0.4-1 s)."""
+        likely to open next (the newest) is then in memory when they do (a 6-hour CSV parses in 0.4-2 s, a
+        closed dive's series.arrow reads in about 50 ms)."""
         if not self._warming.acquire(blocking=False):
             return
 
