@@ -8,7 +8,10 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["nearest_equivalent", "unwrap_next", "wrap_pi"]
+import numpy as np
+import numpy.typing as npt
+
+__all__ = ["nearest_equivalent", "unwrap_next", "wrap_pi", "wrap_pi_array"]
 
 _TAU = 2.0 * math.pi
 
@@ -33,6 +36,21 @@ def wrap_pi(angle_rad: float) -> float:
     if r <= -math.pi:
         return math.pi
     return r
+
+
+def wrap_pi_array(angle_rad: npt.ArrayLike) -> npt.NDArray[np.float64]:
+    """:func:`wrap_pi` of every element (a new array), equal to it bit for bit.
+
+    ``fmod`` is exact, and so is the one correction into [-π, π] (a subtraction within a factor of two,
+    Sterbenz); -π maps to +π, non-finite elements are returned unchanged.
+    """
+    a = np.asarray(angle_rad, dtype=np.float64)
+    with np.errstate(invalid="ignore"):
+        r = np.fmod(a, _TAU)
+    r = np.where(r > math.pi, r - _TAU, r)
+    r = np.where(r < -math.pi, r + _TAU, r)
+    r = np.where(r <= -math.pi, math.pi, r)
+    return np.where(np.isfinite(a), r, a)
 
 
 def nearest_equivalent(target_rad: float, current_rad: float) -> float:

@@ -296,6 +296,13 @@ class Autopilot:
         """Current estimate θ̂ = [-a, b]."""
         return tuple(self._est.theta.tolist())
 
+    @property
+    def past(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """The history the next step regresses on, Ψ of Eq. (26): ``([y(k) … y(k-n+1)], [u(k) … u(k-n+1)])``
+        after step k (unwrapped yaw, rad; commands, m; newest first)."""
+        h = self._hist
+        return tuple(h.y_past.tolist()), tuple(h.u_past.tolist())
+
     # ------------------------------------------------------------------ setters (apply at the next step)
     def set_weights(self, w1: float, w2: float) -> None:
         """Set ``w1``, ``w2`` (ValueError on negative, non-finite or both zero)."""

@@ -46,7 +46,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy.linalg import blas
 
-from control.mpc_solvers import FEAS_TOL_MM, OSQP_SETTINGS, DaqpBackend, OsqpBackend, QpShape
+from control.mpc_solvers import FEAS_TOL_MM, OSQP_SETTINGS, DaqpBackend, OsqpBackend, QpShape, SolveResult
 from control.qp import active_set
 
 _dgemm = blas.dgemm
@@ -463,6 +463,16 @@ class Mpc:
     def unconstrained(self) -> FloatArray:
         """Eq. (43): ``x* = -H⁻¹ f`` at the last ``build`` (raises LinAlgError if H is singular)."""
         return -np.linalg.solve(self.H, self.f)
+
+    def scaled_qp(self) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """``(H, f, lo, hi)`` of the last ``build`` exactly as the backend receives them (solver units: x in
+        mm, cost divided by trace(H)/m), copies; ``control.mpc_law`` derives its constant law from them."""
+        return self._Hs.copy(order="K"), self._fs.copy(), self._los.copy(), self._his.copy()
+
+    def solve_scaled(self, H: FloatArray, f: FloatArray, lo: FloatArray, hi: FloatArray) -> SolveResult:
+        """One solve of this MPC's own backend (warm-started from its last answer) on a QP in solver units
+        (``H`` symmetric, Fortran-ordered, as ``scaled_qp`` gives it); the backend's ``SolveResult``."""
+        return self._backend.solve(H, f, lo, hi)
 
     # ------------------------------------------------------------------ solve
     def solve(self, theta: FloatArray, y_now_rad: float, y_past_rad: FloatArray, u_past_m: FloatArray,

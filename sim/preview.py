@@ -42,15 +42,17 @@ from typing import Literal
 
 import numpy as np
 
-from control.angles import nearest_equivalent, unwrap_next, wrap_pi
+from control.angles import nearest_equivalent, unwrap_next, wrap_pi, wrap_pi_array
 from control.autopilot import Autopilot, AutopilotConfig
 from control.energy import inner_mass_work_j
-from control.mpc import MpcWeights
+from control.mpc import Mpc, MpcWeights
+from control.mpc_law import FrozenLaw
 from sim.environment import Environment
 from sim.linearize import trim
 from sim.metrics import rms, settle_time_s
 from sim.params import FloatArray, GliderParams
 from sim.plant import SimulatedGlider
+from sim.preview_kernel import DECLINE, DONE, arx_loop
 
 __all__ = ["PRIME_STEPS", "Candidate", "Figures", "Prediction", "PreviewStart", "SixDofStart", "figures",
            "preview", "preview_many", "sixdof_state"]
@@ -166,9 +168,9 @@ def _window(start: PreviewStart) -> tuple[list[float], tuple[float, ...], tuple[
     return out, yaws, us
 
 
-def _primed_pilot(config: AutopilotConfig, start: PreviewStart, cand: Candidate, ref: float
-                  ) -> tuple[Autopilot, bool]:
-    """An autopilot with θ̂ frozen, its past replayed (manual mode), then switched to ``cand`` in auto."""
+def _prime(config: AutopilotConfig, start: PreviewStart) -> tuple[Autopilot, bool]:
+    """An autopilot with θ̂ frozen and its past replayed (manual mode); True if its last command is the
+    record's."""
     cfg = dataclasses.replace(config, order=start.order, theta0=tuple(start.theta), adapting=False,
                               mode="manual", weights=start.weights)
     pilot = Autopilot(cfg, ref_yaw_rad=start.ref_yaw_rad)
@@ -177,7 +179,13 @@ def _primed_pilot(config: AutopilotConfig, start: PreviewStart, cand: Candidate,
     for y, u in zip(yaws, us, strict=True):
         pilot.set_manual(min(max(u, -u_lim), u_lim))
         pilot.step(y)
-    primed = abs(pilot.u_m - start.u_m[-1]) <= 1e-12
+    return pilot, abs(pilot.u_m - start.u_m[-1]) <= 1e-12
+
+
+def _primed_pilot(config: AutopilotConfig, start: PreviewStart, cand: Candidate, ref: float
+                  ) -> tuple[Autopilot, bool]:
+    """:func:`_prime`, then switched to ``cand`` in auto."""
+    pilot, primed = _prime(config, start)
     pilot.set_weights(cand.w1, cand.w2)
     pilot.set_reference(ref)
     pilot.set_mode("auto")
@@ -187,7 +195,7 @@ def _primed_pilot(config: AutopilotConfig, start: PreviewStart, cand: Candidate,
 def preview(config: AutopilotConfig, start: PreviewStart, cand: Candidate, span_s: float, *,
             plant: Plant = "arx", sixdof: SixDofStart | None = None, params: GliderParams | None = None,
             transient_s: float = 30.0, settle_tol_rad: float = math.radians(1.0),
-            state0: FloatArray | None = None) -> Prediction:
+            state0: FloatArray | None = None, fast: bool = True) -> Prediction:
     """Simulate the closed loop for one candidate over ``span_s`` (s) from ``start``.
 
     Parameters
@@ -211,6 +219,9 @@ def preview(config: AutopilotConfig, start: PreviewStart, cand: Candidate, span_
         Start of the "after the transient" RMS, s; the settling band, rad.
     state0 : (12,) array, optional
         The six-DOF start, if already solved (:func:`sixdof_state`); solved here otherwise.
+    fast : bool
+        The frozen-law fast path (module docstring, *Fast path*); False steps ``Autopilot.step`` itself (the
+        reference the fast path is tested against).
 
     Raises
     ------
@@ -219,6 +230,40 @@ def preview(config: AutopilotConfig, start: PreviewStart, cand: Candidate, span_
     sim.integrate.NonFiniteStateError
         If the six-DOF run diverged.
     """
+    return _preview(config, start, cand, span_s, _Primer(config, start), plant=plant, sixdof=sixdof,
+                    params=params, transient_s=transient_s, settle_tol_rad=settle_tol_rad, state0=state0,
+                    fast=fast)
+
+
+class _Primer:
+    """What every candidate of one start shares: the priming (it does not depend on them) and one MPC for the
+    fast path (its weights are set per candidate; its backend's warm start carries over, which changes no
+    exact answer)."""
+
+    def __init__(self, config: AutopilotConfig, start: PreviewStart) -> None:
+        self._config, self._start = config, start
+        self._done: tuple[tuple[float, ...], tuple[float, ...], bool] | None = None
+        self._mpc: Mpc | None = None
+
+    def past(self) -> tuple[tuple[float, ...], tuple[float, ...], bool]:
+        """The primed autopilot's Ψ (``Autopilot.past``) and whether its last command is the record's."""
+        if self._done is None:
+            pilot, primed = _prime(self._config, self._start)
+            self._done = (*pilot.past, primed)
+        return self._done
+
+    def mpc(self, cand: Candidate) -> Mpc:
+        """The shared MPC (the configuration's structure, the start's order) with ``cand``'s weights."""
+        if self._mpc is None:
+            self._mpc = Mpc(self._start.order, self._config.mpc_settings())
+        self._mpc.weights = MpcWeights(cand.w1, cand.w2)
+        return self._mpc
+
+
+def _preview(config: AutopilotConfig, start: PreviewStart, cand: Candidate, span_s: float, primer: _Primer, *,
+             plant: Plant = "arx", sixdof: SixDofStart | None = None, params: GliderParams | None = None,
+             transient_s: float = 30.0, settle_tol_rad: float = math.radians(1.0),
+             state0: FloatArray | None = None, fast: bool = True) -> Prediction:
     if not (math.isfinite(span_s) and span_s > 0.0):
         raise ValueError(f"span_s must be finite and > 0, got {span_s!r}")
     if plant not in ("arx", "sixdof"):
@@ -228,12 +273,19 @@ def preview(config: AutopilotConfig, start: PreviewStart, cand: Candidate, span_
     dt = config.dt_s
     steps = max(1, round(span_s / dt))
     ref = wrap_pi(start.ref_yaw_rad if cand.ref_yaw_rad is None else cand.ref_yaw_rad)
-    pilot, primed = _primed_pilot(config, start, cand, ref)
     yaw_hist = _window(start)[0]
+    run = None
     if plant == "arx":
-        yaw, u, solved = _run_arx(pilot, start, yaw_hist, steps)
+        if fast:
+            y_past, u_past, primed = primer.past()
+            run = _run_arx_fast(primer.mpc(cand), start, ref, yaw_hist, steps, y_past, u_past)
+        if run is None:   # not asked for, or declined: the autopilot itself
+            pilot, primed = _primed_pilot(config, start, cand, ref)
+            run = _run_arx(pilot, start, yaw_hist, steps)
+        yaw, u, solved = run
     else:
         assert sixdof is not None
+        pilot, primed = _primed_pilot(config, start, cand, ref)
         p = params or GliderParams()
         s0 = sixdof_state(sixdof, start, p) if state0 is None else state0
         yaw, u = _run_sixdof(pilot, start, sixdof, p, s0, steps, dt)
@@ -254,12 +306,14 @@ def preview_many(config: AutopilotConfig, start: PreviewStart, candidates: Seque
         kwargs["state0"] = sixdof_state(kwargs["sixdof"], start,  # type: ignore[arg-type]
                                         params if isinstance(params, GliderParams) else GliderParams())
     done: dict[tuple[float, float | None], Prediction] = {}
+    primer = _Primer(config, start)
     out = []
     for c in candidates:
         key = (math.inf if c.w1 == 0.0 else float(f"{c.w2 / c.w1:.12g}"), c.ref_yaw_rad)
         first = done.get(key)
         if first is None:
-            out.append(done.setdefault(key, preview(config, start, c, span_s, **kwargs)))  # type: ignore[arg-type]
+            out.append(done.setdefault(key, _preview(config, start, c, span_s, primer,
+                                                          **kwargs)))  # type: ignore[arg-type]
         else:   # the same loop (module docstring): shared, nothing solved for it
             out.append(dataclasses.replace(first, candidate=c, steps_solved=0))
     return out
@@ -279,9 +333,7 @@ def _run_arx(pilot: Autopilot, start: PreviewStart, yaw_hist: list[float], steps
     n = start.order
     th = start.theta
     a_neg, b = th[:n], th[n:]
-    # Ψ(k+1) = [y(k) … y(k-n+1), u(k) … u(k-n+1)]; a short record is padded with its oldest value (rest).
-    yp = list(reversed(yaw_hist[-n:])) + [yaw_hist[0]] * max(0, n - len(yaw_hist))
-    up = list(reversed(start.u_m[-n:])) + [start.u_m[0]] * max(0, n - len(start.u_m))
+    yp, up = _plant_past(start, yaw_hist)
     yaw, u = np.empty(steps), np.empty(steps)
     calm = 0
     for i in range(steps):
@@ -295,6 +347,48 @@ def _run_arx(pilot: Autopilot, start: PreviewStart, yaw_hist: list[float], steps
             yaw[i + 1:], u[i + 1:] = y, ui
             return yaw, u, i + 1
     return yaw, u, steps
+
+
+def _plant_past(start: PreviewStart, yaw_hist: list[float]) -> tuple[list[float], list[float]]:
+    """Ψ(k+1) = [y(k) … y(k-n+1), u(k) … u(k-n+1)] of the ARX plant; a short record is padded with its oldest
+    value (rest)."""
+    n = start.order
+    yp = list(reversed(yaw_hist[-n:])) + [yaw_hist[0]] * max(0, n - len(yaw_hist))
+    up = list(reversed(start.u_m[-n:])) + [start.u_m[0]] * max(0, n - len(start.u_m))
+    return yp, up
+
+
+def _run_arx_fast(mpc: Mpc, start: PreviewStart, ref: float, yaw_hist: list[float], steps: int,
+                  y_past: tuple[float, ...], u_past: tuple[float, ...]
+                  ) -> tuple[FloatArray, FloatArray, int] | None:
+    """:func:`_run_arx` by the frozen law of ``mpc`` (module docstring, *Fast path*); None where it declines."""
+    n = start.order
+    try:
+        law = FrozenLaw(mpc, np.asarray(start.theta, dtype=np.float64))
+    except (np.linalg.LinAlgError, ValueError):
+        return None
+    yp, up = _plant_past(start, yaw_hist)
+    py, pu = np.array(yp), np.array(up)
+    ay, au = np.array(y_past), np.array(u_past)
+    s = np.zeros(2 * n)
+    qp_f, qp_lo, qp_hi = np.empty(law.H.shape[0]), np.empty(law.lo0.size), np.empty(law.lo0.size)
+    yaw, u = np.empty(steps), np.empty(steps)
+    calm = np.zeros(1, dtype=np.int64)
+    theta = np.asarray(start.theta, dtype=np.float64)
+    i, pending = 0, math.nan
+    while True:
+        code, i = arx_loop(theta, law.u_row, law.cert, law.lo0, law.hi0, law.F, law.shift, law.tol, law.u_max_m,
+                           law.du_max_m, wrap_pi(ref), FIX_TOL_RAD, FIX_TOL_M, py, pu, ay, au, s, qp_f, qp_lo,
+                           qp_hi, yaw, u, calm, i, pending)
+        if code == DONE:
+            return yaw, u, i
+        if code == DECLINE:
+            return None
+        u_prev = float(s[n])
+        uq = law.solve_qp(qp_f, qp_lo, qp_hi, u_prev)   # a bound binds: the QP, by the MPC's own backend
+        if uq is None:
+            return None
+        pending = law.clip(uq, u_prev)
 
 
 def _run_sixdof(pilot: Autopilot, start: PreviewStart, s6: SixDofStart, params: GliderParams, state0: FloatArray,
@@ -322,7 +416,7 @@ def figures(t_s: FloatArray, yaw_rad: FloatArray, u_m: FloatArray, ref_yaw_rad: 
     ``yaw_rad`` unwrapped, ``ref_yaw_rad`` the reference as tracked (near ``yaw0_rad``); ``t_s`` from the
     start (s). The energy (Eqs. 44-46) is that of ``[u0, u(1), …]``; the limits are ``config``'s.
     """
-    err = np.array([wrap_pi(float(v)) for v in yaw_rad - ref_yaw_rad])
+    err = wrap_pi_array(yaw_rad - ref_yaw_rad)
     e0 = wrap_pi(yaw0_rad - ref_yaw_rad)
     after = t_s >= min(transient_s, 0.5 * float(t_s[-1]))
     sign = -1.0 if e0 > 0 else 1.0   # the step's direction: past the reference means err of the other sign

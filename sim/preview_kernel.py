@@ -1,0 +1,118 @@
+"""Compiled (numba) closed loop of a preview on the identified model: Eq. (23) with θ̂ and the frozen MPC law.
+
+One step of :func:`arx_loop` is what ``sim.preview`` does with ``Autopilot.step`` on the ARX plant, in auto
+mode with θ̂ frozen (``adapting=False``, so the estimator only predicts and nothing it computes reaches the
+command):
+
+1. the plant, Eq. (23): ``y(k) = Σ θ_j y(k-j) + Σ θ_{n+j} u(k-j)`` on the plant's own past;
+2. the autopilot's unwrap (``control.angles.unwrap_next``: ``y + wrap(y - y_prev)``, exact while the step is
+   below π; a larger one, or a non-finite output, ends the kernel's run: the caller declines);
+3. the reference rule (``control.angles.nearest_equivalent``);
+4. the MPC (``control.mpc_law.FrozenLaw``): Eq. (43)'s optimum ``u_row · s`` if it passes the feasibility
+   certificate ``lo0 - tol <= cert · s <= hi0 + tol``, else the kernel returns for the QP (the caller solves it
+   with the MPC's own backend and resumes with the command); then ``Mpc.solve``'s last guard (the clip into
+   Eqs. 33-34);
+5. the fixed-point rule of ``sim.preview`` (the last n + 1 outputs and inputs constant: the rest is held).
+
+The wrap is written out (numba has no ``math.remainder``): ``d - 2π rint(d / 2π)`` is the IEEE remainder for
+|d| < 4π (Sterbenz), which is all a preview meets; -π maps to π as in ``wrap_pi``.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from sim.params import FloatArray
+
+__all__ = ["DECLINE", "DONE", "NEEDS_QP", "arx_loop"]
+
+DONE, NEEDS_QP, DECLINE = 0, 1, 2
+_TAU = 2.0 * math.pi
+
+
+@njit(cache=True, nogil=True)
+def _wrap(d: float) -> float:
+    r = d - _TAU * np.rint(d / _TAU)
+    return math.pi if r <= -math.pi else r
+
+
+@njit(cache=True, nogil=True)
+def _qp_data(F: FloatArray, shift: FloatArray, lo0: FloatArray, hi0: FloatArray, s: FloatArray, u_prev: float,
+             qp_f: FloatArray, qp_lo: FloatArray, qp_hi: FloatArray) -> None:
+    """The QP of ``FrozenLaw.qp_command`` at ``s``: ``f = F s``, the bounds shifted by u(k-1)."""
+    for r in range(F.shape[0]):
+        v = 0.0
+        for j in range(F.shape[1]):
+            v += F[r, j] * s[j]
+        qp_f[r] = v
+    for r in range(lo0.size):
+        qp_lo[r] = lo0[r] + shift[r] * u_prev
+        qp_hi[r] = hi0[r] + shift[r] * u_prev
+
+
+@njit(cache=True, nogil=True)
+def arx_loop(theta: FloatArray, u_row: FloatArray, cert: FloatArray, lo0: FloatArray, hi0: FloatArray,
+             F: FloatArray, shift: FloatArray, tol: float, u_max: float, du_max: float, ref: float,
+             fix_tol_y: float, fix_tol_u: float, py: FloatArray, pu: FloatArray, ay: FloatArray, au: FloatArray,
+             s: FloatArray, qp_f: FloatArray, qp_lo: FloatArray, qp_hi: FloatArray, yaw: FloatArray,
+             u_out: FloatArray, calm: np.ndarray, i0: int, pending_u: float) -> tuple[int, int]:
+    """Run the closed loop from step ``i0`` until the span ends, the fixed point, or a step that needs the QP.
+
+    ``py``, ``pu``: the plant's past outputs and inputs (newest first); ``ay``, ``au``: the autopilot's
+    (unwrapped yaw, its own commands); ``s``: the law's state of the current step (filled here); ``calm[0]``:
+    the fixed-point counter; all updated in place. With a finite ``pending_u`` step ``i0`` is finished with it
+    (the QP's command for the state left in ``s`` and ``yaw[i0]``).
+
+    Returns ``(DONE, steps computed)``, ``(NEEDS_QP, i)`` (``s`` and ``yaw[i]`` set, the QP's data in solver
+    units in ``qp_f = F s``, ``qp_lo``, ``qp_hi``, nothing pushed) or ``(DECLINE, i)``.
+    """
+    n = py.size
+    steps = yaw.size
+    for i in range(i0, steps):
+        if i == i0 and math.isfinite(pending_u):
+            y, u = yaw[i], pending_u
+            yu = s[0]
+        else:
+            y = 0.0
+            for j in range(n):
+                y += theta[j] * py[j] + theta[n + j] * pu[j]
+            if not math.isfinite(y) or abs(y - ay[0]) >= math.pi:
+                return DECLINE, i
+            yu = ay[0] + (y - ay[0])
+            s[0] = yu
+            for j in range(n - 1):
+                s[1 + j] = ay[j]
+                s[n + j] = au[j]
+            s[2 * n - 1] = yu + _wrap(ref - yu)
+            yaw[i] = y
+            for r in range(cert.shape[0]):
+                v = 0.0
+                for j in range(2 * n):
+                    v += cert[r, j] * s[j]
+                if v < lo0[r] - tol or v > hi0[r] + tol:
+                    _qp_data(F, shift, lo0, hi0, s, au[0], qp_f, qp_lo, qp_hi)
+                    return NEEDS_QP, i
+            u = 0.0
+            for j in range(2 * n):
+                u += u_row[j] * s[j]
+            if not math.isfinite(u):
+                return DECLINE, i
+            lo_u = max(-u_max, au[0] - du_max)
+            hi_u = min(u_max, au[0] + du_max)
+            if not (lo_u <= u <= hi_u):
+                u = min(max(u, lo_u), hi_u)
+        if abs(y - py[0]) <= fix_tol_y and abs(u - pu[0]) <= fix_tol_u:
+            calm[0] += 1
+        else:
+            calm[0] = 0
+        for j in range(n - 1, 0, -1):
+            py[j], pu[j], ay[j], au[j] = py[j - 1], pu[j - 1], ay[j - 1], au[j - 1]
+        py[0], pu[0], ay[0], au[0] = y, u, yu, u
+        u_out[i] = u
+        if calm[0] > n and i + 1 < steps:     # the last n + 1 steps constant: the loop repeats itself
+            for k in range(i + 1, steps):
+                yaw[k], u_out[k] = y, u
+            return DONE, i + 1
+    return DONE, steps
