@@ -469,6 +469,15 @@ class Mpc:
         mm, cost divided by trace(H)/m), copies; ``control.mpc_law`` derives its constant law from them."""
         return self._Hs.copy(order="K"), self._fs.copy(), self._los.copy(), self._his.copy()
 
+    def linear_term(self) -> tuple[FloatArray, FloatArray]:
+        """Eq. (41) of the last ``build`` as a map, ``f = Q (Y(x=0) - R) + d u(k-1)`` in ``scaled_qp``'s units
+        (``Y(x=0)`` is ``outputs(0)``): ``(Q, d)``, new arrays."""
+        k = self._m / self._tr if self._tr > 0.0 else math.nan
+        Q = (self._wy2n * k / X_SCALE_M) * self._Gx.T
+        if self._terminal:
+            Q[:, -1] += (self._wy2n * self.settings.terminal_weight ** 2 * k / X_SCALE_M) * self._Gx[-1]
+        return np.array(Q), (self._wd2n * k / X_SCALE_M) * self._Dtd0
+
     def solve_scaled(self, H: FloatArray, f: FloatArray, lo: FloatArray, hi: FloatArray) -> SolveResult:
         """One solve of this MPC's own backend (warm-started from its last answer) on a QP in solver units
         (``H`` symmetric, Fortran-ordered, as ``scaled_qp`` gives it); the backend's ``SolveResult``."""

@@ -4,20 +4,28 @@ At step k the MPC's data are θ̂(k), the weights and the state ``s(k) = [y(k) �
 (unwrapped yaw, commands, the reference as tracked). With θ̂ and the weights constant (a what-if preview,
 ``sim.preview``):
 
-* G and Y_free of Eq. (29) come from θ̂ alone and from s linearly, so the Hessian of Eq. (40) is constant and
-  its linear term (Eq. 41) is ``f = F s``; the bounds of Eqs. (33)-(34) shift with ``u(k-1) = s[n]`` only;
-* Eq. (43)'s unconstrained optimum is then ``x* = -H⁻¹ F s = L s``, one constant matrix, and the command its
-  first planned input, ``u(k) = u_row · s``;
+* G of Eq. (29) and the Hessian H of Eq. (40) depend on θ̂ alone: constant;
+* the linear term of Eq. (41) is ``f = Q c_y + d u(k-1)`` (Q = w_y² Gᵀ, d = w_Δu² FᵀF₀, ``Mpc.linear_term``)
+  with the tracking error ``c_y = Y(x=0) - r`` (Eq. 35's -E₀): ``Y(x=0)`` is Eq. (29) run over the horizon
+  with the decision at zero, i.e. the planned inputs held at ``s₀ u(k-1)`` (u(k-1) with move blocking, 0
+  without), a recursion of 2n multiply-adds per step of the horizon; the bounds of Eqs. (33)-(34) shift with
+  ``u(k-1) = s[n]`` only;
+* Eq. (43)'s unconstrained optimum is then ``x* = K c_y + k_d u(k-1)`` with ``K = -H⁻¹Q``, ``k_d = -H⁻¹d``,
+  and the command its first planned input;
 * ``x*`` is *the* QP optimum whenever it satisfies every bound: the QP is strictly convex and its unconstrained
   minimizer is feasible. The test is the feasibility certificate of the OSQP backend
   (``control.mpc_solvers``): violations up to ``FEAS_TOL_MM`` (1e-13 m) count as feasible;
-* otherwise the QP ``(H, F s, lo(s), hi(s))`` goes to the MPC's own backend (DAQP by default, exact,
-  warm-started), as ``Mpc.solve`` would send it.
+* otherwise the QP ``(H, f, lo, hi)`` goes to the MPC's own backend (DAQP by default, exact, warm-started),
+  as ``Mpc.solve`` would send it.
 
-``H``, ``F`` and the bounds are not re-derived here: they are read from ``Mpc.build`` itself (one build at
-s = 0 and one per unit vector of s, ``Mpc.scaled_qp``), so the law is the same equations evaluated in another
-order; it differs from ``Mpc.solve`` by round-off (tests/control/test_mpc_law.py; the closed loop over a turn
-with saturation: tests/sim/test_preview.py::test_fast_preview_is_the_autopilot_loop).
+Why the recursion and not one matrix over s: ``Y(x=0)`` is linear in s, ``M s``, but at p = 50 on an
+integrating plant M's entries reach 1e4 and cancel (measured: 1e-9 rad of error in ``M s`` against 5e-13 in
+``Mpc.build``'s triangular solve, which is the same recursion); folding r and Q in as well loses seven digits of
+f. ``H``, ``Q``, ``d`` and the bounds are not re-derived here: they are read from ``Mpc.build`` itself (one
+build at s = 0 and one per unit vector of s), and the recursion is checked against ``Mpc.outputs`` at each of
+them; so the law is the same equations evaluated in another order, and differs from ``Mpc.solve`` by round-off
+(tests/control/test_mpc_law.py; the closed loop over a turn with saturation:
+tests/sim/test_preview.py::test_fast_preview_is_the_autopilot_loop).
 """
 from __future__ import annotations
 
@@ -32,6 +40,13 @@ __all__ = ["FrozenLaw"]
 class FrozenLaw:
     """Eqs. (39)-(43) of ``mpc`` for the constant ``theta``, as matrices over the state ``s`` (module docstring).
 
+    Attributes (solver units: x in mm, cost scaled as ``Mpc.scaled_qp``): ``theta``, ``horizon``; ``H``; ``Q``,
+    ``d`` of ``f = Q c_y + d u(k-1)`` (``c_y``: :meth:`tracking_error`); ``lo0``, ``hi0``, ``shift`` of the
+    bounds ``lo0 + shift u(k-1)``; ``cert_c``, ``cert_u`` of ``A x* - shift u(k-1) = cert_c c_y + cert_u
+    u(k-1)``, to lie in ``[lo0 - tol, hi0 + tol]``; ``u_c``, ``u_u`` of Eq. (43)'s command ``u_c · c_y + u_u
+    u(k-1)``; ``z0_row``, ``z0_u`` of the first planned input of any decision, ``z0_row · x + z0_u u(k-1)`` (m;
+    ``z0_u = s₀``, also the factor of u(k-1) that the inputs hold at x = 0).
+
     Parameters
     ----------
     mpc : Mpc
@@ -42,81 +57,94 @@ class FrozenLaw:
     Raises
     ------
     numpy.linalg.LinAlgError
-        If the Hessian is singular (then there is no law to freeze: use ``Mpc.solve``).
+        If the Hessian is singular.
     ValueError
-        If the data are not finite.
+        If θ is not 2n finite numbers or the QP data are not finite (no input effect and w2 = 0: zero Hessian).
     """
 
-    __slots__ = ("F", "H", "cert", "du_max_m", "hi0", "lo0", "mpc", "order", "shift", "tol", "u_max_m", "u_row",
-                 "z0_row", "z0_u")
+    __slots__ = ("H", "Q", "cert_c", "cert_u", "d", "du_max_m", "hi0", "horizon", "lo0", "mpc", "order", "shift",
+                 "theta", "tol", "u_c", "u_max_m", "u_u", "z0_row", "z0_u")
 
     def __init__(self, mpc: Mpc, theta: FloatArray) -> None:
         th = np.asarray(theta, dtype=np.float64)
         n = mpc.order
         if th.shape != (2 * n,) or not np.all(np.isfinite(th)):
             raise ValueError(f"theta must be {2 * n} finite numbers")
-        self.mpc, self.order = mpc, n
+        self.mpc, self.order, self.theta, self.horizon = mpc, n, th, mpc.settings.horizon
         dim = 2 * n
-        H, _, lo0, hi0 = self._build(mpc, th, np.zeros(dim))
+        with np.errstate(all="ignore"):
+            H, _, lo0, hi0 = self._build(mpc, th, np.zeros(dim))
+            Q, d = mpc.linear_term()
+        if not (np.all(np.isfinite(H)) and np.all(np.isfinite(Q)) and np.all(np.isfinite(d))):
+            raise ValueError("non-finite QP data (no input effect and w2 = 0?)")
         m = H.shape[0]
         # the first planned input of a decision x (solver units): z(k) = X_SCALE (S x)[0] + s0[0] u(k-1)
         self.z0_row = np.array([mpc.inputs(np.eye(m)[i])[0] for i in range(m)]) * X_SCALE_M
-        F = np.empty((m, dim))
+        self.z0_u = 0.0
         shift = np.zeros_like(lo0)
-        for j in range(dim):
+        for j in range(dim - 1):                         # the reference enters c_y = Y(x=0) - r only
             e = np.zeros(dim)
             e[j] = 1.0
-            _, F[:, j], lo, hi = self._build(mpc, th, e)
+            _, f, lo, hi = self._build(mpc, th, e)
             if j == n:                                   # u(k-1): the bounds of Eqs. (33)-(34) shift with it
                 shift = lo - lo0
-                if not np.allclose(hi - hi0, shift, rtol=0.0, atol=1e-12 * max(1.0, float(np.max(np.abs(shift))))):
+                if not np.array_equal(hi - hi0, shift):
                     raise AssertionError("the bounds do not shift alike with u(k-1)")
-                self.z0_u = float(mpc.inputs(np.zeros(m))[0])   # s0[0] (0 without blocking)
-        if not (np.all(np.isfinite(H)) and np.all(np.isfinite(F))):
-            raise ValueError("non-finite QP data")
-        L = -np.linalg.solve(H, F)                       # Eq. (43): x*(s) = L s, solver units
-        self.H, self.F, self.lo0, self.hi0, self.shift = H, F, lo0, hi0, shift
-        self.cert = mpc.A_con @ L                        # A x*(s) - shift u(k-1), against [lo0, hi0]
-        self.cert[:, n] -= shift
-        self.u_row = self.z0_row @ L
-        self.u_row[n] += self.z0_u
+                self.z0_u = float(mpc.inputs(np.zeros(m))[0])   # s0 (1 with move blocking, 0 without)
+            y0, cy = mpc.outputs(np.zeros(m)), self.tracking_error(e)
+            if not (_close(cy, y0) and _close(Q @ cy + d * e[n], f)):   # round-off of a unit response (~1e4)
+                raise AssertionError("the law does not reproduce Mpc.build's Y(x=0) and f")
+        K = -np.linalg.solve(H, np.c_[Q, d])             # Eq. (43): x* = K c_y + k_d u(k-1)
+        A = mpc.A_con
+        self.H, self.Q, self.d = H, Q, d
+        self.lo0, self.hi0, self.shift = lo0, hi0, shift
+        self.cert_c, self.cert_u = A @ K[:, :-1], A @ K[:, -1] - shift
+        self.u_c, self.u_u = self.z0_row @ K[:, :-1], float(self.z0_row @ K[:, -1]) + self.z0_u
         self.tol = FEAS_TOL_MM
         self.u_max_m, self.du_max_m = float(mpc.settings.u_max_m), float(mpc.settings.du_max_m)
 
     @staticmethod
     def _build(mpc: Mpc, theta: FloatArray, s: FloatArray) -> tuple[FloatArray, ...]:
         n = mpc.order
-        y_past = np.r_[s[1:n], 0.0]
-        u_past = np.r_[s[n:2 * n - 1], 0.0]
-        mpc.build(theta, float(s[0]), y_past, u_past, float(s[2 * n - 1]))
+        mpc.build(theta, float(s[0]), np.r_[s[1:n], 0.0], np.r_[s[n:2 * n - 1], 0.0], float(s[2 * n - 1]))
         return mpc.scaled_qp()
+
+    def tracking_error(self, s: FloatArray) -> FloatArray:
+        """``c_y = Y(x=0) - r`` (Eq. 35's -E₀) at state ``s``, rad: Eq. (29) over the horizon with the planned
+        inputs held at ``z0_u u(k-1)``."""
+        n, th = self.order, self.theta
+        yh = list(s[:n])                                  # y(k) … y(k-n+1)
+        held = self.z0_u * float(s[n])
+        uh = [held, *s[n:2 * n - 1]]                      # u(k) … u(k-n+1)
+        out = np.empty(self.horizon)
+        for i in range(self.horizon):
+            y = 0.0
+            for j in range(n):
+                y += th[j] * yh[j] + th[n + j] * uh[j]
+            out[i] = y
+            yh = [y, *yh[:-1]]
+            uh = [held, *uh[:-1]]
+        return out - s[2 * n - 1]
 
     def unconstrained_ok(self, s: FloatArray) -> bool:
         """Whether Eq. (43)'s optimum at state ``s`` satisfies every bound (then it is the QP's optimum)."""
-        v = self.cert @ s
+        v = self.cert_c @ self.tracking_error(s) + self.cert_u * s[self.order]
         return bool(np.all(v >= self.lo0 - self.tol) and np.all(v <= self.hi0 + self.tol))
 
     def command(self, s: FloatArray) -> float | None:
         """u(k) at state ``s`` as ``Mpc.solve`` gives it (clipped into the bounds as its last guard); None when
         the backend fails (then ``Mpc.solve`` would try its fallback or hold: use it instead)."""
-        n = self.order
-        u_prev = float(s[n])
-        if self.unconstrained_ok(s):
-            u = float(self.u_row @ s)
-        else:
-            u_opt = self.qp_command(s)
-            if u_opt is None:
-                return None
-            u = u_opt
-        return self.clip(u, u_prev)
-
-    def qp_command(self, s: FloatArray) -> float | None:
-        """The first planned input of the QP at ``s`` solved by the MPC's backend (unclipped), None if it fails."""
         u_prev = float(s[self.order])
-        return self.solve_qp(self.F @ s, self.lo0 + self.shift * u_prev, self.hi0 + self.shift * u_prev, u_prev)
+        if self.unconstrained_ok(s):
+            return self.clip(float(self.u_c @ self.tracking_error(s)) + self.u_u * u_prev, u_prev)
+        cy = self.tracking_error(s)
+        u = self.solve_qp(self.Q @ cy + self.d * u_prev, self.lo0 + self.shift * u_prev,
+                          self.hi0 + self.shift * u_prev, u_prev)
+        return None if u is None else self.clip(u, u_prev)
 
     def solve_qp(self, f: FloatArray, lo: FloatArray, hi: FloatArray, u_prev: float) -> float | None:
-        """:meth:`qp_command` for its data ``f = F s``, ``lo``, ``hi`` (solver units) already formed."""
+        """The first planned input (unclipped) of the QP ``(H, f, lo, hi)`` solved by the MPC's backend; None if
+        it fails."""
         ok, xi, _, _, _ = self.mpc.solve_scaled(self.H, f, lo, hi)
         if not ok or xi is None:
             return None
@@ -127,3 +155,7 @@ class FrozenLaw:
         lo_u = max(-self.u_max_m, u_prev - self.du_max_m)
         hi_u = min(self.u_max_m, u_prev + self.du_max_m)
         return u if lo_u <= u <= hi_u else min(max(u, lo_u), hi_u)
+
+
+def _close(a: FloatArray, b: FloatArray) -> bool:
+    return bool(np.max(np.abs(a - b), initial=0.0) <= 1e-9 * max(float(np.max(np.abs(b), initial=0.0)), 1e-300))

@@ -370,16 +370,15 @@ def _run_arx_fast(mpc: Mpc, start: PreviewStart, ref: float, yaw_hist: list[floa
     yp, up = _plant_past(start, yaw_hist)
     py, pu = np.array(yp), np.array(up)
     ay, au = np.array(y_past), np.array(u_past)
-    s = np.zeros(2 * n)
+    s, cy, ty, tu = np.zeros(2 * n), np.zeros(law.horizon), np.zeros(n), np.zeros(n)
     qp_f, qp_lo, qp_hi = np.empty(law.H.shape[0]), np.empty(law.lo0.size), np.empty(law.lo0.size)
     yaw, u = np.empty(steps), np.empty(steps)
     calm = np.zeros(1, dtype=np.int64)
-    theta = np.asarray(start.theta, dtype=np.float64)
     i, pending = 0, math.nan
     while True:
-        code, i = arx_loop(theta, law.u_row, law.cert, law.lo0, law.hi0, law.F, law.shift, law.tol, law.u_max_m,
-                           law.du_max_m, wrap_pi(ref), FIX_TOL_RAD, FIX_TOL_M, py, pu, ay, au, s, qp_f, qp_lo,
-                           qp_hi, yaw, u, calm, i, pending)
+        code, i = arx_loop(law.theta, law.z0_u, law.cert_c, law.cert_u, law.u_c, law.u_u, law.Q, law.d, law.lo0,
+                           law.hi0, law.shift, law.tol, law.u_max_m, law.du_max_m, wrap_pi(ref), FIX_TOL_RAD,
+                           FIX_TOL_M, py, pu, ay, au, s, cy, ty, tu, qp_f, qp_lo, qp_hi, yaw, u, calm, i, pending)
         if code == DONE:
             return yaw, u, i
         if code == DECLINE:

@@ -8,8 +8,10 @@ command):
 2. the autopilot's unwrap (``control.angles.unwrap_next``: ``y + wrap(y - y_prev)``, exact while the step is
    below π; a larger one, or a non-finite output, ends the kernel's run: the caller declines);
 3. the reference rule (``control.angles.nearest_equivalent``);
-4. the MPC (``control.mpc_law.FrozenLaw``): Eq. (43)'s optimum ``u_row · s`` if it passes the feasibility
-   certificate ``lo0 - tol <= cert · s <= hi0 + tol``, else the kernel returns for the QP (the caller solves it
+4. the MPC (``control.mpc_law.FrozenLaw``): the tracking error ``c_y = Y(x=0) - r`` (Eq. 29 over the
+   horizon), then Eq. (43)'s optimum if
+   it passes the feasibility certificate (``lo0 - tol <= cert_c c_y + cert_u u(k-1) <= hi0 + tol``), else the
+   kernel returns for the QP (the caller solves it
    with the MPC's own backend and resumes with the command); then ``Mpc.solve``'s last guard (the clip into
    Eqs. 33-34);
 5. the fixed-point rule of ``sim.preview`` (the last n + 1 outputs and inputs constant: the rest is held).
@@ -39,34 +41,22 @@ def _wrap(d: float) -> float:
 
 
 @njit(cache=True, nogil=True)
-def _qp_data(F: FloatArray, shift: FloatArray, lo0: FloatArray, hi0: FloatArray, s: FloatArray, u_prev: float,
-             qp_f: FloatArray, qp_lo: FloatArray, qp_hi: FloatArray) -> None:
-    """The QP of ``FrozenLaw.qp_command`` at ``s``: ``f = F s``, the bounds shifted by u(k-1)."""
-    for r in range(F.shape[0]):
-        v = 0.0
-        for j in range(F.shape[1]):
-            v += F[r, j] * s[j]
-        qp_f[r] = v
-    for r in range(lo0.size):
-        qp_lo[r] = lo0[r] + shift[r] * u_prev
-        qp_hi[r] = hi0[r] + shift[r] * u_prev
-
-
-@njit(cache=True, nogil=True)
-def arx_loop(theta: FloatArray, u_row: FloatArray, cert: FloatArray, lo0: FloatArray, hi0: FloatArray,
-             F: FloatArray, shift: FloatArray, tol: float, u_max: float, du_max: float, ref: float,
-             fix_tol_y: float, fix_tol_u: float, py: FloatArray, pu: FloatArray, ay: FloatArray, au: FloatArray,
-             s: FloatArray, qp_f: FloatArray, qp_lo: FloatArray, qp_hi: FloatArray, yaw: FloatArray,
-             u_out: FloatArray, calm: np.ndarray, i0: int, pending_u: float) -> tuple[int, int]:
+def arx_loop(theta: FloatArray, z0_u: float, cert_c: FloatArray, cert_u: FloatArray, u_c: FloatArray,
+             u_u: float, Q: FloatArray, d: FloatArray, lo0: FloatArray, hi0: FloatArray, shift: FloatArray,
+             tol: float, u_max: float, du_max: float, ref: float, fix_tol_y: float, fix_tol_u: float,
+             py: FloatArray, pu: FloatArray, ay: FloatArray, au: FloatArray, s: FloatArray, cy: FloatArray,
+             ty: FloatArray, tu: FloatArray, qp_f: FloatArray, qp_lo: FloatArray, qp_hi: FloatArray,
+             yaw: FloatArray, u_out: FloatArray, calm: np.ndarray, i0: int, pending_u: float) -> tuple[int, int]:
     """Run the closed loop from step ``i0`` until the span ends, the fixed point, or a step that needs the QP.
 
-    ``py``, ``pu``: the plant's past outputs and inputs (newest first); ``ay``, ``au``: the autopilot's
-    (unwrapped yaw, its own commands); ``s``: the law's state of the current step (filled here); ``calm[0]``:
-    the fixed-point counter; all updated in place. With a finite ``pending_u`` step ``i0`` is finished with it
-    (the QP's command for the state left in ``s`` and ``yaw[i0]``).
+    The law's matrices are ``control.mpc_law.FrozenLaw``'s (same names). ``py``, ``pu``: the plant's past
+    outputs and inputs (newest first); ``ay``, ``au``: the autopilot's (unwrapped yaw, its own commands);
+    ``s``, ``cy``: the law's state and tracking error of the current step (``ty``, ``tu``: work space of n);
+    ``calm[0]``: the fixed-point counter; all updated in place. With a finite ``pending_u`` step ``i0`` is
+    finished with it (the QP's command for the state left in ``s`` and ``yaw[i0]``).
 
     Returns ``(DONE, steps computed)``, ``(NEEDS_QP, i)`` (``s`` and ``yaw[i]`` set, the QP's data in solver
-    units in ``qp_f = F s``, ``qp_lo``, ``qp_hi``, nothing pushed) or ``(DECLINE, i)``.
+    units in ``qp_f``, ``qp_lo``, ``qp_hi``, nothing pushed) or ``(DECLINE, i)``.
     """
     n = py.size
     steps = yaw.size
@@ -85,22 +75,25 @@ def arx_loop(theta: FloatArray, u_row: FloatArray, cert: FloatArray, lo0: FloatA
             for j in range(n - 1):
                 s[1 + j] = ay[j]
                 s[n + j] = au[j]
-            s[2 * n - 1] = yu + _wrap(ref - yu)
+            r = yu + _wrap(ref - yu)
+            s[2 * n - 1] = r
             yaw[i] = y
-            for r in range(cert.shape[0]):
-                v = 0.0
-                for j in range(2 * n):
-                    v += cert[r, j] * s[j]
-                if v < lo0[r] - tol or v > hi0[r] + tol:
-                    _qp_data(F, shift, lo0, hi0, s, au[0], qp_f, qp_lo, qp_hi)
+            u_prev = au[0]
+            _tracking_error(theta, z0_u * u_prev, s, r, ty, tu, cy)
+            for row in range(cert_c.shape[0]):
+                v = cert_u[row] * u_prev
+                for k in range(cy.size):
+                    v += cert_c[row, k] * cy[k]
+                if v < lo0[row] - tol or v > hi0[row] + tol:
+                    _qp_data(Q, d, lo0, hi0, shift, cy, u_prev, qp_f, qp_lo, qp_hi)
                     return NEEDS_QP, i
-            u = 0.0
-            for j in range(2 * n):
-                u += u_row[j] * s[j]
+            u = u_u * u_prev
+            for k in range(cy.size):
+                u += u_c[k] * cy[k]
             if not math.isfinite(u):
                 return DECLINE, i
-            lo_u = max(-u_max, au[0] - du_max)
-            hi_u = min(u_max, au[0] + du_max)
+            lo_u = max(-u_max, u_prev - du_max)
+            hi_u = min(u_max, u_prev + du_max)
             if not (lo_u <= u <= hi_u):
                 u = min(max(u, lo_u), hi_u)
         if abs(y - py[0]) <= fix_tol_y and abs(u - pu[0]) <= fix_tol_u:
@@ -116,3 +109,37 @@ def arx_loop(theta: FloatArray, u_row: FloatArray, cert: FloatArray, lo0: FloatA
                 yaw[k], u_out[k] = y, u
             return DONE, i + 1
     return DONE, steps
+
+
+@njit(cache=True, nogil=True)
+def _tracking_error(theta: FloatArray, held: float, s: FloatArray, r: float, ty: FloatArray, tu: FloatArray,
+                    cy: FloatArray) -> None:
+    """``FrozenLaw.tracking_error``: Eq. (29) over the horizon with the inputs held at ``held``, minus r."""
+    n = ty.size
+    for j in range(n):
+        ty[j] = s[j]
+    tu[0] = held
+    for j in range(1, n):
+        tu[j] = s[n + j - 1]
+    for i in range(cy.size):
+        y = 0.0
+        for j in range(n):
+            y += theta[j] * ty[j] + theta[n + j] * tu[j]
+        cy[i] = y - r
+        for j in range(n - 1, 0, -1):
+            ty[j], tu[j] = ty[j - 1], tu[j - 1]
+        ty[0], tu[0] = y, held
+
+
+@njit(cache=True, nogil=True)
+def _qp_data(Q: FloatArray, d: FloatArray, lo0: FloatArray, hi0: FloatArray, shift: FloatArray, cy: FloatArray,
+             u_prev: float, qp_f: FloatArray, qp_lo: FloatArray, qp_hi: FloatArray) -> None:
+    """The QP of ``FrozenLaw.command``: ``f = Q c_y + d u(k-1)``, the bounds shifted by u(k-1)."""
+    for r in range(Q.shape[0]):
+        v = d[r] * u_prev
+        for k in range(cy.size):
+            v += Q[r, k] * cy[k]
+        qp_f[r] = v
+    for r in range(lo0.size):
+        qp_lo[r] = lo0[r] + shift[r] * u_prev
+        qp_hi[r] = hi0[r] + shift[r] * u_prev

@@ -205,3 +205,23 @@ def test_forgetting_tracks_a_changed_plant() -> None:
         errs = _identify(before, est, u, y)
         tails[lam] = float(np.sqrt(np.mean(errs[700:800] ** 2)))
     assert tails[0.97] < 0.1 * tails[1.0]
+
+
+@pytest.mark.parametrize("forgetting", [1.0, 0.98])
+def test_zero_prediction_error_moves_p_but_not_theta(forgetting: float) -> None:
+    """Eq. (25) adds K e / α: with e = 0 exactly θ̂ stays bit for bit while P (Eq. 28) changes, and the wind-up
+    guard (λ < 1, a steady turn: Ψ spans two directions) resets P only. This is why a preview on θ̂'s own model
+    may freeze θ̂ (sim/preview.py): the data it generates fit θ̂ exactly."""
+    theta = np.array(paper_fs_zoh().theta)
+    est = RlsEstimator(RlsSettings(order=5, p0=1e9, theta0=tuple(theta.tolist()), forgetting=forgetting))
+    hist = ArxHistory(5)
+    traces = set()
+    for _ in range(1500):
+        y = est.predict(hist.psi)                            # the sample Eq. (26) predicts: e = 0 exactly
+        est.update(hist.psi, y)
+        assert est.err == 0.0
+        traces.add(est.cov_trace)
+        hist.push(y, 1e-3)
+    np.testing.assert_array_equal(est.theta, theta)
+    assert len(traces) > 100                                 # P moved all along
+    assert (est.resets >= 1) == (forgetting < 1.0)           # the guard acted (λ < 1) and left θ̂ alone

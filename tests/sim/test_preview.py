@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from control.angles import unwrap_next
-from control.arx import TABLE4_THETA, ArxPlant, paper_fs_zoh
+from control.arx import TABLE4_THETA, ArxModel, ArxPlant, paper_fs_zoh
 from control.autopilot import Autopilot, AutopilotConfig
 from control.energy import inner_mass_work_j
 from sim.environment import Environment
@@ -32,9 +32,11 @@ def _loop(pilot: Autopilot, plant: ArxPlant, steps: int) -> tuple[list[float], l
     return ys, us
 
 
+@pytest.mark.parametrize("fast", [True, False], ids=["fast", "autopilot"])
 @pytest.mark.parametrize("preset", ["paper", "recommended"])
-def test_preview_on_the_exact_model_is_the_loop_that_follows(preset: str) -> None:
-    """A frozen autopilot on the plant θ̂ describes exactly: the preview equals what the loop then does."""
+def test_preview_on_the_exact_model_is_the_loop_that_follows(preset: str, fast: bool) -> None:
+    """A frozen autopilot on the plant θ̂ describes exactly: the preview equals what the loop then does (by
+    either path: the frozen-law fast one, or ``Autopilot.step`` itself)."""
     make = AutopilotConfig.paper if preset == "paper" else AutopilotConfig.recommended
     cfg = make(theta0=EXACT_THETA, adapting=False)
     pilot, plant = Autopilot(cfg, ref_yaw_rad=25 * DEG), ArxPlant(EXACT)
@@ -42,26 +44,29 @@ def test_preview_on_the_exact_model_is_the_loop_that_follows(preset: str) -> Non
     start = PreviewStart(EXACT_THETA, tuple(math.remainder(y, 2 * math.pi) for y in ys), tuple(us), 25 * DEG,
                          cfg.weights)
     cand = Candidate(1.0, 0.4, -10 * DEG)
-    pred = preview(cfg, start, cand, 30.0)
+    pred = preview(cfg, start, cand, 30.0, fast=fast)
     pilot.set_weights(1.0, 0.4)
     pilot.set_reference(-10 * DEG)
     # the preview's t_s[0] is the first sample after now, y(k+1), and the command decided on it
     true_y, true_u = _loop(pilot, plant, 300)
-    _assert_same_loop(pred, true_y, true_u)
+    _assert_same_loop(pred, true_y, true_u, fast)
     assert not pred.figures.settle_s <= 5.0     # a 35° turn takes time (NaN: not settled within the span)
     assert pred.figures.rms_err_rad > 10 * DEG
 
 
-def _assert_same_loop(pred, true_y: list[float], true_u: list[float]) -> None:
+def _assert_same_loop(pred, true_y: list[float], true_u: list[float], fast: bool) -> None:
     assert pred.primed
     assert pred.t_s[0] == pytest.approx(0.1) and pred.t_s.size == len(true_y)
     # equal up to the frame: the record is wrapped, so the preview's unwrapped frame may differ by 2π m
     frame = 2 * math.pi * round((pred.yaw_rad[0] - true_y[0]) / (2 * math.pi))
     np.testing.assert_allclose(pred.yaw_rad - frame, true_y, rtol=0, atol=1e-9)
-    np.testing.assert_allclose(pred.u_m, true_u, rtol=0, atol=1e-12)
+    # Autopilot.step is the loop's own code (bit for bit but the frame); the fast path evaluates the same
+    # equations in another order: its round-off grows with |y| (4e-12 m measured near π), docs/control.md
+    np.testing.assert_allclose(pred.u_m, true_u, rtol=0, atol=1e-11 if fast else 1e-12)
 
 
-def test_a_record_that_crosses_pi_is_previewed_like_any_other() -> None:
+@pytest.mark.parametrize("fast", [True, False], ids=["fast", "autopilot"])
+def test_a_record_that_crosses_pi_is_previewed_like_any_other(fast: bool) -> None:
     """The wrapped record crosses ±π inside the priming window (the turn from 170° to 195°)."""
     cfg = AutopilotConfig.recommended(theta0=EXACT_THETA, adapting=False)
     y0, ref = 170 * DEG, 195 * DEG
@@ -76,9 +81,9 @@ def test_a_record_that_crosses_pi_is_previewed_like_any_other() -> None:
     assert ys[-64] < math.pi < ys[-1]
     start = PreviewStart(EXACT_THETA, tuple(math.remainder(y, 2 * math.pi) for y in ys), tuple(us), ref,
                          cfg.weights)
-    pred = preview(cfg, start, Candidate(1.0, 0.2), 20.0)
+    pred = preview(cfg, start, Candidate(1.0, 0.2), 20.0, fast=fast)
     pilot.set_weights(1.0, 0.2)
-    _assert_same_loop(pred, *_loop(pilot, plant, 200))
+    _assert_same_loop(pred, *_loop(pilot, plant, 200), fast)
 
 
 def test_a_glider_at_rest_on_its_reference_stays_there_and_costs_nothing() -> None:
@@ -229,3 +234,49 @@ def test_honesty_on_the_six_dof_model_is_closer(honesty: dict[str, object]) -> N
     assert rms_six < 1.0 * DEG
     assert rms_six < rms_arx
     assert 0.85 < ratio_six < 1.15
+
+
+# --- the fast path: the frozen law (control.mpc_law, sim.preview_kernel) is the autopilot's loop ---------------
+def test_fast_preview_is_the_autopilot_loop(honesty: dict[str, object]) -> None:
+    """On a learnt θ̂ and a recorded start (the honesty glider's), over 120 s with the input and rate limits
+    binding for tens of seconds: the fast path's trajectories are ``Autopilot.step``'s to round-off, and so are
+    its figures, the steps it solved (a start at rest: the fixed point) and the priming."""
+    start, cfg = honesty["start"], honesty["cfg"]
+    cands = [Candidate(1.0, 0.01, 30 * DEG), Candidate(1.0, 0.1, 30 * DEG), Candidate(0.5, 1.0, 30 * DEG),
+             Candidate(1.0, 0.1, -60 * DEG), Candidate(1.0, 0.3)]
+    fast = preview_many(cfg, start, cands, 120.0)
+    slow = preview_many(cfg, start, cands, 120.0, fast=False)
+    rest = PreviewStart(EXACT_THETA, (0.3,) * 40, (0.0,) * 40, 0.3, cfg.weights)   # an exact integrator
+    fast.append(preview(cfg, rest, Candidate(1.0, 0.1), 120.0))
+    slow.append(preview(cfg, rest, Candidate(1.0, 0.1), 120.0, fast=False))
+    for f, s in zip(fast, slow, strict=True):
+        np.testing.assert_allclose(f.yaw_rad, s.yaw_rad, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(f.u_m, s.u_m, rtol=0, atol=1e-11)
+        assert (f.steps_solved, f.primed, f.ref_yaw_rad) == (s.steps_solved, s.primed, s.ref_yaw_rad)
+        for name in ("rms_err_rad", "rms_err_after_rad", "overshoot_rad", "energy_j", "limit_s"):
+            assert getattr(f.figures, name) == pytest.approx(getattr(s.figures, name), rel=1e-6, abs=1e-12), name
+    assert min(p.figures.limit_s for p in fast[:4]) >= 10.0        # saturated for 10 s or more
+    assert fast[-1].steps_solved < 20                               # the fixed point, found alike
+
+
+@pytest.mark.parametrize("forgetting", [1.0, 0.98])
+def test_the_estimator_would_not_move_in_a_preview_on_the_arx_model(honesty: dict[str, object],
+                                                                   forgetting: float) -> None:
+    """Why θ̂ may be frozen: on Eq. (23) with θ̂ itself, noise-free, the RLS prediction error (Eq. 26) is
+    round-off, so Eq. (25) moves θ̂ by round-off only (λ < 1: P winds up and is reset by the guard, θ̂ stays);
+    the adapting loop is the frozen one to round-off, through a saturated 30° turn."""
+    th = honesty["start"].theta
+    runs = {}
+    for adapting in (True, False):
+        cfg = AutopilotConfig.recommended(theta0=th, adapting=adapting, forgetting=forgetting)
+        pilot, plant = Autopilot(cfg, 30 * DEG), ArxPlant(ArxModel.from_theta(th))
+        ys, us = _loop(pilot, plant, 1200)
+        runs[adapting] = (np.array(ys), np.array(us), np.array(pilot.theta), pilot.step(plant.yaw_rad).estimate)
+    (y1, u1, th1, est), (y0, u0, th0, _) = runs[True], runs[False]
+    np.testing.assert_array_equal(th0, th)                          # frozen: θ(0) as given
+    assert np.max(np.abs(th1 - th0)) <= 1e-8
+    assert abs(est.err_rad) <= 1e-12
+    np.testing.assert_allclose(y1, y0, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(u1, u0, rtol=0, atol=1e-11)
+    assert np.count_nonzero(np.abs(np.diff(np.r_[0.0, u0])) >= 0.99e-4) >= 20     # the rate limit bound
+    assert (est.resets >= 1) == (forgetting < 1.0)
