@@ -7,13 +7,16 @@ Processes (the preview must not share a GIL with what feeds it):
   turns it 20° and back first, so that its estimate has learnt from a manoeuvre, and waits for a full minute of
   history (600 records);
 * this process: the HTTP client, timing ``POST /api/gliders/<id>/preview`` end to end (client side), and, as the
-  **baseline** of the same run, timed just before each request (same load): the numerics alone,
-  ``sim.preview.preview`` for one candidate on a local start of the same kind, and the bare ``Autopilot.step``
-  it repeats (a closed loop on the ARX plant, same preset). ``*_over_floor`` = API time / (closed loops x
-  steps x bare step): what the service, priming and figures add to the autopilot's own cost.
+  **baselines** of the same run, timed just before each request (same load): the numerics alone,
+  ``sim.preview.preview`` for one candidate on a local start of the same kind, by the fast path (the default:
+  the frozen law, docs/control.md *Frozen law*) and by ``Autopilot.step`` (``fast=False``), and the bare
+  ``Autopilot.step`` the latter repeats (a closed loop on the ARX plant, same preset). ``*_over_floor`` = API
+  time / (closed loops x steps x bare step): below 1, the fast path beats stepping the autopilot.
 
 Targets (issue 17): the 25-candidate sweep answered within 250 ms; one candidate within 20 ms. Note that the API
-always simulates the setting in force too (the baseline row): "one candidate" is two closed loops.
+always simulates the setting in force too (the baseline row): "one candidate" is two closed loops. A third case,
+``one_sixdof`` (one candidate on both models), records what the six-DOF preview costs (no target; it steps the
+autopilot).
 
 Run: ``.venv/bin/python bench/preview.py [--repeats 5]``; the last line is one JSON object.
 """
@@ -102,11 +105,11 @@ class Baseline:
         self.cand = Candidate(1.0, 0.1, math.radians(30.0))
         self.steps = round(SPAN_S / cfg.dt_s)
 
-    def preview_ms(self) -> float:
+    def preview_ms(self, fast: bool = True) -> float:
         from sim.preview import preview
 
         t0 = time.perf_counter()
-        preview(self.cfg, self.start, self.cand, SPAN_S)
+        preview(self.cfg, self.start, self.cand, SPAN_S, fast=fast)
         return (time.perf_counter() - t0) * 1e3
 
     def step_us(self) -> float:
@@ -154,8 +157,10 @@ def main() -> None:
             base = Baseline()
             floors: list[float] = []
             pure: list[float] = []
+            pure_slow: list[float] = []
             grid = [{"w1": a, "w2": b} for a in SWEEP["w1"] for b in SWEEP["w2"]]
-            cases = {"sweep25": {"candidates": grid}, "one": {"candidates": [{"w1": 1.0, "w2": 0.5}]}}
+            cases = {"sweep25": {"candidates": grid}, "one": {"candidates": [{"w1": 1.0, "w2": 0.5}]},
+                     "one_sixdof": {"candidates": [{"w1": 1.0, "w2": 0.5}], "sixdof": True}}
             for name, body in cases.items():
                 payload = {**body, "span_s": SPAN_S, "heading_deg": heading}
                 http.post(f"/api/gliders/{GLIDER}/preview", json=payload, headers=auth)   # warm-up
@@ -165,6 +170,7 @@ def main() -> None:
                     floor_us = base.step_us()
                     floors.append(floor_us)
                     pure.append(base.preview_ms())
+                    pure_slow.append(base.preview_ms(fast=False))
                     t0 = time.perf_counter()
                     r = http.post(f"/api/gliders/{GLIDER}/preview", json=payload, headers=auth)
                     client_ms.append((time.perf_counter() - t0) * 1e3)
@@ -195,6 +201,9 @@ def main() -> None:
     out["autopilot_step_us_median"] = float(np.median(floors))
     out["pure_one_candidate_ms_median"] = float(np.median(pure))
     out["pure_us_per_step"] = out["pure_one_candidate_ms_median"] * 1e3 / base.steps
+    out["pure_one_candidate_autopilot_ms_median"] = float(np.median(pure_slow))
+    out["pure_speedup_fast_vs_autopilot"] = float(np.median(np.array(pure_slow) / np.array(pure)))
+    out["sweep25_api_us_per_step"] = out["sweep25_ms_median"] * 1e3 / (out["sweep25_loops_solved"] * base.steps)
     # what the target would need: the sweep's distinct closed loops of 1200 steps within 250 ms
     out["us_per_step_needed_sweep25"] = 250.0 * 1e3 / (out["sweep25_loops_solved"] * base.steps)
     out["targets"] = {"sweep25_ms": 250.0, "one_ms": 20.0}
@@ -202,14 +211,18 @@ def main() -> None:
     out["meets_one"] = out["one_ms_median"] <= 20.0
     out["loadavg_1min_end"] = os.getloadavg()[0]
     print(f"numerics: one candidate {out['pure_one_candidate_ms_median']:.1f} ms "
-          f"({out['pure_us_per_step']:.1f} us/step; bare autopilot step {out['autopilot_step_us_median']:.1f} us; "
+          f"({out['pure_us_per_step']:.1f} us/step; by Autopilot.step "
+          f"{out['pure_one_candidate_autopilot_ms_median']:.1f} ms; bare autopilot step "
+          f"{out['autopilot_step_us_median']:.1f} us; "
           f"the sweep target needs {out['us_per_step_needed_sweep25']:.1f} us/step)")
     print(json.dumps(out))
 
 
 def _solved(doc: dict[str, Any]) -> list[int]:
-    """``steps_solved`` of the closed loops a preview computed (a setting with a repeated w2/w1 shares one)."""
-    return [c["arx"]["steps_solved"] for c in [doc["current"], *doc["candidates"]] if c["arx"]["steps_solved"]]
+    """``steps_solved`` of the closed loops a preview computed (a setting with a repeated w2/w1 shares one), on
+    either model."""
+    rows = [doc["current"], *doc["candidates"]]
+    return [t["steps_solved"] for c in rows for t in (c["arx"], c.get("sixdof")) if t and t["steps_solved"]]
 
 
 def _ok(http: Any, path: str) -> bool:

@@ -22,8 +22,8 @@ Why the recursion and not one matrix over s: ``Y(x=0)`` is linear in s, ``M s``,
 integrating plant M's entries reach 1e4 and cancel (measured: 1e-9 rad of error in ``M s`` against 5e-13 in
 ``Mpc.build``'s triangular solve, which is the same recursion); folding r and Q in as well loses seven digits of
 f. ``H``, ``Q``, ``d`` and the bounds are not re-derived here: they are read from ``Mpc.build`` itself (one
-build at s = 0 and one per unit vector of s), and the recursion is checked against ``Mpc.outputs`` at each of
-them; so the law is the same equations evaluated in another order, and differs from ``Mpc.solve`` by round-off
+build at s = 0 and one per unit vector of s; ``Q``, ``d`` checked to reproduce its f at each), so the law is the
+same equations evaluated in another order, and differs from ``Mpc.solve`` by round-off
 (tests/control/test_mpc_law.py; the closed loop over a turn with saturation:
 tests/sim/test_preview.py::test_fast_preview_is_the_autopilot_loop).
 """
@@ -91,9 +91,8 @@ class FrozenLaw:
                 if not np.array_equal(hi - hi0, shift):
                     raise AssertionError("the bounds do not shift alike with u(k-1)")
                 self.z0_u = float(mpc.inputs(np.zeros(m))[0])   # s0 (1 with move blocking, 0 without)
-            y0, cy = mpc.outputs(np.zeros(m)), self.tracking_error(e)
-            if not (_close(cy, y0) and _close(Q @ cy + d * e[n], f)):   # round-off of a unit response (~1e4)
-                raise AssertionError("the law does not reproduce Mpc.build's Y(x=0) and f")
+            if not _close(Q @ (mpc.outputs(np.zeros(m)) - e[-1]) + d * e[n], f):  # round-off of a unit response
+                raise AssertionError("Mpc.linear_term does not reproduce Mpc.build's f")
         K = -np.linalg.solve(H, np.c_[Q, d])             # Eq. (43): x* = K c_y + k_d u(k-1)
         A = mpc.A_con
         self.H, self.Q, self.d = H, Q, d
@@ -113,18 +112,19 @@ class FrozenLaw:
         """``c_y = Y(x=0) - r`` (Eq. 35's -E₀) at state ``s``, rad: Eq. (29) over the horizon with the planned
         inputs held at ``z0_u u(k-1)``."""
         n, th = self.order, self.theta
-        yh = list(s[:n])                                  # y(k) … y(k-n+1)
+        yh = s[:n].tolist()                               # y(k) … y(k-n+1)
         held = self.z0_u * float(s[n])
-        uh = [held, *s[n:2 * n - 1]]                      # u(k) … u(k-n+1)
-        out = np.empty(self.horizon)
-        for i in range(self.horizon):
+        uh = [held, *s[n:2 * n - 1].tolist()]             # u(k) … u(k-n+1)
+        a, b = th[:n].tolist(), th[n:].tolist()
+        out = []
+        for _ in range(self.horizon):
             y = 0.0
             for j in range(n):
-                y += th[j] * yh[j] + th[n + j] * uh[j]
-            out[i] = y
+                y += a[j] * yh[j] + b[j] * uh[j]
+            out.append(y)
             yh = [y, *yh[:-1]]
             uh = [held, *uh[:-1]]
-        return out - s[2 * n - 1]
+        return np.array(out) - s[2 * n - 1]
 
     def unconstrained_ok(self, s: FloatArray) -> bool:
         """Whether Eq. (43)'s optimum at state ``s`` satisfies every bound (then it is the QP's optimum)."""

@@ -12,8 +12,10 @@ For each candidate (w1, w2 of Eqs. 30-31, optionally a new reference heading) th
 Decisions (docs/operator.md, *Preview*):
 
 - **θ̂ frozen.** The preview's estimator starts at θ̂ and does not adapt. On the ARX plant this changes
-  nothing (the data fit θ̂ exactly, so RLS would not move it); on the six-DOF plant and on the real vehicle
-  the estimate goes on learning, which is part of the error the honesty test measures.
+  nothing: the data fit θ̂ exactly, the RLS prediction error is round-off and Eq. (25) moves θ̂ by round-off
+  only (tests/sim/test_preview.py::test_the_estimator_would_not_move_in_a_preview_on_the_arx_model,
+  docs/control.md *Frozen law*); on the six-DOF plant and on the real vehicle the estimate goes on learning,
+  which is part of the error the honesty test measures.
 - **Priming.** The Autopilot has no public way to set its past, so the last ``PRIME_STEPS`` recorded samples
   are replayed through it in manual mode (the recorded command as the manual target): the MPC then starts with
   the glider's Ψ(k) of Eq. (26). The manual slew starts from u = 0, so a history shorter than
@@ -26,6 +28,17 @@ Decisions (docs/operator.md, *Preview*):
   weight, an option, is relative to w1), so the QP's minimizer, and hence the closed loop, depends on w2/w1
   alone (tested: (1, 0.1) and (2, 0.2) give the same loop to round-off). :func:`preview_many` therefore runs
   each distinct (w2/w1, reference) once; a repeat gets the same prediction with ``steps_solved = 0``.
+- **Fast path** (``fast=True``, the default, ARX plant): θ̂ and the weights are constant over a preview, so the
+  MPC is a constant law (``control.mpc_law.FrozenLaw``: G, H and Eq. (43)'s gain formed once per candidate
+  from ``Mpc.build`` itself) and the loop runs compiled (``sim.preview_kernel``). Where Eq. (43)'s optimum
+  satisfies Eqs. (33)-(34) it is the QP's optimum; where a bound binds the QP goes to the MPC's own backend
+  (DAQP, warm-started), as ``Mpc.solve`` sends it; the clip, the reference rule, the unwrap and the fixed-point
+  rule are the autopilot's. So the loop is ``Autopilot.step``'s to round-off (tests/sim/test_preview.py::
+  test_fast_preview_is_the_autopilot_loop: 1e-9 rad, 1e-11 m over saturated 120 s spans). It declines (the
+  candidate is then stepped by ``Autopilot.step``, ``fast=False``'s path) on a singular or non-finite law, a
+  backend failure or a non-finite or jumping output (a diverging model): the paths where ``Autopilot.step``
+  holds or substitutes. The six-DOF preview always steps the autopilot. One MPC and one priming serve all the
+  candidates of a :func:`preview_many` (neither depends on the candidate).
 - **Figures** (:class:`Figures`): RMS heading error over the span and after ``transient_s``, settling into
   ±``settle_tol_rad`` for good (``sim.metrics.settle_time_s``), overshoot past the reference, the work of the
   inner mass over the span (Eqs. 44-46, ``control.energy``), and the time at the input or rate limit.
@@ -374,20 +387,22 @@ def _run_arx_fast(mpc: Mpc, start: PreviewStart, ref: float, yaw_hist: list[floa
     qp_f, qp_lo, qp_hi = np.empty(law.H.shape[0]), np.empty(law.lo0.size), np.empty(law.lo0.size)
     yaw, u = np.empty(steps), np.empty(steps)
     calm = np.zeros(1, dtype=np.int64)
+    args = (law.theta, law.z0_u, law.cert_c, law.cert_u, law.u_c, law.u_u, law.Q, law.d, law.lo0, law.hi0,
+            law.shift, law.tol, law.u_max_m, law.du_max_m, wrap_pi(ref), FIX_TOL_RAD, FIX_TOL_M, py, pu, ay, au,
+            s, cy, ty, tu, qp_f, qp_lo, qp_hi, yaw, u, calm)
+    solve_qp, clip = law.solve_qp, law.clip
     i, pending = 0, math.nan
     while True:
-        code, i = arx_loop(law.theta, law.z0_u, law.cert_c, law.cert_u, law.u_c, law.u_u, law.Q, law.d, law.lo0,
-                           law.hi0, law.shift, law.tol, law.u_max_m, law.du_max_m, wrap_pi(ref), FIX_TOL_RAD,
-                           FIX_TOL_M, py, pu, ay, au, s, cy, ty, tu, qp_f, qp_lo, qp_hi, yaw, u, calm, i, pending)
+        code, i = arx_loop(*args, i, pending)
         if code == DONE:
             return yaw, u, i
         if code == DECLINE:
             return None
         u_prev = float(s[n])
-        uq = law.solve_qp(qp_f, qp_lo, qp_hi, u_prev)   # a bound binds: the QP, by the MPC's own backend
+        uq = solve_qp(qp_f, qp_lo, qp_hi, u_prev)   # a bound binds: the QP, by the MPC's own backend
         if uq is None:
             return None
-        pending = law.clip(uq, u_prev)
+        pending = clip(uq, u_prev)
 
 
 def _run_sixdof(pilot: Autopilot, start: PreviewStart, s6: SixDofStart, params: GliderParams, state0: FloatArray,
