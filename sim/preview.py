@@ -28,7 +28,7 @@ Decisions (docs/operator.md, *Preview*):
   weight, an option, is relative to w1), so the QP's minimizer, and hence the closed loop, depends on w2/w1
   alone (tested: (1, 0.1) and (2, 0.2) give the same loop to round-off). :func:`preview_many` therefore runs
   each distinct (w2/w1, reference) once; a repeat gets the same prediction with ``steps_solved = 0``.
-- **Fast path** (``fast=True``, the default, ARX plant): θ̂ and the weights are constant over a preview, so the
+- **Fast path** (``fast=True``, the default): θ̂ and the weights are constant over a preview, so the
   MPC is a constant law (``control.mpc_law.FrozenLaw``: G, H and Eq. (43)'s gain formed once per candidate
   from ``Mpc.build`` itself) and the loop runs compiled (``sim.preview_kernel``). Where Eq. (43)'s optimum
   satisfies Eqs. (33)-(34) it is the QP's optimum; where a bound binds the QP goes to the MPC's own backend
@@ -37,8 +37,9 @@ Decisions (docs/operator.md, *Preview*):
   test_fast_preview_is_the_autopilot_loop: 1e-9 rad, 1e-11 m over saturated 120 s spans). It declines (the
   candidate is then stepped by ``Autopilot.step``, ``fast=False``'s path) on a singular or non-finite law, a
   backend failure or a non-finite or jumping output (a diverging model): the paths where ``Autopilot.step``
-  holds or substitutes. The six-DOF preview always steps the autopilot. One MPC and one priming serve all the
-  candidates of a :func:`preview_many` (neither depends on the candidate).
+  holds or substitutes. The six-DOF preview uses the same law (``sim.preview_kernel.law_step``) on the same
+  ``SimulatedGlider``. One MPC and one priming serve all the candidates of a :func:`preview_many` (neither
+  depends on the candidate).
 - **Figures** (:class:`Figures`): RMS heading error over the span and after ``transient_s``, settling into
   ±``settle_tol_rad`` for good (``sim.metrics.settle_time_s``), overshoot past the reference, the work of the
   inner mass over the span (Eqs. 44-46, ``control.energy``), and the time at the input or rate limit.
@@ -65,7 +66,7 @@ from sim.linearize import trim
 from sim.metrics import rms, settle_time_s
 from sim.params import FloatArray, GliderParams
 from sim.plant import SimulatedGlider
-from sim.preview_kernel import DECLINE, DONE, arx_loop
+from sim.preview_kernel import DECLINE, DONE, NEEDS_QP, arx_loop, law_step
 
 __all__ = ["PRIME_STEPS", "Candidate", "Figures", "Prediction", "PreviewStart", "SixDofStart", "figures",
            "preview", "preview_many", "sixdof_state"]
@@ -298,10 +299,16 @@ def _preview(config: AutopilotConfig, start: PreviewStart, cand: Candidate, span
         yaw, u, solved = run
     else:
         assert sixdof is not None
-        pilot, primed = _primed_pilot(config, start, cand, ref)
         p = params or GliderParams()
         s0 = sixdof_state(sixdof, start, p) if state0 is None else state0
-        yaw, u = _run_sixdof(pilot, start, sixdof, p, s0, steps, dt)
+        six = None
+        if fast:
+            y_past, u_past, primed = primer.past()
+            six = _run_sixdof_fast(primer.mpc(cand), start, ref, sixdof, p, s0, steps, dt, y_past, u_past)
+        if six is None:
+            pilot, primed = _primed_pilot(config, start, cand, ref)
+            six = _run_sixdof(pilot, start, sixdof, p, s0, steps, dt)
+        yaw, u = six
         solved = steps
     t: FloatArray = np.arange(1, steps + 1, dtype=np.float64) * dt
     ref_u = nearest_equivalent(ref, yaw_hist[-1])   # the reference as the controller tracks it
@@ -403,6 +410,55 @@ def _run_arx_fast(mpc: Mpc, start: PreviewStart, ref: float, yaw_hist: list[floa
         if uq is None:
             return None
         pending = clip(uq, u_prev)
+
+
+def _law_args(mpc: Mpc, start: PreviewStart, ref: float, y_past: tuple[float, ...], u_past: tuple[float, ...]
+              ) -> tuple[FrozenLaw, tuple[object, ...], FloatArray] | None:
+    """The frozen law of ``mpc`` on θ̂, and :func:`sim.preview_kernel.law_step`'s leading arguments (its
+    state, from the primed autopilot's past); None if there is no law (module docstring, *Fast path*)."""
+    n = start.order
+    try:
+        law = FrozenLaw(mpc, np.asarray(start.theta, dtype=np.float64))
+    except (np.linalg.LinAlgError, ValueError):
+        return None
+    s = np.zeros(2 * n)
+    m, rows = law.H.shape[0], law.lo0.size
+    args = (law.theta, law.z0_u, law.cert_c, law.cert_u, law.u_c, law.u_u, law.Q, law.d, law.lo0, law.hi0,
+            law.shift, law.tol, law.u_max_m, law.du_max_m, wrap_pi(ref), np.array(y_past), np.array(u_past), s,
+            np.zeros(law.horizon), np.zeros(n), np.zeros(n), np.empty(m), np.empty(rows), np.empty(rows))
+    return law, args, s
+
+
+def _run_sixdof_fast(mpc: Mpc, start: PreviewStart, ref: float, s6: SixDofStart, params: GliderParams,
+                     state0: FloatArray, steps: int, dt: float, y_past: tuple[float, ...],
+                     u_past: tuple[float, ...]) -> tuple[FloatArray, FloatArray] | None:
+    """:func:`_run_sixdof` with the frozen law in place of ``Autopilot.step`` (the plant is the same
+    ``SimulatedGlider``); None where the law declines."""
+    made = _law_args(mpc, start, ref, y_past, u_past)
+    if made is None:
+        return None
+    law, args, s = made
+    qp_f, qp_lo, qp_hi = args[-3:]
+    n = start.order
+    glider = SimulatedGlider(params, Environment(buoyancy0_n=s6.buoyancy_n), np.random.default_rng(0),
+                             np.array(state0, dtype=np.float64), dt_s=dt)
+    glider.step(start.u_m[-1])   # u(k) is held over the interval that ends at the first predicted sample
+    yaw, u = np.empty(steps), np.empty(steps)
+    prev = float(state0[_PSI])
+    for i in range(steps):
+        y = unwrap_next(glider.measure().yaw_rad, prev)
+        code, ui = law_step(*args, y, math.nan)
+        if code == NEEDS_QP:      # a bound binds: the QP, by the MPC's own backend
+            u_prev = float(s[n])
+            uq = law.solve_qp(qp_f, qp_lo, qp_hi, u_prev)   # type: ignore[arg-type]
+            if uq is None:
+                return None
+            code, ui = law_step(*args, y, law.clip(uq, u_prev))
+        if code != DONE:
+            return None
+        glider.step(ui)
+        yaw[i], u[i], prev = y, ui, y
+    return yaw, u
 
 
 def _run_sixdof(pilot: Autopilot, start: PreviewStart, s6: SixDofStart, params: GliderParams, state0: FloatArray,

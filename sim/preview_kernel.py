@@ -1,4 +1,5 @@
-"""Compiled (numba) closed loop of a preview on the identified model: Eq. (23) with θ̂ and the frozen MPC law.
+"""Compiled (numba) closed loop of a preview on the identified model: Eq. (23) with θ̂ and the frozen MPC law;
+and :func:`law_step`, one autopilot step of that law for a plant stepped outside (the six-DOF preview).
 
 One step of :func:`arx_loop` is what ``sim.preview`` does with ``Autopilot.step`` on the ARX plant, in auto
 mode with θ̂ frozen (``adapting=False``, so the estimator only predicts and nothing it computes reaches the
@@ -28,7 +29,7 @@ from numba import njit
 
 from sim.params import FloatArray
 
-__all__ = ["DECLINE", "DONE", "NEEDS_QP", "arx_loop"]
+__all__ = ["DECLINE", "DONE", "NEEDS_QP", "arx_loop", "law_step"]
 
 DONE, NEEDS_QP, DECLINE = 0, 1, 2
 _TAU = 2.0 * math.pi
@@ -38,6 +39,68 @@ _TAU = 2.0 * math.pi
 def _wrap(d: float) -> float:
     r = d - _TAU * np.rint(d / _TAU)
     return math.pi if r <= -math.pi else r
+
+
+@njit(cache=True, nogil=True)
+def _command(theta: FloatArray, z0_u: float, cert_c: FloatArray, cert_u: FloatArray, u_c: FloatArray,
+             u_u: float, Q: FloatArray, d: FloatArray, lo0: FloatArray, hi0: FloatArray, shift: FloatArray,
+             tol: float, u_max: float, du_max: float, ref: float, ay: FloatArray, au: FloatArray, s: FloatArray,
+             cy: FloatArray, ty: FloatArray, tu: FloatArray, qp_f: FloatArray, qp_lo: FloatArray,
+             qp_hi: FloatArray, yu: float) -> tuple[int, float]:
+    """Steps 3-4 for the unwrapped yaw ``yu``: fills ``s``; ``(DONE, u)``, ``(NEEDS_QP, nan)`` with the QP's
+    data in ``qp_f``, ``qp_lo``, ``qp_hi``, or ``(DECLINE, nan)``."""
+    n = ay.size
+    s[0] = yu
+    for j in range(n - 1):
+        s[1 + j] = ay[j]
+        s[n + j] = au[j]
+    r = yu + _wrap(ref - yu)
+    s[2 * n - 1] = r
+    u_prev = au[0]
+    _tracking_error(theta, z0_u * u_prev, s, r, ty, tu, cy)
+    for row in range(cert_c.shape[0]):
+        v = cert_u[row] * u_prev
+        for k in range(cy.size):
+            v += cert_c[row, k] * cy[k]
+        if v < lo0[row] - tol or v > hi0[row] + tol:
+            _qp_data(Q, d, lo0, hi0, shift, cy, u_prev, qp_f, qp_lo, qp_hi)
+            return NEEDS_QP, math.nan
+    u = u_u * u_prev
+    for k in range(cy.size):
+        u += u_c[k] * cy[k]
+    if not math.isfinite(u):
+        return DECLINE, math.nan
+    lo_u = max(-u_max, u_prev - du_max)
+    hi_u = min(u_max, u_prev + du_max)
+    if not (lo_u <= u <= hi_u):
+        u = min(max(u, lo_u), hi_u)
+    return DONE, u
+
+
+@njit(cache=True, nogil=True)
+def law_step(theta: FloatArray, z0_u: float, cert_c: FloatArray, cert_u: FloatArray, u_c: FloatArray,
+             u_u: float, Q: FloatArray, d: FloatArray, lo0: FloatArray, hi0: FloatArray, shift: FloatArray,
+             tol: float, u_max: float, du_max: float, ref: float, ay: FloatArray, au: FloatArray, s: FloatArray,
+             cy: FloatArray, ty: FloatArray, tu: FloatArray, qp_f: FloatArray, qp_lo: FloatArray,
+             qp_hi: FloatArray, y: float, pending_u: float) -> tuple[int, float]:
+    """One autopilot step of the frozen law on a measured yaw ``y`` (any plant; the six-DOF preview): steps 2-4
+    and the history push. With a finite ``pending_u`` the step left by ``NEEDS_QP`` is finished with it.
+    Returns ``(DONE, u)``, ``(NEEDS_QP, nan)`` (nothing pushed) or ``(DECLINE, nan)`` (a non-finite yaw)."""
+    n = ay.size
+    if math.isfinite(pending_u):
+        yu, u = s[0], pending_u
+    else:
+        if not math.isfinite(y):
+            return DECLINE, math.nan
+        yu = ay[0] + _wrap(y - ay[0])
+        code, u = _command(theta, z0_u, cert_c, cert_u, u_c, u_u, Q, d, lo0, hi0, shift, tol, u_max, du_max,
+                           ref, ay, au, s, cy, ty, tu, qp_f, qp_lo, qp_hi, yu)
+        if code != DONE:
+            return code, u
+    for j in range(n - 1, 0, -1):
+        ay[j], au[j] = ay[j - 1], au[j - 1]
+    ay[0], au[0] = yu, u
+    return DONE, u
 
 
 @njit(cache=True, nogil=True)
@@ -71,31 +134,11 @@ def arx_loop(theta: FloatArray, z0_u: float, cert_c: FloatArray, cert_u: FloatAr
             if not math.isfinite(y) or abs(y - ay[0]) >= math.pi:
                 return DECLINE, i
             yu = ay[0] + (y - ay[0])
-            s[0] = yu
-            for j in range(n - 1):
-                s[1 + j] = ay[j]
-                s[n + j] = au[j]
-            r = yu + _wrap(ref - yu)
-            s[2 * n - 1] = r
             yaw[i] = y
-            u_prev = au[0]
-            _tracking_error(theta, z0_u * u_prev, s, r, ty, tu, cy)
-            for row in range(cert_c.shape[0]):
-                v = cert_u[row] * u_prev
-                for k in range(cy.size):
-                    v += cert_c[row, k] * cy[k]
-                if v < lo0[row] - tol or v > hi0[row] + tol:
-                    _qp_data(Q, d, lo0, hi0, shift, cy, u_prev, qp_f, qp_lo, qp_hi)
-                    return NEEDS_QP, i
-            u = u_u * u_prev
-            for k in range(cy.size):
-                u += u_c[k] * cy[k]
-            if not math.isfinite(u):
-                return DECLINE, i
-            lo_u = max(-u_max, u_prev - du_max)
-            hi_u = min(u_max, u_prev + du_max)
-            if not (lo_u <= u <= hi_u):
-                u = min(max(u, lo_u), hi_u)
+            code, u = _command(theta, z0_u, cert_c, cert_u, u_c, u_u, Q, d, lo0, hi0, shift, tol, u_max, du_max,
+                               ref, ay, au, s, cy, ty, tu, qp_f, qp_lo, qp_hi, yu)
+            if code != DONE:
+                return code, i
         if abs(y - py[0]) <= fix_tol_y and abs(u - pu[0]) <= fix_tol_u:
             calm[0] += 1
         else:

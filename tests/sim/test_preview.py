@@ -208,7 +208,8 @@ def honesty() -> dict[str, object]:
         y_prev = unwrap_next(y, y_prev)
         actual_y.append(y_prev)
         actual_u.append(u)
-    return {"preds": preds, "y": np.array(actual_y), "u": np.array(actual_u), "start": start, "cfg": cfg}
+    return {"preds": preds, "y": np.array(actual_y), "u": np.array(actual_u), "start": start, "cfg": cfg,
+            "sixdof": s6, "params": params}
 
 
 def _honesty(h: dict[str, object], plant: str) -> tuple[float, float]:
@@ -257,6 +258,20 @@ def test_fast_preview_is_the_autopilot_loop(honesty: dict[str, object]) -> None:
             assert getattr(f.figures, name) == pytest.approx(getattr(s.figures, name), rel=1e-6, abs=1e-12), name
     assert min(p.figures.limit_s for p in fast[:4]) >= 10.0        # saturated for 10 s or more
     assert fast[-1].steps_solved < 20                               # the fixed point, found alike
+
+
+def test_fast_six_dof_preview_is_the_autopilot_loop(honesty: dict[str, object]) -> None:
+    """The six-DOF preview with the frozen law in place of ``Autopilot.step`` (same SimulatedGlider): the same
+    loop to round-off over 60 s of a saturated 30° turn."""
+    start, cfg = honesty["start"], honesty["cfg"]
+    kw = {"plant": "sixdof", "sixdof": honesty["sixdof"], "params": honesty["params"]}
+    cand = Candidate(1.0, 0.05, 30 * DEG)
+    fast = preview(cfg, start, cand, 60.0, **kw)
+    slow = preview(cfg, start, cand, 60.0, fast=False, **kw)
+    np.testing.assert_allclose(fast.yaw_rad, slow.yaw_rad, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(fast.u_m, slow.u_m, rtol=0, atol=1e-11)
+    assert fast.primed == slow.primed and fast.figures.limit_s >= 10.0
+    assert fast.figures.energy_j == pytest.approx(slow.figures.energy_j, rel=1e-6)
 
 
 @pytest.mark.parametrize("forgetting", [1.0, 0.98])
