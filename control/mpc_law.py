@@ -22,9 +22,9 @@ Why the recursion and not one matrix over s: ``Y(x=0)`` is linear in s, ``M s``,
 integrating plant M's entries reach 1e4 and cancel (measured: 1e-9 rad of error in ``M s`` against 5e-13 in
 ``Mpc.build``'s triangular solve, which is the same recursion); folding r and Q in as well loses seven digits of
 f. ``H``, ``Q``, ``d`` and the bounds are not re-derived here: they are read from ``Mpc.build`` itself (one
-build at s = 0 and one per unit vector of s; ``Q``, ``d`` checked to reproduce its f at each), so the law is the
-same equations evaluated in another order, and differs from ``Mpc.solve`` by round-off
-(tests/control/test_mpc_law.py; the closed loop over a turn with saturation:
+build at s = 0, one at u(k-1) = 1 for the bounds' shift; ``Q``, ``d`` checked to reproduce its f there and at
+a state with every entry set), so the law is the same equations evaluated in another order, and differs from
+``Mpc.solve`` by round-off (tests/control/test_mpc_law.py; the closed loop over a turn with saturation:
 tests/sim/test_preview.py::test_fast_preview_is_the_autopilot_loop).
 """
 from __future__ import annotations
@@ -80,18 +80,20 @@ class FrozenLaw:
         m = H.shape[0]
         # the first planned input of a decision x (solver units): z(k) = X_SCALE (S x)[0] + s0[0] u(k-1)
         self.z0_row = np.array([mpc.inputs(np.eye(m)[i])[0] for i in range(m)]) * X_SCALE_M
-        self.z0_u = 0.0
-        shift = np.zeros_like(lo0)
-        for j in range(dim - 1):                         # the reference enters c_y = Y(x=0) - r only
-            e = np.zeros(dim)
-            e[j] = 1.0
-            _, f, lo, hi = self._build(mpc, th, e)
-            if j == n:                                   # u(k-1): the bounds of Eqs. (33)-(34) shift with it
-                shift = lo - lo0
-                if not np.array_equal(hi - hi0, shift):
-                    raise AssertionError("the bounds do not shift alike with u(k-1)")
-                self.z0_u = float(mpc.inputs(np.zeros(m))[0])   # s0 (1 with move blocking, 0 without)
-            if not _close(Q @ (mpc.outputs(np.zeros(m)) - e[-1]) + d * e[n], f):  # round-off of a unit response
+        # u(k-1) alone: the bounds of Eqs. (33)-(34) shift with it, and the inputs at x = 0 hold s0 u(k-1)
+        e_u = np.zeros(dim)
+        e_u[n] = 1.0
+        _, f, lo, hi = self._build(mpc, th, e_u)
+        shift = lo - lo0
+        if not np.array_equal(hi - hi0, shift):
+            raise AssertionError("the bounds do not shift alike with u(k-1)")
+        self.z0_u = float(mpc.inputs(np.zeros(m))[0])   # s0 (1 with move blocking, 0 without)
+        # Q, d reproduce the built f there and at a state with every entry set (round-off of unit responses)
+        for state in (e_u, np.linspace(0.5, 1.5, dim) * np.r_[[1.0] * n, [1e-3] * (n - 1), 1.0]):
+            if state is not e_u:
+                _, f, _, _ = self._build(mpc, th, state)
+            y0 = mpc.outputs(np.zeros(m))
+            if not _close(Q @ (y0 - state[-1]) + d * state[n], f):
                 raise AssertionError("Mpc.linear_term does not reproduce Mpc.build's f")
         K = -np.linalg.solve(H, np.c_[Q, d])             # Eq. (43): x* = K c_y + k_d u(k-1)
         A = mpc.A_con

@@ -74,3 +74,21 @@ def test_no_law_without_input_effect_or_with_bad_theta() -> None:
         FrozenLaw(mpc, THETA[:4])
     with pytest.raises(ValueError, match="finite"):
         FrozenLaw(mpc, np.r_[THETA[:9], math.nan])
+
+
+def test_the_law_with_a_terminal_weight_and_the_paper_structure() -> None:
+    """The options beyond the paper enter Eq. (41) too (``Mpc.linear_term``): a terminal weight, with and
+    without move blocking; the law's command is the MPC's at states of a turn."""
+    for blocks in (None, (1, 2, 4, 8, 15)):
+        cfg = AutopilotConfig.recommended(theta0=tuple(THETA.tolist()), adapting=False, terminal_weight=3.0,
+                                          blocks=blocks)
+        pilot, plant = Autopilot(cfg, ref_yaw_rad=20 * DEG), ArxPlant(EXACT)
+        law = FrozenLaw(Mpc(5, cfg.mpc_settings(), cfg.weights), THETA)   # checks Q, d against Mpc.build
+        for k in range(150):
+            y = plant.yaw_rad
+            y_past, u_past = pilot.past
+            u = pilot.step(y).u_m
+            plant.step(u)
+            if k:
+                s = np.r_[y, y_past[:4], u_past[:4], nearest_equivalent(20 * DEG, y)]
+                assert law.command(s) == pytest.approx(u, abs=1e-11)
