@@ -66,7 +66,7 @@ from sim.linearize import trim
 from sim.metrics import rms, settle_time_s
 from sim.params import FloatArray, GliderParams
 from sim.plant import SimulatedGlider
-from sim.preview_kernel import DECLINE, DONE, NEEDS_QP, arx_loop, law_step
+from sim.preview_kernel import DECLINE, DONE, NEEDS_QP, Packed, arx_loop, law_step
 
 __all__ = ["PRIME_STEPS", "Candidate", "Figures", "Prediction", "PreviewStart", "SixDofStart", "figures",
            "preview", "preview_many", "sixdof_state"]
@@ -378,29 +378,32 @@ def _plant_past(start: PreviewStart, yaw_hist: list[float]) -> tuple[list[float]
     return yp, up
 
 
+def _frozen_law(mpc: Mpc, start: PreviewStart) -> FrozenLaw | None:
+    """The frozen law of ``mpc`` on θ̂; None if there is none (module docstring, *Fast path*)."""
+    try:
+        return FrozenLaw(mpc, np.asarray(start.theta, dtype=np.float64))
+    except (np.linalg.LinAlgError, ValueError):
+        return None
+
+
 def _run_arx_fast(mpc: Mpc, start: PreviewStart, ref: float, yaw_hist: list[float], steps: int,
                   y_past: tuple[float, ...], u_past: tuple[float, ...]
                   ) -> tuple[FloatArray, FloatArray, int] | None:
     """:func:`_run_arx` by the frozen law of ``mpc`` (module docstring, *Fast path*); None where it declines."""
-    n = start.order
-    try:
-        law = FrozenLaw(mpc, np.asarray(start.theta, dtype=np.float64))
-    except (np.linalg.LinAlgError, ValueError):
+    law = _frozen_law(mpc, start)
+    if law is None:
         return None
     yp, up = _plant_past(start, yaw_hist)
-    py, pu = np.array(yp), np.array(up)
-    ay, au = np.array(y_past), np.array(u_past)
-    s, cy, ty, tu = np.zeros(2 * n), np.zeros(law.horizon), np.zeros(n), np.zeros(n)
-    qp_f, qp_lo, qp_hi = np.empty(law.H.shape[0]), np.empty(law.lo0.size), np.empty(law.lo0.size)
+    pk = Packed(law, wrap_pi(ref), FIX_TOL_RAD, FIX_TOL_M, np.array(y_past), np.array(u_past), np.array(yp),
+                np.array(up))
+    n = start.order
     yaw, u = np.empty(steps), np.empty(steps)
     calm = np.zeros(1, dtype=np.int64)
-    args = (law.theta, law.z0_u, law.cert_c, law.cert_u, law.u_c, law.u_u, law.Q, law.d, law.lo0, law.hi0,
-            law.shift, law.tol, law.u_max_m, law.du_max_m, wrap_pi(ref), FIX_TOL_RAD, FIX_TOL_M, py, pu, ay, au,
-            s, cy, ty, tu, qp_f, qp_lo, qp_hi, yaw, u, calm)
+    pl, dims, st, s, qp_f, qp_lo, qp_hi = pk.law, pk.dims, pk.st, pk.s, pk.qp_f, pk.qp_lo, pk.qp_hi
     solve_qp, clip = law.solve_qp, law.clip
     i, pending = 0, math.nan
     while True:
-        code, i = arx_loop(*args, i, pending)
+        code, i = arx_loop(pl, dims, st, yaw, u, calm, i, pending)
         if code == DONE:
             return yaw, u, i
         if code == DECLINE:
@@ -412,33 +415,16 @@ def _run_arx_fast(mpc: Mpc, start: PreviewStart, ref: float, yaw_hist: list[floa
         pending = clip(uq, u_prev)
 
 
-def _law_args(mpc: Mpc, start: PreviewStart, ref: float, y_past: tuple[float, ...], u_past: tuple[float, ...]
-              ) -> tuple[FrozenLaw, tuple[object, ...], FloatArray] | None:
-    """The frozen law of ``mpc`` on θ̂, and :func:`sim.preview_kernel.law_step`'s leading arguments (its
-    state, from the primed autopilot's past); None if there is no law (module docstring, *Fast path*)."""
-    n = start.order
-    try:
-        law = FrozenLaw(mpc, np.asarray(start.theta, dtype=np.float64))
-    except (np.linalg.LinAlgError, ValueError):
-        return None
-    s = np.zeros(2 * n)
-    m, rows = law.H.shape[0], law.lo0.size
-    args = (law.theta, law.z0_u, law.cert_c, law.cert_u, law.u_c, law.u_u, law.Q, law.d, law.lo0, law.hi0,
-            law.shift, law.tol, law.u_max_m, law.du_max_m, wrap_pi(ref), np.array(y_past), np.array(u_past), s,
-            np.zeros(law.horizon), np.zeros(n), np.zeros(n), np.empty(m), np.empty(rows), np.empty(rows))
-    return law, args, s
-
-
 def _run_sixdof_fast(mpc: Mpc, start: PreviewStart, ref: float, s6: SixDofStart, params: GliderParams,
                      state0: FloatArray, steps: int, dt: float, y_past: tuple[float, ...],
                      u_past: tuple[float, ...]) -> tuple[FloatArray, FloatArray] | None:
     """:func:`_run_sixdof` with the frozen law in place of ``Autopilot.step`` (the plant is the same
     ``SimulatedGlider``); None where the law declines."""
-    made = _law_args(mpc, start, ref, y_past, u_past)
-    if made is None:
+    law = _frozen_law(mpc, start)
+    if law is None:
         return None
-    law, args, s = made
-    qp_f, qp_lo, qp_hi = args[-3:]
+    pk = Packed(law, wrap_pi(ref), FIX_TOL_RAD, FIX_TOL_M, np.array(y_past), np.array(u_past))
+    pl, dims, st, s = pk.law, pk.dims, pk.st, pk.s
     n = start.order
     glider = SimulatedGlider(params, Environment(buoyancy0_n=s6.buoyancy_n), np.random.default_rng(0),
                              np.array(state0, dtype=np.float64), dt_s=dt)
@@ -447,13 +433,13 @@ def _run_sixdof_fast(mpc: Mpc, start: PreviewStart, ref: float, s6: SixDofStart,
     prev = float(state0[_PSI])
     for i in range(steps):
         y = unwrap_next(glider.measure().yaw_rad, prev)
-        code, ui = law_step(*args, y, math.nan)
+        code, ui = law_step(pl, dims, st, y, math.nan)
         if code == NEEDS_QP:      # a bound binds: the QP, by the MPC's own backend
             u_prev = float(s[n])
-            uq = law.solve_qp(qp_f, qp_lo, qp_hi, u_prev)   # type: ignore[arg-type]
+            uq = law.solve_qp(pk.qp_f, pk.qp_lo, pk.qp_hi, u_prev)
             if uq is None:
                 return None
-            code, ui = law_step(*args, y, law.clip(uq, u_prev))
+            code, ui = law_step(pl, dims, st, y, law.clip(uq, u_prev))
         if code != DONE:
             return None
         glider.step(ui)

@@ -27,12 +27,73 @@ import math
 import numpy as np
 from numba import njit
 
+from control.mpc_law import FrozenLaw
 from sim.params import FloatArray
 
-__all__ = ["DECLINE", "DONE", "NEEDS_QP", "arx_loop", "law_step"]
+__all__ = ["DECLINE", "DONE", "NEEDS_QP", "Packed", "arx_loop", "law_step"]
 
 DONE, NEEDS_QP, DECLINE = 0, 1, 2
 _TAU = 2.0 * math.pi
+# the scalars at the head of a packed law (then θ, cert_c, cert_u, u_c, Q, d, lo0, hi0, shift)
+_TOL, _UMAX, _DUMAX, _REF, _FIXY, _FIXU, _Z0U, _UU = range(8)
+_HEAD = 8
+
+
+class Packed:
+    """The arguments of :func:`arx_loop` and :func:`law_step` for one law, packed into three arrays: a
+    call with many arguments costs numba ~0.1 µs each to dispatch, and a preview makes one per constrained step.
+
+    ``law`` (read-only): the scalars ``tol, u_max, du_max, ref, fix_tol_y, fix_tol_u, z0_u, u_u`` and the
+    arrays ``θ, cert_c, cert_u, u_c, Q, d, lo0, hi0, shift`` of a ``control.mpc_law.FrozenLaw``; ``dims`` =
+    ``[n, p, m, rows]``; ``st``: the loop's state ``py, pu, ay, au`` (n each), ``s`` (2n), ``cy`` (p), work
+    space (2n) and the QP's data ``qp_f`` (m), ``qp_lo``, ``qp_hi`` (rows each), of which ``s``, ``qp_f``,
+    ``qp_lo``, ``qp_hi`` are views here.
+    """
+
+    def __init__(self, law: FrozenLaw, ref: float, fix_tol_y: float, fix_tol_u: float, y_past: FloatArray,
+                 u_past: FloatArray, plant_y: FloatArray | None = None, plant_u: FloatArray | None = None) -> None:
+        L = law
+        n, p, m, rows = L.order, L.horizon, L.H.shape[0], L.lo0.size
+        head = [L.tol, L.u_max_m, L.du_max_m, ref, fix_tol_y, fix_tol_u, L.z0_u, L.u_u]
+        self.law = np.concatenate([np.array(head, dtype=np.float64)] + [
+            np.ascontiguousarray(a, dtype=np.float64).ravel()
+            for a in (L.theta, L.cert_c, L.cert_u, L.u_c, L.Q, L.d, L.lo0, L.hi0, L.shift)])
+        self.dims = np.array([n, p, m, rows], dtype=np.int64)
+        self.st = np.zeros(4 * n + 2 * n + p + 2 * n + m + 2 * rows)
+        self.st[0:n] = y_past if plant_y is None else plant_y
+        self.st[n:2 * n] = u_past if plant_u is None else plant_u
+        self.st[2 * n:3 * n], self.st[3 * n:4 * n] = y_past, u_past
+        self.s = self.st[4 * n:6 * n]
+        o = 6 * n + p + 2 * n
+        self.qp_f, self.qp_lo, self.qp_hi = self.st[o:o + m], self.st[o + m:o + m + rows], self.st[o + m + rows:]
+
+
+@njit(cache=True, nogil=True)
+def _law_views(law: FloatArray, dims: np.ndarray) -> tuple[FloatArray, ...]:
+    n, p, m, rows = dims[0], dims[1], dims[2], dims[3]
+    o = _HEAD
+    theta = law[o:o + 2 * n]
+    o += 2 * n
+    cert_c = law[o:o + rows * p].reshape((rows, p))
+    o += rows * p
+    cert_u = law[o:o + rows]
+    o += rows
+    u_c = law[o:o + p]
+    o += p
+    Q = law[o:o + m * p].reshape((m, p))
+    o += m * p
+    d = law[o:o + m]
+    o += m
+    return theta, cert_c, cert_u, u_c, Q, d, law[o:o + rows], law[o + rows:o + 2 * rows], law[o + 2 * rows:]
+
+
+@njit(cache=True, nogil=True)
+def _state_views(st: FloatArray, dims: np.ndarray) -> tuple[FloatArray, ...]:
+    n, p, m, rows = dims[0], dims[1], dims[2], dims[3]
+    o = 6 * n + p
+    return (st[0:n], st[n:2 * n], st[2 * n:3 * n], st[3 * n:4 * n], st[4 * n:6 * n], st[6 * n:o],
+            st[o:o + n], st[o + n:o + 2 * n], st[o + 2 * n:o + 2 * n + m], st[o + 2 * n + m:o + 2 * n + m + rows],
+            st[o + 2 * n + m + rows:])
 
 
 @njit(cache=True, nogil=True)
@@ -78,14 +139,13 @@ def _command(theta: FloatArray, z0_u: float, cert_c: FloatArray, cert_u: FloatAr
 
 
 @njit(cache=True, nogil=True)
-def law_step(theta: FloatArray, z0_u: float, cert_c: FloatArray, cert_u: FloatArray, u_c: FloatArray,
-             u_u: float, Q: FloatArray, d: FloatArray, lo0: FloatArray, hi0: FloatArray, shift: FloatArray,
-             tol: float, u_max: float, du_max: float, ref: float, ay: FloatArray, au: FloatArray, s: FloatArray,
-             cy: FloatArray, ty: FloatArray, tu: FloatArray, qp_f: FloatArray, qp_lo: FloatArray,
-             qp_hi: FloatArray, y: float, pending_u: float) -> tuple[int, float]:
+def law_step(law: FloatArray, dims: np.ndarray, st: FloatArray, y: float, pending_u: float) -> tuple[int, float]:
     """One autopilot step of the frozen law on a measured yaw ``y`` (any plant; the six-DOF preview): steps 2-4
-    and the history push. With a finite ``pending_u`` the step left by ``NEEDS_QP`` is finished with it.
-    Returns ``(DONE, u)``, ``(NEEDS_QP, nan)`` (nothing pushed) or ``(DECLINE, nan)`` (a non-finite yaw)."""
+    and the history push, on the arrays of a :class:`Packed`. With a finite ``pending_u`` the step left by
+    ``NEEDS_QP`` is finished with it. Returns ``(DONE, u)``, ``(NEEDS_QP, nan)`` (nothing pushed) or
+    ``(DECLINE, nan)`` (a non-finite yaw)."""
+    theta, cert_c, cert_u, u_c, Q, d, lo0, hi0, shift = _law_views(law, dims)
+    _, _, ay, au, s, cy, ty, tu, qp_f, qp_lo, qp_hi = _state_views(st, dims)
     n = ay.size
     if math.isfinite(pending_u):
         yu, u = s[0], pending_u
@@ -93,8 +153,8 @@ def law_step(theta: FloatArray, z0_u: float, cert_c: FloatArray, cert_u: FloatAr
         if not math.isfinite(y):
             return DECLINE, math.nan
         yu = ay[0] + _wrap(y - ay[0])
-        code, u = _command(theta, z0_u, cert_c, cert_u, u_c, u_u, Q, d, lo0, hi0, shift, tol, u_max, du_max,
-                           ref, ay, au, s, cy, ty, tu, qp_f, qp_lo, qp_hi, yu)
+        code, u = _command(theta, law[_Z0U], cert_c, cert_u, u_c, law[_UU], Q, d, lo0, hi0, shift, law[_TOL],
+                           law[_UMAX], law[_DUMAX], law[_REF], ay, au, s, cy, ty, tu, qp_f, qp_lo, qp_hi, yu)
         if code != DONE:
             return code, u
     for j in range(n - 1, 0, -1):
@@ -104,23 +164,22 @@ def law_step(theta: FloatArray, z0_u: float, cert_c: FloatArray, cert_u: FloatAr
 
 
 @njit(cache=True, nogil=True)
-def arx_loop(theta: FloatArray, z0_u: float, cert_c: FloatArray, cert_u: FloatArray, u_c: FloatArray,
-             u_u: float, Q: FloatArray, d: FloatArray, lo0: FloatArray, hi0: FloatArray, shift: FloatArray,
-             tol: float, u_max: float, du_max: float, ref: float, fix_tol_y: float, fix_tol_u: float,
-             py: FloatArray, pu: FloatArray, ay: FloatArray, au: FloatArray, s: FloatArray, cy: FloatArray,
-             ty: FloatArray, tu: FloatArray, qp_f: FloatArray, qp_lo: FloatArray, qp_hi: FloatArray,
-             yaw: FloatArray, u_out: FloatArray, calm: np.ndarray, i0: int, pending_u: float) -> tuple[int, int]:
+def arx_loop(law: FloatArray, dims: np.ndarray, st: FloatArray, yaw: FloatArray, u_out: FloatArray,
+             calm: np.ndarray, i0: int, pending_u: float) -> tuple[int, int]:
     """Run the closed loop from step ``i0`` until the span ends, the fixed point, or a step that needs the QP.
 
-    The law's matrices are ``control.mpc_law.FrozenLaw``'s (same names). ``py``, ``pu``: the plant's past
-    outputs and inputs (newest first); ``ay``, ``au``: the autopilot's (unwrapped yaw, its own commands);
-    ``s``, ``cy``: the law's state and tracking error of the current step (``ty``, ``tu``: work space of n);
-    ``calm[0]``: the fixed-point counter; all updated in place. With a finite ``pending_u`` step ``i0`` is
-    finished with it (the QP's command for the state left in ``s`` and ``yaw[i0]``).
+    ``law``, ``dims``, ``st``: a :class:`Packed` (the law's matrices are ``control.mpc_law.FrozenLaw``'s, same
+    names; in ``st``: ``py``, ``pu``, the plant's past outputs and inputs, newest first; ``ay``, ``au``, the
+    autopilot's, unwrapped yaw and its own commands; ``s``, ``cy``, the law's state and tracking error of the
+    current step); ``calm[0]``: the fixed-point counter; all updated in place. With a finite ``pending_u`` step
+    ``i0`` is finished with it (the QP's command for the state left in ``s`` and ``yaw[i0]``).
 
     Returns ``(DONE, steps computed)``, ``(NEEDS_QP, i)`` (``s`` and ``yaw[i]`` set, the QP's data in solver
     units in ``qp_f``, ``qp_lo``, ``qp_hi``, nothing pushed) or ``(DECLINE, i)``.
     """
+    theta, cert_c, cert_u, u_c, Q, d, lo0, hi0, shift = _law_views(law, dims)
+    py, pu, ay, au, s, cy, ty, tu, qp_f, qp_lo, qp_hi = _state_views(st, dims)
+    fix_tol_y, fix_tol_u = law[_FIXY], law[_FIXU]
     n = py.size
     steps = yaw.size
     for i in range(i0, steps):
@@ -135,8 +194,9 @@ def arx_loop(theta: FloatArray, z0_u: float, cert_c: FloatArray, cert_u: FloatAr
                 return DECLINE, i
             yu = ay[0] + (y - ay[0])
             yaw[i] = y
-            code, u = _command(theta, z0_u, cert_c, cert_u, u_c, u_u, Q, d, lo0, hi0, shift, tol, u_max, du_max,
-                               ref, ay, au, s, cy, ty, tu, qp_f, qp_lo, qp_hi, yu)
+            code, u = _command(theta, law[_Z0U], cert_c, cert_u, u_c, law[_UU], Q, d, lo0, hi0, shift,
+                               law[_TOL], law[_UMAX], law[_DUMAX], law[_REF], ay, au, s, cy, ty, tu, qp_f, qp_lo,
+                               qp_hi, yu)
             if code != DONE:
                 return code, i
         if abs(y - py[0]) <= fix_tol_y and abs(u - pu[0]) <= fix_tol_u:
