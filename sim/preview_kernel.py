@@ -10,11 +10,10 @@ command):
    below π; a larger one, or a non-finite output, ends the kernel's run: the caller declines);
 3. the reference rule (``control.angles.nearest_equivalent``);
 4. the MPC (``control.mpc_law.FrozenLaw``): the tracking error ``c_y = Y(x=0) - r`` (Eq. 29 over the
-   horizon), then Eq. (43)'s optimum if
-   it passes the feasibility certificate (``lo0 - tol <= cert_c c_y + cert_u u(k-1) <= hi0 + tol``), else the
-   kernel returns for the QP (the caller solves it
-   with the MPC's own backend and resumes with the command); then ``Mpc.solve``'s last guard (the clip into
-   Eqs. 33-34);
+   horizon), then Eq. (43)'s optimum if it passes the feasibility certificate
+   (``lo0 - tol <= cert_c c_y + cert_u u(k-1) <= hi0 + tol``), else the kernel returns for the QP (the caller
+   solves it with the MPC's own backend and resumes with the command); then ``Mpc.solve``'s last guard (the
+   clip into Eqs. 33-34);
 5. the fixed-point rule of ``sim.preview`` (the last n + 1 outputs and inputs constant: the rest is held).
 
 The wrap is written out (numba has no ``math.remainder``): ``d - 2π rint(d / 2π)`` is the IEEE remainder for

@@ -295,3 +295,16 @@ def test_the_estimator_would_not_move_in_a_preview_on_the_arx_model(honesty: dic
     np.testing.assert_allclose(u1, u0, rtol=0, atol=1e-11)
     assert np.count_nonzero(np.abs(np.diff(np.r_[0.0, u0])) >= 0.99e-4) >= 20     # the rate limit bound
     assert (est.resets >= 1) == (forgetting < 1.0)
+
+
+def test_a_diverging_model_falls_back_to_the_autopilot() -> None:
+    """Where the yaw jumps by more than π in a step (the autopilot unwraps it), the fast path declines and the
+    setting is stepped by ``Autopilot.step`` itself: bit for bit the answer of ``fast=False``."""
+    theta = (1.5, 0.0, 0.0, 0.0, 0.0, 1e-3, 0.0, 0.0, 0.0, 0.0)   # a pole at 1.5 the bounded input cannot hold
+    cfg = AutopilotConfig.recommended(theta0=theta)
+    start = PreviewStart(theta, (0.01,) * 40, (0.0,) * 40, 0.0, cfg.weights)
+    fast = preview(cfg, start, Candidate(1.0, 0.1), 20.0)
+    slow = preview(cfg, start, Candidate(1.0, 0.1), 20.0, fast=False)
+    assert np.max(np.abs(np.diff(slow.yaw_rad))) > 1e10              # it does diverge
+    np.testing.assert_array_equal(fast.yaw_rad, slow.yaw_rad)
+    np.testing.assert_array_equal(fast.u_m, slow.u_m)
