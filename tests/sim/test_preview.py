@@ -1,6 +1,7 @@
 """sim.preview: the what-if preview reproduces the closed loop it predicts, and is honest about the plant."""
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -308,3 +309,16 @@ def test_a_diverging_model_falls_back_to_the_autopilot() -> None:
     assert np.max(np.abs(np.diff(slow.yaw_rad))) > 1e10              # it does diverge
     np.testing.assert_array_equal(fast.yaw_rad, slow.yaw_rad)
     np.testing.assert_array_equal(fast.u_m, slow.u_m)
+
+
+def test_fast_preview_with_the_osqp_backend_is_the_autopilot_loop(honesty: dict[str, object]) -> None:
+    """The constrained steps go to whichever backend the vehicle runs: OSQP's answers are certified on the
+    bounds given (``Mpc.solve_scaled`` sets the certificate's centres from them, as ``Mpc.build`` does)."""
+    start = honesty["start"]
+    cfg = dataclasses.replace(honesty["cfg"], backend="osqp")
+    cand = Candidate(1.0, 0.05, 30 * DEG)
+    fast = preview(cfg, start, cand, 40.0)
+    slow = preview(cfg, start, cand, 40.0, fast=False)
+    np.testing.assert_allclose(fast.yaw_rad, slow.yaw_rad, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(fast.u_m, slow.u_m, rtol=0, atol=1e-11)
+    assert fast.figures.limit_s >= 10.0
