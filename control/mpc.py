@@ -311,6 +311,7 @@ class Mpc:
         half = 0.5 * (self._hi0s - self._lo0s) + FEAS_TOL_MM
         self._A_cert = np.asfortranarray(self.A_con / half[:, None])
         self._inv_2half = 0.5 / half                       # centres of given bounds in that scaling (solve_scaled)
+        self._certifies = s.backend == "osqp"              # the backend that reads the certificate's centres
         self._c_cert = np.zeros(n_con)                     # (lo + hi) / 2 / half = -cu u(k-1) / half
         self._cus_half = self._cus / half
         rows = np.flatnonzero(self._cus)
@@ -483,8 +484,9 @@ class Mpc:
         """One solve of this MPC's own backend (warm-started from its last answer) on a QP in solver units
         (``H`` symmetric, Fortran-ordered, as ``scaled_qp`` gives it); the backend's ``SolveResult``. The
         feasibility certificate's centres (OSQP's) are set from ``lo`` and ``hi``, as ``build`` sets them."""
-        np.add(lo, hi, out=self._tmp_c)
-        np.multiply(self._tmp_c, self._inv_2half, out=self._c_cert)
+        if self._certifies:
+            np.add(lo, hi, out=self._tmp_c)
+            np.multiply(self._tmp_c, self._inv_2half, out=self._c_cert)
         return self._backend.solve(H, f, lo, hi)
 
     # ------------------------------------------------------------------ solve

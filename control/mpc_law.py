@@ -62,8 +62,8 @@ class FrozenLaw:
         If θ is not 2n finite numbers or the QP data are not finite (no input effect and w2 = 0: zero Hessian).
     """
 
-    __slots__ = ("H", "Q", "cert_c", "cert_u", "d", "du_max_m", "hi0", "horizon", "lo0", "mpc", "order", "shift",
-                 "theta", "tol", "u_c", "u_max_m", "u_u", "z0_row", "z0_u")
+    __slots__ = ("H", "Q", "_z0_first", "_z0_scale", "cert_c", "cert_u", "d", "du_max_m", "hi0", "horizon", "lo0",
+                 "mpc", "order", "shift", "theta", "tol", "u_c", "u_max_m", "u_u", "z0_row", "z0_u")
 
     def __init__(self, mpc: Mpc, theta: FloatArray) -> None:
         th = np.asarray(theta, dtype=np.float64)
@@ -80,6 +80,8 @@ class FrozenLaw:
         m = H.shape[0]
         # the first planned input of a decision x (solver units): z(k) = X_SCALE (S x)[0] + s0[0] u(k-1)
         self.z0_row = np.array([mpc.inputs(np.eye(m)[i])[0] for i in range(m)]) * X_SCALE_M
+        self._z0_first = bool(np.count_nonzero(self.z0_row) == 1 and self.z0_row[0] != 0.0)
+        self._z0_scale = float(self.z0_row[0])
         # u(k-1) alone: the bounds of Eqs. (33)-(34) shift with it, and the inputs at x = 0 hold s0 u(k-1)
         e_u = np.zeros(dim)
         e_u[n] = 1.0
@@ -150,6 +152,8 @@ class FrozenLaw:
         ok, xi, _, _, _ = self.mpc.solve_scaled(self.H, f, lo, hi)
         if not ok or xi is None:
             return None
+        if self._z0_first:                               # S's first row is e₁ (both structures): one scalar
+            return float(xi[0]) * self._z0_scale + self.z0_u * u_prev
         return float(self.z0_row @ xi) + self.z0_u * u_prev
 
     def clip(self, u: float, u_prev: float) -> float:
