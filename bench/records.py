@@ -108,6 +108,26 @@ def proc_cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / TICKS
 
 
+def thread_cpu_s(pid: int) -> dict[str, float]:
+    """CPU s of each thread of ``pid`` and its live descendants, summed by thread name without its digits
+    (``tokio-runtime-w``, ``recorder``, ``rerun-worker``, ...): where a process tree's CPU goes."""
+    out: dict[str, float] = {}
+    todo = [pid]
+    while todo:
+        p = todo.pop()
+        for task in Path(f"/proc/{p}/task").glob("*"):
+            try:
+                name = re.sub(r"[-_:.#]?\d+$", "", (task / "comm").read_text().strip()) or "?"
+                fields = (task / "stat").read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if p != pid:
+                name = f"child:{name}"
+            out[name] = out.get(name, 0.0) + (int(fields[11]) + int(fields[12])) / TICKS
+        todo += _children(p)
+    return out
+
+
 def tree_cpu_s(pid: int) -> float:
     """utime + stime of ``pid`` and its live descendants, s."""
     total = 0.0
@@ -143,9 +163,11 @@ def run_case(recording: bool, n: int, duration_s: float, data: Path, rerun: str 
                                 str(duration_s)], stdout=subprocess.PIPE, text=True, env=env)
         assert pub.stdout is not None
         assert pub.stdout.readline().strip() == "putting"
-        cpu0, main0, t0 = tree_cpu_s(server.pid), proc_cpu_s(server.pid), time.monotonic()
+        cpu0, main0, th0, t0 = tree_cpu_s(server.pid), proc_cpu_s(server.pid), thread_cpu_s(server.pid), \
+            time.monotonic()
         result = json.loads(pub.stdout.readline())
-        cpu1, main1, t1 = tree_cpu_s(server.pid), proc_cpu_s(server.pid), time.monotonic()
+        cpu1, main1, th1, t1 = tree_cpu_s(server.pid), proc_cpu_s(server.pid), thread_cpu_s(server.pid), \
+            time.monotonic()
         pub.wait(30)
         time.sleep(4.0)  # the recorder's end grace (3 s): every dive closes as ended
     finally:
@@ -153,7 +175,10 @@ def run_case(recording: bool, n: int, duration_s: float, data: Path, rerun: str 
         server.wait(60)
     case: dict[str, Any] = {"recording": recording, "cpu_cores": (cpu1 - cpu0) / (t1 - t0), "seconds": t1 - t0,
                             "service_process_cpu_cores": (main1 - main0) / (t1 - t0),
-                            "published": result["published"]}
+                            "published": result["published"],
+                            "threads_cpu_cores": {k: round((v - th0.get(k, 0.0)) / (t1 - t0), 4) for k, v in
+                                                  sorted(th1.items(), key=lambda kv: th0.get(kv[0], 0.0) - kv[1])
+                                                  if v - th0.get(k, 0.0) > 0}}
     if recording:
         rows = gaps = 0
         states: dict[str, int] = {}

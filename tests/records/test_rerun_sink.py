@@ -61,3 +61,27 @@ def test_blueprint_and_descriptions() -> None:
     assert describe(ack) == "command c1 applied (w2: 0.1 -> 0.2)"
     bad = AckEvent(glider="sg-1", t_s=1.0, wall_time=1.7e9, cmd_id="c2", ok=False, error="w1: too big")
     assert describe(bad) == "command c2 rejected: w1: too big"
+
+
+def test_a_batch_with_gaps_logs_each_signal_only_where_it_has_a_value(tmp_path: Path) -> None:
+    """One record batch per send: a signal missing in some records has rows only where it has values, and a
+    vector whose width changes keeps each row's own values (NaN-padded to the widest, as before)."""
+    path = tmp_path / "recording.rrd"
+    rec = rr.RecordingStream("glider_steering", recording_id="test-gaps")
+    rec.save(path)
+    records = []
+    for k in range(6):
+        r = _record(k)
+        est = r.estimate.model_copy(update={"order": 3, "a": [1.0, 2.0, 3.0], "b": [4.0, 5.0, 6.0]}) if k >= 3 \
+            else r.estimate
+        records.append(r.model_copy(update={"roll_rad": 0.5 * k if k % 2 else None, "estimate": est}))
+    RerunSink(rec).log_telemetry_batch(records)
+    rec.flush()
+    rec.disconnect()
+    df = _read(path)
+    roll = df["/glider/sg-1/roll_rad:Scalars:scalars"].dropna()
+    np.testing.assert_allclose([v[0] for v in roll], [0.5, 1.5, 2.5])
+    a = df["/glider/sg-1/estimate/a:Scalars:scalars"].dropna().tolist()
+    np.testing.assert_allclose(a[0], [0.5, -0.25, np.nan])
+    np.testing.assert_allclose(a[5], [1.0, 2.0, 3.0])
+    assert len(df["/glider/sg-1/yaw_rad:Scalars:scalars"].dropna()) == 6
