@@ -333,3 +333,16 @@ class RateLimitedLog:
         self._last[topic] = now
         suffix = f" ({n} similar suppressed in the last {self._interval_s:g} s)" if n else ""
         self._logger.warning(msg + suffix, *args)
+
+
+def name_os_thread(name: str) -> None:
+    """Give the calling thread ``name`` in the OS too (``top -H``, ``/proc/<pid>/task/<tid>/comm``; 15 bytes at
+    most), so that a process's CPU can be told apart by thread (Python 3.11 names its threads for itself only).
+    Best effort: nothing happens where ``prctl`` is missing."""
+    import ctypes
+
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(15, ctypes.c_char_p(name.encode()[:15]), 0, 0, 0)  # PR_SET_NAME
+    except (OSError, AttributeError):
+        pass

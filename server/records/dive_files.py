@@ -144,9 +144,9 @@ def scan_csv(path: Path, down_after: Sequence[int] = ()) -> tuple[SeqTrack, int]
 def write_json_atomic(path: Path, doc: dict[str, Any]) -> None:
     """Write ``doc`` to a temporary file beside ``path``, then rename it over ``path`` (never half written)."""
     tmp = path.with_name(path.name + ".tmp")
+    text = json.dumps(doc, indent=1, allow_nan=False, default=str) + "\n"  # one write, not one per token
     with tmp.open("w", encoding="utf-8") as f:
-        json.dump(doc, f, indent=1, allow_nan=False, default=str)
-        f.write("\n")
+        f.write(text)
     os.replace(tmp, path)
 
 

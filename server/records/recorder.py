@@ -43,6 +43,7 @@ import csv
 import fcntl
 import json
 import logging
+import math
 import os
 import random
 import threading
@@ -135,6 +136,7 @@ class _OpenDive:
         self.files = files
         self.last_seen = time.monotonic()
         self.meta_due = 0.0
+        self.metas = 0  # meta.json writes so far
         self.ending_at: float | None = None
 
 
@@ -260,6 +262,7 @@ class Recorder:
 
     # --- the writer thread ----------------------------------------------------------------------------------
     def _run(self) -> None:
+        bus.name_os_thread("recorder")
         o = self.options
         next_meta = time.monotonic()
         while not self._stop.wait(o.flush_period_s):
@@ -470,13 +473,28 @@ class Recorder:
         """The ``meta.json`` and catalog row of every changed dive whose turn it is (each dive every
         ``meta_period_s``, the turns spread so that a fleet's dives, opened together, are not all written in
         one cycle); the catalog rows in one transaction."""
-        due = [(dive, d) for dive, d in self._open.items() if d.files.dirty and (final or d.meta_due <= now)]
+        due = [(d.meta_due, dive, d) for dive, d in self._open.items()
+               if d.files.dirty and (final or d.meta_due <= now)]
         if not due:
             return
+        if not final:  # a new dive's first one now; the others oldest turn first, a bounded number a cycle
+            first = [t for t in due if t[2].metas == 0]
+            due = first + sorted((t for t in due if t[2].metas), key=lambda t: t[0])[:self._metas_per_cycle()]
         with self.catalog.transaction():
-            for dive, d in due:
+            for _, dive, d in due:
                 self.catalog.upsert_dive(dive, **catalog_fields(d.files.write_meta()))
-                d.meta_due = now + self.options.meta_period_s
+                # after the first, a turn somewhere in the period: a fleet's dives, opened in the same second,
+                # do not stay bunched in it (measured: 100 meta.json in one cycle held the rows 0.1 s)
+                period = self.options.meta_period_s
+                d.meta_due = now + (random.uniform(0.1 * period, period) if d.metas == 0 else period)
+                d.metas += 1
+
+    def _metas_per_cycle(self) -> int:
+        """How many ``meta.json`` a cycle writes at most: twice the fleet's share (each open dive once per
+        ``meta_period_s``), at least 4, so that turns spread over the period instead of bunching (a fleet's dives
+        open together) and a backlog clears in half a period."""
+        o = self.options
+        return max(4, 2 * math.ceil(len(self._open) * o.flush_period_s / o.meta_period_s))
 
     def _close(self, dive: str, state: str, reason: str | None = None) -> None:
         d = self._open.pop(dive)

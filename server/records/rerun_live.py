@@ -43,6 +43,7 @@ from urllib.parse import quote
 
 import rerun as rr
 
+from server.bus import name_os_thread
 from server.records.rerun_sink import RerunSink, blueprint
 
 log = logging.getLogger(__name__)
@@ -309,6 +310,7 @@ class RerunWorker:
     def _run(self) -> None:
         import queue
 
+        name_os_thread("rerun-worker")
         next_send = time.monotonic() + self.period_s
         while True:
             try:

@@ -29,6 +29,7 @@ from typing import Any
 
 import zenoh
 
+from server.bus import name_os_thread
 from server.schema import EVENT, Telemetry, glider_of_key
 
 log = logging.getLogger(__name__)
@@ -181,6 +182,7 @@ class Ingest:
             self._thread.join(5.0)
 
     def _run(self) -> None:
+        name_os_thread("fleet-ingest")
         while not self._stop.is_set():
             self._wake.wait()
             self._wake.clear()  # before draining: an offer during the drain wakes the next round
