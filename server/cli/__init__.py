@@ -88,3 +88,22 @@ def open_bus(command: str, opts: ZenohOptions) -> zenoh.Session | None:
     except zenoh.ZError as exc:
         print(f"glider {command}: zenoh: {exc}")
         return None
+
+
+def freeze_startup_heap() -> int:
+    """Collect, then move every object alive now out of the garbage collector's sight (``gc.freeze``); the
+    number frozen.
+
+    Why: a long-running service's heap is mostly what start-up made (modules, FastAPI, pydantic, Rerun, numpy:
+    hundreds of thousands of objects), and the records a fleet streams through it (1000 a second for 100
+    gliders, some held seconds for Rerun) trigger a full collection every few seconds, each walking all of it:
+    150-1100 ms with the GIL held, measured in ``glider serve`` with the recorder at 100 gliders (every thread
+    stopped meanwhile: the recorder's flush, the event loop). Frozen, a full collection walks only what was made
+    since. Start-up objects that become garbage later are not reclaimed (they are few; the heap is collected
+    first).
+    """
+    import gc
+
+    gc.collect()
+    gc.freeze()
+    return gc.get_freeze_count()
