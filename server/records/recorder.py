@@ -336,21 +336,21 @@ class Recorder:
         try:
             glider = glider_of_key(key)
         except ValueError:
-            self._parse_error(None, None, f"telemetry on a key that is not a glider's: {key!r}")
+            self._parse_error(None, None, "telemetry on a key that is not a glider's: %r", key)
             return
         try:
             tel = Telemetry.model_validate_json(raw)
         except ValidationError as exc:
-            self._parse_error(glider, _dive_in(raw), f"{key}: {exc.errors(include_url=False)[0]['msg']}")
+            self._parse_error(glider, _dive_in(raw), "%s: %s", key, _FirstError(exc))
             return
         if tel.glider != glider:
-            self._parse_error(glider, None, f"{key}: the record names glider {tel.glider!r}")
+            self._parse_error(glider, None, "%s: the record names glider %r", key, tel.glider)
             return
         if tel.dive is None:
             self.counts["outside_dive"] += 1
             return
         if not is_dive_id(tel.dive):
-            self._parse_error(glider, None, f"{key}: dive id {tel.dive[:40]!r} is not a safe folder name")
+            self._parse_error(glider, None, "%s: dive id %r is not a safe folder name", key, tel.dive[:40])
             return
         d = self._open.get(tel.dive) or self._open_dive(tel.dive, glider, tel.source, tel.wall_time, tel)
         d.last_seen = time.monotonic()
@@ -361,7 +361,7 @@ class Recorder:
             glider = glider_of_key(key)
             event: Event = EVENT.validate_json(raw)
         except (ValueError, ValidationError) as exc:  # ValidationError is a ValueError; both named for clarity
-            self._parse_error(_glider_in(key), _dive_in(raw), f"event on {key}: {str(exc)[:200]}")
+            self._parse_error(_glider_in(key), _dive_in(raw), "event on %s: %.200s", key, exc)
             return
         self.counts["events"] += 1
         if isinstance(event, DiveEvent) and is_dive_id(event.dive):
@@ -413,11 +413,16 @@ class Recorder:
             d.files.meta["config"] = config
             d.files.dirty = True
 
-    def _parse_error(self, glider: str | None, dive: str | None, reason: str) -> None:
-        """Count a message that could not be parsed against its dive (payload's, else the glider's current)."""
+    def _parse_error(self, glider: str | None, dive: str | None, reason: str, *args: object) -> None:
+        """Count a message that could not be parsed against its dive (payload's, else the glider's current).
+
+        Cheap on purpose (a junk flood on the bus reaches the recorder too): the reason (``%`` format and its
+        ``args``) is rendered only when the rate-limited warning is written, and the warning's topic is the
+        glider only for a glider being recorded (invented ids share one topic: bounded, one line per 5 s)."""
         self.counts["parse_errors"] += 1
-        _bad_input.warning(f"parse:{glider}", "recorder: not recorded: %s", reason)
         target = dive if dive in self._open else self._current.get(glider or "")
+        topic = f"parse:{glider}" if target is not None else "parse:unrecorded"
+        _bad_input.warning(topic, "recorder: not recorded: " + reason, *args)
         if target is not None and target in self._open:
             d = self._open[target]
             d.files.meta["parse_errors"] = int(d.files.meta.get("parse_errors", 0)) + 1
@@ -600,8 +605,23 @@ def _drain(sub: Any, limit: int = 50_000) -> list[tuple[str, bytes]]:
     return out
 
 
+class _FirstError:
+    """The first message of a ValidationError, rendered only if logged (``%s``)."""
+
+    __slots__ = ("exc",)
+
+    def __init__(self, exc: ValidationError) -> None:
+        self.exc = exc
+
+    def __str__(self) -> str:
+        errors = self.exc.errors(include_url=False)
+        return str(errors[0]["msg"]) if errors else str(self.exc)
+
+
 def _dive_in(raw: bytes) -> str | None:
     """The ``dive`` of a payload the schema refused, if it is a JSON object with a usable one."""
+    if not raw.lstrip()[:1] == b"{":  # not an object: no dive to find (and no second parse of junk)
+        return None
     try:
         doc = json.loads(raw)
     except (ValueError, RecursionError):
