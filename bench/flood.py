@@ -66,6 +66,26 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
+TICKS = os.sysconf("SC_CLK_TCK")
+
+
+def thread_cpu_s(pid: int) -> dict[str, float]:
+    """CPU s of each thread of ``pid``, summed by OS thread name without its digits (``fleet-ingest``,
+    ``recorder``, Zenoh's ``rx``, ..., and ``glider``: threads without a name of their own, the event loop's
+    among them)."""
+    import re
+
+    out: dict[str, float] = {}
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        try:
+            name = re.sub(r"[-_:.#]?\d+$", "", (task / "comm").read_text().strip()) or "?"
+            fields = (task / "stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        out[name] = out.get(name, 0.0) + (int(fields[11]) + int(fields[12])) / TICKS
+    return out
+
+
 def pct(xs: list[float], q: float) -> float:
     return float(np.percentile(xs, q)) if xs else float("nan")
 
@@ -122,6 +142,7 @@ def main() -> None:
             t.join()
 
             before, misses0 = http.get("/api/health").json(), misses(http)
+            threads0 = thread_cpu_s(system.pid)
             flood: list[float] = []
             stop = threading.Event()
             t = threading.Thread(target=probe, args=(http, stop, flood))
@@ -131,6 +152,7 @@ def main() -> None:
             time.sleep(1.0)  # what the flood queued drains
             stop.set()
             t.join()
+            threads1 = thread_cpu_s(system.pid)
             after, misses1 = http.get("/api/health").json(), misses(http)
             rows = {r["glider"]: r for r in http.get("/api/gliders").json()}
     finally:
@@ -153,6 +175,9 @@ def main() -> None:
         "real_gliders_fresh_after": all(not rows[g]["stale"] for g in REAL),
         "deadline_misses_during_flood": misses1 - misses0,
         "handover_lag_ms_max_60s": after["handover_lag_ms_max_60s"],
+        "threads_cpu_s_during_flood": {k: round(v - threads0.get(k, 0.0), 2) for k, v in
+                                       sorted(threads1.items(), key=lambda kv: threads0.get(kv[0], 0.0) - kv[1])
+                                       if v - threads0.get(k, 0.0) >= 0.01},
         "loadavg_1min_start_end": [round(load0, 2), round(os.getloadavg()[0], 2)],
         "cpus": os.cpu_count(),
     }

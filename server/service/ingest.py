@@ -163,11 +163,13 @@ class Ingest:
             self.mailbox.refuse_oversize()
             return
         self.mailbox.offer(str(sample.key_expr), sample.payload.to_bytes())
-        self._wake.set()
+        if not self._wake.is_set():  # a flag read, not Event.set's lock and notify, for all but the first
+            self._wake.set()
 
     def on_alive(self, sample: zenoh.Sample) -> None:
         self.mailbox.offer(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
-        self._wake.set()
+        if not self._wake.is_set():
+            self._wake.set()
 
     # --- the ingest thread ----------------------------------------------------------------------------------
     def start(self) -> None:
