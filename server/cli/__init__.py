@@ -108,19 +108,3 @@ def freeze_startup_heap() -> int:
     gc.freeze()
     return gc.get_freeze_count()
 
-
-SWITCH_INTERVAL_S = 0.001  # Python's default is 0.005
-
-
-def shorten_gil_switch_interval(interval_s: float = SWITCH_INTERVAL_S) -> None:
-    """Let a thread waiting for the GIL have it after ``interval_s`` instead of Python's 5 ms.
-
-    Why: the event loop gives the GIL up at every socket call and must wait for it again; while other threads
-    are busy in Python (the recorder, the fleet's ingest, Zenoh's callbacks, a flood of junk on the bus) each of
-    those waits lasts up to the switch interval, several times per HTTP request. Measured with
-    ``bench/flood.py`` (1,000,000 junk puts, interleaved runs at load 3-5): ``GET /api/health`` p99 151 and
-    178 ms at 5 ms, 42 and 89 ms at 1 ms. The price is more frequent switches between busy threads.
-    """
-    import sys
-
-    sys.setswitchinterval(interval_s)

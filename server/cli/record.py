@@ -133,12 +133,11 @@ def recording(session: Any, settings: Any, default_rerun: str) -> Iterator[Recor
 
 def run(args: argparse.Namespace) -> int:
     from server.bus import zenoh_options_from_args
-    from server.cli import freeze_startup_heap, open_bus, shorten_gil_switch_interval, stop_on_signals
+    from server.cli import freeze_startup_heap, open_bus, stop_on_signals
     from server.service.settings import Settings
 
     overrides = record_overrides(args) | ({"host": args.host} if args.host else {})
     settings = Settings(**overrides)
-    shorten_gil_switch_interval()  # the recorder's flush waits less behind the Rerun thread
     stop = stop_on_signals()
     session = open_bus("record", zenoh_options_from_args(args))
     if session is None:

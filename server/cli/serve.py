@@ -135,11 +135,10 @@ def serve_app(app: Any, settings: Any, tls_cert: str | None = None, tls_key: str
     """
     import uvicorn
 
-    from server.cli import freeze_startup_heap, shorten_gil_switch_interval
+    from server.cli import freeze_startup_heap
     from server.service.app import UVICORN_OPTIONS
 
     log = logging.getLogger("server.cli")
-    shorten_gil_switch_interval()
 
     tls = {"ssl_certfile": tls_cert, "ssl_keyfile": tls_key} if tls_cert else {}
     warn_if_clear_text(settings.host, bool(tls))
