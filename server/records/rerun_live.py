@@ -256,8 +256,8 @@ class RerunWorker:
         Where the streams go besides their ``.rrd`` (:class:`RerunLive`, started).
     period_s
         How often waiting rows are sent, s, with few dives open; with many, every ``0.05 s x open dives`` (5 s
-        for 100): Rerun's cost is per call (~0.14 ms per signal and dive, whatever the rows), so the calls per
-        second stay bounded (~400) as the fleet grows, and a big fleet's live view lags more.
+        for 100): Rerun's cost is per call (one record batch per dive, ~1-2 ms of CPU for 50 rows), so the calls
+        per second stay bounded (~20) as the fleet grows, and a big fleet's live view lags more.
     """
 
     def __init__(self, live: RerunLive, period_s: float = 1.0, capacity: int = 100_000) -> None:
