@@ -90,21 +90,27 @@ def open_bus(command: str, opts: ZenohOptions) -> zenoh.Session | None:
         return None
 
 
-def freeze_startup_heap() -> int:
-    """Collect, then move every object alive now out of the garbage collector's sight (``gc.freeze``); the
-    number frozen.
+
+FULL_COLLECTION_EVERY = 100  # second-generation collections per full one (Python's default: 10)
+
+
+def tune_garbage_collector() -> int:
+    """Collect, then move every object alive now out of the garbage collector's sight (``gc.freeze``), and make
+    full collections ten times rarer; the number of objects frozen.
 
     Why: a long-running service's heap is mostly what start-up made (modules, FastAPI, pydantic, Rerun, numpy:
     hundreds of thousands of objects), and the records a fleet streams through it (1000 a second for 100
-    gliders, some held seconds for Rerun) trigger a full collection every few seconds, each walking all of it:
+    gliders, some held seconds for Rerun) trigger a full collection every ~3 s, each walking all of it:
     150-1100 ms with the GIL held, measured in ``glider serve`` with the recorder at 100 gliders (every thread
     stopped meanwhile: the recorder's flush, the event loop). Frozen, a full collection walks only what was made
-    since. Start-up objects that become garbage later are not reclaimed (they are few; the heap is collected
-    first).
+    since (15-100 ms measured); rarer, it comes about every half minute instead. Start-up objects that become
+    garbage later are not reclaimed (they are few; the heap is collected first), and cyclic garbage that
+    outlives two young collections waits longer for its full one.
     """
     import gc
 
     gc.collect()
     gc.freeze()
+    young, middle, _ = gc.get_threshold()
+    gc.set_threshold(young, middle, FULL_COLLECTION_EVERY)
     return gc.get_freeze_count()
-

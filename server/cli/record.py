@@ -133,7 +133,7 @@ def recording(session: Any, settings: Any, default_rerun: str) -> Iterator[Recor
 
 def run(args: argparse.Namespace) -> int:
     from server.bus import zenoh_options_from_args
-    from server.cli import freeze_startup_heap, open_bus, stop_on_signals
+    from server.cli import open_bus, stop_on_signals, tune_garbage_collector
     from server.service.settings import Settings
 
     overrides = record_overrides(args) | ({"host": args.host} if args.host else {})
@@ -144,6 +144,6 @@ def run(args: argparse.Namespace) -> int:
         return 2
     with session, recording(session, settings, args.default_rerun):
         print(f"glider record: recording every dive into {Path(settings.data).resolve()}", flush=True)
-        freeze_startup_heap()
+        tune_garbage_collector()
         stop.wait()
     return 0

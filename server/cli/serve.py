@@ -135,7 +135,7 @@ def serve_app(app: Any, settings: Any, tls_cert: str | None = None, tls_key: str
     """
     import uvicorn
 
-    from server.cli import freeze_startup_heap
+    from server.cli import tune_garbage_collector
     from server.service.app import UVICORN_OPTIONS
 
     log = logging.getLogger("server.cli")
@@ -151,7 +151,7 @@ def serve_app(app: Any, settings: Any, tls_cert: str | None = None, tls_key: str
                 return
             await asyncio.sleep(0.05)
         port = server.servers[0].sockets[0].getsockname()[1] if server.servers else settings.port
-        log.debug("froze %d start-up objects", freeze_startup_heap())  # listening: start-up is over
+        log.debug("froze %d start-up objects", tune_garbage_collector())  # listening: start-up is over
         scheme = "https" if tls else "http"
         print(f"glider service on {scheme}://{settings.host}:{port}  (OpenAPI: /docs)", flush=True)
         if settings.token_generated:  # the only way the operator learns it; stdout, never a log record
