@@ -34,7 +34,7 @@ def test_a_non_finite_estimate_is_reset_to_theta0_and_the_estimator_goes_on() ->
     est = RlsEstimator(RlsSettings(order=1, p0=1e24, theta0=theta0))
     est.update(np.array([1e-12, 0.0]), 1e300)
     assert est.theta_resets == 1 and est.skipped == 0
-    assert est.notice is not None and "θ(0)" in est.notice
+    assert est.notice == "estimate reset to θ(0): θ̂ was not finite"
     np.testing.assert_array_equal(est.theta, theta0)
     np.testing.assert_array_equal(est.P, 1e24 * np.eye(2))
     est.update(np.array([0.2, 0.01]), 0.3)                     # and it learns on from there
@@ -317,6 +317,115 @@ def test_a_new_estimator_has_no_prediction_error_or_notice_yet() -> None:
     ({"check_every": 0}, "check_every must be an int >= 1"),
 ])
 def test_rls_settings_refuse_bad_values_and_say_which(kwargs: dict, message: str) -> None:
-    with pytest.raises(ValueError, match=re.escape(message)):
+    with pytest.raises(ValueError, match="^" + re.escape(message)):   # the message itself, not inside another
         RlsSettings(**kwargs)
     RlsSettings(order=2, p0=10.0, trace_max=40.0 * (1 + 1e-12))  # just above the initial trace: fine
+
+
+# --- the wind-up guard: when the regressor window is tested, and what it holds (docs/testing.md, run C) -------
+# Every case below runs λ = 1/4 with p0 = 1 and regressors of size 2^-30 or 0: 1/sqrt(λ) = 2 exactly, and
+# ΨᵀPΨ <= 2^-60 · 4^k is negligible next to λ, so trace(P) is 2n · 4^k after k updates (to round-off) and θ̂
+# stays 0 (y = 0). The trace limit is passed from the first update on, so only the window decides a reset.
+EPS = 2.0 ** -30
+
+
+def _windup(order: int, every: int, **kwargs: float) -> RlsEstimator:
+    return RlsEstimator(RlsSettings(order=order, p0=1.0, forgetting=0.25, trace_max=4.0 * order,
+                                    check_every=every, **kwargs))
+
+
+def _windup_resets(est: RlsEstimator, regressors: list[np.ndarray]) -> list[int]:
+    """The updates (1-based) after which the wind-up guard reset P (checked to be p0 I)."""
+    at = []
+    for k, psi in enumerate(regressors, start=1):
+        before = est.resets
+        est.update(psi, 0.0)
+        if est.resets > before:
+            assert est.notice is not None and "without excitation" in est.notice, est.notice
+            np.testing.assert_array_equal(est.P, np.eye(psi.size))
+            at.append(k)
+    return at
+
+
+@pytest.mark.parametrize(("every", "resets_at"), [(1, [1, 2, 3, 4, 5, 6]), (2, [3, 6, 9]), (3, [4, 8, 12]),
+                                                  (5, [6, 12])])
+def test_windup_resets_after_a_full_window_of_unexciting_regressors_and_not_before(every: int,
+                                                                                    resets_at: list[int]) -> None:
+    """Ψ = 0 excites nothing. Counted from a reset (or the start), the window is tested at updates 1, W + 1,
+    2W + 1, ... (W = ``check_every``) and only once it holds W regressors recorded since that reset: so the
+    reset comes at update W + 1 (at update 1 for a window of one, full at once), and each reset starts the count
+    again. Hand-counted: window 1: every update; 2: updates 3, 6, 9; 3: 4, 8, 12; 5: 6, 12."""
+    est = _windup(1, every)
+    n = resets_at[-1]
+    assert _windup_resets(est, [np.zeros(2)] * n) == resets_at
+    assert est.resets == len(resets_at)
+
+
+@pytest.mark.parametrize(("before", "resets_at"), [(0, [4]), (1, [4]), (2, [7]), (3, [7])])
+def test_the_windup_window_holds_only_regressors_seen_with_forgetting(before: int, resets_at: list[int]) -> None:
+    """With λ = 1 P cannot wind up and no regressor enters the window. Switched to λ = 1/4 after ``before``
+    updates (window of 3), the first reset needs 3 regressors seen with forgetting and comes at the first test
+    after them (a test every 3 updates, at updates 1, 4, 7, ...): hand-counted, updates 4, 4, 7, 7."""
+    est = RlsEstimator(RlsSettings(order=1, p0=1.0, forgetting=1.0, trace_max=4.0, check_every=3))
+    for _ in range(before):
+        est.update(np.zeros(2), 0.0)
+    assert est.resets == 0 and est.cov_trace == 2.0
+    est.set_forgetting(0.25)
+    at = _windup_resets(est, [np.zeros(2)] * (resets_at[0] - before))
+    assert [before + k for k in at] == resets_at
+
+
+def _e(i: int, m: int, size: float = EPS) -> np.ndarray:
+    v = np.zeros(m)
+    v[i] = size
+    return v
+
+
+def test_the_windup_window_is_the_last_check_every_regressors() -> None:
+    """Window of 3, order 1 (2 directions), tested after update 4 on updates 2-4. A second direction seen at
+    update 2 keeps P; the same seen at update 1 only (out of the window by then) does not."""
+    m = 2
+    assert _windup_resets(_windup(1, 3), [_e(0, m), _e(1, m), _e(0, m), _e(0, m)]) == []
+    assert _windup_resets(_windup(1, 3), [_e(1, m), _e(0, m), _e(0, m), _e(0, m)]) == [4]
+
+
+def test_every_direction_must_be_excited_not_just_most() -> None:
+    """Order 2 (4 directions), window of 4 tested after update 5 on updates 2-5: three directions of four
+    (singular values sqrt(2)ε, ε, ε, 0) are not enough; all four are."""
+    m = 4
+    three = [_e(0, m), _e(0, m), _e(1, m), _e(2, m), _e(2, m)]
+    four = [_e(3, m), _e(0, m), _e(1, m), _e(2, m), _e(3, m)]
+    assert _windup_resets(_windup(2, 4), three) == [5]
+    assert _windup_resets(_windup(2, 4), four) == []
+
+
+@pytest.mark.parametrize(("small", "reset"), [(0.5, False), (0.5 * (1 - 2.0 ** -20), True), (0.25, True)])
+def test_the_excitation_bound_is_inclusive_and_its_ratio_reported(small: float, reset: bool) -> None:
+    """Window of 2 with singular values exactly ε and ``small`` · ε (diagonal rows; ε = 2^-30, so the ratio is
+    exact), excitation_tol = 1/2: a ratio of exactly 1/2 is excited; just below it is not, and the notice
+    reports the ratio σ_min/σ_max itself."""
+    est = _windup(1, 2, excitation_tol=0.5)
+    assert _windup_resets(est, [np.zeros(2), _e(1, 2, small * EPS), _e(0, 2)]) == ([3] if reset else [])
+    if reset:
+        assert est.notice is not None
+        assert est.notice.endswith(f"(regressor σ_min/σ_max {small:.2g})")
+        assert est.notice.startswith("covariance reset: trace 128 > 4 without excitation")
+
+
+def test_an_unexcited_window_of_zeros_reports_a_ratio_of_zero() -> None:
+    est = _windup(1, 1)
+    est.update(np.zeros(2), 0.0)
+    assert est.notice == "covariance reset: trace 8 > 4 without excitation (regressor σ_min/σ_max 0)"
+
+
+def test_an_overflowing_covariance_is_reset_counted_and_reported() -> None:
+    """λ = 1e-300 multiplies S by 1e150 per update: after two, S = 1e300 I is finite but trace(P) = ‖S‖²_F
+    overflows. P goes back to p0 I, counted as a reset, with its own notice; θ̂ (finite) is kept."""
+    est = RlsEstimator(RlsSettings(order=1, p0=1.0, theta0=(0.5, 0.25), forgetting=1e-300))
+    est.update(np.zeros(2), 0.0)
+    assert est.resets == 0 and est.cov_trace == pytest.approx(2e300)
+    est.update(np.zeros(2), 0.0)
+    assert est.resets == 1 and est.theta_resets == 0
+    assert est.notice == "covariance reset: non-finite"
+    np.testing.assert_array_equal(est.P, np.eye(2))
+    np.testing.assert_array_equal(est.theta, (0.5, 0.25))
