@@ -1,0 +1,272 @@
+"""The command routes (server.service.routes.commands) in process, fast enough for every mutant of them
+(docs/testing.md, Mutation testing).
+
+The real app (``create_app``) on a real Zenoh session, through Starlette's in-process client, and one real
+vehicle (``start_fleet``) whose autopilot allows 2 mm of travel, on a gated clock that never steps after the
+first two: the vehicle acks on receipt and answers config queries from its pending settings, so every write
+is answered without a control step, and the telemetry (the cost a weights change ends) stays put. A second
+glider ``rforged`` has only a liveliness token and whatever acks the test forges for it. test_api.py runs the
+same routes against a whole system under uvicorn.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import re
+import time
+from collections.abc import Callable, Iterator
+from typing import Any
+
+import pytest
+import zenoh
+from fastapi.testclient import TestClient
+from support import free_port, wait_for, wait_matched
+from test_vehicle_commands import GateClock
+
+from server.bus import ZenohOptions, open_session
+from server.schema import AckEvent, Change, alive_key, cmd_key, config_key, event_key
+from server.service.app import create_app
+from server.service.auth import User
+from server.service.history import ChangeHistory
+from server.service.settings import Settings
+
+pytestmark = pytest.mark.timeout(90)
+
+TOKEN = "routes-test-token-0123456789"
+AUTH = {"Authorization": f"Bearer {TOKEN}"}
+GLIDER, FORGED = "rc", "rforged"
+ACK_TIMEOUT_S = 1.5
+
+
+@pytest.fixture(scope="module")
+def system() -> Iterator[dict[str, Any]]:
+    from server.vehicle.runtime import VehicleOptions, pilot_config, start_fleet
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    with open_session(ZenohOptions(listen=(endpoint,))) as service_bus, \
+            open_session(ZenohOptions(connect=(endpoint,))) as vehicle_bus, \
+            open_session(ZenohOptions(connect=(endpoint,))) as forger:
+        clock = GateClock()
+        tight = dataclasses.replace(pilot_config("recommended"), u_max_m=0.002)
+        fleet = start_fleet(vehicle_bus, [GLIDER], pilot=tight, clock=clock,
+                            options=VehicleOptions(cmd_queue=1000, cmds_per_step=1000))
+        token = forger.liveliness().declare_token(alive_key(FORGED))
+        history = ChangeHistory()
+        settings = Settings(token=TOKEN, ack_timeout_s=ACK_TIMEOUT_S, config_timeout_s=0.3)  # type: ignore[arg-type]
+        app = create_app(settings, service_bus, history)
+        try:
+            with TestClient(app, base_url="http://127.0.0.1") as http:
+                clock.release(2)
+                wait_for(lambda: (_detail(http, GLIDER).get("telemetry") or {}).get("seq") == 1, 20.0,
+                         "the second telemetry record in the service")
+                wait_for(lambda: http.get(f"/api/gliders/{FORGED}").status_code == 200, 20.0, "the forged glider")
+                wait_matched(service_bus, cmd_key(GLIDER))
+                yield {"http": http, "history": history, "app": app, "forger": forger, "service_bus": service_bus}
+        finally:
+            clock.release(1000)
+            token.undeclare()
+            fleet.stop()
+
+
+def _detail(http: TestClient, glider: str) -> dict[str, Any]:
+    return http.get(f"/api/gliders/{glider}").json()  # type: ignore[no-any-return]
+
+
+def _is_cmd_id(value: str) -> bool:
+    return re.fullmatch(r"[0-9a-f]{16}", value) is not None  # the service's ids (fleet.new_cmd_id)
+
+
+def _records(system: dict[str, Any], glider: str = GLIDER) -> list[Any]:
+    return [r for r in system["history"].records() if r.glider == glider]
+
+
+def _accepted(system: dict[str, Any], method: str, path: str, body: dict[str, Any],
+              headers: dict[str, str] | None = None) -> tuple[dict[str, Any], Any]:
+    """A write the vehicle accepts: its 200 body and the history record it made (the last one)."""
+    r = system["http"].request(method, f"/api/gliders/{GLIDER}/{path}", json=body,
+                               headers={**AUTH, **(headers or {})})
+    assert r.status_code == 200, r.text
+    out = r.json()
+    rec = system["history"].records()[-1]
+    assert out["ok"] is True and out["glider"] == GLIDER and out["cmd_id"] == rec.cmd_id
+    assert out["history_seq"] == rec.seq and out["ack_ms"] == rec.ack_ms and 0.0 < rec.ack_ms < 60_000.0
+    assert out["changes"] == {k: c.model_dump() for k, c in rec.changes.items()}
+    assert rec.glider == GLIDER and abs(rec.wall_time - time.time()) < 60.0
+    return out, rec
+
+
+# --- accepted writes -----------------------------------------------------------------------------------------
+def test_a_weights_change_is_the_vehicles_ack_recorded_with_the_setting_it_ended(system: dict[str, Any]) -> None:
+    tel = _detail(system["http"], GLIDER)["telemetry"]
+    old = (tel["w1"], tel["w2"])
+    out, rec = _accepted(system, "PUT", "weights", {"w1": 2.0, "w2": 0.55}, {"X-Client": "routes-test"})
+    assert out["changes"] == {"w1": {"old": old[0], "new": 2.0}, "w2": {"old": old[1], "new": 0.55}}
+    assert rec.type == "weights" and rec.request == {"glider": GLIDER, "w1": 2.0, "w2": 0.55}
+    assert rec.dive == tel["dive"] and rec.dive is not None
+    assert rec.client == "operator@testclient:50000 (routes-test)"
+    # the telemetry still shows the old weights: the setting that ended is measured by its latest record
+    assert rec.setting_cost is not None and rec.setting_cost.model_dump() == tel["cost"]
+    _, same = _accepted(system, "PUT", "weights", {"w1": 2.0, "w2": 0.55})   # nothing moved: nothing ended
+    assert same.setting_cost is None and same.client == "operator@testclient:50000"
+    assert same.changes == {"w1": Change(old=2.0, new=2.0), "w2": Change(old=0.55, new=0.55)}
+    # back to the weights the telemetry shows: the setting that ended is the one the fleet view kept
+    _, back = _accepted(system, "PUT", "weights", {"w1": old[0], "w2": old[1]})
+    state = system["app"].state.fleet.get(GLIDER)
+    assert back.setting_cost == state.ended_cost and state.ended_cost != state.telemetry.cost
+
+
+def test_a_weights_change_to_only_one_weight_still_ends_the_setting(system: dict[str, Any]) -> None:
+    tel = _detail(system["http"], GLIDER)["telemetry"]
+    _accepted(system, "PUT", "weights", {"w1": tel["w1"], "w2": tel["w2"]})
+    _, rec = _accepted(system, "PUT", "weights", {"w1": tel["w1"], "w2": tel["w2"] + 0.25})
+    assert rec.setting_cost is not None and rec.setting_cost.model_dump() == tel["cost"]
+    _, rec = _accepted(system, "PUT", "weights", {"w1": tel["w1"] + 0.5, "w2": tel["w2"] + 0.25})
+    assert rec.setting_cost is not None and rec.setting_cost.model_dump() == tel["cost"]
+    _accepted(system, "PUT", "weights", {"w1": tel["w1"], "w2": tel["w2"]})
+
+
+def test_a_reference_in_degrees_goes_to_the_vehicle_in_radians(system: dict[str, Any]) -> None:
+    out, rec = _accepted(system, "PUT", "reference", {"heading_deg": 270.0})
+    assert rec.type == "reference" and rec.request == {"glider": GLIDER, "yaw_rad": pytest.approx(-math.pi / 2)}
+    assert out["changes"]["ref_yaw_rad"]["new"] == pytest.approx(-math.pi / 2) and rec.setting_cost is None
+    out, rec = _accepted(system, "PUT", "reference", {"yaw_rad": 0.25})
+    assert rec.request == {"glider": GLIDER, "yaw_rad": 0.25}
+    assert out["changes"]["ref_yaw_rad"] == {"old": pytest.approx(-math.pi / 2), "new": 0.25}
+
+
+def test_the_controller_switch_and_manual_travel(system: dict[str, Any]) -> None:
+    out, rec = _accepted(system, "PUT", "controller", {"enabled": False})
+    assert rec.type == "controller" and rec.request == {"glider": GLIDER, "enabled": False}
+    assert out["changes"] == {"mode": {"old": "auto", "new": "off"}}
+    out, rec = _accepted(system, "PUT", "manual", {"u_m": -0.0015})
+    assert rec.type == "manual" and rec.request == {"glider": GLIDER, "u_m": -0.0015}
+    assert out["changes"]["mode"] == {"old": "off", "new": "manual"}
+    assert out["changes"]["manual_u_m"]["new"] == -0.0015
+    out, _ = _accepted(system, "PUT", "controller", {"enabled": True})
+    assert out["changes"] == {"mode": {"old": "manual", "new": "auto"}}
+
+
+def test_the_estimator_reset_and_reconfigured(system: dict[str, Any]) -> None:
+    out, rec = _accepted(system, "POST", "estimator", {"reset": True, "order": 2, "forgetting": 0.98})
+    assert rec.type == "estimator"
+    assert rec.request == {"glider": GLIDER, "reset": True, "order": 2, "forgetting": 0.98}
+    assert out["changes"] == {"estimator.reset": {"old": False, "new": True},
+                              "estimator.order": {"old": 5, "new": 2},
+                              "estimator.forgetting": {"old": 1.0, "new": 0.98}}
+    out, rec = _accepted(system, "POST", "estimator", {"order": 5})
+    assert rec.request == {"glider": GLIDER, "reset": False, "order": 5, "forgetting": None}
+    assert out["changes"] == {"estimator.order": {"old": 2, "new": 5}}
+
+
+def test_alarm_thresholds_reach_the_vehicle_and_the_services_own_config(system: dict[str, Any]) -> None:
+    before = _detail(system["http"], GLIDER)["config"]["alarms"]
+    out, rec = _accepted(system, "PUT", "alarms", {"stale_s": before["stale_s"] + 2.5})
+    assert rec.type == "alarms" and rec.request == {
+        "glider": GLIDER, "stale_s": before["stale_s"] + 2.5, "solver_hold_steps": None, "saturated_s": None,
+        "heading_error_deg": None, "heading_error_s": None, "estimator_reset_s": None}
+    assert out["changes"] == {"alarms.stale_s": {"old": before["stale_s"], "new": before["stale_s"] + 2.5}}
+    # when the write answers, the service's view of the config already has it (its stale alarm reads it there)
+    assert system["app"].state.fleet.get(GLIDER).config.alarms.stale_s == before["stale_s"] + 2.5
+
+
+# --- refused writes: nothing enters the history --------------------------------------------------------------
+def test_a_vehicle_refusal_is_409_with_its_reason(system: dict[str, Any]) -> None:
+    n = len(system["history"].records())
+    r = system["http"].put(f"/api/gliders/{GLIDER}/manual", json={"u_m": 0.003}, headers=AUTH)
+    assert r.status_code == 409, r.text
+    detail = r.json()["detail"]
+    assert set(detail) == {"error", "cmd_id"} and _is_cmd_id(detail["cmd_id"])
+    assert detail["error"] == "manual command must satisfy |u| <= 0.002 m, got 0.003"
+    assert len(system["history"].records()) == n
+
+
+def test_another_operators_helm_is_409_naming_them_and_nothing_is_sent(system: dict[str, Any]) -> None:
+    helm = system["app"].state.helm
+    bob = User("bob", "operator")
+    helm.take(GLIDER, bob)
+    n = len(system["history"].records())
+    try:
+        r = system["http"].put(f"/api/gliders/{GLIDER}/weights", json={"w1": 1.0, "w2": 0.3}, headers=AUTH)
+        assert r.status_code == 409, r.text
+        detail = r.json()["detail"]
+        assert detail["holder"] == "bob" and _is_cmd_id(detail["cmd_id"])
+        assert detail["error"] == f"the helm of {GLIDER!r} is held by 'bob'"
+        assert len(system["history"].records()) == n
+    finally:
+        helm.release(GLIDER, bob)
+    out, _ = _accepted(system, "PUT", "weights", {"w1": 1.0, "w2": 0.3})   # released: the write goes through
+    assert out["changes"]["w2"]["new"] == 0.3
+
+
+def _forging(system: dict[str, Any], make: Callable[[str], AckEvent | None]) -> Any:
+    """A subscriber on the forged glider's cmd key that puts the ack ``make(cmd_id)`` (if any)."""
+    forger: zenoh.Session = system["forger"]
+
+    def answer(sample: zenoh.Sample) -> None:
+        ack = make(json.loads(sample.payload.to_bytes())["id"])
+        if ack is not None:
+            forger.put(event_key(FORGED), ack.model_dump_json())
+
+    sub = forger.declare_subscriber(cmd_key(FORGED), answer)
+    wait_matched(system["service_bus"], cmd_key(FORGED))
+    wait_matched(forger, event_key(FORGED))
+    return sub
+
+
+def _ack(cmd_id: str, ok: bool, **fields: Any) -> AckEvent:
+    return AckEvent(glider=FORGED, t_s=0.0, wall_time=time.time(), cmd_id=cmd_id, ok=ok, **fields)
+
+
+def test_no_ack_is_504_after_the_ack_timeout(system: dict[str, Any]) -> None:
+    r = system["http"].put(f"/api/gliders/{FORGED}/weights", json={"w1": 1.0, "w2": 0.3}, headers=AUTH)
+    assert r.status_code == 504, r.text
+    assert r.json() == {"detail": f"no ack from glider '{FORGED}' within {ACK_TIMEOUT_S:g} s"}
+    assert not _records(system, FORGED)
+
+
+def test_a_refusal_without_a_reason_is_409_saying_so(system: dict[str, Any]) -> None:
+    sub = _forging(system, lambda cmd_id: _ack(cmd_id, False))
+    try:
+        r = system["http"].put(f"/api/gliders/{FORGED}/controller", json={"enabled": False}, headers=AUTH)
+    finally:
+        sub.undeclare()
+    assert r.status_code == 409, r.text
+    assert r.json()["detail"] == {"error": "refused without a reason", "cmd_id": r.json()["detail"]["cmd_id"]}
+    assert not _records(system, FORGED)
+
+
+def test_an_ack_no_config_confirms_is_502(system: dict[str, Any]) -> None:
+    sub = _forging(system, lambda cmd_id: _ack(cmd_id, True, changes={"mode": Change(old="auto", new="off")}))
+    try:
+        r = system["http"].put(f"/api/gliders/{FORGED}/controller", json={"enabled": False}, headers=AUTH)
+    finally:
+        sub.undeclare()
+    assert r.status_code == 502, r.text
+    detail = r.json()["detail"]
+    cmd_id = detail["cmd_id"]
+    assert detail == {"error": f"the ack of command {cmd_id} is not confirmed: no config reply confirms it",
+                      "cmd_id": cmd_id}
+    assert _is_cmd_id(detail["cmd_id"])
+    assert not _records(system, FORGED)
+
+
+def test_an_accepted_ack_without_changes_needs_no_config_and_is_recorded(system: dict[str, Any]) -> None:
+    """An ack that reports no change has nothing a config could confirm: 200 as acked (the forged glider has no
+    config queryable, so a confirmation would have been a 502)."""
+    sub = _forging(system, lambda cmd_id: _ack(cmd_id, True))
+    try:
+        r = system["http"].post(f"/api/gliders/{FORGED}/estimator", json={}, headers=AUTH)
+    finally:
+        sub.undeclare()
+    assert r.status_code == 200, r.text
+    (rec,) = _records(system, FORGED)
+    assert r.json() == {"ok": True, "glider": FORGED, "cmd_id": rec.cmd_id, "changes": {}, "ack_ms": rec.ack_ms,
+                        "history_seq": rec.seq}
+    assert rec.dive is None and rec.setting_cost is None   # no telemetry from it: no dive, no cost
+
+
+def test_the_config_key_is_not_answered_for_the_forged_glider(system: dict[str, Any]) -> None:
+    """The premise of the two tests above: nobody answers the forged glider's config."""
+    replies = list(system["forger"].get(config_key(FORGED), timeout=0.3))
+    assert replies == []
