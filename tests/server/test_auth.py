@@ -42,6 +42,9 @@ def client() -> TestClient:
     ("Bearer ", 401),
     (f"Basic {TOKEN}", 401),
     (f"bearer {TOKEN}", 200),           # the scheme is case-insensitive (RFC 7235)
+    (f"Bearer  {TOKEN}", 200),          # 1*SP between scheme and credentials (RFC 7235)
+    (f"Bearer {TOKEN} ", 200),
+    (f"Bearer x {TOKEN}", 401),
 ])
 def test_only_the_exact_bearer_token_writes(client: TestClient, header: str | None, status: int) -> None:
     r = client.put("/write", headers={} if header is None else {"Authorization": header})
@@ -98,3 +101,27 @@ def test_the_comparison_is_constant_time() -> None:
         finally:
             sys.setprofile(old)
     assert len(calls) >= 2, "the token check does not use a constant-time comparison"
+
+
+def test_a_write_keeps_its_users_helm_alive() -> None:
+    """Every authenticated request renews the helm sessions of its user (``Helm.seen``): with a 60 s session,
+    a write at t = 50 s keeps a helm taken at t = 0 past t = 60 s; without it the helm lapses."""
+    now = [0.0]
+    app = FastAPI()
+    app.state.users, app.state.helm = Users.single(TOKEN), Helm(60.0, clock=lambda: now[0])
+
+    @app.put("/write", dependencies=[Authorized])
+    def write() -> dict[str, bool]:
+        return {"written": True}
+
+    operator = Users.single(TOKEN).authenticate(TOKEN)
+    assert operator is not None
+    app.state.helm.take("g1", operator)
+    now[0] = 50.0
+    with TestClient(app) as client:
+        assert client.put("/write", headers={"Authorization": f"Bearer {TOKEN}"}).status_code == 200
+        now[0] = 100.0
+        assert app.state.helm.holder("g1") == operator.name          # renewed at 50 s: expires at 110 s
+        assert client.put("/write", headers={"Authorization": "Bearer wrong"}).status_code == 401
+        now[0] = 111.0
+        assert app.state.helm.holder("g1") is None                   # a refused request renews nothing

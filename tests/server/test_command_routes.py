@@ -2,11 +2,13 @@
 (docs/testing.md, Mutation testing).
 
 The real app (``create_app``) on a real Zenoh session, through Starlette's in-process client, and one real
-vehicle (``start_fleet``) whose autopilot allows 2 mm of travel, on a gated clock that never steps after the
-first two: the vehicle acks on receipt and answers config queries from its pending settings, so every write
-is answered without a control step, and the telemetry (the cost a weights change ends) stays put. A second
-glider ``rforged`` has only a liveliness token and whatever acks the test forges for it. test_api.py runs the
-same routes against a whole system under uvicorn.
+vehicle (``start_fleet``) whose autopilot allows 2 mm of travel, on a gated clock that never lets it step: the
+vehicle acks on receipt and answers config queries from its pending settings, so every write is answered
+without a control step (a step would run the MPC and the estimator inside these tests, and mutmut would then
+run them for every mutant of control/). A second glider ``rforged`` is a session of the test's: a liveliness
+token, the telemetry the test puts, and the acks and config replies it forges, for what a real vehicle does not
+do on demand (a refusal without a reason, an ack nobody confirms, telemetry that already shows new weights when
+the ack arrives). test_api.py runs the same routes against a whole system under uvicorn.
 """
 from __future__ import annotations
 
@@ -14,8 +16,10 @@ import dataclasses
 import json
 import math
 import re
+import threading
 import time
 from collections.abc import Callable, Iterator
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -25,7 +29,17 @@ from support import free_port, wait_for, wait_matched
 from test_vehicle_commands import GateClock
 
 from server.bus import ZenohOptions, open_session
-from server.schema import AckEvent, Change, alive_key, cmd_key, config_key, event_key
+from server.schema import (
+    AckEvent,
+    Change,
+    SettingCost,
+    Telemetry,
+    alive_key,
+    cmd_key,
+    config_key,
+    event_key,
+    telemetry_key,
+)
 from server.service.app import create_app
 from server.service.auth import User
 from server.service.history import ChangeHistory
@@ -47,9 +61,8 @@ def system() -> Iterator[dict[str, Any]]:
     with open_session(ZenohOptions(listen=(endpoint,))) as service_bus, \
             open_session(ZenohOptions(connect=(endpoint,))) as vehicle_bus, \
             open_session(ZenohOptions(connect=(endpoint,))) as forger:
-        clock = GateClock()
         tight = dataclasses.replace(pilot_config("recommended"), u_max_m=0.002)
-        fleet = start_fleet(vehicle_bus, [GLIDER], pilot=tight, clock=clock,
+        fleet = start_fleet(vehicle_bus, [GLIDER], pilot=tight, clock=GateClock(),
                             options=VehicleOptions(cmd_queue=1000, cmds_per_step=1000))
         token = forger.liveliness().declare_token(alive_key(FORGED))
         history = ChangeHistory()
@@ -57,16 +70,21 @@ def system() -> Iterator[dict[str, Any]]:
         app = create_app(settings, service_bus, history)
         try:
             with TestClient(app, base_url="http://127.0.0.1") as http:
-                clock.release(2)
-                wait_for(lambda: (_detail(http, GLIDER).get("telemetry") or {}).get("seq") == 1, 20.0,
-                         "the second telemetry record in the service")
-                wait_for(lambda: http.get(f"/api/gliders/{FORGED}").status_code == 200, 20.0, "the forged glider")
+                for g in (GLIDER, FORGED):
+                    wait_for(lambda g=g: http.get(f"/api/gliders/{g}").status_code == 200, 20.0, f"glider {g}")
                 wait_matched(service_bus, cmd_key(GLIDER))
+                wait_matched(forger, telemetry_key(FORGED), event_key(FORGED))
                 yield {"http": http, "history": history, "app": app, "forger": forger, "service_bus": service_bus}
         finally:
-            clock.release(1000)
             token.undeclare()
             fleet.stop()
+
+
+def test_the_gliders_are_known_and_the_vehicle_has_not_stepped(system: dict[str, Any]) -> None:
+    """First, so that the fixture's work is counted against this test alone by mutmut's coverage."""
+    for g in (GLIDER, FORGED):
+        detail = _detail(system["http"], g)
+        assert detail["glider"] == g and detail["telemetry"] is None
 
 
 def _detail(http: TestClient, glider: str) -> dict[str, Any]:
@@ -97,33 +115,17 @@ def _accepted(system: dict[str, Any], method: str, path: str, body: dict[str, An
 
 
 # --- accepted writes -----------------------------------------------------------------------------------------
-def test_a_weights_change_is_the_vehicles_ack_recorded_with_the_setting_it_ended(system: dict[str, Any]) -> None:
-    tel = _detail(system["http"], GLIDER)["telemetry"]
-    old = (tel["w1"], tel["w2"])
+def test_a_weights_change_is_the_vehicles_ack_recorded_with_who_asked(system: dict[str, Any]) -> None:
+    old = _detail(system["http"], GLIDER)["config"]
     out, rec = _accepted(system, "PUT", "weights", {"w1": 2.0, "w2": 0.55}, {"X-Client": "routes-test"})
-    assert out["changes"] == {"w1": {"old": old[0], "new": 2.0}, "w2": {"old": old[1], "new": 0.55}}
+    assert out["changes"] == {"w1": {"old": old["w1"], "new": 2.0}, "w2": {"old": old["w2"], "new": 0.55}}
     assert rec.type == "weights" and rec.request == {"glider": GLIDER, "w1": 2.0, "w2": 0.55}
-    assert rec.dive == tel["dive"] and rec.dive is not None
     assert rec.client == "operator@testclient:50000 (routes-test)"
-    # the telemetry still shows the old weights: the setting that ended is measured by its latest record
-    assert rec.setting_cost is not None and rec.setting_cost.model_dump() == tel["cost"]
-    _, same = _accepted(system, "PUT", "weights", {"w1": 2.0, "w2": 0.55})   # nothing moved: nothing ended
-    assert same.setting_cost is None and same.client == "operator@testclient:50000"
+    assert rec.dive is None and rec.setting_cost is None      # no telemetry yet: no dive, no measured setting
+    _, same = _accepted(system, "PUT", "weights", {"w1": 2.0, "w2": 0.55})
+    assert same.client == "operator@testclient:50000"
     assert same.changes == {"w1": Change(old=2.0, new=2.0), "w2": Change(old=0.55, new=0.55)}
-    # back to the weights the telemetry shows: the setting that ended is the one the fleet view kept
-    _, back = _accepted(system, "PUT", "weights", {"w1": old[0], "w2": old[1]})
-    state = system["app"].state.fleet.get(GLIDER)
-    assert back.setting_cost == state.ended_cost and state.ended_cost != state.telemetry.cost
-
-
-def test_a_weights_change_to_only_one_weight_still_ends_the_setting(system: dict[str, Any]) -> None:
-    tel = _detail(system["http"], GLIDER)["telemetry"]
-    _accepted(system, "PUT", "weights", {"w1": tel["w1"], "w2": tel["w2"]})
-    _, rec = _accepted(system, "PUT", "weights", {"w1": tel["w1"], "w2": tel["w2"] + 0.25})
-    assert rec.setting_cost is not None and rec.setting_cost.model_dump() == tel["cost"]
-    _, rec = _accepted(system, "PUT", "weights", {"w1": tel["w1"] + 0.5, "w2": tel["w2"] + 0.25})
-    assert rec.setting_cost is not None and rec.setting_cost.model_dump() == tel["cost"]
-    _accepted(system, "PUT", "weights", {"w1": tel["w1"], "w2": tel["w2"]})
+    _accepted(system, "PUT", "weights", {"w1": old["w1"], "w2": old["w2"]})
 
 
 def test_a_reference_in_degrees_goes_to_the_vehicle_in_radians(system: dict[str, Any]) -> None:
@@ -270,3 +272,98 @@ def test_the_config_key_is_not_answered_for_the_forged_glider(system: dict[str, 
     """The premise of the two tests above: nobody answers the forged glider's config."""
     replies = list(system["forger"].get(config_key(FORGED), timeout=0.3))
     assert replies == []
+
+
+# --- the setting a weights change ends (forged telemetry) ----------------------------------------------------
+FIXTURES = Path(__file__).resolve().parents[1] / "fixtures"
+
+
+def _telemetry(seq: int, w1: float, w2: float, energy_j: float) -> Telemetry:
+    doc = json.loads((FIXTURES / "telemetry.json").read_text(encoding="utf-8"))
+    doc.update(glider=FORGED, seq=seq, t_s=float(seq), w1=w1, w2=w2, dive="rforged-20261215T100000Z-001",
+               cost={**doc["cost"], "energy_j": energy_j})
+    return Telemetry.model_validate(doc)
+
+
+class ForgedVehicle:
+    """Accepts weights commands for ``rforged``: acks old -> new and answers config queries with the new weights;
+    when ``telemetry_first``, it puts a record under the new weights before its ack and waits until the service
+    has it (as a real vehicle's next step may reach the service before the route reads its telemetry)."""
+
+    def __init__(self, system: dict[str, Any], seq: int, w: tuple[float, float], energy_j: float) -> None:
+        self.system, self.seq, self.w, self.energy_j = system, seq, w, energy_j
+        self.telemetry_first = False
+        forger: zenoh.Session = system["forger"]
+        self._config = {**json.loads((FIXTURES / "config.json").read_text(encoding="utf-8")), "glider": FORGED}
+        self._entities = [forger.declare_subscriber(cmd_key(FORGED), self._on_cmd),
+                          forger.declare_queryable(config_key(FORGED), self._on_query)]
+        wait_matched(system["service_bus"], cmd_key(FORGED))
+        self.put_telemetry()
+
+    def put_telemetry(self) -> None:
+        tel = _telemetry(self.seq, *self.w, self.energy_j)
+        self.system["forger"].put(telemetry_key(FORGED), tel.model_dump_json())
+        fleet, seq = self.system["app"].state.fleet, self.seq
+        wait_for(lambda: (st := fleet.get(FORGED)) is not None and st.telemetry is not None
+                 and st.telemetry.seq == seq, 10.0, f"forged telemetry {seq}")
+
+    def _on_query(self, query: zenoh.Query) -> None:
+        query.reply(config_key(FORGED), json.dumps({**self._config, "w1": self.w[0], "w2": self.w[1]}))
+
+    def _on_cmd(self, sample: zenoh.Sample) -> None:
+        cmd = json.loads(sample.payload.to_bytes())
+        threading.Thread(target=self._answer, args=(cmd,), daemon=True).start()  # not on Zenoh's own thread
+
+    def _answer(self, cmd: dict[str, Any]) -> None:
+        old, self.w = self.w, (cmd["w1"], cmd["w2"])
+        if self.telemetry_first:
+            self.seq += 1
+            self.energy_j += 1.0
+            self.put_telemetry()
+        ack = _ack(cmd["id"], True, changes={"w1": Change(old=old[0], new=self.w[0]),
+                                             "w2": Change(old=old[1], new=self.w[1])})
+        self.system["forger"].put(event_key(FORGED), ack.model_dump_json())
+
+    def close(self) -> None:
+        for e in self._entities:
+            e.undeclare()
+
+
+def _cost(system: dict[str, Any]) -> SettingCost | None:
+    return system["app"].state.fleet.get(FORGED).telemetry.cost  # type: ignore[no-any-return]
+
+
+def _put_weights(system: dict[str, Any], w1: float, w2: float) -> Any:
+    r = system["http"].put(f"/api/gliders/{FORGED}/weights", json={"w1": w1, "w2": w2}, headers=AUTH)
+    assert r.status_code == 200, r.text
+    return _records(system, FORGED)[-1]
+
+
+def test_a_weights_change_ends_the_setting_measured_by_its_latest_record(system: dict[str, Any]) -> None:
+    """The telemetry still shows the old weights when the ack comes: the setting that ended is measured by the
+    latest record. A command that moves neither weight ends nothing."""
+    vehicle = ForgedVehicle(system, seq=10, w=(1.0, 0.1), energy_j=0.5)
+    try:
+        first = _cost(system)
+        assert first is not None and first.energy_j == 0.5
+        rec = _put_weights(system, 1.0, 0.35)                       # w2 alone moves
+        assert rec.setting_cost == first and rec.dive == "rforged-20261215T100000Z-001"
+        assert _put_weights(system, 1.0, 0.35).setting_cost is None  # nothing moves
+        assert _put_weights(system, 3.0, 0.35).setting_cost == first  # w1 alone moves
+    finally:
+        vehicle.close()
+
+
+def test_a_weights_change_already_in_telemetry_ends_the_setting_kept_before_it(system: dict[str, Any]) -> None:
+    """The vehicle's next record, under the new weights, reaches the service before the ack: the setting that
+    ended is the one the fleet view kept from the last record before the new weights, not the new record's."""
+    vehicle = ForgedVehicle(system, seq=20, w=(1.0, 0.1), energy_j=2.0)
+    try:
+        before = _cost(system)
+        vehicle.telemetry_first = True
+        rec = _put_weights(system, 2.0, 0.5)
+        after = _cost(system)
+        assert before is not None and after is not None and (before.energy_j, after.energy_j) == (2.0, 3.0)
+        assert rec.setting_cost == before
+    finally:
+        vehicle.close()
