@@ -63,9 +63,9 @@ def test_the_file_keeps_digests_only_mode_600_and_lists_in_order(tmp_path: Path)
     t2 = add_user(auth, "bob", "observer")
     text = auth.read_text(encoding="utf-8")
     assert t1 not in text and t2 not in text and token_digest(t1) in text and text.endswith("}\n")
-    assert json.loads(text) == {"users": [
-        {"name": "alice", "role": "operator", "token_sha256": token_digest(t1)},
-        {"name": "bob", "role": "observer", "token_sha256": token_digest(t2)}]}
+    doc = {"users": [{"name": "alice", "role": "operator", "token_sha256": token_digest(t1)},
+                     {"name": "bob", "role": "observer", "token_sha256": token_digest(t2)}]}
+    assert text == json.dumps(doc, indent=2) + "\n"          # one field a line: an admin reads and diffs it
     assert stat.S_IMODE(os.stat(auth).st_mode) == 0o600
     assert not auth.with_name("users.json.tmp").exists()       # written atomically, nothing left behind
     assert list_users(auth) == [User("alice", "operator"), User("bob", "observer")]

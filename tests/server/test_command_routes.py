@@ -41,7 +41,7 @@ from server.schema import (
     telemetry_key,
 )
 from server.service.app import create_app
-from server.service.auth import User
+from server.service.auth import User, Users, token_digest
 from server.service.history import ChangeHistory
 from server.service.settings import Settings
 
@@ -51,6 +51,7 @@ TOKEN = "routes-test-token-0123456789"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
 GLIDER, FORGED = "rc", "rforged"
 ACK_TIMEOUT_S = 1.5
+ALICE, OLGA = "alice-token-0123456789", "olga-token-0123456789"
 
 
 @pytest.fixture(scope="module")
@@ -68,6 +69,9 @@ def system() -> Iterator[dict[str, Any]]:
         history = ChangeHistory()
         settings = Settings(token=TOKEN, ack_timeout_s=ACK_TIMEOUT_S, config_timeout_s=0.3)  # type: ignore[arg-type]
         app = create_app(settings, service_bus, history)
+        app.state.users = Users({token_digest(TOKEN): User("operator", "admin"),     # as --auth FILE would
+                                 token_digest(ALICE): User("alice", "operator"),
+                                 token_digest(OLGA): User("olga", "observer")})
         try:
             with TestClient(app, base_url="http://127.0.0.1") as http:
                 for g in (GLIDER, FORGED):
@@ -173,6 +177,27 @@ def test_alarm_thresholds_reach_the_vehicle_and_the_services_own_config(system: 
 
 
 # --- refused writes: nothing enters the history --------------------------------------------------------------
+def test_a_role_that_does_not_allow_the_write_is_403_before_the_body_is_read(system: dict[str, Any]) -> None:
+    http, n = system["http"], len(system["history"].records())
+    olga, alice = {"Authorization": f"Bearer {OLGA}"}, {"Authorization": f"Bearer {ALICE}"}
+    nobody = {"Authorization": "Bearer nobody-0123456789"}
+    for path in ("weights", "reference", "controller", "manual"):
+        r = http.put(f"/api/gliders/{GLIDER}/{path}", content=b"{not json", headers=olga)
+        assert r.status_code == 403, r.text
+        assert r.json() == {"detail": "olga is observer: this needs the operator role"}
+    r = http.post(f"/api/gliders/{GLIDER}/estimator", content=b"{not json", headers=olga)
+    assert r.status_code == 403 and r.json() == {"detail": "olga is observer: this needs the operator role"}
+    r = http.put(f"/api/gliders/{GLIDER}/alarms", json={"stale_s": 9.0}, headers=alice)
+    assert r.status_code == 403 and r.json() == {"detail": "alice is operator: this needs the admin role"}
+    r = http.put(f"/api/gliders/{GLIDER}/weights", content=b"{not json", headers=nobody)
+    assert r.status_code == 401 and r.headers["www-authenticate"] == "Bearer"
+    assert len(system["history"].records()) == n
+    r = http.put(f"/api/gliders/{GLIDER}/weights", content=b"{not json", headers=alice)
+    assert r.status_code == 422                          # an operator gets as far as the body
+    _, rec = _accepted(system, "PUT", "reference", {"yaw_rad": 0.5}, alice)
+    assert rec.client == "alice@testclient:50000"
+
+
 def test_a_vehicle_refusal_is_409_with_its_reason(system: dict[str, Any]) -> None:
     n = len(system["history"].records())
     r = system["http"].put(f"/api/gliders/{GLIDER}/manual", json={"u_m": 0.003}, headers=AUTH)
