@@ -14,9 +14,9 @@ from fastapi.security import HTTPAuthorizationCredentials
 from fastapi.testclient import TestClient
 from starlette.requests import Request
 
-from server.service.auth import Users
+from server.service.auth import User, Users
 from server.service.helm import Helm
-from server.service.routes.deps import Authorized, require_token
+from server.service.routes.deps import Authorized, client_label, require_token
 
 TOKEN = "s3cret-token-0123456789"
 
@@ -125,3 +125,13 @@ def test_a_write_keeps_its_users_helm_alive() -> None:
         assert client.put("/write", headers={"Authorization": "Bearer wrong"}).status_code == 401
         now[0] = 111.0
         assert app.state.helm.holder("g1") is None                   # a refused request renews nothing
+
+
+def test_who_asked_without_a_client_address_is_unknown() -> None:
+    """A server that gives no client address (an ASGI scope without one, as over a Unix socket)."""
+    request = Request({"type": "http", "headers": [(b"x-client", b"panel")], "method": "PUT", "path": "/"})
+    request.state.user = User("ada", "admin")
+    assert client_label(request) == "ada@unknown (panel)"
+    request = Request({"type": "http", "headers": [], "method": "PUT", "path": "/", "client": ("10.1.2.3", 4567)})
+    request.state.user = User("ada", "admin")
+    assert client_label(request) == "ada@10.1.2.3:4567"

@@ -200,7 +200,7 @@ def test_the_desk_serves_each_ring_on_its_own_thread_and_survives_a_failing_vehi
         finally:
             desk.stop()
     assert bad.served == ["desk-test"] and good.served == ["desk-test"] * 3
-    assert any("gbad: answering commands failed" in r.getMessage() for r in caplog.records)
+    assert [r.getMessage() for r in caplog.records] == ["gbad: answering commands failed"]
     assert not threads("desk-test")
 
 
@@ -217,6 +217,13 @@ def test_a_stopped_desk_serves_no_more() -> None:
     late = Counter("glate")
     desk.ring(late)
     assert late.served == []  # no thread left to serve it (the ring itself never blocks)
+
+
+def test_a_desk_never_started_stops_at_once() -> None:
+    desk = CommandDesk(name="desk-idle")
+    desk.stop()                                   # nothing to join
+    desk.ring(Counter("gidle"))
+    assert not threads("desk-idle")
 
 
 def test_stop_from_the_desk_thread_itself_does_not_wait_for_itself() -> None:

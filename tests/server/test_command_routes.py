@@ -132,6 +132,11 @@ def test_a_weights_change_is_the_vehicles_ack_recorded_with_who_asked(system: di
     _accepted(system, "PUT", "weights", {"w1": old["w1"], "w2": old["w2"]})
 
 
+def test_who_asked_is_the_user_the_address_and_at_most_64_characters_of_label(system: dict[str, Any]) -> None:
+    _, rec = _accepted(system, "PUT", "controller", {"enabled": True}, {"X-Client": "p" * 63 + "qrs"})
+    assert rec.client == "operator@testclient:50000 (" + "p" * 63 + "q)"
+
+
 def test_a_reference_in_degrees_goes_to_the_vehicle_in_radians(system: dict[str, Any]) -> None:
     out, rec = _accepted(system, "PUT", "reference", {"heading_deg": 270.0})
     assert rec.type == "reference" and rec.request == {"glider": GLIDER, "yaw_rad": pytest.approx(-math.pi / 2)}
@@ -318,6 +323,7 @@ class ForgedVehicle:
     def __init__(self, system: dict[str, Any], seq: int, w: tuple[float, float], energy_j: float) -> None:
         self.system, self.seq, self.w, self.energy_j = system, seq, w, energy_j
         self.telemetry_first = False
+        self.claims = w  # the weights it says any other command set
         forger: zenoh.Session = system["forger"]
         self._config = {**json.loads((FIXTURES / "config.json").read_text(encoding="utf-8")), "glider": FORGED}
         self._entities = [forger.declare_subscriber(cmd_key(FORGED), self._on_cmd),
@@ -340,7 +346,7 @@ class ForgedVehicle:
         threading.Thread(target=self._answer, args=(cmd,), daemon=True).start()  # not on Zenoh's own thread
 
     def _answer(self, cmd: dict[str, Any]) -> None:
-        old, self.w = self.w, (cmd["w1"], cmd["w2"])
+        old, self.w = self.w, ((cmd["w1"], cmd["w2"]) if cmd["type"] == "weights" else self.claims)
         if self.telemetry_first:
             self.seq += 1
             self.energy_j += 1.0
@@ -390,5 +396,20 @@ def test_a_weights_change_already_in_telemetry_ends_the_setting_kept_before_it(s
         after = _cost(system)
         assert before is not None and after is not None and (before.energy_j, after.energy_j) == (2.0, 3.0)
         assert rec.setting_cost == before
+    finally:
+        vehicle.close()
+
+
+def test_an_ack_of_another_command_that_reports_new_weights_ends_no_setting(system: dict[str, Any]) -> None:
+    """Only a weights command ends a setting: an ack of a controller command that (wrongly, but confirmed by the
+    config) reports new weights is recorded as acked, without a setting cost."""
+    vehicle = ForgedVehicle(system, seq=40, w=(1.0, 0.1), energy_j=5.0)
+    try:
+        vehicle.claims = (2.5, 0.2)
+        r = system["http"].put(f"/api/gliders/{FORGED}/controller", json={"enabled": True}, headers=AUTH)
+        assert r.status_code == 200, r.text
+        rec = _records(system, FORGED)[-1]
+        assert rec.type == "controller" and rec.changes["w1"] == Change(old=1.0, new=2.5)
+        assert rec.setting_cost is None
     finally:
         vehicle.close()
