@@ -85,10 +85,12 @@ def system() -> Iterator[dict[str, Any]]:
 
 
 def test_the_gliders_are_known_and_the_vehicle_has_not_stepped(system: dict[str, Any]) -> None:
-    """First, so that the fixture's work is counted against this test alone by mutmut's coverage."""
+    """First in the file, so that the fixture's work is counted against this test alone by mutmut's coverage.
+    Every test here leaves the vehicle as it found it or reads the state it starts from: mutmut runs a mutant's
+    tests fastest first, not in this order."""
     for g in (GLIDER, FORGED):
-        detail = _detail(system["http"], g)
-        assert detail["glider"] == g and detail["telemetry"] is None
+        assert _detail(system["http"], g)["glider"] == g
+    assert _detail(system["http"], GLIDER)["telemetry"] is None
 
 
 def _detail(http: TestClient, glider: str) -> dict[str, Any]:
@@ -147,18 +149,23 @@ def test_a_reference_in_degrees_goes_to_the_vehicle_in_radians(system: dict[str,
 
 
 def test_the_controller_switch_and_manual_travel(system: dict[str, Any]) -> None:
+    mode = _detail(system["http"], GLIDER)["config"]["mode"]
     out, rec = _accepted(system, "PUT", "controller", {"enabled": False})
     assert rec.type == "controller" and rec.request == {"glider": GLIDER, "enabled": False}
-    assert out["changes"] == {"mode": {"old": "auto", "new": "off"}}
+    assert out["changes"] == {"mode": {"old": mode, "new": "off"}}
     out, rec = _accepted(system, "PUT", "manual", {"u_m": -0.0015})
     assert rec.type == "manual" and rec.request == {"glider": GLIDER, "u_m": -0.0015}
     assert out["changes"]["mode"] == {"old": "off", "new": "manual"}
     assert out["changes"]["manual_u_m"]["new"] == -0.0015
     out, _ = _accepted(system, "PUT", "controller", {"enabled": True})
     assert out["changes"] == {"mode": {"old": "manual", "new": "auto"}}
+    if mode != "auto":
+        _accepted(system, "PUT", "controller", {"enabled": False})
 
 
 def test_the_estimator_reset_and_reconfigured(system: dict[str, Any]) -> None:
+    old = _detail(system["http"], GLIDER)["config"]["estimator"]
+    assert (old["order"], old["forgetting"]) == (5, 1.0)              # as configured; this test restores it
     out, rec = _accepted(system, "POST", "estimator", {"reset": True, "order": 2, "forgetting": 0.98})
     assert rec.type == "estimator"
     assert rec.request == {"glider": GLIDER, "reset": True, "order": 2, "forgetting": 0.98}
@@ -168,6 +175,7 @@ def test_the_estimator_reset_and_reconfigured(system: dict[str, Any]) -> None:
     out, rec = _accepted(system, "POST", "estimator", {"order": 5})
     assert rec.request == {"glider": GLIDER, "reset": False, "order": 5, "forgetting": None}
     assert out["changes"] == {"estimator.order": {"old": 2, "new": 5}}
+    _accepted(system, "POST", "estimator", {"forgetting": 1.0})
 
 
 def test_alarm_thresholds_reach_the_vehicle_and_the_services_own_config(system: dict[str, Any]) -> None:
@@ -251,13 +259,15 @@ def _ack(cmd_id: str, ok: bool, **fields: Any) -> AckEvent:
 
 
 def test_no_ack_is_504_after_the_ack_timeout(system: dict[str, Any]) -> None:
+    n = len(_records(system, FORGED))
     r = system["http"].put(f"/api/gliders/{FORGED}/weights", json={"w1": 1.0, "w2": 0.3}, headers=AUTH)
     assert r.status_code == 504, r.text
     assert r.json() == {"detail": f"no ack from glider '{FORGED}' within {ACK_TIMEOUT_S:g} s"}
-    assert not _records(system, FORGED)
+    assert len(_records(system, FORGED)) == n
 
 
 def test_a_refusal_without_a_reason_is_409_saying_so(system: dict[str, Any]) -> None:
+    n = len(_records(system, FORGED))
     sub = _forging(system, lambda cmd_id: _ack(cmd_id, False))
     try:
         r = system["http"].put(f"/api/gliders/{FORGED}/controller", json={"enabled": False}, headers=AUTH)
@@ -265,10 +275,11 @@ def test_a_refusal_without_a_reason_is_409_saying_so(system: dict[str, Any]) -> 
         sub.undeclare()
     assert r.status_code == 409, r.text
     assert r.json()["detail"] == {"error": "refused without a reason", "cmd_id": r.json()["detail"]["cmd_id"]}
-    assert not _records(system, FORGED)
+    assert len(_records(system, FORGED)) == n
 
 
 def test_an_ack_no_config_confirms_is_502(system: dict[str, Any]) -> None:
+    n = len(_records(system, FORGED))
     sub = _forging(system, lambda cmd_id: _ack(cmd_id, True, changes={"mode": Change(old="auto", new="off")}))
     try:
         r = system["http"].put(f"/api/gliders/{FORGED}/controller", json={"enabled": False}, headers=AUTH)
@@ -280,7 +291,7 @@ def test_an_ack_no_config_confirms_is_502(system: dict[str, Any]) -> None:
     assert detail == {"error": f"the ack of command {cmd_id} is not confirmed: no config reply confirms it",
                       "cmd_id": cmd_id}
     assert _is_cmd_id(detail["cmd_id"])
-    assert not _records(system, FORGED)
+    assert len(_records(system, FORGED)) == n
 
 
 def test_an_accepted_ack_without_changes_needs_no_config_and_is_recorded(system: dict[str, Any]) -> None:
@@ -292,10 +303,10 @@ def test_an_accepted_ack_without_changes_needs_no_config_and_is_recorded(system:
     finally:
         sub.undeclare()
     assert r.status_code == 200, r.text
-    (rec,) = _records(system, FORGED)
+    rec = _records(system, FORGED)[-1]
     assert r.json() == {"ok": True, "glider": FORGED, "cmd_id": rec.cmd_id, "changes": {}, "ack_ms": rec.ack_ms,
                         "history_seq": rec.seq}
-    assert rec.dive is None and rec.setting_cost is None   # no telemetry from it: no dive, no cost
+    assert rec.type == "estimator" and rec.setting_cost is None
 
 
 def test_the_config_key_is_not_answered_for_the_forged_glider(system: dict[str, Any]) -> None:
