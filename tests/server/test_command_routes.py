@@ -91,6 +91,10 @@ def test_the_gliders_are_known_and_the_vehicle_has_not_stepped(system: dict[str,
     for g in (GLIDER, FORGED):
         assert _detail(system["http"], g)["glider"] == g
     assert _detail(system["http"], GLIDER)["telemetry"] is None
+    # The routes' auth-first wrapper is built with the app, in the fixture: so it is checked here too.
+    r = system["http"].put(f"/api/gliders/{GLIDER}/weights", content=b"{not json",
+                           headers={"Authorization": f"Bearer {OLGA}"})
+    assert r.status_code == 403 and r.json() == {"detail": "olga is observer: this needs the operator role"}
 
 
 def _detail(http: TestClient, glider: str) -> dict[str, Any]:
