@@ -338,6 +338,7 @@ class ForgedVehicle:
     def __init__(self, system: dict[str, Any], seq: int, w: tuple[float, float], energy_j: float) -> None:
         self.system, self.seq, self.w, self.energy_j = system, seq, w, energy_j
         self.telemetry_first = False
+        self.delay_s = 0.0  # before it acks
         self.claims = w  # the weights it says any other command set
         forger: zenoh.Session = system["forger"]
         self._config = {**json.loads((FIXTURES / "config.json").read_text(encoding="utf-8")), "glider": FORGED}
@@ -361,6 +362,7 @@ class ForgedVehicle:
         threading.Thread(target=self._answer, args=(cmd,), daemon=True).start()  # not on Zenoh's own thread
 
     def _answer(self, cmd: dict[str, Any]) -> None:
+        time.sleep(self.delay_s)
         old, self.w = self.w, ((cmd["w1"], cmd["w2"]) if cmd["type"] == "weights" else self.claims)
         if self.telemetry_first:
             self.seq += 1
@@ -426,5 +428,19 @@ def test_an_ack_of_another_command_that_reports_new_weights_ends_no_setting(syst
         rec = _records(system, FORGED)[-1]
         assert rec.type == "controller" and rec.changes["w1"] == Change(old=1.0, new=2.5)
         assert rec.setting_cost is None
+    finally:
+        vehicle.close()
+
+
+def test_the_ack_time_is_from_the_request_to_the_ack_in_ms(system: dict[str, Any]) -> None:
+    """A vehicle that takes 0.25 s to ack: the reported ack time cannot be shorter (a causal bound: load only
+    makes it longer), and not longer than the whole request as the test saw it."""
+    vehicle = ForgedVehicle(system, seq=50, w=(1.0, 0.1), energy_j=6.0)
+    try:
+        vehicle.delay_s = 0.25
+        t0 = time.perf_counter()
+        rec = _put_weights(system, 1.5, 0.1)
+        elapsed_ms = (time.perf_counter() - t0) * 1e3
+        assert 250.0 <= rec.ack_ms <= elapsed_ms
     finally:
         vehicle.close()
