@@ -78,6 +78,7 @@ def system() -> Iterator[dict[str, Any]]:
                     wait_for(lambda g=g: http.get(f"/api/gliders/{g}").status_code == 200, 20.0, f"glider {g}")
                 wait_matched(service_bus, cmd_key(GLIDER))
                 wait_matched(forger, telemetry_key(FORGED), event_key(FORGED))
+                _check_auth_first(http)
                 yield {"http": http, "history": history, "app": app, "forger": forger, "service_bus": service_bus}
         finally:
             token.undeclare()
@@ -85,15 +86,19 @@ def system() -> Iterator[dict[str, Any]]:
 
 
 def test_the_gliders_are_known_and_the_vehicle_has_not_stepped(system: dict[str, Any]) -> None:
-    """First in the file, so that the fixture's work is counted against this test alone by mutmut's coverage.
-    Every test here leaves the vehicle as it found it or reads the state it starts from: mutmut runs a mutant's
+    """Every test here leaves the vehicle as it found it or reads the state it starts from: mutmut runs a mutant's
     tests fastest first, not in this order."""
     for g in (GLIDER, FORGED):
         assert _detail(system["http"], g)["glider"] == g
     assert _detail(system["http"], GLIDER)["telemetry"] is None
-    # The routes' auth-first wrapper is built with the app, in the fixture: so it is checked here too.
-    r = system["http"].put(f"/api/gliders/{GLIDER}/weights", content=b"{not json",
-                           headers={"Authorization": f"Bearer {OLGA}"})
+
+
+def _check_auth_first(http: TestClient) -> None:
+    """The routes' auth-first wrapper is built with the app, in this fixture, so mutmut counts it against
+    whichever test happens to run first: it is checked here, where it is built (an observer: 403 before the body
+    is read)."""
+    olga = {"Authorization": f"Bearer {OLGA}"}
+    r = http.put(f"/api/gliders/{GLIDER}/weights", content=b"{not json", headers=olga)
     assert r.status_code == 403 and r.json() == {"detail": "olga is observer: this needs the operator role"}
 
 
