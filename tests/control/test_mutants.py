@@ -429,3 +429,59 @@ def test_an_overflowing_covariance_is_reset_counted_and_reported() -> None:
     assert est.notice == "covariance reset: non-finite"
     np.testing.assert_array_equal(est.P, np.eye(2))
     np.testing.assert_array_equal(est.theta, (0.5, 0.25))
+
+
+# --- MPC settings and weights refuse bad values with their own message (docs/testing.md, run C) ---------------
+@pytest.mark.parametrize(("kwargs", "message"), [
+    ({"horizon": 0}, "horizon must be an int >= 1, got 0"),
+    ({"horizon": 2.0}, "horizon must be an int >= 1, got 2.0"),
+    ({"s1_rad": 0.0}, "s1_rad must be finite and > 0, got 0.0"),
+    ({"s2_m": math.inf}, "s2_m must be finite and > 0, got inf"),
+    ({"u_max_m": -1.0}, "u_max_m must be finite and > 0, got -1.0"),
+    ({"du_max_m": math.nan}, "du_max_m must be finite and > 0, got nan"),
+    ({"blocks": ()}, "blocks must be positive ints, got ()"),
+    ({"blocks": (2, 0)}, "blocks must be positive ints, got (2, 0)"),
+    ({"blocks": (2, 1.0)}, "blocks must be positive ints, got (2, 1.0)"),
+    ({"horizon": 5, "blocks": (3, 3)}, "blocks sum to 6 > horizon 5"),
+    ({"terminal_weight": -0.5}, "terminal_weight must be finite and >= 0, got -0.5"),
+    ({"terminal_weight": math.inf}, "terminal_weight must be finite and >= 0, got inf"),
+    ({"backend": "cvxpy"}, "backend 'cvxpy' is not offered: at these scales its answers are not exact "
+                           "(docs/control.md, Backends); use 'daqp' (default) or 'osqp'"),
+])
+def test_mpc_settings_refuse_bad_values_and_say_which(kwargs: dict, message: str) -> None:
+    with pytest.raises(ValueError, match="^" + re.escape(message) + "$"):
+        MpcSettings(**kwargs)
+
+
+def test_mpc_settings_accept_their_smallest_values() -> None:
+    """Each bound is inclusive where the message says >= (a horizon of 1, blocks that fill it, no terminal)."""
+    assert MpcSettings(horizon=1).n_decisions == 1
+    assert MpcSettings(horizon=5, blocks=(2, 3)).n_decisions == 2
+    assert MpcSettings(horizon=5, blocks=(1,)).n_decisions == 1
+    assert MpcSettings(terminal_weight=0.0).terminal_weight == 0.0
+    tiny = MpcSettings(s1_rad=1e-300, s2_m=1e-300, u_max_m=1e-300, du_max_m=1e-300)
+    assert tiny.u_max_m == 1e-300
+
+
+@pytest.mark.parametrize(("w1", "w2", "message"), [
+    (True, 0.1, "w1 must be a number, got True"),
+    (1.0, "0.1", "w2 must be a number, got '0.1'"),
+    (-1.0, 0.1, "w1 must be finite and >= 0, got -1.0"),
+    (1.0, math.nan, "w2 must be finite and >= 0, got nan"),
+    (0.0, 0.0, "w1 and w2 cannot both be zero"),
+])
+def test_mpc_weights_refuse_bad_values_and_say_which(w1: object, w2: object, message: str) -> None:
+    with pytest.raises(ValueError, match="^" + re.escape(message) + "$"):
+        MpcWeights(w1, w2)  # type: ignore[arg-type]
+    assert MpcWeights(0.0, 0.1) == MpcWeights(0.0, 0.1) and MpcWeights(2, 0).w1 == 2
+
+
+def test_blocked_moves_ramp_within_each_block_from_the_last_input() -> None:
+    """Move blocking (blocks 2 and 3 of a horizon of 5): decision x_j is the step of u in block j, so
+    u(k+i) = u(k-1) + [a, 2a, 2a + b, 2a + 2b, 2a + 3b] for x = (a, b), by hand."""
+    mpc = Mpc(5, MpcSettings(horizon=5, blocks=(2, 3)))
+    u_past = np.array([0.001, 0.0, 0.0, 0.0, 0.0])               # u(k-1) = 1 mm
+    mpc.build(paper_fs_zoh().theta, 0.0, np.zeros(5), u_past, 0.1)
+    a, b = 1e-4, -2e-5
+    np.testing.assert_allclose(mpc.inputs(np.array([a, b])),
+                               0.001 + np.array([a, 2 * a, 2 * a + b, 2 * a + 2 * b, 2 * a + 3 * b]), rtol=1e-12)
