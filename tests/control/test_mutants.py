@@ -485,3 +485,16 @@ def test_blocked_moves_ramp_within_each_block_from_the_last_input() -> None:
     a, b = 1e-4, -2e-5
     np.testing.assert_allclose(mpc.inputs(np.array([a, b])),
                                0.001 + np.array([a, 2 * a, 2 * a + b, 2 * a + 2 * b, 2 * a + 3 * b]), rtol=1e-12)
+
+
+def test_an_exception_inside_a_step_holds_the_last_input_and_names_it() -> None:
+    """A θ of the wrong length makes the build raise: the step holds u(k-1) (the first of ``u_past``) and the
+    notice names the exception; without a readable u(k-1) it holds NaN (the autopilot keeps its own)."""
+    mpc = Mpc(5, MpcSettings())
+    u_past = np.array([0.0012, 0.0011, 0.0, 0.0, 0.0])
+    sol = mpc.solve(np.zeros(3), 0.0, np.zeros(5), u_past, 0.5)
+    assert sol.status == "held" and sol.u_m == 0.0012 and type(sol.u_m) is float
+    assert sol.notice is not None and sol.notice.startswith("mpc step failed: ValueError: ")
+    sol = mpc.solve(np.zeros(3), 0.0, np.zeros(5), np.array([]), 0.5)
+    assert sol.status == "held" and math.isnan(sol.u_m)
+    assert sol.notice is not None and sol.notice.startswith("mpc step failed: ")
