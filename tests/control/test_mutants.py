@@ -177,13 +177,16 @@ def test_the_reported_cost_is_eq_32_at_the_plan_including_its_constant(backend: 
 
 
 # --- the backends' answers judged by an independent oracle ------------------------------------------------------
-@pytest.mark.parametrize(("n", "p", "count"), [(5, 5, 60), (2, 5, 40), (5, 12, 30)])
+@pytest.mark.parametrize(("n", "p", "count", "terminal"), [(5, 5, 60, 0.0), (2, 5, 40, 0.0), (5, 12, 30, 0.0),
+                                                        (5, 6, 30, 0.5)])
 @pytest.mark.parametrize("backend", ["osqp", "daqp"])
-def test_each_backend_answer_is_a_kkt_point_of_eqs_30_34(backend: str, n: int, p: int, count: int) -> None:
+def test_each_backend_answer_is_a_kkt_point_of_eqs_30_34(backend: str, n: int, p: int, count: int,
+                                                         terminal: float) -> None:
     """Convex QP: z* is optimal iff it is feasible and -∇J(z*) is a non-negative combination of the normals of
-    the bounds it touches. The gradient comes from this file's Eq. (29); the multipliers from NNLS."""
+    the bounds it touches. The gradient comes from this file's Eq. (29); the multipliers from NNLS. One case
+    with a terminal weight of 1/2 (its square in the Hessian, not twice it)."""
     rng = np.random.default_rng(1000 * n + p)
-    s = MpcSettings(horizon=p, backend=backend)
+    s = MpcSettings(horizon=p, backend=backend, terminal_weight=terminal)
     mpc = Mpc(n, s)
     active = 0
     for i in range(count):
