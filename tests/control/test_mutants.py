@@ -501,3 +501,10 @@ def test_an_exception_inside_a_step_holds_the_last_input_and_names_it() -> None:
     sol = mpc.solve(np.zeros(3), 0.0, np.zeros(5), np.array([]), 0.5)
     assert sol.status == "held" and math.isnan(sol.u_m)
     assert sol.notice is not None and sol.notice.startswith("mpc step failed: ")
+
+
+def test_an_mpc_without_settings_or_weights_takes_the_defaults() -> None:
+    mpc = Mpc(5)
+    assert mpc.settings == MpcSettings() and mpc.weights == MpcWeights()
+    sol = mpc.solve(paper_fs_zoh().theta, 0.0, np.zeros(5), np.zeros(5), 0.01)
+    assert sol.status == "solved"
