@@ -159,7 +159,7 @@ def _case(rng: np.random.Generator, n: int) -> tuple[np.ndarray, float, np.ndarr
 
 # --- the reported cost ----------------------------------------------------------------------------------------
 @pytest.mark.parametrize("backend", ["osqp", "daqp"])
-@pytest.mark.parametrize("terminal", [0.0, 2.0])
+@pytest.mark.parametrize("terminal", [0.0, 0.5, 2.0])   # 0.5: its square, not twice it (2 · 2 = 2²)
 def test_the_reported_cost_is_eq_32_at_the_plan_including_its_constant(backend: str, terminal: float) -> None:
     """``solution.cost`` is J(z*) of Eqs. (30)-(32), not the QP's objective without the terms that do not
     depend on z (dropping them leaves ``cost`` a number, often negative, and the plan unchanged)."""
