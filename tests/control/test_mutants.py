@@ -508,3 +508,15 @@ def test_an_mpc_without_settings_or_weights_takes_the_defaults() -> None:
     assert mpc.settings == MpcSettings() and mpc.weights == MpcWeights()
     sol = mpc.solve(paper_fs_zoh().theta, 0.0, np.zeros(5), np.zeros(5), 0.01)
     assert sol.status == "solved"
+
+
+def test_a_degenerate_or_non_finite_qp_holds_the_last_input_and_says_which() -> None:
+    """θ = 0 with w2 = 0: no input moves the cost, the Hessian is zero; a NaN in θ: non-finite data. Both hold
+    u(k-1) with their own notice (neither reaches a solver)."""
+    u_past = np.array([0.0007, 0.0, 0.0, 0.0, 0.0])
+    sol = Mpc(5, MpcSettings(), MpcWeights(1.0, 0.0)).solve(np.zeros(10), 0.0, np.zeros(5), u_past, 0.3)
+    assert (sol.status, sol.u_m, sol.notice) == ("held", 0.0007, "degenerate QP: zero Hessian")
+    theta = paper_fs_zoh().theta.copy()
+    theta[7] = math.nan
+    sol = Mpc(5, MpcSettings()).solve(theta, 0.0, np.zeros(5), u_past, 0.3)
+    assert (sol.status, sol.u_m, sol.notice) == ("held", 0.0007, "non-finite QP data")
