@@ -84,9 +84,11 @@ def test_a_replay_from_post_to_delete(service: dict[str, Any]) -> None:
     rid, glider = rep["id"], rep["glider"]
     assert glider == "replay-sg-042" and rep["dive"] == DIVE and rep["speed"] == 2.0
     try:
-        row = wait_for(lambda: next((g for g in http.get("/api/gliders").json() if g["glider"] == glider), None),
-                       10.0, "the replay's glider in the fleet")
-        assert row["source"] == "replay" and row["alive"]
+        # its telemetry may arrive before its liveliness token: wait for both
+        row = wait_for(lambda: next((g for g in http.get("/api/gliders").json()
+                                     if g["glider"] == glider and g["alive"]), None),
+                       10.0, "the replay's glider in the fleet, alive")
+        assert row["source"] == "replay"
         listed = http.get("/api/replays").json()
         assert [x["id"] for x in listed] == [rid] and listed[0]["state"] == "playing"
         wait_for(lambda: http.get(f"/api/replays/{rid}").json()["records"] >= 3, 10.0, "records published")
