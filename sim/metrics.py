@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
 
 from control.angles import wrap_pi
 from control.arx import ArxModel
@@ -118,8 +119,32 @@ def free_run_yaw(theta: FloatArray, y: FloatArray, u: FloatArray, k0: int, k1: i
     n = model.order
     if not n <= k0 < k1 <= min(y.size, u.size):
         raise ValueError(f"need order <= k0 < k1 <= len: {n}, {k0}, {k1}, {y.size}")
-    with np.errstate(all="ignore"):  # an unstable estimate overflows to inf: that is its verdict, not an error
-        return model.simulate(u[k0:k1], y0_rad=y[k0 - 1::-1][:n], u0_m=u[k0 - 1::-1][:n])
+    f64 = np.float64
+    return _arx_run(np.array(model.a, f64), np.array(model.b, f64), np.ascontiguousarray(u[k0:k1], f64),
+                    np.array(y[k0 - 1::-1][:n], f64), np.array(u[k0 - 1::-1][:n], f64))
+
+
+@njit(cache=True, nogil=True)
+def _arx_run(a: FloatArray, b: FloatArray, u: FloatArray, yp: FloatArray, up: FloatArray) -> FloatArray:
+    """``ArxModel.simulate`` compiled (the model health of every preview runs it over a minute of records):
+    the same sums in the same order, so equal bit for bit; ``yp``, ``up`` (most recent first) are overwritten.
+    An unstable estimate overflows to inf, as there: that is its verdict, not an error."""
+    n = a.size
+    out = np.empty(u.size)
+    for k in range(u.size):
+        sb = 0.0
+        for i in range(n):
+            sb += b[i] * up[i]
+        sa = 0.0
+        for i in range(n):
+            sa += a[i] * yp[i]
+        out[k] = sb - sa
+        for i in range(n - 1, 0, -1):
+            yp[i] = yp[i - 1]
+            up[i] = up[i - 1]
+        yp[0] = out[k]
+        up[0] = u[k]
+    return out
 
 
 def free_run_error_ratio(theta: FloatArray, y: FloatArray, u: FloatArray, k0: int, k1: int,

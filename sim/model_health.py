@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from control.angles import unwrap_next, wrap_pi
+from control.angles import unwrap_next, wrap_pi_array
 from sim.metrics import free_run_yaw
 
 __all__ = ["ModelHealth", "model_health"]
@@ -79,8 +79,7 @@ def model_health(theta: Sequence[float], yaw_rad: Sequence[float], u_m: Sequence
     pred = pers = None
     if pred_p_rad is not None and horizon is not None and horizon >= 1 and n_rec > horizon:
         p = horizon
-        e_model = np.array([wrap_pi(float(a) - float(b)) if math.isfinite(a) else math.nan
-                            for a, b in zip(pred_p_rad[:-p], y[p:], strict=True)])
+        e_model = wrap_pi_array(np.asarray(pred_p_rad[:-p], dtype=np.float64) - y[p:])  # NaN stays NaN
         pred, pers = _rms(e_model), _rms(y[:-p] - y[p:])
     free = free_pers = None
     n = len(theta) // 2

@@ -70,3 +70,18 @@ def test_segments_restart_from_the_measurements() -> None:
     assert short < whole                      # a gain error has less time to accumulate in 5 s than in 40 s
     assert mx.free_run_error_ratio(model.theta, y, u, 800, 1200, segment=50) < 1e-9
     assert mx.free_run_error_ratio(slow, y, u, 800, 1200, segment=400) == whole
+
+
+def test_the_compiled_free_run_equals_arx_simulate_bit_for_bit() -> None:
+    """``free_run_yaw`` runs a compiled loop; it must be ``ArxModel.simulate`` exactly (same sums, same order),
+    also for an unstable estimate that overflows to inf."""
+    rng = np.random.default_rng(7)
+    for n, scale in ((5, 1.0), (2, 1.0), (5, 40.0)):   # the last: unstable, overflows within the window
+        theta = np.r_[rng.normal(0.0, 0.4, n) * scale, rng.normal(0.0, 0.05, n)]
+        y, u = rng.normal(0.0, 1.0, 600), rng.uniform(-5e-3, 5e-3, 600)
+        model = ArxModel.from_theta(theta)
+        with np.errstate(all="ignore"):
+            want = model.simulate(u[n:600], y0_rad=y[n - 1::-1][:n], u0_m=u[n - 1::-1][:n])
+        got = mx.free_run_yaw(theta, y, u, n, 600)
+        np.testing.assert_array_equal(got, want)
+        assert scale == 1.0 or not np.all(np.isfinite(got))

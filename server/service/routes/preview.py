@@ -27,7 +27,7 @@ import time
 from typing import Any, Literal
 
 import numpy as np
-from fastapi import APIRouter, HTTPException, Request
+from fastapi import APIRouter, HTTPException, Request, Response
 from pydantic import BaseModel, ConfigDict, Field
 
 from control.autopilot import AutopilotConfig
@@ -249,7 +249,7 @@ def _client_key(request: Request) -> str:
              dependencies=[Authorized],
              summary="what-if: the closed loop simulated forward for candidate weights (sends nothing)")
 async def post_preview(glider: KnownGlider, body: PreviewBody, request: Request,
-                       fleet: FleetDep) -> PreviewResult:
+                       fleet: FleetDep) -> Response:
     st = known_glider(fleet, glider)
     tel = st.telemetry
     if tel is None:
@@ -267,9 +267,11 @@ async def post_preview(glider: KnownGlider, body: PreviewBody, request: Request,
         raise HTTPException(429, f"{MAX_RUNNING} previews are running; try again shortly")
     running.add(key)
     try:
-        return await asyncio.to_thread(run_preview, glider, tel, cfg, rows, body)
+        result = await asyncio.to_thread(run_preview, glider, tel, cfg, rows, body)
     finally:
         running.discard(key)
+    # serialized as built: FastAPI would dump the validated model and validate it again (~1 ms of a 20 ms answer)
+    return Response(result.model_dump_json(), media_type="application/json")
 
 
 @router.get("/api/gliders/{glider}/model-health", response_model=ModelHealthOut,
