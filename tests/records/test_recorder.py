@@ -5,15 +5,14 @@ import csv
 import json
 import math
 import time
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import pytest
 import zenoh
-from support import free_port, wait_for
+from support import wait_for
 
-from server.bus import ZenohOptions, open_session, put_json
+from server.bus import put_json
 from server.records.catalog import Catalog
 from server.records.dive_files import read_meta
 from server.records.recorder import Recorder, RecorderBusy, RecorderOptions
@@ -23,15 +22,6 @@ from server.schema import Telemetry, telemetry_key
 
 pytestmark = pytest.mark.timeout(90)
 FIXTURE = Path(__file__).resolve().parents[1] / "fixtures" / "telemetry.json"
-
-
-@pytest.fixture
-def buses() -> Iterator[tuple[zenoh.Session, zenoh.Session]]:
-    """The recorder's session (listening on a free loopback port) and a publisher's, connected to it."""
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    with open_session(ZenohOptions(listen=(endpoint,))) as rec_bus, \
-            open_session(ZenohOptions(connect=(endpoint,))) as pub_bus:
-        yield rec_bus, pub_bus
 
 
 def start_recorder(bus: zenoh.Session, data: Path, rerun: bool = True, **opts: Any) -> Recorder:

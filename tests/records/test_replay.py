@@ -5,16 +5,15 @@ from __future__ import annotations
 import json
 import statistics
 import threading
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import pytest
 import zenoh
 from dive_maker import DT_S, write_dive
-from support import free_port, wait_for, wait_matched
+from support import wait_for, wait_matched
 
-from server.bus import ZenohOptions, open_session, query_config
+from server.bus import query_config
 from server.records.replay import Replay
 from server.records.replay_bus import REFUSAL, BusReplay
 from server.records.replay_dive import Damage, DiveIndex, ReplayDive
@@ -146,13 +145,6 @@ def test_a_dive_still_being_recorded_replays_what_is_there(tmp_path: Path) -> No
 
 
 # --- on a real Zenoh bus --------------------------------------------------------------------------------------
-@pytest.fixture
-def buses() -> Iterator[tuple[zenoh.Session, zenoh.Session]]:
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    with open_session(ZenohOptions(listen=(endpoint,))) as a, open_session(ZenohOptions(connect=(endpoint,))) as b:
-        yield a, b
-
-
 class Listener:
     """Everything the replay's glider puts, as received on another session."""
 

@@ -3,30 +3,19 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 import pytest
-import zenoh
-from support import free_port, wait_for
+from support import wait_for
 from test_recorder import record, start_recorder
 
-from server.bus import ZenohOptions, open_session, put_json
+from server.bus import put_json
 from server.records.dive_files import DiveFiles, read_meta, write_json_atomic
 from server.records.dive_series import SeriesCache, load_series, read_copy, write_copy
 from server.schema import DiveEvent, event_key, telemetry_key
 
 pytestmark = pytest.mark.timeout(90)
-
-
-@pytest.fixture
-def buses() -> Iterator[tuple[zenoh.Session, zenoh.Session]]:
-    """The recorder's session (listening on a free loopback port) and a publisher's, connected to it."""
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    with open_session(ZenohOptions(listen=(endpoint,))) as rec_bus, \
-            open_session(ZenohOptions(connect=(endpoint,))) as pub_bus:
-        yield rec_bus, pub_bus
 
 
 def same_as_csv(csv_path: Path) -> int:

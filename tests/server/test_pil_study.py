@@ -55,7 +55,8 @@ def test_pil_runner_gives_the_findings_metrics_of_the_in_process_run_with_one_ti
     diff = _rms_deg(tr.yaw_unwrapped_rad, model.yaw_unwrapped_rad)
     assert diff <= 0.3, f"bridge vs the 1-step model: {diff:.3f}° RMS; link {link}"
     assert _rms_deg(tr.true_yaw_rad, model.true_yaw_rad) <= 0.3, "the board's true yaw is the model's"
-    assert abs(r["work_j"] - pil.row(model)["work_j"]) <= 0.5 * pil.row(model)["work_j"], "the mass moved alike"
+    work_model = pil.row(model)["work_j"]
+    assert abs(r["work_j"] - work_model) <= 0.5 * work_model, f"the mass moved alike: {r}; link {link}"
 
 
 def test_verdicts_compare_the_bridge_with_the_in_process_run_against_the_paper() -> None:
