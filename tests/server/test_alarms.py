@@ -149,7 +149,7 @@ def test_a_vehicle_raises_and_clears_an_alarm_set_by_command(sessions) -> None: 
         assert raised.alarm == "input_saturated" and raised.level == "warning"
         # the event and the record of a step travel on different keys: the record may arrive after the event
         at_limit = wait_for(lambda: next((t.t_s for t in col.telemetry if abs(t.u_m) >= U_MAX - 1e-12), None),
-                            20.0, "the record at the limit")
+                            20.0)
         assert raised.t_s == pytest.approx(at_limit + 0.5), "raised once the limit had lasted 0.5 s"
         assert wait_for(lambda: len(col.telemetry) >= 72, 20.0)
         assert all(t.alarms == ["input_saturated"] for t in col.telemetry if t.t_s >= raised.t_s)
