@@ -36,7 +36,7 @@ def _simulate_eq29(theta: np.ndarray, y_hist: list[float], u_hist: list[float], 
     return np.array(out)
 
 
-def _random_case(rng: np.random.Generator, n: int) -> tuple[np.ndarray, float, np.ndarray, np.ndarray]:
+def random_case(rng: np.random.Generator, n: int) -> tuple[np.ndarray, float, np.ndarray, np.ndarray]:
     base = paper_fs_zoh().theta if n == 5 else ArxModel(a=(-1.6, 0.64), b=(-0.1, -0.05)).theta
     if n == 5 and rng.random() < 0.3:
         base = np.asarray(TABLE4_THETA)
@@ -96,7 +96,7 @@ def test_h_and_f_reproduce_the_cost(blocks: tuple[int, ...] | None, terminal: fl
     p = 8
     mpc = Mpc(5, MpcSettings(horizon=p, blocks=blocks, terminal_weight=terminal), MpcWeights(1.3, 0.2))
     for _ in range(5):
-        theta, y_now, y_past, u_past = _random_case(rng, 5)
+        theta, y_now, y_past, u_past = random_case(rng, 5)
         ref = y_now + 0.3
         mpc.build(theta, y_now, y_past, u_past, ref)
         x0 = np.zeros(mpc.settings.n_decisions)
@@ -110,7 +110,7 @@ def test_h_and_f_reproduce_the_cost(blocks: tuple[int, ...] | None, terminal: fl
 
 def test_constraint_matrices_of_eqs_33_34() -> None:
     mpc = Mpc(5, MpcSettings(horizon=4))
-    th, y_now, y_past, u_past = _random_case(np.random.default_rng(0), 5)
+    th, y_now, y_past, u_past = random_case(np.random.default_rng(0), 5)
     u_past[0] = 0.002
     mpc.build(th, y_now, y_past, u_past, 0.0)
     F = np.eye(4) - np.eye(4, k=-1)                          # Eq. (37)
@@ -145,7 +145,7 @@ def _case(rng: np.random.Generator, n: int, p: int = 5, blocks: tuple[int, ...] 
           w_max: float = 1000.0) -> reference.Case:
     """A random feasible problem: θ near the plant's, telemetry-like past, weights uniform in [0, w_max] (w2
     also zero or small), heading errors from 1e-4 rad to 1 rad, u(k-1) anywhere in (or at) the bounds."""
-    theta, y_now, y_past, u_past = _random_case(rng, n)
+    theta, y_now, y_past, u_past = random_case(rng, n)
     if rng.random() < 0.2:
         u_past[0] = float(rng.choice([-U_MAX, U_MAX]))        # saturated: box and rate bounds meet
     w1 = float(rng.uniform(0.0, w_max))
@@ -339,7 +339,7 @@ def test_property_every_backend_is_exact_on_feasible_problems(
     if w1 == 0.0 and w2 == 0.0:
         w1 = 1.0
     rng = np.random.default_rng(seed)
-    theta, y_now, y_past, u_past = _random_case(rng, n)
+    theta, y_now, y_past, u_past = random_case(rng, n)
     u_past[0] = u_prev_mm * 1e-3
     case = reference.Case(theta, np.r_[y_now, y_past[:n - 1]], u_past, y_now + ref_off, w1, w2,
                           horizon=8 if blocks else 5, blocks=blocks)

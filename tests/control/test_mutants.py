@@ -17,9 +17,11 @@ import re
 
 import numpy as np
 import pytest
+from mpc_reference import simulate_eq29
 from scipy.optimize import nnls
+from test_mpc import random_case
 
-from control.arx import TABLE4_THETA, ArxModel, paper_fs_zoh
+from control.arx import paper_fs_zoh
 from control.mpc import Mpc, MpcSettings, MpcWeights
 from control.rls import RlsEstimator, RlsSettings
 
@@ -74,20 +76,7 @@ def test_a_well_conditioned_factor_is_not_reset_by_the_check() -> None:
     assert est.resets == 0 and est.notice is None
 
 
-# --- an independent model of Eqs. (29)-(34) -------------------------------------------------------------------
-def _predict(theta: np.ndarray, y_hist: list[float], u_hist: list[float], z: np.ndarray) -> np.ndarray:
-    """Eq. (29) step by step: ``y_hist = [y(k), y(k-1), …]``, ``u_hist = [u(k-1), u(k-2), …]``."""
-    n = theta.size // 2
-    a, b = -theta[:n], theta[n:]
-    ys, us, out = list(y_hist), list(u_hist), []
-    for zi in z:
-        us = [float(zi), *us]
-        y = sum(b[j] * us[j] for j in range(n)) - sum(a[j] * ys[j] for j in range(n))
-        out.append(y)
-        ys = [y, *ys]
-    return np.array(out)
-
-
+# --- an independent model of Eqs. (29)-(34) (Eq. 29 by the exact reference's step-by-step loop) ---------------
 class Problem:
     """One MPC step's QP in the planned inputs z (m): cost Eqs. (30)-(32), bounds Eqs. (33)-(34)."""
 
@@ -96,8 +85,8 @@ class Problem:
         n, p = theta.size // 2, s.horizon
         self.s, self.w, self.ref, self.u_prev = s, w, ref, float(u_past[0])
         hist = [y_now, *y_past[: n - 1]]
-        self.y_free = _predict(theta, hist, list(u_past), np.zeros(p))
-        self.G = np.column_stack([_predict(theta, hist, list(u_past), np.eye(p)[j]) - self.y_free
+        self.y_free = simulate_eq29(theta, np.array(hist), u_past, np.zeros(p))
+        self.G = np.column_stack([simulate_eq29(theta, np.array(hist), u_past, np.eye(p)[j]) - self.y_free
                                   for j in range(p)])
         self.D = np.eye(p) - np.eye(p, k=-1)                  # Δu = D z - e1 u(k-1)
         self.e1 = np.eye(p)[0]
@@ -144,19 +133,6 @@ class Problem:
         return bool(np.max(np.abs(z)) <= self.s.u_max_m + tol_m and np.max(np.abs(du)) <= self.s.du_max_m + tol_m)
 
 
-def _case(rng: np.random.Generator, n: int) -> tuple[np.ndarray, float, np.ndarray, np.ndarray]:
-    base = paper_fs_zoh().theta if n == 5 else ArxModel(a=(-1.6, 0.64), b=(-0.1, -0.05)).theta
-    if n == 5 and rng.random() < 0.3:
-        base = np.asarray(TABLE4_THETA)
-    theta = base.copy()
-    theta[:n] += rng.normal(0, 0.02, n)
-    theta[n:] *= 1 + rng.normal(0, 0.3, n)
-    y_now = float(rng.normal(0, 1.0))
-    y_past = y_now + np.cumsum(rng.normal(0, 0.01, n))
-    u_past = np.clip(rng.uniform(-U_MAX, U_MAX) + np.cumsum(rng.normal(0, DU_MAX, n)), -U_MAX, U_MAX)
-    return theta, y_now, y_past, u_past
-
-
 # --- the reported cost ----------------------------------------------------------------------------------------
 @pytest.mark.parametrize("backend", ["osqp", "daqp"])
 @pytest.mark.parametrize("terminal", [0.0, 0.5, 2.0])   # 0.5: its square, not twice it (2 · 2 = 2²)
@@ -166,7 +142,7 @@ def test_the_reported_cost_is_eq_32_at_the_plan_including_its_constant(backend: 
     rng = np.random.default_rng(11)
     s = MpcSettings(horizon=6, terminal_weight=terminal, backend=backend)
     for _ in range(20):
-        theta, y_now, y_past, u_past = _case(rng, 5)
+        theta, y_now, y_past, u_past = random_case(rng, 5)
         w = MpcWeights(float(rng.choice([0.5, 1.0, 2.0])), float(rng.choice([0.0, 0.1, 1.0])))
         ref = y_now + float(rng.choice([-1.0, -0.01, 0.002, 0.3]))
         sol = Mpc(5, s, w).solve(theta, y_now, y_past, u_past, ref)
@@ -190,7 +166,7 @@ def test_each_backend_answer_is_a_kkt_point_of_eqs_30_34(backend: str, n: int, p
     mpc = Mpc(n, s)
     active = 0
     for i in range(count):
-        theta, y_now, y_past, u_past = _case(rng, n)
+        theta, y_now, y_past, u_past = random_case(rng, n)
         w = MpcWeights(float(rng.choice([1.0, 0.3, 2.0])), float(rng.choice([0.0, 0.01, 0.1, 0.4, 5.0])))
         ref = y_now + float(rng.choice([1e-4, 1e-3, 0.05, 1.0])) * float(rng.choice([-1, 1]))
         mpc.weights = w
@@ -208,7 +184,7 @@ def test_the_oracle_has_teeth() -> None:
     """A plan moved off the optimum along a feasible direction fails the oracle's KKT test, and costs more."""
     rng = np.random.default_rng(2)
     s, w = MpcSettings(horizon=5), MpcWeights(1.0, 0.1)
-    theta, y_now, y_past, u_past = _case(rng, 5)
+    theta, y_now, y_past, u_past = random_case(rng, 5)
     u_past[:] = 0.0
     ref = y_now + 1e-3
     sol = Mpc(5, s, w).solve(theta, y_now, y_past, u_past, ref)
@@ -264,7 +240,7 @@ def test_cost_of_a_plan_is_eq_32_with_any_terminal_weight(terminal: float) -> No
     rng = np.random.default_rng(5)
     s, w = MpcSettings(horizon=6, terminal_weight=terminal), MpcWeights(1.3, 0.2)
     mpc = Mpc(5, s, w)
-    theta, y_now, y_past, u_past = _case(rng, 5)
+    theta, y_now, y_past, u_past = random_case(rng, 5)
     ref = y_now + 0.2
     mpc.build(theta, y_now, y_past, u_past, ref)
     qp = Problem(s, w, theta, y_now, y_past, u_past, ref)
