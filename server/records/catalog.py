@@ -186,13 +186,7 @@ class Catalog:
     def dives(self, glider: str | None = None, state: str | None = None, limit: int | None = None,
               ) -> list[dict[str, Any]]:
         """Dives, newest first (by start time), optionally of one glider and/or in one state."""
-        where, args = [], []
-        if glider is not None:
-            where.append("glider = ?")
-            args.append(glider)
-        if state is not None:
-            where.append("state = ?")
-            args.append(state)
+        where, args = _equal(glider=glider, state=state)
         sql = f"SELECT {', '.join(_DIVE_COLUMNS)} FROM dives"
         if where:
             sql += " WHERE " + " AND ".join(where)
@@ -222,13 +216,8 @@ class Catalog:
     def changes(self, glider: str | None = None, dive: str | None = None, since_seq: int = 0,
                 limit: int | None = None) -> list[dict[str, Any]]:
         """Changes with ``seq > since_seq``, oldest first; with ``limit``, the last ``limit`` of them."""
-        where, args = ["seq > ?"], [since_seq]
-        if glider is not None:
-            where.append("glider = ?")
-            args.append(glider)
-        if dive is not None:
-            where.append("dive = ?")
-            args.append(dive)
+        where, args = _equal(glider=glider, dive=dive)
+        where, args = ["seq > ?", *where], [since_seq, *args]
         sql = f"SELECT {', '.join(_CHANGE_COLUMNS)} FROM changes WHERE {' AND '.join(where)} ORDER BY seq"
         if limit is not None:
             sql = f"SELECT * FROM ({sql} DESC LIMIT {int(limit)}) ORDER BY seq"
@@ -239,6 +228,12 @@ class Catalog:
     def count_changes(self) -> int:
         with self._lock:
             return int(self._db.execute("SELECT COUNT(*) FROM changes").fetchone()[0])
+
+
+def _equal(**columns: Any) -> tuple[list[str], list[Any]]:
+    """``column = ?`` conditions and their arguments for the columns given a value (None: no condition)."""
+    given = [(name, value) for name, value in columns.items() if value is not None]
+    return [f"{name} = ?" for name, _ in given], [value for _, value in given]
 
 
 def _change_row(row: Sequence[Any]) -> dict[str, Any]:
