@@ -15,12 +15,13 @@ errors, the state, the resumes.
 """
 from __future__ import annotations
 
+import copy
 import csv
 import json
 import logging
 import os
 import re
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
@@ -260,6 +261,26 @@ class DiveFiles:
         self.flush()
         self.csv.close()
         self._events.close()
+
+
+def config_with_changes(start: Mapping[str, Any] | None, changes: Iterable[Mapping[str, Any]]) -> dict[str, Any]:
+    """A dive's configuration (``meta.json``'s ``config``, a ``VehicleConfig`` document) with accepted changes
+    applied in order, each ``{field path: new value}`` (``"w2"``, ``"alarms.saturated_s"``); a new document.
+    ``estimator.reset`` is an action in an ack's changes, not a setting: skipped."""
+    cfg: dict[str, Any] = copy.deepcopy(dict(start)) if start else {}
+    for change in changes:
+        for path, new in change.items():
+            if path == "estimator.reset":
+                continue
+            node = cfg
+            *parents, leaf = path.split(".")
+            for part in parents:
+                nxt = node.get(part)
+                if not isinstance(nxt, dict):
+                    nxt = node[part] = {}
+                node = nxt
+            node[leaf] = new
+    return cfg
 
 
 def catalog_fields(meta: dict[str, Any]) -> dict[str, Any]:

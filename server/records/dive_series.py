@@ -30,7 +30,6 @@ the configuration in force at a time.
 """
 from __future__ import annotations
 
-import copy
 import csv
 import dataclasses
 import io
@@ -51,6 +50,7 @@ import pyarrow as pa
 import pyarrow.csv as pacsv
 import pyarrow.ipc as paipc
 
+from server.records.dive_files import config_with_changes
 from server.records.telemetry_csv import MAX_ORDER
 
 log = logging.getLogger(__name__)
@@ -568,18 +568,9 @@ def config_at(start_config: Mapping[str, Any] | None, marks: Sequence[Mapping[st
     ``config``, the vehicle's ``VehicleConfig``), with every accepted change up to ``t_s`` applied (its
     ``VehicleConfig`` field paths, ``estimator.order``), then what the row at or before ``t_s`` shows itself
     (``mode``, ``w1``, ``w2``, ``ref_yaw_rad``, ``estimator.order``: the vehicle's own account wins)."""
-    cfg: dict[str, Any] = copy.deepcopy(dict(start_config)) if start_config else {}
-    for m in marks:
-        if m["kind"] != "change" or m["t_s"] > t_s:
-            continue
-        for path, ch in (m.get("changes") or {}).items():
-            if path == "estimator.reset" or not isinstance(ch, Mapping):
-                continue
-            node = cfg
-            *parents, leaf = path.split(".")
-            for p in parents:
-                node = node.setdefault(p, {})
-            node[leaf] = ch.get("new")
+    cfg = config_with_changes(start_config, (
+        {path: ch.get("new") for path, ch in (m.get("changes") or {}).items() if isinstance(ch, Mapping)}
+        for m in marks if m["kind"] == "change" and m["t_s"] <= t_s))
     if row is not None:
         for key in ("mode", "w1", "w2", "ref_yaw_rad"):
             if row.get(key) is not None:

@@ -37,7 +37,7 @@ import numpy as np
 import numpy.typing as npt
 from pydantic import ValidationError
 
-from server.records.dive_files import EVENTS_JSONL, TELEMETRY_CSV, DiveFileError, read_meta
+from server.records.dive_files import EVENTS_JSONL, TELEMETRY_CSV, DiveFileError, config_with_changes, read_meta
 from server.records.telemetry_csv import read_telemetry_csv
 from server.schema import EVENT, AckEvent, DiveEvent, Event, Telemetry, VehicleConfig
 
@@ -306,10 +306,9 @@ class ReplayDive:
     def config_at(self, record: Telemetry, glider: str) -> VehicleConfig:
         """The configuration in force at ``record.t_s``, as glider ``glider`` (source ``replay``)."""
         base = self.meta.get("config")
-        doc: dict[str, Any] = json.loads(json.dumps(base)) if isinstance(base, dict) else {}
-        for changes in self._changes[: self.changes_in_force(record.t_s)]:
-            for path, change in changes.items():
-                _set_path(doc, path, change.new)
+        doc = config_with_changes(base if isinstance(base, dict) else None,
+                                  ({path: c.new for path, c in changes.items()}
+                                   for changes in self._changes[: self.changes_in_force(record.t_s)]))
         doc.update(glider=glider, source="replay", dt_s=self.dt_s, mode=record.mode, w1=record.w1, w2=record.w2,
                    ref_yaw_rad=record.ref_yaw_rad)
         doc.setdefault("horizon", max(1, len(record.mpc.horizon_u_m)))
@@ -330,14 +329,3 @@ class ReplayDive:
                 "manual_u_m": record.u_m if record.mode == "manual" else 0.0,
                 "estimator": {"order": record.estimate.order, "forgetting": 1.0, "adapting": True}})
 
-
-def _set_path(doc: dict[str, Any], path: str, value: object) -> None:
-    """``doc[a][b] = value`` for ``path`` ``"a.b"`` (objects made on the way)."""
-    parts = path.split(".")
-    node = doc
-    for part in parts[:-1]:
-        nxt = node.get(part)
-        if not isinstance(nxt, dict):
-            nxt = node[part] = {}
-        node = nxt
-    node[parts[-1]] = value
