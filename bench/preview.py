@@ -128,6 +128,8 @@ class Baseline:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=5, help="timed requests per case")
+    ap.add_argument("--cases", default="sweep25,one,one_sixdof",
+                    help="comma-separated cases to run (default all; e.g. 'one' while iterating)")
     args = ap.parse_args()
     import httpx2 as httpx
 
@@ -161,7 +163,7 @@ def main() -> None:
             grid = [{"w1": a, "w2": b} for a in SWEEP["w1"] for b in SWEEP["w2"]]
             cases = {"sweep25": {"candidates": grid}, "one": {"candidates": [{"w1": 1.0, "w2": 0.5}]},
                      "one_sixdof": {"candidates": [{"w1": 1.0, "w2": 0.5}], "sixdof": True}}
-            for name, body in cases.items():
+            for name, body in [(k, v) for k, v in cases.items() if k in args.cases.split(",")]:
                 payload = {**body, "span_s": SPAN_S, "heading_deg": heading}
                 http.post(f"/api/gliders/{GLIDER}/preview", json=payload, headers=auth)   # warm-up
                 client_ms, server_ms = [], []
@@ -203,18 +205,21 @@ def main() -> None:
     out["pure_us_per_step"] = out["pure_one_candidate_ms_median"] * 1e3 / base.steps
     out["pure_one_candidate_autopilot_ms_median"] = float(np.median(pure_slow))
     out["pure_speedup_fast_vs_autopilot"] = float(np.median(np.array(pure_slow) / np.array(pure)))
-    out["sweep25_api_us_per_step"] = out["sweep25_ms_median"] * 1e3 / (out["sweep25_loops_solved"] * base.steps)
-    # what the target would need: the sweep's distinct closed loops of 1200 steps within 250 ms
-    out["us_per_step_needed_sweep25"] = 250.0 * 1e3 / (out["sweep25_loops_solved"] * base.steps)
+    if "sweep25_ms_median" in out:
+        loops = out["sweep25_loops_solved"]
+        out["sweep25_api_us_per_step"] = out["sweep25_ms_median"] * 1e3 / (loops * base.steps)
+        # what the target would need: the sweep's distinct closed loops of 1200 steps within 250 ms
+        out["us_per_step_needed_sweep25"] = 250.0 * 1e3 / (loops * base.steps)
     out["targets"] = {"sweep25_ms": 250.0, "one_ms": 20.0}
-    out["meets_sweep25"] = out["sweep25_ms_median"] <= 250.0
-    out["meets_one"] = out["one_ms_median"] <= 20.0
+    if "sweep25_ms_median" in out:
+        out["meets_sweep25"] = out["sweep25_ms_median"] <= 250.0
+    if "one_ms_median" in out:
+        out["meets_one"] = out["one_ms_median"] <= 20.0
     out["loadavg_1min_end"] = os.getloadavg()[0]
     print(f"numerics: one candidate {out['pure_one_candidate_ms_median']:.1f} ms "
           f"({out['pure_us_per_step']:.1f} us/step; by Autopilot.step "
           f"{out['pure_one_candidate_autopilot_ms_median']:.1f} ms; bare autopilot step "
-          f"{out['autopilot_step_us_median']:.1f} us; "
-          f"the sweep target needs {out['us_per_step_needed_sweep25']:.1f} us/step)")
+          f"{out['autopilot_step_us_median']:.1f} us)")
     print(json.dumps(out))
 
 
