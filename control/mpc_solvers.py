@@ -23,8 +23,8 @@ from scipy.linalg import blas, lapack
 
 from control.qp import kkt_polish
 
-__all__ = ["FEAS_TOL_MM", "GUESS_TOL", "OSQP_CORE_API", "OSQP_SETTINGS", "DaqpBackend", "OsqpBackend", "QpShape",
-           "SolveResult"]
+__all__ = ["DAQP_SETTINGS", "FEAS_TOL_MM", "GUESS_TOL", "OSQP_CORE_API", "OSQP_SETTINGS", "DaqpBackend", "OsqpBackend",
+           "QpShape", "SolveResult"]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -41,6 +41,8 @@ FEAS_TOL_MM = 1e-10
 #: A multiplier below this fraction of max|f| counts as inactive when the active set is guessed from it.
 GUESS_TOL = 1e-6
 
+#: DAQP's tolerances (the rest its defaults); also those of the preview's compiled QP (sim.preview_kernel).
+DAQP_SETTINGS: dict[str, float] = {"primal_tol": 1e-12, "dual_tol": 1e-12}
 #: OSQP settings for the scaled problem (mm, mean diag H = 1).
 OSQP_SETTINGS: dict[str, Any] = {
     "eps_abs": 1e-5,      # OSQP only has to find the active set: the answer is then solved exactly and certified
@@ -207,7 +209,7 @@ class DaqpBackend:
                                     np.zeros(n_con, dtype=np.int32))
         if flag < 0:
             raise RuntimeError(f"daqp setup failed ({flag})")
-        self._model.settings = {"primal_tol": 1e-12, "dual_tol": 1e-12}
+        self._model.settings = dict(DAQP_SETTINGS)
 
     def solve(self, H: FloatArray, f: FloatArray, lo: FloatArray, hi: FloatArray) -> SolveResult:
         md = self._model

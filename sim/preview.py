@@ -396,15 +396,16 @@ def _run_arx_fast(mpc: Mpc, start: PreviewStart, ref: float, yaw_hist: list[floa
         return None
     yp, up = _plant_past(start, yaw_hist)
     pk = Packed(law, wrap_pi(ref), FIX_TOL_RAD, FIX_TOL_M, np.array(y_past), np.array(u_past), np.array(yp),
-                np.array(up))
+                np.array(up), compiled_qp=mpc.settings.backend == "daqp")
     n = start.order
     yaw, u = np.empty(steps), np.empty(steps)
     calm = np.zeros(1, dtype=np.int64)
     pl, dims, st, s, qp_f, qp_lo, qp_hi = pk.law, pk.dims, pk.st, pk.s, pk.qp_f, pk.qp_lo, pk.qp_hi
+    q = pk.qp
     solve_qp, clip = law.solve_qp, law.clip
     i, pending = 0, math.nan
-    while True:
-        code, i = arx_loop(pl, dims, st, yaw, u, calm, i, pending)
+    while True:   # with DAQP one call: the kernel solves the constrained steps itself
+        code, i = arx_loop(pl, dims, st, yaw, u, calm, i, pending, q.prob, q.res, q.settings, q.x, q.sense)
         if code == DONE:
             return yaw, u, i
         if code == DECLINE:
