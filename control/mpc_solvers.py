@@ -23,8 +23,8 @@ from scipy.linalg import blas, lapack
 
 from control.qp import kkt_polish
 
-__all__ = ["DAQP_SETTINGS", "FEAS_TOL_MM", "GUESS_TOL", "OSQP_CORE_API", "OSQP_SETTINGS", "DaqpBackend", "OsqpBackend",
-           "QpShape", "SolveResult"]
+__all__ = ["DAQP_SETTINGS", "FEAS_TOL_MM", "GUESS_TOL", "OSQP_CORE_API", "OSQP_SETTINGS", "DaqpBackend",
+           "OsqpBackend", "QpShape", "SolveResult"]
 
 FloatArray = npt.NDArray[np.float64]
 

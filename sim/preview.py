@@ -39,8 +39,14 @@ Decisions (docs/operator.md, *Preview*):
   candidate is then stepped by ``Autopilot.step``, ``fast=False``'s path) on a singular or non-finite law, a
   backend failure or a non-finite or jumping output (a diverging model): the paths where ``Autopilot.step``
   holds or substitutes. The six-DOF preview uses the same law (``sim.preview_kernel.law_step``) on the same
-  ``SimulatedGlider``. One MPC and one priming serve all the candidates of a :func:`preview_many` (neither
-  depends on the candidate).
+  ``SimulatedGlider``. One priming serves all the candidates of a :func:`preview_many` (it does not depend on
+  them), and one MPC per thread (its weights are set per candidate).
+- **Concurrent closed loops.** With an ``executor`` (and the DAQP backend, on the ARX plant) :func:`preview_many`
+  runs every other distinct loop on it while the calling thread runs the rest: the kernel runs a whole loop,
+  its QPs included, without the GIL. Each thread builds its laws on its own MPC (an ``Mpc`` is not
+  thread-safe); a law is a function of θ̂ and the weights alone and the kernel's QPs are solved cold
+  (``sim.preview_kernel``, *The constrained steps compiled*), so the answer is the serial one bit for bit
+  (tests/sim/test_preview.py::test_concurrent_preview_is_the_serial_one_bit_for_bit).
 - **Figures** (:class:`Figures`): RMS heading error over the span and after ``transient_s``, settling into
   ±``settle_tol_rad`` for good (``sim.metrics.settle_time_s``), overshoot past the reference, the work of the
   inner mass over the span (Eqs. 44-46, ``control.energy``), and the time at the input or rate limit.
@@ -51,7 +57,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import threading
 from collections.abc import Sequence
+from concurrent.futures import Executor
 from dataclasses import dataclass
 from typing import Literal
 
@@ -251,14 +259,14 @@ def preview(config: AutopilotConfig, start: PreviewStart, cand: Candidate, span_
 
 
 class _Primer:
-    """What every candidate of one start shares: the priming (it does not depend on them) and one MPC for the
-    fast path (its weights are set per candidate; its backend's warm start carries over, which changes no
-    exact answer)."""
+    """What every candidate of one start shares: the priming (it does not depend on them; call :meth:`past`
+    once before threads share it) and, per thread, one MPC for the fast path (its weights are set per
+    candidate)."""
 
     def __init__(self, config: AutopilotConfig, start: PreviewStart) -> None:
         self._config, self._start = config, start
         self._done: tuple[tuple[float, ...], tuple[float, ...], bool] | None = None
-        self._mpc: Mpc | None = None
+        self._local = threading.local()   # an Mpc is not thread-safe: one per thread
 
     def past(self) -> tuple[tuple[float, ...], tuple[float, ...], bool]:
         """The primed autopilot's Ψ (``Autopilot.past``) and whether its last command is the record's."""
@@ -269,10 +277,11 @@ class _Primer:
 
     def mpc(self, cand: Candidate) -> Mpc:
         """The shared MPC (the configuration's structure, the start's order) with ``cand``'s weights."""
-        if self._mpc is None:
-            self._mpc = Mpc(self._start.order, self._config.mpc_settings())
-        self._mpc.weights = MpcWeights(cand.w1, cand.w2)
-        return self._mpc
+        mpc: Mpc | None = getattr(self._local, "mpc", None)
+        if mpc is None:
+            mpc = self._local.mpc = Mpc(self._start.order, self._config.mpc_settings())
+        mpc.weights = MpcWeights(cand.w1, cand.w2)
+        return mpc
 
 
 def _preview(config: AutopilotConfig, start: PreviewStart, cand: Candidate, span_s: float, primer: _Primer, *,
@@ -318,25 +327,42 @@ def _preview(config: AutopilotConfig, start: PreviewStart, cand: Candidate, span
 
 
 def preview_many(config: AutopilotConfig, start: PreviewStart, candidates: Sequence[Candidate], span_s: float,
-                 **kwargs: object) -> list[Prediction]:
+                 executor: Executor | None = None, **kwargs: object) -> list[Prediction]:
     """:func:`preview` for each candidate, in order (keyword arguments as there): each distinct (w2/w1,
-    reference) is simulated once, and the six-DOF start is solved once for all."""
+    reference) is simulated once, and the six-DOF start is solved once for all. With ``executor`` the distinct
+    loops on the ARX plant run concurrently, half of them on it (module docstring, *Concurrent closed loops*);
+    the answer is the same."""
     if kwargs.get("plant") == "sixdof" and kwargs.get("state0") is None and isinstance(kwargs.get("sixdof"),
                                                                                         SixDofStart):
         params = kwargs.get("params")
         kwargs["state0"] = sixdof_state(kwargs["sixdof"], start,  # type: ignore[arg-type]
                                         params if isinstance(params, GliderParams) else GliderParams())
-    done: dict[tuple[float, float | None], Prediction] = {}
+    keys = [(math.inf if c.w1 == 0.0 else float(f"{c.w2 / c.w1:.12g}"), c.ref_yaw_rad) for c in candidates]
+    distinct: dict[tuple[float, float | None], Candidate] = {}
+    for key, c in zip(keys, candidates, strict=True):
+        distinct.setdefault(key, c)
+    firsts = list(distinct.items())
     primer = _Primer(config, start)
-    out = []
-    for c in candidates:
-        key = (math.inf if c.w1 == 0.0 else float(f"{c.w2 / c.w1:.12g}"), c.ref_yaw_rad)
-        first = done.get(key)
-        if first is None:
-            out.append(done.setdefault(key, _preview(config, start, c, span_s, primer,
-                                                          **kwargs)))  # type: ignore[arg-type]
-        else:   # the same loop (module docstring): shared, nothing solved for it
-            out.append(dataclasses.replace(first, candidate=c, steps_solved=0))
+
+    def run(jobs: list[tuple[tuple[float, float | None], Candidate]]) -> list[Prediction]:
+        return [_preview(config, start, c, span_s, primer, **kwargs) for _, c in jobs]  # type: ignore[arg-type]
+
+    concurrent = (executor is not None and len(firsts) > 1 and kwargs.get("plant", "arx") == "arx"
+                  and kwargs.get("fast", True) and config.backend == "daqp")
+    if concurrent:
+        assert executor is not None
+        primer.past()                               # primed once, before both threads read it
+        theirs = executor.submit(run, firsts[1::2])
+        mine = run(firsts[0::2])
+        preds = [p for pair in zip(mine, theirs.result(), strict=False) for p in pair] + mine[len(firsts) // 2:]
+    else:
+        preds = run(firsts)
+    done = {k: p for (k, _), p in zip(firsts, preds, strict=True)}
+    out, seen = [], set()
+    for c, key in zip(candidates, keys, strict=True):
+        # a repeat of an earlier loop (module docstring): shared, nothing solved for it
+        out.append(dataclasses.replace(done[key], candidate=c, steps_solved=0) if key in seen else done[key])
+        seen.add(key)
     return out
 
 

@@ -24,6 +24,7 @@ from __future__ import annotations
 import asyncio
 import math
 import time
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any, Literal
 
 import numpy as np
@@ -43,6 +44,9 @@ router = APIRouter(tags=["preview"])  # the POST needs the token; the model-heal
 
 MAX_POINTS = 241  # samples per returned trajectory (decimated evenly; the figures use every step)
 MAX_RUNNING = 2   # previews at once, service-wide (the machine has few cores)
+# the second thread of each running preview (sim.preview.preview_many runs every other closed loop on it; the
+# kernel runs a loop without the GIL): one preview uses two cores
+_LOOPS = ThreadPoolExecutor(max_workers=MAX_RUNNING, thread_name_prefix="preview-loops")
 
 _ERRORS: dict[int | str, dict[str, Any]] = {
     401: {"description": "missing or wrong bearer token"},
@@ -217,7 +221,7 @@ def run_preview(glider: str, tel: Telemetry, cfg: VehicleConfig | None, rows: li
     every = max(1, math.ceil(steps / (MAX_POINTS - 1)))
     idx = np.arange(steps - 1, -1, -every)[::-1]   # evenly spaced, always ending at the span's last step
     cands = [Candidate(w1, w2, ref) for w1, w2, ref, _ in settings]
-    arx = preview_many(pcfg, start, cands, body.span_s)
+    arx = preview_many(pcfg, start, cands, body.span_s, executor=_LOOPS)
     sixdof: list[Prediction | None] = [None] * len(cands)
     if six is not None:
         try:
