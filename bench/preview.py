@@ -65,6 +65,18 @@ def vehicle_side(endpoint: str, ready: Any, done: Any) -> None:
         fleet.stop()
 
 
+def cpu_s(pid: int) -> float:
+    """CPU time of every thread of process ``pid`` so far, s (``/proc/<pid>/task/*/schedstat``, ns: exact where
+    ``getrusage`` ticks are 10 ms)."""
+    total = 0
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            total += int((task / "schedstat").read_text().split()[0])
+        except (OSError, ValueError, IndexError):   # a thread that ended meanwhile
+            pass
+    return total / 1e9
+
+
 def wait(cond: Any, timeout_s: float, what: str) -> Any:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
@@ -156,6 +168,10 @@ def main() -> None:
                 seq0 = tel()["seq"]
                 wait(lambda s=seq0: tel()["seq"] >= s + 600, 120.0, "a minute of history")
             heading = (math.degrees(tel()["yaw_rad"]) + 30.0) % 360.0
+            c0, t0 = cpu_s(service.pid), time.perf_counter()
+            time.sleep(2.0)   # the service's own CPU while idle (ingesting 100 records a second): subtracted below
+            idle_cores = (cpu_s(service.pid) - c0) / (time.perf_counter() - t0)
+            out["service_idle_cores"] = idle_cores
             base = Baseline()
             floors: list[float] = []
             pure: list[float] = []
@@ -166,16 +182,17 @@ def main() -> None:
             for name, body in [(k, v) for k, v in cases.items() if k in args.cases.split(",")]:
                 payload = {**body, "span_s": SPAN_S, "heading_deg": heading}
                 http.post(f"/api/gliders/{GLIDER}/preview", json=payload, headers=auth)   # warm-up
-                client_ms, server_ms = [], []
+                client_ms, server_ms, cpu_ms = [], [], []
                 ratios = []
                 for _ in range(args.repeats):
                     floor_us = base.step_us()
                     floors.append(floor_us)
                     pure.append(base.preview_ms())
                     pure_slow.append(base.preview_ms(fast=False))
-                    t0 = time.perf_counter()
+                    c0, t0 = cpu_s(service.pid), time.perf_counter()
                     r = http.post(f"/api/gliders/{GLIDER}/preview", json=payload, headers=auth)
                     client_ms.append((time.perf_counter() - t0) * 1e3)
+                    cpu_ms.append((cpu_s(service.pid) - c0) * 1e3 - idle_cores * client_ms[-1])
                     r.raise_for_status()
                     server_ms.append(r.json()["elapsed_ms"])
                     loops_now = len(_solved(r.json()))
@@ -185,6 +202,8 @@ def main() -> None:
                 out[f"{name}_ms_median"] = float(np.median(client_ms))
                 out[f"{name}_ms_min"] = min(client_ms)
                 out[f"{name}_compute_ms_median"] = float(np.median(server_ms))
+                # the service's CPU per request (all its threads, less its idle rate): robust to the machine's load
+                out[f"{name}_service_cpu_ms_median"] = float(np.median(cpu_ms))
                 out[f"{name}_settings"] = 1 + len(doc["candidates"])
                 solved = _solved(doc)
                 out[f"{name}_loops_solved"] = len(solved)   # distinct w2/w1 (the rest share a loop)

@@ -24,15 +24,18 @@ from server.service.history import ChangeHistory
 _bearer = HTTPBearer(auto_error=False, description="the service's write token (GLIDER_TOKEN or printed at start)")
 
 
-def fleet(request: Request) -> FleetView:
+# The dependencies are coroutines although nothing in them waits: FastAPI runs a plain function dependency in its
+# thread pool, a hop there and back per dependency per request (0.1-0.3 ms each measured on the shared machine,
+# docs/performance.md *Issue 17, third session*); these only read app state and hash a token.
+async def fleet(request: Request) -> FleetView:
     return request.app.state.fleet  # type: ignore[no-any-return]
 
 
-def alarms(request: Request) -> AlarmBoard:
+async def alarms(request: Request) -> AlarmBoard:
     return request.app.state.alarms  # type: ignore[no-any-return]
 
 
-def history(request: Request) -> ChangeHistory:
+async def history(request: Request) -> ChangeHistory:
     return request.app.state.history  # type: ignore[no-any-return]
 
 
@@ -63,8 +66,8 @@ def check_token(request: Request) -> User:
 def require_role(role: Role) -> Callable[..., User]:
     """A dependency: the request's user, or 401 without a known token, or 403 if their role is not ``role``'s."""
 
-    def dependency(request: Request,
-                   cred: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]) -> User:
+    async def dependency(request: Request,
+                         cred: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]) -> User:
         user = check_token(request)
         if not user.may(role):
             raise HTTPException(403, f"{user.name} is {user.role}: this needs the {role} role")

@@ -20,7 +20,7 @@ def known_glider(fleet: FleetView, glider: str) -> GliderState:
     return st
 
 
-def _known(glider: str, fleet: FleetDep) -> str:
+async def _known(glider: str, fleet: FleetDep) -> str:   # a coroutine: no thread-pool hop (routes/deps.py)
     known_glider(fleet, glider)
     return glider
 
