@@ -38,6 +38,7 @@ formulation of Eqs. (29)-(34) lives in the tests (tests/cvxpy_mpc.py), the bench
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Literal
@@ -201,21 +202,7 @@ class Predictor:
         self._ext = np.zeros(1 + 3 * n)
         self._ext_theta, self._ext_a = self._ext[1:1 + 2 * n], self._ext[1 + 2 * n:]
         cols = p + 1 + p + 2 * n - 1
-        idx = np.zeros((p, cols), dtype=np.intp)
-        for i in range(1, p + 1):
-            for m in range(p):                          # T_b: coefficient b_{i-m} = θ_{n+i-m} of u(k+m)
-                if 1 <= i - m <= n:
-                    idx[i - 1, m] = n + i - m
-            for q in range(i - 1):                      # Tₐ below its (unit) diagonal: a_{i-1-q} of y(k+q+1)
-                if i - 1 - q <= n:
-                    idx[i - 1, p + 1 + q] = 2 * n + i - 1 - q
-            for q in range(n):                          # -A_y: coefficient -a_{i+q} = θ_{i+q} of y(k-q)
-                if i + q <= n:
-                    idx[i - 1, 2 * p + 1 + q] = i + q
-            for q in range(1, n):                       # B_u: coefficient b_{i+q} of u(k-q)
-                if i + q <= n:
-                    idx[i - 1, 2 * p + n + q] = n + i + q
-        self._idx = idx
+        self._idx = _index_map(n, p)
         self._W = np.zeros((p, cols), order="F")        # column blocks are contiguous: BLAS takes them as is
         W = self._W
         self._rhs = W[:, :p + 1]                        # [T_b | Φ past] → [G | Y_free]
@@ -235,6 +222,30 @@ class Predictor:
         # Tₐ⁻¹ [T_b | Φ past] in place: side left, lower, no transpose, unit diagonal, overwrite_b
         if _dtrsm(1.0, self._ta, self._rhs, 0, 1, 0, 1, 1) is not self._rhs:
             raise AssertionError("dtrsm did not solve in place")
+
+
+@functools.lru_cache(maxsize=16)
+def _index_map(n: int, p: int) -> npt.NDArray[np.intp]:
+    """``Predictor``'s map from ``ext`` into ``W`` (its Notes), for order ``n`` and horizon ``p``: a structure,
+    the same for every predictor of that shape, so built once (a Python loop over p² entries: 0.3 ms at p = 50,
+    paid by every ``Mpc`` before; the preview makes several per request) and shared read-only."""
+    cols = p + 1 + p + 2 * n - 1
+    idx = np.zeros((p, cols), dtype=np.intp)
+    for i in range(1, p + 1):
+        for m in range(p):                          # T_b: coefficient b_{i-m} = θ_{n+i-m} of u(k+m)
+            if 1 <= i - m <= n:
+                idx[i - 1, m] = n + i - m
+        for q in range(i - 1):                      # Tₐ below its (unit) diagonal: a_{i-1-q} of y(k+q+1)
+            if i - 1 - q <= n:
+                idx[i - 1, p + 1 + q] = 2 * n + i - 1 - q
+        for q in range(n):                          # -A_y: coefficient -a_{i+q} = θ_{i+q} of y(k-q)
+            if i + q <= n:
+                idx[i - 1, 2 * p + 1 + q] = i + q
+        for q in range(1, n):                       # B_u: coefficient b_{i+q} of u(k-q)
+            if i + q <= n:
+                idx[i - 1, 2 * p + n + q] = n + i + q
+    idx.flags.writeable = False
+    return idx
 
 
 def _parametrization(s: MpcSettings) -> tuple[FloatArray, FloatArray, list[int], list[int]]:

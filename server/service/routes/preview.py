@@ -38,7 +38,7 @@ from server.service.fleet import HistoryRow
 from server.service.routes.deps import Authorized, FleetDep
 from server.service.routes.gliders import KnownGlider, known_glider
 from sim.model_health import model_health
-from sim.preview import Candidate, Prediction, PreviewStart, SixDofStart, preview_many
+from sim.preview import PRIME_STEPS, Candidate, Prediction, PreviewStart, SixDofStart, preview_many
 
 router = APIRouter(tags=["preview"])  # the POST needs the token; the model-health read is open
 
@@ -162,7 +162,8 @@ def _start_of(tel: Telemetry, rows: list[HistoryRow]) -> PreviewStart:
     if not any(b != 0.0 for b in est.b):
         raise HTTPException(409, "no estimate yet: θ̂ has no input coefficients (b = 0), nothing to predict")
     theta = tuple(-a for a in est.a) + tuple(est.b)
-    return PreviewStart(theta, tuple(r.yaw_rad for r in rows), tuple(r.u_m for r in rows), tel.ref_yaw_rad,
+    recent = rows[-PRIME_STEPS:]   # all a preview reads of its start (sim.preview: the priming window)
+    return PreviewStart(theta, tuple(r.yaw_rad for r in recent), tuple(r.u_m for r in recent), tel.ref_yaw_rad,
                         MpcWeights(tel.w1, tel.w2))
 
 
