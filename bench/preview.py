@@ -18,7 +18,11 @@ always simulates the setting in force too (the baseline row): "one candidate" is
 ``one_sixdof`` (one candidate on both models), records what the six-DOF preview costs (no target; it steps the
 autopilot).
 
-Run: ``.venv/bin/python bench/preview.py [--repeats 5]``; the last line is one JSON object.
+``*_service_cpu_ms_median``: the service process's CPU per request (all its threads, from
+``/proc/<pid>/task/*/schedstat``, less its idle rate measured over 2 s before the requests), which the machine's
+load changes little where it stretches every latency.
+
+Run: ``.venv/bin/python bench/preview.py [--repeats 5] [--cases one]``; the last line is one JSON object.
 """
 from __future__ import annotations
 
