@@ -31,9 +31,10 @@ Decisions (docs/operator.md, *Preview*):
 - **Fast path** (``fast=True``, the default): θ̂ and the weights are constant over a preview, so the
   MPC is a constant law (``control.mpc_law.FrozenLaw``: G, H and Eq. (43)'s gain formed once per candidate
   from ``Mpc.build`` itself) and the loop runs compiled (``sim.preview_kernel``). Where Eq. (43)'s optimum
-  satisfies Eqs. (33)-(34) it is the QP's optimum; where a bound binds the QP goes to the MPC's own backend
-  (DAQP or OSQP, warm-started), as ``Mpc.solve`` sends it; the clip, the reference rule, the unwrap and the
-  fixed-point rule are the autopilot's. So the loop is ``Autopilot.step``'s to round-off
+  satisfies Eqs. (33)-(34) it is the QP's optimum; where a bound binds the QP goes to the MPC's own solver
+  (DAQP: its C entry point, called by the kernel, cold-started, ``sim.preview_kernel`` *The constrained steps
+  compiled*; OSQP: the backend, warm-started, as ``Mpc.solve`` sends it); the clip, the reference rule, the
+  unwrap and the fixed-point rule are the autopilot's. So the loop is ``Autopilot.step``'s to round-off
   (tests/sim/test_preview.py::test_fast_preview_is_the_autopilot_loop: 1e-9 rad, 1e-11 m over saturated 120 s
   spans). It declines (the
   candidate is then stepped by ``Autopilot.step``, ``fast=False``'s path) on a singular or non-finite law, a
