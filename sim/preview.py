@@ -76,7 +76,7 @@ from sim.linearize import trim
 from sim.metrics import rms, settle_time_s
 from sim.params import FloatArray, GliderParams
 from sim.plant import SimulatedGlider
-from sim.preview_kernel import DECLINE, DONE, NEEDS_QP, Packed, arx_loop, law_step
+from sim.preview_kernel import COMPILED_QP, DECLINE, DONE, NEEDS_QP, Packed, arx_loop, law_step
 
 __all__ = ["PRIME_STEPS", "Candidate", "Figures", "Prediction", "PreviewStart", "SixDofStart", "figures",
            "preview", "preview_many", "sixdof_state"]
@@ -349,7 +349,7 @@ def preview_many(config: AutopilotConfig, start: PreviewStart, candidates: Seque
         return [_preview(config, start, c, span_s, primer, **kwargs) for _, c in jobs]  # type: ignore[arg-type]
 
     concurrent = (executor is not None and len(firsts) > 1 and kwargs.get("plant", "arx") == "arx"
-                  and kwargs.get("fast", True) and config.backend == "daqp")
+                  and kwargs.get("fast", True) and config.backend == "daqp" and COMPILED_QP)
     if concurrent:
         assert executor is not None
         primer.past()                               # primed once, before both threads read it
@@ -423,7 +423,7 @@ def _run_arx_fast(mpc: Mpc, start: PreviewStart, ref: float, yaw_hist: list[floa
         return None
     yp, up = _plant_past(start, yaw_hist)
     pk = Packed(law, wrap_pi(ref), FIX_TOL_RAD, FIX_TOL_M, np.array(y_past), np.array(u_past), np.array(yp),
-                np.array(up), compiled_qp=mpc.settings.backend == "daqp")
+                np.array(up), compiled_qp=COMPILED_QP and mpc.settings.backend == "daqp")
     n = start.order
     yaw, u = np.empty(steps), np.empty(steps)
     calm = np.zeros(1, dtype=np.int64)

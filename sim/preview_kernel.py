@@ -34,6 +34,7 @@ The wrap is written out (numba has no ``math.remainder``): ``d - 2Ï€ rint(d / 2Ï
 from __future__ import annotations
 
 import math
+from importlib.metadata import version
 
 import daqp
 import llvmlite.binding as llvm
@@ -44,7 +45,8 @@ from control.mpc_law import FrozenLaw
 from control.mpc_solvers import DAQP_SETTINGS
 from sim.params import FloatArray
 
-__all__ = ["DECLINE", "DONE", "NEEDS_QP", "CompiledQp", "Packed", "arx_loop", "law_step", "solve_compiled_qp"]
+__all__ = ["COMPILED_QP", "DECLINE", "DONE", "NEEDS_QP", "CompiledQp", "Packed", "arx_loop", "law_step",
+           "solve_compiled_qp"]
 
 DONE, NEEDS_QP, DECLINE = 0, 1, 2
 _TAU = 2.0 * math.pi
@@ -59,6 +61,9 @@ _daqp_default_settings = types.ExternalFunction("daqp_default_settings", types.i
 _EXIT_OPTIMAL = 1
 # DAQPResult {double *x, *lam; double fval, soft_slack; int exitflag; ...}: exitflag is the 9th int32
 _RES_EXITFLAG = 8
+#: The struct layouts of :class:`CompiledQp` are daqp 0.11's (the version pyproject.toml pins; tested bit for bit
+#: against ``daqp.solve``): with another version the kernel leaves the QPs to the backend, as with OSQP.
+COMPILED_QP = version("daqp").startswith("0.11.")
 
 
 class CompiledQp:
@@ -144,6 +149,8 @@ class Packed:
         o = 6 * n + p + 2 * n
         self.qp_f, self.qp_lo, self.qp_hi = self.st[o:o + m], self.st[o + m:o + m + rows], self.st[o + m + rows:]
         # the constrained steps' QP by DAQP in the kernel (the backend's tolerances), or a dummy of the same types
+        if compiled_qp and not COMPILED_QP:
+            raise ValueError(f"the compiled QP is written for daqp 0.11, not {version('daqp')}")
         self.qp = (CompiledQp(L.H, L.mpc.A_con, self.qp_f, self.qp_lo, self.qp_hi, DAQP_SETTINGS["primal_tol"],
                               DAQP_SETTINGS["dual_tol"])
                    if compiled_qp else _NO_QP)
