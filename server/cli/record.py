@@ -63,13 +63,15 @@ def record_overrides(args: argparse.Namespace) -> dict[str, Any]:
 
 @dataclass
 class Recording:
-    """What :func:`recording` set up: the catalog, the history on it, Rerun live, the recorder, the archive."""
+    """What :func:`recording` set up: the catalog, the history on it, Rerun live, the recorder, the archive, and
+    the bus ingest the recorder reads (for the service to share: each payload parsed once)."""
 
     catalog: Any
     history: Any
     live: Any = None  # all None with --no-record
     recorder: Any = None
     archive: Any = None
+    ingest: Any = None
 
     def routers(self) -> list[Any]:
         """The service's ``/api/dives*`` and ``/api/rerun`` routes over this data folder (none without one)."""
@@ -91,6 +93,7 @@ def recording(session: Any, settings: Any, default_rerun: str) -> Iterator[Recor
     Raises ``SystemExit`` with the reason for a catalog that cannot be used, a folder another recorder holds,
     or a malformed ``--rerun``.
     """
+    from server.ingest import BusIngest
     from server.records.archive import DiveArchive
     from server.records.catalog import CATALOG_FILE, Catalog, CatalogError
     from server.records.recorder import Recorder, RecorderBusy
@@ -112,20 +115,26 @@ def recording(session: Any, settings: Any, default_rerun: str) -> Iterator[Recor
     except CatalogError as exc:
         raise SystemExit(f"glider: {exc}") from None
     live = RerunLive(options).start()
-    recorder = Recorder(session, data, catalog, live)
+    # One ingest for the recorder and (serve, up) the service's fleet view: it lives as long as the recording,
+    # so the recorder sees every dive from its first record to its end event, whenever the service starts.
+    ingest = BusIngest(name="bus-ingest")
+    recorder = Recorder(session, data, catalog, live, ingest=ingest)
     try:
         recorder.start()
     except RecorderBusy as exc:
         live.close()
         catalog.close()
         raise SystemExit(f"glider: {exc}") from None
+    ingest.known = recorder.knows
+    ingest.subscribe(session).start()
     history = ChangeHistory(catalog)
     history.add_listener(lambda record: recorder.note_change(record.model_dump(mode="json")))
     if live.viewer_url:
         print(f"rerun web viewer: {live.viewer_url}", flush=True)
     try:
-        yield Recording(catalog, history, live, recorder, DiveArchive(data, catalog))
+        yield Recording(catalog, history, live, recorder, DiveArchive(data, catalog), ingest)
     finally:
+        ingest.stop()  # what it holds reaches the recorder first
         recorder.stop()
         live.close()
         catalog.close()

@@ -102,7 +102,8 @@ def recorded_app(session: Any, settings: Any, rec: Any) -> Any:
     if origin and origin not in settings.cors_origins:
         settings = settings.model_copy(update={"cors_origins": [*settings.cors_origins, origin]})
     listeners = [rec.recorder.note_alarm] if rec.recorder is not None else []
-    return create_app(settings, session, rec.history, routers=rec.routers(), alarm_listeners=listeners)
+    return create_app(settings, session, rec.history, routers=rec.routers(), alarm_listeners=listeners,
+                      ingest=rec.ingest)
 
 
 def is_loopback(host: str) -> bool:

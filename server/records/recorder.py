@@ -1,12 +1,15 @@
 """The dive recorder: every dive of every glider on the bus into ``<data>/dives/<dive>/`` and the catalog.
 
-Threads: telemetry and events wait in two bounded Zenoh ring channels (``zenoh.handlers.RingChannel``: no
-Python runs on Zenoh's threads for them, which under a fleet's 1000 messages a second would take the GIL from
-the writer 1000 times a second; when full the oldest go, which the dive's seq gaps then show); changes and
-config answers come through a small :class:`server.bus.Inbox`. One writer thread does everything else, on
-this **flush schedule**:
+Threads: telemetry and events come **parsed** from a :class:`server.ingest.BusIngest` (validated once on its
+thread: in ``glider serve``/``up`` the one the service's fleet view reads too, so the recorder never parses a
+payload again, nor a junk flood; ``glider record`` and a recorder given none run one of their own). Its parsed
+batches wait in the recorder's bounded inbox (``RecorderOptions.inbox`` messages; past it the oldest batches
+go, counted in ``dropped``, and show as their dives' seq gaps, as do the records the ingest's per-key mailbox
+drops when a flood overruns it); the inbox never waits for the service's event loop. Changes and config
+answers come through a small :class:`server.bus.Inbox`. One writer thread does everything else, on this
+**flush schedule**:
 
-* every ``flush_period_s`` (0.1 s) it drains the inbox, parses each message, appends the rows and events to
+* every ``flush_period_s`` (0.1 s) it takes the parsed batches, appends the rows and events to
   their dive's files and hands them to the operating system (``flush``): a record put on the bus is on disk
   (in the page cache: it survives a kill of this process) at most ~0.1 s plus one cycle's work after it
   arrives, well inside the promised 0.2 s (the put -> flushed delay is measured, :meth:`Recorder.stats`);
@@ -55,9 +58,9 @@ from pathlib import Path
 from typing import Any
 
 import zenoh
-from pydantic import ValidationError
 
 from server import bus
+from server.ingest import Batch, BusIngest, Parsed, Refused
 from server.records.catalog import Catalog
 from server.records.dive_files import (
     DIVES_DIR,
@@ -77,7 +80,7 @@ from server.records.dive_files import (
 from server.records.rerun_live import RerunLive, RerunWorker, rebuild_rrd
 from server.records.series_copy import SeriesCopier
 from server.records.telemetry_csv import DEFAULT_HORIZON, drop_torn_tail, read_telemetry_csv
-from server.schema import ALL_EVENTS, ALL_TELEMETRY, EVENT, AlarmEvent, DiveEvent, Event, Telemetry, glider_of_key
+from server.schema import EVENT, AlarmEvent, DiveEvent, Telemetry, glider_of_key
 
 log = logging.getLogger(__name__)
 _bad_input = bus.RateLimitedLog(log)
@@ -109,8 +112,8 @@ class RecorderOptions:
     idle_close_s
         A dive whose glider has sent nothing for this long is closed ``interrupted``, s.
     inbox
-        Telemetry (and, apart, events) waiting for the writer thread beyond this many: the oldest are dropped
-        (they show as gaps in their dive).
+        Parsed messages waiting for the writer thread beyond this many: the oldest batches are dropped (counted;
+        they show as gaps in their dive).
     query_config
         Ask each new dive's vehicle for its configuration (``glider/<id>/config``) for ``meta.json``.
     """
@@ -153,10 +156,13 @@ class Recorder:
         The data folder's catalog (shared with the service's change history).
     rerun
         The live Rerun side (started by the caller); ``None`` writes no ``.rrd``.
+    ingest
+        A running bus ingest shared with the service (the recorder adds itself as a sink); by default the
+        recorder runs its own on ``session`` (``recorder-ingest``).
     """
 
     def __init__(self, session: zenoh.Session, data_dir: Path, catalog: Catalog, rerun: RerunLive | None = None,
-                 options: RecorderOptions | None = None) -> None:
+                 options: RecorderOptions | None = None, ingest: BusIngest | None = None) -> None:
         self.session = session
         self.data_dir = Path(data_dir)
         self.catalog = catalog
@@ -164,12 +170,17 @@ class Recorder:
         self.options = options if options is not None else RecorderOptions()
         self._rerun: RerunWorker | None = None
         self._inbox: bus.Inbox[tuple[str, str, Any]] = bus.Inbox(10_000)  # changes and config answers
+        self._own_ingest = ingest is None
+        self._ingest = ingest if ingest is not None else BusIngest(known=self.knows, name="recorder-ingest")
+        self._batches: collections.deque[Batch] = collections.deque()  # parsed, from the ingest thread
+        self._batch_lock = threading.Lock()
+        self._queued = 0  # messages in _batches
+        self._batch_dropped = 0
         self._open: dict[str, _OpenDive] = {}
         self._current: dict[str, str] = {}  # glider -> its dive being recorded
         self._pending_errors: collections.Counter[str] = collections.Counter()  # dive -> not yet in its meta
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self._subs: list[Any] = []
         self._lock_fd: int | None = None
         self._configs = ThreadPoolExecutor(max_workers=2, thread_name_prefix="recorder-config")
         self._lags: collections.deque[float] = collections.deque(maxlen=200_000)
@@ -187,9 +198,9 @@ class Recorder:
         self.recover()
         if self.rerun is not None:
             self._rerun = RerunWorker(self.rerun, self.options.rerun_period_s)
-        ring = zenoh.handlers.RingChannel
-        self._subs = [self.session.declare_subscriber(ALL_TELEMETRY, ring(self.options.inbox)),
-                      self.session.declare_subscriber(ALL_EVENTS, ring(self.options.inbox))]
+        self._ingest.add_sink(self.offer)
+        if self._own_ingest:
+            self._ingest.subscribe(self.session).start()
         self._thread = threading.Thread(target=self._run, name="recorder", daemon=True)
         self._thread.start()
         log.info("recording every dive into %s", self.data_dir / DIVES_DIR)
@@ -197,18 +208,15 @@ class Recorder:
 
     def stop(self) -> None:
         """Write what is waiting, close every open dive (``interrupted`` unless it ended) and let go."""
+        if self._own_ingest:
+            self._ingest.stop()  # what it holds is parsed and offered first
+        self._ingest.remove_sink(self.offer)
         self._stop.set()
         if self._thread is not None:
             self._thread.join(30)
             self._thread = None
         self._configs.shutdown(wait=False, cancel_futures=True)
         self._cycle(time.monotonic(), final=True)
-        for sub in self._subs:
-            try:
-                sub.undeclare()
-            except zenoh.ZError:
-                pass
-        self._subs = []
         for dive in list(self._open):
             self._close(dive, "interrupted", "the recorder stopped while the dive went on")
         self.copies.stop()
@@ -237,6 +245,26 @@ class Recorder:
         self._lock_fd = fd
 
     # --- what other threads may call ----------------------------------------------------------------------
+    def offer(self, batch: Batch) -> None:
+        """A parsed batch of the bus ingest (its thread): queued for the writer thread, never blocking; past
+        ``options.inbox`` messages the oldest batches are dropped (counted; their dives show the seq gaps)."""
+        with self._batch_lock:
+            self._batches.append(batch)
+            self._queued += len(batch)
+            while self._queued > self.options.inbox and len(self._batches) > 1:
+                old = self._batches.popleft()
+                self._queued -= len(old)
+                self._batch_dropped += len(old)
+
+    def _take_batches(self) -> list[Batch]:
+        with self._batch_lock:
+            batches, self._batches, self._queued = list(self._batches), collections.deque(), 0
+        return batches
+
+    def knows(self, glider: str) -> bool:
+        """A glider being recorded (for an ingest of the recorder's own: its keys' items are all parsed)."""
+        return glider in self._current
+
     def note_change(self, change: dict[str, Any]) -> None:
         """A change of the history (``ChangeRecord`` fields): appended to its dive's ``events.jsonl``."""
         self._inbox.offer((_CHANGE, str(change.get("glider")), change))
@@ -256,7 +284,8 @@ class Recorder:
         rerun = {"dropped": self._rerun.dropped, "errors": self._rerun.errors} if self._rerun else None
         return {**{k: self.counts[k] for k in ("received", "written", "events", "parse_errors", "unattributed",
                                                 "outside_dive", "changes")},
-                "dropped": self._inbox.dropped, "open_dives": len(self._open), "rerun": rerun,
+                "dropped": self._inbox.dropped + self._batch_dropped, "open_dives": len(self._open),
+                "rerun": rerun,
                 "flush_lag_s": {"n": len(lags), "p50": pct(0.5), "p99": pct(0.99),
                                 "max": lags[-1] if lags else None}}
 
@@ -276,19 +305,23 @@ class Recorder:
 
     def _cycle(self, now: float, meta: bool = False, final: bool = False) -> None:
         rows: dict[str, list[Telemetry]] = collections.defaultdict(list)
-        tel, ev = (self._subs or (None, None))[:2]
-        for key, raw in _drain(tel):
-            try:
-                self._on_telemetry(key, raw, rows)
-            except OSError as exc:  # a dive folder that cannot be made: counted, the others go on
-                _bad_input.warning("write", "recorder: could not open a dive for %s: %s", key, exc)
-                self.counts["write_errors"] += 1
+        events: list[Parsed | Refused] = []
+        for batch in self._take_batches():
+            for item in batch:
+                if (item.kind if isinstance(item, Parsed) else item.key.rsplit("/", 1)[-1]) == "telemetry":
+                    try:
+                        self._on_telemetry(item, rows)
+                    except OSError as exc:  # a dive folder that cannot be made: counted, the others go on
+                        _bad_input.warning("write", "recorder: could not open a dive for %s: %s", _key(item), exc)
+                        self.counts["write_errors"] += 1
+                elif isinstance(item, Refused) or item.kind == "event":
+                    events.append(item)
         self._write_pending(rows)
-        for key, raw in _drain(ev):  # after the rows: a dive's end event comes after its last row
+        for item in events:  # after the rows: a dive's end event comes after its last row
             try:
-                self._on_event(key, raw)
+                self._on_event(item)
             except (OSError, ValueError) as exc:
-                _bad_input.warning("write", "recorder: could not write an event of %s: %s", key, exc)
+                _bad_input.warning("write", "recorder: could not write an event of %s: %s", _key(item), exc)
                 self.counts["write_errors"] += 1
         for kind, key, payload in self._inbox.drain():
             try:
@@ -331,21 +364,13 @@ class Recorder:
             self._flushed_times.extend(r.wall_time for r in recs)
         rows.clear()
 
-    def _on_telemetry(self, key: str, raw: bytes, rows: dict[str, list[Telemetry]]) -> None:
+    def _on_telemetry(self, item: Parsed | Refused, rows: dict[str, list[Telemetry]]) -> None:
         self.counts["received"] += 1
-        try:
-            glider = glider_of_key(key)
-        except ValueError:
-            self._parse_error(None, None, "telemetry on a key that is not a glider's: %r", key)
+        if isinstance(item, Refused):
+            self._refused(item)
             return
-        try:
-            tel = Telemetry.model_validate_json(raw)
-        except ValidationError as exc:
-            self._parse_error(glider, _dive_in(raw), "%s: %s", key, _FirstError(exc))
-            return
-        if tel.glider != glider:
-            self._parse_error(glider, None, "%s: the record names glider %r", key, tel.glider)
-            return
+        tel: Telemetry = item.message
+        glider, key = item.glider, _key(item)
         if tel.dive is None:
             self.counts["outside_dive"] += 1
             return
@@ -356,13 +381,11 @@ class Recorder:
         d.last_seen = time.monotonic()
         rows[tel.dive].append(tel)
 
-    def _on_event(self, key: str, raw: bytes) -> None:
-        try:
-            glider = glider_of_key(key)
-            event: Event = EVENT.validate_json(raw)
-        except (ValueError, ValidationError) as exc:  # ValidationError is a ValueError; both named for clarity
-            self._parse_error(_glider_in(key), _dive_in(raw), "event on %s: %.200s", key, exc)
+    def _on_event(self, item: Parsed | Refused) -> None:
+        if isinstance(item, Refused):
+            self._refused(item)
             return
+        glider, event = item.glider, item.message
         self.counts["events"] += 1
         if isinstance(event, DiveEvent) and is_dive_id(event.dive):
             dive: str | None = event.dive
@@ -412,6 +435,17 @@ class Recorder:
         if d is not None and config is not None:
             d.files.meta["config"] = config
             d.files.dirty = True
+
+    def _refused(self, item: Refused) -> None:
+        """A message the ingest refused: counted against the dive its payload names, else its glider's current
+        one (a record naming another glider than its key's: the key's glider's)."""
+        glider = _glider_in(item.key)
+        if glider is None:
+            self._parse_error(None, None, "a message on a key that is not a glider's: %r", item.key)
+        elif item.why == "mismatch":
+            self._parse_error(glider, None, "%s: %s", item.key, item)
+        else:
+            self._parse_error(glider, _dive_in(item.raw), "%s: %.200s", item.key, item)
 
     def _parse_error(self, glider: str | None, dive: str | None, reason: str, *args: object) -> None:
         """Count a message that could not be parsed against its dive (payload's, else the glider's current).
@@ -592,30 +626,8 @@ class Recorder:
                     doc.get("rows", 0), "; ".join(notes) or "no .rrd")
 
 
-def _drain(sub: Any, limit: int = 50_000) -> list[tuple[str, bytes]]:
-    """What waits in a subscriber's channel (at most ``limit`` per cycle: the flush must come round)."""
-    out: list[tuple[str, bytes]] = []
-    if sub is None:
-        return out
-    for _ in range(limit):
-        sample = sub.try_recv()
-        if sample is None:
-            break
-        out.append((str(sample.key_expr), bus.payload_bytes(sample)))
-    return out
-
-
-class _FirstError:
-    """The first message of a ValidationError, rendered only if logged (``%s``)."""
-
-    __slots__ = ("exc",)
-
-    def __init__(self, exc: ValidationError) -> None:
-        self.exc = exc
-
-    def __str__(self) -> str:
-        errors = self.exc.errors(include_url=False)
-        return str(errors[0]["msg"]) if errors else str(self.exc)
+def _key(item: Parsed | Refused) -> str:
+    return item.key if isinstance(item, Refused) else f"glider/{item.glider}/{item.kind}"
 
 
 def _dive_in(raw: bytes) -> str | None:

@@ -25,6 +25,7 @@ from fastapi.responses import HTMLResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 
 from server.bus import RateLimitedLog
+from server.ingest import BusIngest
 from server.records.replay_bus import ReplaySet
 from server.schema import AlarmEvent
 from server.service.alarms import AlarmBoard
@@ -82,6 +83,7 @@ def create_app(
     change_history: ChangeHistory | None = None,
     routers: Sequence[APIRouter] = (),
     alarm_listeners: Sequence[Callable[[AlarmEvent], None]] = (),
+    ingest: BusIngest | None = None,
 ) -> FastAPI:
     """Build the service.
 
@@ -100,6 +102,9 @@ def create_app(
     alarm_listeners
         Called (on the loop thread) with each alarm the service itself raises or clears (stale, lost), e.g. the
         recorder's ``note_alarm``, which keeps them in the dive's events.
+    ingest
+        A running bus ingest to read telemetry and events from, shared with the recorder (each payload parsed
+        once); by default the fleet view runs its own.
     """
     users = _users(settings)
     hist = change_history if change_history is not None else ChangeHistory()
@@ -111,7 +116,7 @@ def create_app(
         fleet = FleetView(session, loop, ack_timeout_s=settings.ack_timeout_s,
                           config_timeout_s=settings.config_timeout_s, stale_after_s=settings.stale_after_s,
                           queue_size=settings.ws_queue, max_gliders=settings.max_gliders,
-                          prune_after_s=settings.prune_after_s)
+                          prune_after_s=settings.prune_after_s, ingest=ingest)
 
         def on_change(record: ChangeRecord) -> None:  # may run on any thread: hand over to the loop
             loop.call_soon_threadsafe(fleet.publish_local, "change", record.glider, record.model_dump_json())

@@ -4,8 +4,9 @@
 latest telemetry per glider, fans every message out to WebSocket clients and sends commands, waiting for the
 vehicle's ack. It never imports the vehicle: a simulator, a hardware bridge or a replay look the same.
 
-Threading: Zenoh runs callbacks on its own threads; they only copy the payload into the bounded mailbox of
-:mod:`server.service.ingest`, whose thread parses and validates it and hands parsed batches to the asyncio loop.
+Threading: Zenoh runs callbacks on its own threads; they only copy the payload into the bounded mailbox of a
+:class:`server.ingest.BusIngest` (the view's own, or the one it shares with the recorder), whose thread parses
+and validates it; :mod:`server.service.ingest` hands the parsed batches to the asyncio loop.
 All state below lives on the loop thread only, so nothing needs a lock. Each WebSocket client has a bounded
 queue that drops its oldest message when a slow browser falls behind (and counts the drops), so one slow client
 never delays another or the bus.
@@ -37,8 +38,6 @@ from pydantic import ValidationError
 from server.bus import CONSOLIDATION_NONE, RateLimitedLog
 from server.schema import (
     ALL_ALIVE,
-    ALL_EVENTS,
-    ALL_TELEMETRY,
     COMMAND,
     AckEvent,
     Command,
@@ -48,7 +47,7 @@ from server.schema import (
     cmd_key,
     config_key,
 )
-from server.service.ingest import Batch, Ingest, Parsed
+from server.service.ingest import Batch, BusIngest, LoopHandover, Parsed
 
 log = logging.getLogger(__name__)
 _bad_input = RateLimitedLog(log)  # a flood of garbage on the bus logs once per 5 s per key, with a count
@@ -174,6 +173,9 @@ class FleetView:
         Gliders kept at most; messages of more are refused and counted (``refused_gliders``).
     prune_after_s
         A glider with neither liveliness nor any message for this long is forgotten, s.
+    ingest
+        A running bus ingest shared with another reader (the recorder): the view adds itself as a sink and
+        declares only its liveliness subscriber; by default it runs one of its own (``fleet-ingest``).
     """
 
     def __init__(
@@ -187,6 +189,7 @@ class FleetView:
         queue_size: int = 1024,
         max_gliders: int = 1024,
         prune_after_s: float = 300.0,
+        ingest: BusIngest | None = None,
     ) -> None:
         self.session = session
         self.loop = loop
@@ -201,7 +204,10 @@ class FleetView:
         self._pending: dict[str, tuple[str, asyncio.Future[AckEvent]]] = {}  # cmd_id -> (glider, first ack)
         self._settled: OrderedDict[str, list[Any]] = OrderedDict()  # cmd_id -> [glider, first ack, conflicted]
         self._declared: list[Any] = []
-        self._ingest = Ingest(loop, self._apply, known=self._gliders.__contains__)
+        self._own_ingest = ingest is None
+        self._ingest = BusIngest(name="fleet-ingest") if ingest is None else ingest
+        self._handover = LoopHandover(loop, self._apply)
+        self._known_before = self._ingest.known
         self._pruner: asyncio.Task[None] | None = None
         self.malformed = 0  # bus messages that failed validation (dropped, counted)
         self.mismatched = 0  # records and events whose glider is not their key's (dropped, counted)
@@ -214,12 +220,11 @@ class FleetView:
     def start(self) -> None:
         """Declare the subscribers (telemetry, events, liveliness with history); start ingest and pruning."""
         s, ingest = self.session, self._ingest
-        ingest.start()
-        self._declared = [
-            s.declare_subscriber(ALL_TELEMETRY, ingest.on_sample),
-            s.declare_subscriber(ALL_EVENTS, ingest.on_sample),
-            s.liveliness().declare_subscriber(ALL_ALIVE, ingest.on_alive, history=True),
-        ]
+        ingest.known = self._gliders.__contains__
+        ingest.add_sink(self._handover)
+        if self._own_ingest:
+            ingest.subscribe(s).start()
+        self._declared = [s.liveliness().declare_subscriber(ALL_ALIVE, ingest.on_alive, history=True)]
         self._pruner = self.loop.create_task(self._prune_every(max(0.5, min(self.prune_after_s / 4, 30.0))))
 
     def close(self) -> None:
@@ -229,7 +234,11 @@ class FleetView:
             except zenoh.ZError:  # the session may already be closed
                 pass
         self._declared = []
-        self._ingest.stop()
+        self._ingest.remove_sink(self._handover)
+        if self._own_ingest:
+            self._ingest.stop()
+        else:
+            self._ingest.known = self._known_before
         if self._pruner is not None:
             self._pruner.cancel()
         for _, fut in self._pending.values():
@@ -240,7 +249,7 @@ class FleetView:
     def _apply(self, batch: Batch) -> None:
         for item in batch:
             if not isinstance(item, Parsed):
-                self._on_refused(item.key, item.why, item.detail)
+                self._on_refused(item.key, item.why, item)  # its detail rendered only if logged
                 continue
             st = self._admit(item.glider)
             if st is None:
@@ -255,7 +264,7 @@ class FleetView:
 
     def handover_lag_ms(self) -> float:
         """The worst delay between the ingest thread and the loop running a batch over the last 60 s, ms."""
-        return self._ingest.lag_ms()
+        return self._handover.lag_ms()
 
     def _admit(self, glider: str) -> GliderState | None:
         """The glider's state, created if there is room; ``None`` (counted) once the fleet is at its maximum."""
@@ -269,7 +278,7 @@ class FleetView:
             st = self._gliders[glider] = GliderState(glider)
         return st
 
-    def _on_refused(self, key: str, why: str, detail: str) -> None:
+    def _on_refused(self, key: str, why: str, detail: object) -> None:
         if why == "mismatch":
             self.mismatched += 1
         else:
@@ -507,7 +516,7 @@ class FleetView:
             "mismatched": self.mismatched,
             "refused_gliders": self.refused_gliders,
             "pruned": self.pruned,
-            "bus_dropped": mailbox.dropped,
+            "bus_dropped": mailbox.dropped + self._handover.waiting.dropped,
             "bus_oversize": mailbox.oversize,
             "notices": dict(self.notice_counts),
             "pending_commands": len(self._pending),

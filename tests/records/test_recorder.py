@@ -170,3 +170,50 @@ def test_the_csv_columns_are_the_schema_columns_with_the_vehicle_horizon(buses, 
         header = next(csv.reader(f))
     assert "mpc.horizon_u_m[12]" in header and "mpc.horizon_u_m[13]" not in header
     assert next(read_telemetry_csv(tmp_path / "dives" / "ph-d1" / "telemetry.csv")).mpc.horizon_u_m == [0.001] * 12
+
+
+def test_a_recorder_sharing_the_services_ingest_records_while_the_loop_is_stalled(buses, tmp_path: Path) -> None:
+    """``glider serve``/``up``: the recorder takes the messages the service's ingest parsed (one parse each), and
+    a service loop that applies nothing (stalled) delays no row: the recorder is the ingest's sink before it."""
+    import asyncio
+
+    from server.ingest import BusIngest
+    from server.service.ingest import LoopHandover
+
+    rec_bus, pub = buses
+    loop = asyncio.new_event_loop()  # never run
+    handover = LoopHandover(loop, lambda batch: None)
+    ingest = BusIngest(name="bus-ingest")
+    recorder = Recorder(rec_bus, tmp_path, Catalog(tmp_path / "catalog.sqlite"), None,
+                        RecorderOptions(query_config=False), ingest=ingest).start()
+    ingest.add_sink(handover)
+    ingest.subscribe(rec_bus).start()
+    try:
+        time.sleep(0.5)  # the subscription reaches the publisher's session
+        for seq in range(30):
+            put_json(pub, telemetry_key("ps"), record("ps", "ps-d1", seq))
+            time.sleep(0.005)
+        wait_for(lambda: recorder.counts["written"] == 30, 10.0, "every row, the loop stalled")
+        assert handover.busy, "the loop got its first batch and never applied it"
+    finally:
+        ingest.stop()
+        recorder.stop()
+        loop.close()
+    assert csv_seqs(tmp_path / "dives" / "ps-d1") == list(range(30))
+
+
+def test_parsed_batches_past_the_inbox_are_dropped_oldest_first_and_counted(buses, tmp_path: Path) -> None:
+    from server.ingest import BusIngest, Parsed
+
+    rec_bus, _ = buses
+    recorder = Recorder(rec_bus, tmp_path, Catalog(tmp_path / "catalog.sqlite"), None,
+                        RecorderOptions(query_config=False, inbox=3), ingest=BusIngest())
+    batches = [[r] for r in (record("pd", "pd-d1", seq) for seq in range(3))] + \
+        [[record("pd", "pd-d1", 3), record("pd", "pd-d1", 4)]]
+    for batch in batches:  # before the writer thread runs: it cannot take any in between
+        recorder.offer([Parsed("telemetry", "pd", r, r.model_dump_json()) for r in batch])
+    recorder.start()
+    wait_for(lambda: recorder.counts["written"] == 3, 10.0, "the rows kept")
+    assert recorder.stats()["dropped"] == 2
+    recorder.stop()
+    assert csv_seqs(tmp_path / "dives" / "pd-d1") == [2, 3, 4]

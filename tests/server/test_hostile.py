@@ -28,7 +28,7 @@ from server.bus import ZenohOptions, open_session
 from server.schema import AckEvent, Change, NoticeEvent, alive_key, cmd_key, config_key, event_key, telemetry_key
 from server.service.app import create_app
 from server.service.history import ChangeHistory
-from server.service.ingest import Ingest, KeyedMailbox
+from server.service.ingest import BusIngest, KeyedMailbox, LoopHandover
 from server.service.settings import Settings
 
 pytestmark = pytest.mark.timeout(90)
@@ -258,26 +258,31 @@ def test_the_mailbox_drops_the_oldest_per_key_and_refuses_new_keys_past_its_boun
                            ("glider/b/telemetry", "b0")]
 
 
-def test_a_stalled_loop_leaves_the_flood_in_the_bounded_mailbox() -> None:
-    """While the loop has not applied a batch, the ingest thread hands over no other: a flood that outruns the
-    loop waits (bounded per key, counted) in the mailbox, never in the loop's queue. Parsing runs on the ingest
-    thread, not on the loop."""
+def test_a_stalled_loop_leaves_the_flood_in_bounded_queues_and_the_other_reader_goes_on() -> None:
+    """While the loop has not applied a batch, no other is handed to it: what the ingest thread parses meanwhile
+    waits for the loop bounded per key (the oldest dropped, counted), never in the loop's queue, and the ingest's
+    other sink (the recorder's, in ``glider serve``) gets every batch without waiting for the loop. Parsing runs
+    on the ingest thread, not on the loop."""
     loop = asyncio.new_event_loop()  # never run: the loop is "stalled"
-    threads: list[str] = []
-    ingest = Ingest(loop, lambda batch: threads.append(threading.current_thread().name), per_key=8)
-    ingest.start()
+    applied: list[tuple[str, int]] = []
+    handover = LoopHandover(loop, lambda batch: applied.append((threading.current_thread().name, len(batch))),
+                            per_key=8)
+    other: list[Any] = []
+    ingest = BusIngest([other.extend, handover], per_key=32).start()
     try:
         ingest.mailbox.offer("glider/x/telemetry", b"{junk")
-        ingest._wake.set()
-        wait_for(lambda: not ingest._idle.is_set(), 5.0, "the first batch handed to the loop")
+        ingest.wake()
+        wait_for(lambda: handover.busy, 5.0, "the first batch handed to the loop")
         for i in range(10_000):
             ingest.mailbox.offer("glider/x/telemetry", b"junk %d" % i)
-        ingest._wake.set()
-        assert len(ingest.mailbox) == 8 and ingest.mailbox.dropped == 10_000 - 8
+        assert len(ingest.mailbox) == 32 and ingest.mailbox.dropped == 10_000 - 32
+        ingest.wake()
+        wait_for(lambda: len(other) == 33, 5.0, "the other sink to get every parsed message")
+        assert len(handover.waiting) == 8 and handover.waiting.dropped == 33 - 8
+        assert applied == []
         loop.call_soon(loop.stop)
-        loop.run_forever()  # runs the one batch handed over; the ingest thread then takes the next
-        assert threads == ["MainThread"]
-        wait_for(lambda: len(ingest.mailbox) == 0, 5.0, "the next batch drained")
+        loop.run_forever()  # runs the one hand-over scheduled: it takes all that waits
+        assert applied == [("MainThread", 8)] and not handover.busy
     finally:
         ingest.stop()
         loop.close()

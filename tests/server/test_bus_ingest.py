@@ -1,0 +1,88 @@
+"""The shared bus ingest (server/ingest.py): what it parses of gliders it does not know yet, and its sinks.
+
+Real threads, the real parser; the items go into the mailbox as a Zenoh callback puts them (tests/server/
+test_hostile.py floods it through a real bus).
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import pytest
+from support import wait_for
+
+from server.ingest import MAX_NEW_KEYS, BusIngest, Parsed, Refused
+from server.schema import telemetry_key
+
+pytestmark = pytest.mark.timeout(60)
+FIXTURE = json.loads((Path(__file__).resolve().parents[1] / "fixtures" / "telemetry.json").read_text())
+
+
+def payload(glider: str, seq: int) -> bytes:
+    return json.dumps({**FIXTURE, "glider": glider, "seq": seq}).encode()
+
+
+def run(items: list[tuple[str, Any]], per_key: int = 32) -> tuple[list[Any], BusIngest]:
+    """Offer ``items`` before the thread starts (one drain sees them all) and collect what reaches a sink."""
+    got: list[Any] = []
+    ingest = BusIngest([got.extend], per_key=per_key, known=lambda glider: False)
+    for key, item in items:
+        ingest.mailbox.offer(key, item)
+    ingest.start()
+    ingest.wake()
+    return got, ingest
+
+
+def test_a_new_gliders_first_records_all_reach_the_readers_in_order() -> None:
+    """Of a glider not known yet the newest item is parsed first; it is valid, so the others are parsed too (a
+    new vehicle's first records, e.g. the recorder's first rows of its dive, are not dropped)."""
+    got, ingest = run([(telemetry_key("ng"), payload("ng", seq)) for seq in range(5)])
+    try:
+        wait_for(lambda: len(got) == 5, 5.0, "five records")
+        assert [p.message.seq for p in got if isinstance(p, Parsed)] == [0, 1, 2, 3, 4]
+        assert ingest.mailbox.dropped == 0
+    finally:
+        ingest.stop()
+
+
+def test_junk_of_an_unknown_key_costs_one_parse_and_the_rest_is_counted() -> None:
+    key = telemetry_key("junky")
+    got, ingest = run([(key, b"{junk %d" % i) for i in range(20)])
+    try:
+        wait_for(lambda: ingest.mailbox.dropped == 19, 5.0, "the other 19 counted as dropped")
+        assert len(got) == 1 and isinstance(got[0], Refused) and got[0].raw == b"{junk 19"
+    finally:
+        ingest.stop()
+
+
+def test_a_fleet_appearing_at_once_loses_none_of_its_first_records() -> None:
+    """More new gliders in one drain than it parses (MAX_NEW_KEYS): the others wait for the next drain."""
+    n = 2 * MAX_NEW_KEYS + 7
+    items = [(telemetry_key(f"n{i:03d}"), payload(f"n{i:03d}", seq)) for seq in range(3) for i in range(n)]
+    got, ingest = run(items)
+    try:
+        wait_for(lambda: len(got) == 3 * n, 10.0, "every record of every new glider")
+        seqs: dict[str, list[int]] = {}
+        for p in got:
+            seqs.setdefault(p.glider, []).append(p.message.seq)
+        assert len(seqs) == n and all(s == [0, 1, 2] for s in seqs.values())
+        assert ingest.mailbox.dropped == 0
+    finally:
+        ingest.stop()
+
+
+def test_a_sink_that_fails_stops_neither_the_others_nor_the_ingest() -> None:
+    got: list[Any] = []
+
+    def broken(batch: list[Any]) -> None:
+        raise RuntimeError("a bug in one reader")
+
+    ingest = BusIngest([broken, got.extend]).start()
+    try:
+        for seq in range(3):
+            ingest.mailbox.offer(telemetry_key("ok"), payload("ok", seq))
+            ingest.wake()
+            wait_for(lambda s=seq: len(got) == s + 1, 5.0, "the record")  # type: ignore[misc]
+    finally:
+        ingest.stop()
