@@ -21,9 +21,10 @@ The parsing is bounded, because it competes with everything else of the process 
   at once (100 gliders in one second) loses none of its first records while a flood of invented ids costs a
   bounded parse rate;
 * when a drain finds the mailbox overrun (items dropped since the previous drain) or large (``BUSY_ITEMS``:
-  a flood, not a fleet's tick), the thread pauses as long as that drain took to parse, at least
-  ``BUSY_PAUSE_S``, so a flood costs at most about half a core of parsing and otherwise collects (dropped per
-  key) in the mailbox. A fleet's normal burst (100 gliders on one tick) is far below both.
+  a flood, not a fleet's tick), the thread pauses twice as long as that drain took to parse, at least
+  ``BUSY_PAUSE_S``, so a flood costs at most about a third of a core of parsing and otherwise collects (dropped
+  per key, ``PER_KEY`` kept) in the mailbox. A fleet's normal burst (100 gliders on one tick) is far below
+  both.
 """
 from __future__ import annotations
 
@@ -43,6 +44,7 @@ from server.schema import ALL_EVENTS, ALL_TELEMETRY, EVENT, Telemetry, glider_of
 log = logging.getLogger(__name__)
 
 MAX_PAYLOAD_BYTES = 64 * 1024  # a telemetry record with a 50-step horizon is ~3 KiB
+PER_KEY = 256  # items kept per key between two drains: a vehicle's burst (a bridge catching up), not a flood's
 MAX_NEW_KEYS = 64  # keys of gliders not known, parsed per drain (the newest item of each first)
 BUSY_ITEMS = 512  # a drain this large is a flood, not a fleet's tick ...
 BUSY_PAUSE_S = 0.01  # ... and the next drain waits at least this long
@@ -188,7 +190,7 @@ class BusIngest:
         The ingest thread's name (also in the OS: ``threads_cpu`` of the benches).
     """
 
-    def __init__(self, sinks: Iterable[Sink] = (), *, per_key: int = 32, max_keys: int = 4096,
+    def __init__(self, sinks: Iterable[Sink] = (), *, per_key: int = PER_KEY, max_keys: int = 4096,
                  max_payload_bytes: int = MAX_PAYLOAD_BYTES, known: Callable[[str], bool] = lambda glider: True,
                  name: str = "bus-ingest") -> None:
         self._sinks: tuple[Sink, ...] = tuple(sinks)
@@ -265,7 +267,7 @@ class BusIngest:
             dropped = self.mailbox.dropped
             if n >= BUSY_ITEMS or dropped != dropped_before:
                 # a flood: let it collect (bounded, dropped per key) while this thread leaves the GIL alone
-                self._stop.wait(max(BUSY_PAUSE_S, time.perf_counter() - t0))
+                self._stop.wait(max(BUSY_PAUSE_S, 2.0 * (time.perf_counter() - t0)))
                 self._wake.set()
             dropped_before = dropped
 
