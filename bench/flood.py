@@ -23,11 +23,14 @@ import os
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import argparse
+import csv
 import json
+import shutil
 import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -100,6 +103,23 @@ def probe(http: Any, stop: threading.Event, out: list[float]) -> None:
         time.sleep(0.01)
 
 
+def recorded_seqs(data: Path) -> tuple[int, int]:
+    """Rows the recorder wrote for the real gliders' dives, and the seqs missing inside them (records of the real
+    gliders lost to the flood: dropped in a bounded queue, they show as the dives' seq gaps)."""
+    rows = missing = 0
+    for path in data.glob("dives/*/telemetry.csv"):
+        with path.open(newline="") as f:
+            reader = csv.reader(f)
+            header = next(reader, [])
+            if "seq" not in header or "glider" not in header:
+                continue
+            i, g = header.index("seq"), header.index("glider")
+            seqs = sorted(int(r[i]) for r in reader if len(r) == len(header) and r[g] in REAL)
+        rows += len(seqs)
+        missing += seqs[-1] - seqs[0] + 1 - len(set(seqs)) if seqs else 0
+    return rows, missing
+
+
 def misses(http: Any) -> int:
     return sum(http.get(f"/api/gliders/{g}").json()["telemetry"]["counters"]["deadline_misses"] for g in REAL)
 
@@ -114,8 +134,9 @@ def main() -> None:
 
     load0 = os.getloadavg()[0]
     port, endpoint = free_port(), f"tcp/127.0.0.1:{free_port()}"
+    data = Path(tempfile.mkdtemp(prefix="flood-bench-"))
     system = subprocess.Popen([str(ROOT / ".venv/bin/glider"), "--log-level", "ERROR", "up", "--gliders", "2",
-                               "--port", str(port), "--zenoh-listen", endpoint],
+                               "--port", str(port), "--zenoh-listen", endpoint, "--data", str(data)],
                               env={**os.environ, "GLIDER_TOKEN": TOKEN},
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     try:
@@ -158,6 +179,8 @@ def main() -> None:
     finally:
         os.killpg(system.pid, signal.SIGTERM)
         system.wait(30)
+    recorded, missing = recorded_seqs(data)
+    shutil.rmtree(data, ignore_errors=True)
     n_put, flood_s = flooder.stdout.split()
     result = {
         "bench": "flood",
@@ -175,6 +198,8 @@ def main() -> None:
         "real_gliders_fresh_after": all(not rows[g]["stale"] for g in REAL),
         "deadline_misses_during_flood": misses1 - misses0,
         "handover_lag_ms_max_60s": after["handover_lag_ms_max_60s"],
+        "recorded_rows_real": recorded,
+        "recorded_seq_missing_real": missing,
         "threads_cpu_s_during_flood": {k: round(v - threads0.get(k, 0.0), 2) for k, v in
                                        sorted(threads1.items(), key=lambda kv: threads0.get(kv[0], 0.0) - kv[1])
                                        if v - threads0.get(k, 0.0) >= 0.01},

@@ -16,8 +16,10 @@ Examples
 from __future__ import annotations
 
 import functools
+import operator
 from collections import defaultdict
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
@@ -33,31 +35,45 @@ WALL_TIME = "wall_time"
 # The MPC's status as a number, so that holds show on a plot beside the solve time.
 MPC_STATUS_CODE = {"solved": 0.0, "held": 1.0, "off": 2.0}
 
-# signal (entity leaf under /glider/<id>/) -> how to read it from a record. Scalars only; a/b are below.
-SCALARS: dict[str, Callable[[Telemetry], float | None]] = {
-    "yaw_rad": lambda t: t.yaw_rad,
-    "ref_yaw_rad": lambda t: t.ref_yaw_rad,
-    "estimate/pred_yaw_rad": lambda t: t.estimate.pred_yaw_rad,
-    "estimate/err_rad": lambda t: t.estimate.err_rad,
-    "estimate/cov_trace": lambda t: t.estimate.cov_trace,
-    "u_m": lambda t: t.u_m,
-    "roll_rad": lambda t: t.roll_rad,
-    "pitch_rad": lambda t: t.pitch_rad,
-    "depth_m": lambda t: t.depth_m,
-    "buoyancy_n": lambda t: t.buoyancy_n,
-    "speed_m_s": lambda t: t.speed_m_s,
-    "x_m": lambda t: t.x_m,
-    "y_m": lambda t: t.y_m,
-    "w1": lambda t: t.w1,
-    "w2": lambda t: t.w2,
-    "mpc/solve_us": lambda t: t.mpc.solve_us,
-    "mpc/cost": lambda t: t.mpc.cost,
-    "mpc/status_code": lambda t: MPC_STATUS_CODE[t.mpc.status],
+# signal (entity leaf under /glider/<id>/) -> the record's attribute it shows (a dotted path). Scalars only; a/b
+# are below. "mpc/status_code" is ``mpc.status`` coded by MPC_STATUS_CODE.
+SCALARS: dict[str, str] = {
+    "yaw_rad": "yaw_rad",
+    "ref_yaw_rad": "ref_yaw_rad",
+    "estimate/pred_yaw_rad": "estimate.pred_yaw_rad",
+    "estimate/err_rad": "estimate.err_rad",
+    "estimate/cov_trace": "estimate.cov_trace",
+    "u_m": "u_m",
+    "roll_rad": "roll_rad",
+    "pitch_rad": "pitch_rad",
+    "depth_m": "depth_m",
+    "buoyancy_n": "buoyancy_n",
+    "speed_m_s": "speed_m_s",
+    "x_m": "x_m",
+    "y_m": "y_m",
+    "w1": "w1",
+    "w2": "w2",
+    "mpc/solve_us": "mpc.solve_us",
+    "mpc/cost": "mpc.cost",
+    "mpc/status_code": "mpc.status",
 }
-VECTORS: dict[str, Callable[[Telemetry], list[float]]] = {
-    "estimate/a": lambda t: t.estimate.a,
-    "estimate/b": lambda t: t.estimate.b,
+VECTORS: dict[str, str] = {
+    "estimate/a": "estimate.a",
+    "estimate/b": "estimate.b",
 }
+_STATUS = list(SCALARS).index("mpc/status_code")
+# Every signal of a record in one C call (a tuple: the scalars, then the vectors): the live recorder sends a
+# fleet's rows, 1000 a second, and one getter call per signal and row cost as much as the rest of the send.
+_VALUES = operator.attrgetter(*SCALARS.values(), *VECTORS.values())
+
+
+def signal_values(t: Telemetry) -> list[Any]:
+    """The values of every signal of :data:`SCALARS` then :data:`VECTORS` in a record (``None``: no value)."""
+    values = list(_VALUES(t))
+    values[_STATUS] = MPC_STATUS_CODE[values[_STATUS]]
+    return values
+
+
 EVENTS = "events"
 _LEVEL = {"ack": "INFO", "dive": "INFO", "estimator": "INFO", "solver": "WARN", "error": "ERROR"}
 
@@ -79,12 +95,11 @@ class RerunSink:
     def log_telemetry(self, t: Telemetry) -> None:
         """Log one record on ``sim_time`` = ``t.t_s`` and ``wall_time`` = ``t.wall_time``."""
         self._set_time(t.t_s, t.wall_time)
-        for signal, get in SCALARS.items():
-            value = get(t)
+        got = signal_values(t)
+        for signal, value in zip(SCALARS, got, strict=False):
             if value is not None:
                 self.rec.log(rerun_path(t.glider, signal), rr.Scalars(float(value)))
-        for signal, getv in VECTORS.items():
-            values = getv(t)
+        for signal, values in zip(VECTORS, got[len(SCALARS):], strict=True):
             self._announce(t.glider, signal, len(values))
             if values:
                 self.rec.log(rerun_path(t.glider, signal), rr.Scalars(np.asarray(values, dtype=np.float64)))
@@ -105,17 +120,19 @@ class RerunSink:
         for r in records:
             by_glider[r.glider].append(r)
         for glider, recs in by_glider.items():
-            scalars = {}
-            for signal, get in SCALARS.items():
-                vals = [get(r) for r in recs]
-                scalars[signal] = np.array([np.nan if v is None else v for v in vals], dtype=np.float64)
+            columns = list(zip(*map(_VALUES, recs), strict=True))  # one tuple per signal
+            columns[_STATUS] = tuple(MPC_STATUS_CODE[s] for s in columns[_STATUS])
+            scalars = {signal: np.array(col, dtype=np.float64)  # None -> NaN: no value
+                       for signal, col in zip(SCALARS, columns, strict=False)}
             vectors = {}
-            for signal, getv in VECTORS.items():
-                rows = [getv(r) for r in recs]
-                width = max((len(v) for v in rows), default=0)
-                data = np.full((len(rows), width), np.nan)
-                for i, v in enumerate(rows):
-                    data[i, : len(v)] = v
+            for signal, rows in zip(VECTORS, columns[len(SCALARS):], strict=True):
+                width = max(map(len, rows), default=0)
+                if all(len(v) == width for v in rows):
+                    data = np.array(rows, dtype=np.float64).reshape(len(rows), width)
+                else:
+                    data = np.full((len(rows), width), np.nan)
+                    for i, v in enumerate(rows):
+                        data[i, : len(v)] = v
                 vectors[signal] = data
             self.log_columns(glider, np.array([r.t_s for r in recs]), np.array([r.wall_time for r in recs]),
                              scalars, vectors)

@@ -149,6 +149,32 @@ def _fit(values: list[float] | None, width: int, path: str, truncate: bool) -> l
     return values
 
 
+def _annotation(path: str) -> Any:
+    """The annotation of a leaf field of Telemetry, by dotted path."""
+    model: Any = Telemetry
+    *parents, leaf = path.split(".")
+    for part in parents:
+        model = _model_of(model.model_fields[part].annotation)
+    return model.model_fields[leaf].annotation
+
+
+def _may_be_bool(annotation: Any) -> bool:
+    """Whether a value of ``annotation`` can be a bool (``bool``, ``bool | None``, a union or literal with one, or
+    anything this cannot tell, such as ``Any``)."""
+    if annotation is type(None):
+        return False
+    origin, args = typing.get_origin(annotation), typing.get_args(annotation)
+    if origin is typing.Annotated:
+        return _may_be_bool(args[0])
+    if origin in (typing.Union, types.UnionType):
+        return any(_may_be_bool(a) for a in args)
+    if origin is typing.Literal:
+        return any(isinstance(a, bool) for a in args)
+    if isinstance(annotation, type):
+        return issubclass(annotation, bool) or not issubclass(annotation, (int, float, str))
+    return True
+
+
 @functools.cache
 def _row_function(widths: tuple[tuple[str, int], ...], truncate: bool) -> Any:
     """``row(record) -> cells``, generated once per column set from the schema's leaf paths (``r.estimate.a``).
@@ -164,8 +190,8 @@ def _row_function(widths: tuple[tuple[str, int], ...], truncate: bool) -> Any:
         expr = "r"
         for i, part in enumerate(path.split(".")):  # inside a null object (an optional sub-model): empty cells
             expr = f"r.{part}" if i == 0 else f"(None if {expr} is None else {expr}.{part})"
-        if width is None:
-            cells.append(f"_cell({expr})")
+        if width is None:  # only a field that can hold a bool needs _cell (true/false): one call less per cell
+            cells.append(f"_cell({expr})" if _may_be_bool(_annotation(path)) else expr)
         else:
             cells.append(f"*_fit({expr}, {width}, {path!r}, {truncate!r})")
     namespace: dict[str, Any] = {"_cell": _cell, "_fit": _fit}
