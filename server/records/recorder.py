@@ -370,14 +370,16 @@ class Recorder:
             self._refused(item)
             return
         tel: Telemetry = item.message
-        glider, key = item.glider, _key(item)
-        if tel.dive is None:
-            self.counts["outside_dive"] += 1
-            return
-        if not is_dive_id(tel.dive):
-            self._parse_error(glider, None, "%s: dive id %r is not a safe folder name", key, tel.dive[:40])
-            return
-        d = self._open.get(tel.dive) or self._open_dive(tel.dive, glider, tel.source, tel.wall_time, tel)
+        d = self._open.get(tel.dive)  # type: ignore[arg-type]
+        if d is None:  # not a dive being recorded (its id was checked when it opened)
+            if tel.dive is None:
+                self.counts["outside_dive"] += 1
+                return
+            if not is_dive_id(tel.dive):
+                self._parse_error(item.glider, None, "%s: dive id %r is not a safe folder name", _key(item),
+                                  tel.dive[:40])
+                return
+            d = self._open_dive(tel.dive, item.glider, tel.source, tel.wall_time, tel)
         d.last_seen = time.monotonic()
         rows[tel.dive].append(tel)
 

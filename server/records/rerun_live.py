@@ -1,9 +1,9 @@
 """Rerun live: where each dive's Rerun stream goes besides its ``recording.rrd`` (``--rerun MODE``).
 
 Every dive has its own ``rr.RecordingStream`` (application ``glider_steering``, recording id = the dive id)
-with the default batcher (200 ms; the low-latency one wrote ten times the bytes, ECOSYSTEM.md B7), the default
-blueprint of its glider, and ``set_sinks(FileSink(recording.rrd)[, GrpcSink(live)])``: the file and the live
-viewer get the same stream. The modes:
+with the default batcher at a 1 s tick (the low-latency one wrote ten times the bytes, ECOSYSTEM.md B7), the
+default blueprint of its glider, and ``set_sinks(FileSink(recording.rrd)[, GrpcSink(live)])``: the file and the
+live viewer get the same stream. The modes:
 
 ``off``
     the ``.rrd`` files only.
@@ -51,6 +51,7 @@ log = logging.getLogger(__name__)
 APP_ID = "glider_steering"
 RerunMode = Literal["off", "serve", "spawn", "connect"]
 MODES: tuple[RerunMode, ...] = ("off", "serve", "spawn", "connect")
+DIVE_FLUSH_TICK_S = 1.0  # a dive stream's batcher tick (_dive_batcher)
 
 
 @dataclass(frozen=True)
@@ -201,7 +202,7 @@ class RerunLive:
 
     def dive_stream(self, dive: str, glider: str, rrd_path: Path) -> tuple[rr.RecordingStream, RerunSink]:
         """A new stream for ``dive`` writing ``rrd_path`` (truncated) and, when live, to the viewer."""
-        rec = rr.RecordingStream(APP_ID, recording_id=dive)
+        rec = rr.RecordingStream(APP_ID, recording_id=dive, batcher_config=_dive_batcher())
         sinks: list[Any] = [rr.FileSink(str(rrd_path))]
         if self.grpc_url is not None and self.running:
             sinks.append(rr.GrpcSink(self.grpc_url))
@@ -217,6 +218,13 @@ class RerunLive:
             except subprocess.TimeoutExpired:
                 child.kill()
                 child.wait(5)
+
+
+def _dive_batcher() -> rr.ChunkBatcherConfig:
+    """The default batcher with a 1 s tick instead of 200 ms: the rows already come in batches (every >= 1 s,
+    :class:`RerunWorker`), so the tick only groups the events, and 100 open dives' batcher threads woke 500 times
+    a second (measured: 100 idle streams 0.027 cores with the default tick, 0.018 with a 5 s one)."""
+    return rr.ChunkBatcherConfig(flush_tick=DIVE_FLUSH_TICK_S)
 
 
 def end_stream(rec: rr.RecordingStream, timeout_s: float = 5.0) -> None:
