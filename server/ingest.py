@@ -12,7 +12,10 @@ that drops the oldest message of that key when it is full (a flood on one key ne
 records), refuses new keys past ``max_keys`` and payloads past ``max_payload_bytes``, and counts all of it. A
 record dropped there shows in its dive as a seq gap (the recorder) and in ``/api/health`` as ``bus_dropped``.
 
-The parsing is bounded, because it competes with everything else of the process for the GIL:
+The thread drains at most every ``DRAIN_PERIOD_S`` (5 ms), ``COALESCE_S`` after the sample that woke it, so
+that a fleet's tick is one batch for every sink, not one per record (each batch costs the fleet view a wake-up
+of the event loop). The parsing is bounded, because it competes with everything else of the process for the
+GIL:
 
 * of a key whose glider is not known (:attr:`BusIngest.known`), the newest item of a drain is parsed first;
   only when it is valid (a new real glider's first records, not junk) are the key's other items parsed too, in
@@ -46,6 +49,8 @@ log = logging.getLogger(__name__)
 MAX_PAYLOAD_BYTES = 64 * 1024  # a telemetry record with a 50-step horizon is ~3 KiB
 PER_KEY = 256  # items kept per key between two drains: a vehicle's burst (a bridge catching up), not a flood's
 MAX_NEW_KEYS = 64  # keys of gliders not known, parsed per drain (the newest item of each first)
+COALESCE_S = 0.002  # after a wake, the drain waits this long for the rest of a burst ...
+DRAIN_PERIOD_S = 0.005  # ... and comes at most this often
 BUSY_ITEMS = 512  # a drain this large is a flood, not a fleet's tick ...
 BUSY_PAUSE_S = 0.01  # ... and the next drain waits at least this long
 
@@ -255,9 +260,13 @@ class BusIngest:
 
     def _run(self) -> None:
         name_os_thread(self.name)
-        dropped_before = 0
+        dropped_before, last = 0, 0.0
         while True:
             self._wake.wait()
+            # A burst (a fleet's tick: 100 records within a few ms) in one drain, not one per sample: each drain
+            # costs its sinks a hand-over (the loop's wake-up among them) whatever its size.
+            self._stop.wait(max(COALESCE_S, last + DRAIN_PERIOD_S - time.monotonic()))
+            last = time.monotonic()
             self._wake.clear()  # before draining: an offer during the drain wakes the next round
             stopping = self._stop.is_set()  # set before the wake of stop(): this drain is the last
             t0 = time.perf_counter()

@@ -44,7 +44,7 @@ from urllib.parse import quote
 import rerun as rr
 
 from server.bus import name_os_thread
-from server.records.rerun_sink import RerunSink, blueprint
+from server.records.rerun_sink import RerunSink, blueprint, value_row
 
 log = logging.getLogger(__name__)
 
@@ -296,9 +296,12 @@ class RerunWorker:
         self._put("open", dive, glider, rrd_path, replay_csv)
 
     def rows(self, dive: str, records: Sequence[Any]) -> None:
-        """Hand rows over (under a lock, without waking the thread: it takes them at its next send)."""
+        """Hand rows over (under a lock, without waking the thread: it takes them at its next send). What waits
+        is each record's :func:`~server.records.rerun_sink.value_row`, not the record: a tuple instead of a
+        record's objects for the garbage collector to walk, for the seconds until the send."""
+        values = [value_row(r) for r in records]
         with self._lock:
-            self._incoming.setdefault(dive, []).extend(records)
+            self._incoming.setdefault(dive, []).extend(values)
 
     def event(self, dive: str, event: Any) -> None:
         self._put("event", dive, event)
@@ -381,7 +384,8 @@ class RerunWorker:
         rows = self._rows.pop(dive, None)
         if rows and dive in self._streams:
             try:
-                self._streams[dive][1].log_telemetry_batch(rows)
+                _, sink, glider = self._streams[dive]
+                sink.log_value_rows(glider, rows)
             except Exception as exc:
                 self.errors += 1
                 log.warning("rerun: sending %d rows of dive %s failed: %r", len(rows), dive, exc)

@@ -65,6 +65,13 @@ _STATUS = list(SCALARS).index("mpc/status_code")
 # Every signal of a record in one C call (a tuple: the scalars, then the vectors): the live recorder sends a
 # fleet's rows, 1000 a second, and one getter call per signal and row cost as much as the rest of the send.
 _VALUES = operator.attrgetter(*SCALARS.values(), *VECTORS.values())
+_ROW = operator.attrgetter("t_s", "wall_time", *SCALARS.values(), *VECTORS.values())
+
+
+def value_row(t: Telemetry) -> tuple[Any, ...]:
+    """``(t_s, wall_time, *signals)`` of a record: :data:`SCALARS` (the MPC status as its text) then
+    :data:`VECTORS`, for :meth:`RerunSink.log_value_rows`."""
+    return _ROW(t)  # type: ignore[no-any-return]
 
 
 def signal_values(t: Telemetry) -> list[Any]:
@@ -120,22 +127,29 @@ class RerunSink:
         for r in records:
             by_glider[r.glider].append(r)
         for glider, recs in by_glider.items():
-            columns = list(zip(*map(_VALUES, recs), strict=True))  # one tuple per signal
-            columns[_STATUS] = tuple(MPC_STATUS_CODE[s] for s in columns[_STATUS])
-            scalars = {signal: np.array(col, dtype=np.float64)  # None -> NaN: no value
-                       for signal, col in zip(SCALARS, columns, strict=False)}
-            vectors = {}
-            for signal, rows in zip(VECTORS, columns[len(SCALARS):], strict=True):
-                width = max(map(len, rows), default=0)
-                if all(len(v) == width for v in rows):
-                    data = np.array(rows, dtype=np.float64).reshape(len(rows), width)
-                else:
-                    data = np.full((len(rows), width), np.nan)
-                    for i, v in enumerate(rows):
-                        data[i, : len(v)] = v
-                vectors[signal] = data
-            self.log_columns(glider, np.array([r.t_s for r in recs]), np.array([r.wall_time for r in recs]),
-                             scalars, vectors)
+            self.log_value_rows(glider, [value_row(r) for r in recs])
+
+    def log_value_rows(self, glider: str, rows: Sequence[tuple[Any, ...]]) -> None:
+        """Log one glider's records given as :func:`value_row` tuples, column-wise (what the live recorder keeps
+        of a record until it is sent: a tuple, not the record's objects)."""
+        if not rows:
+            return
+        t_s, wall_time, *columns = zip(*rows, strict=True)  # one tuple per signal
+        columns[_STATUS] = tuple(MPC_STATUS_CODE[s] for s in columns[_STATUS])
+        scalars = {signal: np.array(col, dtype=np.float64)  # None -> NaN: no value
+                   for signal, col in zip(SCALARS, columns, strict=False)}
+        vectors = {}
+        for signal, vrows in zip(VECTORS, columns[len(SCALARS):], strict=True):
+            width = max(map(len, vrows), default=0)
+            if all(len(v) == width for v in vrows):
+                data = np.array(vrows, dtype=np.float64).reshape(len(vrows), width)
+            else:
+                data = np.full((len(vrows), width), np.nan)
+                for i, v in enumerate(vrows):
+                    data[i, : len(v)] = v
+            vectors[signal] = data
+        self.log_columns(glider, np.array(t_s, dtype=np.float64), np.array(wall_time, dtype=np.float64), scalars,
+                         vectors)
 
     def log_columns(self, glider: str, t_s: np.ndarray, wall_time: np.ndarray, scalars: Mapping[str, np.ndarray],
                     vectors: Mapping[str, np.ndarray]) -> None:
