@@ -222,7 +222,7 @@ class DiveFiles:
         self.events = sum(1 for _ in iter_events(events_path))
         self.next_gap_cause = "not received"
         self.dirty = True
-        self.unflushed = False
+        self.unflushed = self._rows_unflushed = self._events_unflushed = False
 
     def write_rows(self, records: Sequence[Telemetry]) -> None:
         """Append rows (not flushed yet); seq gaps are counted as they appear."""
@@ -230,17 +230,23 @@ class DiveFiles:
         for r in records:
             self.track.add(r.seq, r.wall_time, r.t_s, self.next_gap_cause)
             self.next_gap_cause = "not received"
-        self.dirty = self.unflushed = True
+        self.dirty = self.unflushed = self._rows_unflushed = True
 
     def write_event(self, line: str) -> None:
         """Append one JSON object (already serialised, without a newline)."""
         self._events.write(line + "\n")
         self.events += 1
-        self.dirty = self.unflushed = True
+        self.dirty = self.unflushed = self._events_unflushed = True
 
     def flush(self) -> None:
-        self.csv.flush()
-        self._events.flush()
+        """Hand what was written since the last flush to the OS (only the files written to: a fleet's dives
+        flush ten times a second, most of them without an event)."""
+        if self._rows_unflushed:
+            self.csv.flush()
+            self._rows_unflushed = False
+        if self._events_unflushed:
+            self._events.flush()
+            self._events_unflushed = False
         self.unflushed = False
 
     def meta_doc(self) -> dict[str, Any]:

@@ -226,6 +226,7 @@ class TelemetryCsvWriter:
                  truncate: bool = False, append: bool = False) -> None:
         self._widths = list_widths(horizon)
         self._truncate = truncate
+        self._row = _row_function(tuple(sorted(self._widths.items())), truncate)  # once, not per record
         self.columns = telemetry_columns(horizon)
         header = True
         if isinstance(target, (str, Path)):
@@ -255,14 +256,14 @@ class TelemetryCsvWriter:
         ValueError
             If a list of the record is longer than its columns; nothing is written then.
         """
-        row = _flatten(record, self._widths, self._truncate)
+        row = self._row(record)
         self._csv.writerow(row)
         self._file.flush()
         self.rows += 1
 
     def write_many(self, records: Sequence[Telemetry], flush: bool = True) -> None:
         """Append many records (one flush at the end, or none with ``flush=False``: the caller's schedule)."""
-        rows = [_flatten(r, self._widths, self._truncate) for r in records]
+        rows = list(map(self._row, records))
         self._csv.writerows(rows)
         if flush:
             self._file.flush()
