@@ -12,10 +12,10 @@ that drops the oldest message of that key when it is full (a flood on one key ne
 records), refuses new keys past ``max_keys`` and payloads past ``max_payload_bytes``, and counts all of it. A
 record dropped there shows in its dive as a seq gap (the recorder) and in ``/api/health`` as ``bus_dropped``.
 
-The thread drains at most every ``DRAIN_PERIOD_S`` (5 ms), ``COALESCE_S`` after the sample that woke it, so
-that a fleet's tick is one batch for every sink, not one per record (each batch costs the fleet view a wake-up
-of the event loop). The parsing is bounded, because it competes with everything else of the process for the
-GIL:
+The thread drains telemetry at most every ``DRAIN_PERIOD_S`` (5 ms), ``COALESCE_S`` after the sample that
+woke it, so that a fleet's tick is one batch for every sink, not one per record (each batch costs the fleet
+view a wake-up of the event loop); an event (a command's ack) or liveliness is drained at once. The parsing
+is bounded, because it competes with everything else of the process for the GIL:
 
 * of a key whose glider is not known (:attr:`BusIngest.known`), the newest item of a drain is parsed first;
   only when it is valid (a new real glider's first records, not junk) are the key's other items parsed too, in
@@ -207,6 +207,7 @@ class BusIngest:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._declared: list[Any] = []
+        self._urgent = False  # an event or liveliness waits: drain without the coalescing wait
 
     # --- sinks and subscriptions ----------------------------------------------------------------------------
     def add_sink(self, sink: Sink) -> None:
@@ -226,12 +227,16 @@ class BusIngest:
         if len(sample.payload) > self.max_payload_bytes:
             self.mailbox.refuse_oversize()
             return
-        self.mailbox.offer(str(sample.key_expr), sample.payload.to_bytes())
+        key = str(sample.key_expr)
+        self.mailbox.offer(key, sample.payload.to_bytes())
+        if key.endswith("/event"):
+            self._urgent = True  # an ack is waited for: no coalescing wait for it
         if not self._wake.is_set():  # a flag read, not Event.set's lock and notify, for all but the first
             self._wake.set()
 
     def on_alive(self, sample: zenoh.Sample) -> None:
         self.mailbox.offer(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
+        self._urgent = True
         if not self._wake.is_set():
             self._wake.set()
 
@@ -264,8 +269,11 @@ class BusIngest:
         while True:
             self._wake.wait()
             # A burst (a fleet's tick: 100 records within a few ms) in one drain, not one per sample: each drain
-            # costs its sinks a hand-over (the loop's wake-up among them) whatever its size.
-            self._stop.wait(max(COALESCE_S, last + DRAIN_PERIOD_S - time.monotonic()))
+            # costs its sinks a hand-over (the loop's wake-up among them) whatever its size. Events (a command's
+            # ack, which a REST answer waits for) and liveliness are not held back.
+            if not self._urgent:
+                self._stop.wait(max(COALESCE_S, last + DRAIN_PERIOD_S - time.monotonic()))
+            self._urgent = False
             last = time.monotonic()
             self._wake.clear()  # before draining: an offer during the drain wakes the next round
             stopping = self._stop.is_set()  # set before the wake of stop(): this drain is the last
