@@ -2,12 +2,12 @@
 
 Threads: telemetry and events come **parsed** from a :class:`server.ingest.BusIngest` (validated once on its
 thread: in ``glider serve``/``up`` the one the service's fleet view reads too, so the recorder never parses a
-payload again, nor a junk flood; ``glider record`` and a recorder given none run one of their own). Its parsed
-batches wait in the recorder's bounded inbox (``RecorderOptions.inbox`` messages; past it the oldest batches
-go, counted in ``dropped``, and show as their dives' seq gaps, as do the records the ingest's per-key mailbox
-drops when a flood overruns it); the inbox never waits for the service's event loop. Changes and config
-answers come through a small :class:`server.bus.Inbox`. One writer thread does everything else, on this
-**flush schedule**:
+payload again, nor a junk flood; in ``glider record`` the recorder is its only reader; a recorder given none
+runs one of its own). Its parsed batches wait in the recorder's bounded inbox (``RecorderOptions.inbox``
+messages; past it the oldest batches go, counted in ``dropped``, and show as their dives' seq gaps, as do the
+records the ingest's per-key mailbox drops when a flood overruns it); the inbox never waits for the service's
+event loop. Changes and config answers come through a small :class:`server.bus.Inbox`. One writer thread does
+everything else, on this **flush schedule**:
 
 * every ``flush_period_s`` (0.1 s) it takes the parsed batches, appends the rows and events to
   their dive's files and hands them to the operating system (``flush``): a record put on the bus is on disk
