@@ -26,8 +26,10 @@ is bounded, because it competes with everything else of the process for the GIL:
 * when a drain finds the mailbox overrun (items dropped since the previous drain) or large (``BUSY_ITEMS``:
   a flood, not a fleet's tick), the thread pauses twice as long as that drain took to parse, at least
   ``BUSY_PAUSE_S``, so a flood costs at most about a third of a core of parsing and otherwise collects (dropped
-  per key, ``PER_KEY`` kept) in the mailbox. A fleet's normal burst (100 gliders on one tick) is far below
-  both.
+  per key) in the mailbox. A fleet's normal burst (100 gliders on one tick) is far below both. The mailbox's
+  bounds are for memory, not for the parse: ``PER_KEY`` (4096) items a key and ``MAX_ITEMS`` (100,000) in all,
+  so that a vehicle's burst (a bridge catching up after a link outage, a fast replay, a test's loop) is parsed
+  whole, however the threads are scheduled.
 """
 from __future__ import annotations
 
@@ -47,7 +49,8 @@ from server.schema import ALL_EVENTS, ALL_TELEMETRY, EVENT, Telemetry, glider_of
 log = logging.getLogger(__name__)
 
 MAX_PAYLOAD_BYTES = 64 * 1024  # a telemetry record with a 50-step horizon is ~3 KiB
-PER_KEY = 256  # items kept per key between two drains: a vehicle's burst (a bridge catching up), not a flood's
+PER_KEY = 4096  # items kept per key between two drains: a vehicle's burst (a bridge catching up, a fast replay)
+MAX_ITEMS = 100_000  # items kept in all (the recorder's ring channels held 100,000 before this ingest)
 MAX_NEW_KEYS = 64  # keys of gliders not known, parsed per drain (the newest item of each first)
 COALESCE_S = 0.002  # after a wake, the drain waits this long for the rest of a burst ...
 DRAIN_PERIOD_S = 0.005  # ... and comes at most this often
@@ -64,12 +67,17 @@ class KeyedMailbox:
         Items kept per key between two drains.
     max_keys
         Distinct keys kept between two drains; an item of a new key past this is refused (counted as dropped).
+    max_items
+        Items kept in all; past it the oldest item of the offering key is dropped (or the item refused, for a new
+        key), counted: the memory bound, whatever the number of keys.
     """
 
-    def __init__(self, per_key: int = 32, max_keys: int = 4096) -> None:
+    def __init__(self, per_key: int = 32, max_keys: int = 4096, max_items: int | None = None) -> None:
         if per_key < 1 or max_keys < 1:
             raise ValueError(f"per_key and max_keys must be >= 1, got {per_key}, {max_keys}")
         self.per_key, self.max_keys = per_key, max_keys
+        self.max_items = max_items if max_items is not None else per_key * max_keys
+        self._items = 0
         self._queues: dict[Any, deque[Any]] = {}
         self._lock = threading.Lock()
         self.dropped = 0  # items dropped: the oldest of a full key, or a new key past max_keys
@@ -79,14 +87,16 @@ class KeyedMailbox:
         with self._lock:
             q = self._queues.get(key)
             if q is None:
-                if len(self._queues) >= self.max_keys:
+                if len(self._queues) >= self.max_keys or self._items >= self.max_items:
                     self.dropped += 1
                     return
                 q = self._queues[key] = deque()
-            elif len(q) >= self.per_key:
+            elif len(q) >= self.per_key or self._items >= self.max_items:
                 q.popleft()
                 self.dropped += 1
+                self._items -= 1
             q.append(item)
+            self._items += 1
 
     def put_back(self, items: Iterable[tuple[Any, Any]]) -> None:
         """Return drained items (oldest first per key) to the front: before what arrived since, and first in the
@@ -107,6 +117,7 @@ class KeyedMailbox:
                     q.popleft()
                     self.dropped += 1
             self._queues = back
+            self._items = sum(len(q) for q in back.values())
 
     def count_dropped(self, n: int) -> None:
         with self._lock:
@@ -119,7 +130,7 @@ class KeyedMailbox:
     def drain(self) -> list[tuple[Any, Any]]:
         """Everything queued, oldest first within each key."""
         with self._lock:
-            queues, self._queues = self._queues, {}
+            queues, self._queues, self._items = self._queues, {}, 0
         return [(key, item) for key, q in queues.items() for item in q]
 
     def __len__(self) -> int:
@@ -187,7 +198,7 @@ class BusIngest:
     sinks
         Called on the ingest thread with each parsed batch, in order; must not block. More can be added
         (:meth:`add_sink`) and removed while it runs.
-    per_key, max_keys, max_payload_bytes
+    per_key, max_keys, max_items, max_payload_bytes
         Bounds of the mailbox (see :class:`KeyedMailbox`) and of one payload, bytes.
     known
         Whether a glider is known (its keys' items are all parsed); settable while it runs.
@@ -196,12 +207,12 @@ class BusIngest:
     """
 
     def __init__(self, sinks: Iterable[Sink] = (), *, per_key: int = PER_KEY, max_keys: int = 4096,
-                 max_payload_bytes: int = MAX_PAYLOAD_BYTES, known: Callable[[str], bool] = lambda glider: True,
-                 name: str = "bus-ingest") -> None:
+                 max_items: int = MAX_ITEMS, max_payload_bytes: int = MAX_PAYLOAD_BYTES,
+                 known: Callable[[str], bool] = lambda glider: True, name: str = "bus-ingest") -> None:
         self._sinks: tuple[Sink, ...] = tuple(sinks)
         self.known = known
         self.name = name
-        self.mailbox = KeyedMailbox(per_key, max_keys)
+        self.mailbox = KeyedMailbox(per_key, max_keys, max_items)
         self.max_payload_bytes = max_payload_bytes
         self._wake = threading.Event()
         self._stop = threading.Event()

@@ -86,3 +86,28 @@ def test_a_sink_that_fails_stops_neither_the_others_nor_the_ingest() -> None:
             wait_for(lambda s=seq: len(got) == s + 1, 5.0, "the record")  # type: ignore[misc]
     finally:
         ingest.stop()
+
+
+def test_a_vehicles_burst_on_one_key_is_parsed_whole() -> None:
+    """A burst (a bridge catching up, a test's loop: 1,000 records before the thread runs) is not cut to a
+    flood's share: the per-key bound is for memory (4096), the parse is bounded by its pauses."""
+    got, ingest = run([(telemetry_key("bu"), payload("bu", seq)) for seq in range(1000)], per_key=4096)
+    try:
+        wait_for(lambda: len(got) == 1000, 10.0, "every record of the burst")
+        assert [p.message.seq for p in got] == list(range(1000)) and ingest.mailbox.dropped == 0
+    finally:
+        ingest.stop()
+
+
+def test_the_mailbox_bounds_its_items_in_all_whatever_the_keys() -> None:
+    from server.ingest import KeyedMailbox
+
+    box = KeyedMailbox(per_key=10, max_keys=10, max_items=5)
+    for i in range(4):
+        box.offer("glider/a/telemetry", i)
+    box.offer("glider/b/telemetry", "b0")  # the fifth item
+    box.offer("glider/c/telemetry", "c0")  # a new key past the total: refused
+    box.offer("glider/a/telemetry", 4)  # past the total: the key's oldest goes
+    assert box.dropped == 2 and len(box) == 5
+    assert box.drain() == [("glider/a/telemetry", 1), ("glider/a/telemetry", 2), ("glider/a/telemetry", 3),
+                           ("glider/a/telemetry", 4), ("glider/b/telemetry", "b0")]
