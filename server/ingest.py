@@ -14,7 +14,7 @@ record dropped there shows in its dive as a seq gap (the recorder) and in ``/api
 
 The thread drains telemetry at most every ``DRAIN_PERIOD_S`` (5 ms), ``COALESCE_S`` after the sample that
 woke it, so that a fleet's tick is one batch for every sink, not one per record (each batch costs the fleet
-view a wake-up of the event loop); an event (a command's ack) or liveliness is drained at once. The parsing
+view a wake-up of the event loop); an event (a command's ack) is drained at once. The parsing
 is bounded, because it competes with everything else of the process for the GIL:
 
 * of a key whose glider is not known (:attr:`BusIngest.known`), the newest item of a drain is parsed first;
@@ -218,7 +218,7 @@ class BusIngest:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._declared: list[Any] = []
-        self._urgent = False  # an event or liveliness waits: drain without the coalescing wait
+        self._urgent = False  # an event waits: drain without the coalescing wait
 
     # --- sinks and subscriptions ----------------------------------------------------------------------------
     def add_sink(self, sink: Sink) -> None:
@@ -247,7 +247,6 @@ class BusIngest:
 
     def on_alive(self, sample: zenoh.Sample) -> None:
         self.mailbox.offer(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
-        self._urgent = True
         if not self._wake.is_set():
             self._wake.set()
 
@@ -280,8 +279,9 @@ class BusIngest:
         while True:
             self._wake.wait()
             # A burst (a fleet's tick: 100 records within a few ms) in one drain, not one per sample: each drain
-            # costs its sinks a hand-over (the loop's wake-up among them) whatever its size. Events (a command's
-            # ack, which a REST answer waits for) and liveliness are not held back.
+            # costs its sinks a hand-over (the loop's wake-up among them) whatever its size. An event (a command's
+            # ack, which a REST answer waits for) is not held back; liveliness waits with the telemetry (a glider
+            # that appears with its first record, not before it).
             if not self._urgent:
                 self._stop.wait(max(COALESCE_S, last + DRAIN_PERIOD_S - time.monotonic()))
             self._urgent = False

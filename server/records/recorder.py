@@ -80,7 +80,7 @@ from server.records.dive_files import (
 from server.records.rerun_live import RerunLive, RerunWorker, rebuild_rrd
 from server.records.series_copy import SeriesCopier
 from server.records.telemetry_csv import DEFAULT_HORIZON, drop_torn_tail, read_telemetry_csv
-from server.schema import EVENT, AlarmEvent, DiveEvent, Telemetry, glider_of_key
+from server.schema import EVENT, AlarmEvent, DiveEvent, Telemetry, event_key, glider_of_key, telemetry_key
 
 log = logging.getLogger(__name__)
 _bad_input = bus.RateLimitedLog(log)
@@ -629,7 +629,9 @@ class Recorder:
 
 
 def _key(item: Parsed | Refused) -> str:
-    return item.key if isinstance(item, Refused) else f"glider/{item.glider}/{item.kind}"
+    if isinstance(item, Refused):
+        return item.key
+    return telemetry_key(item.glider) if item.kind == "telemetry" else event_key(item.glider)
 
 
 def _dive_in(raw: bytes) -> str | None:

@@ -34,7 +34,9 @@ def test_a_stale_alarm_of_the_service_is_in_the_dive_events(tmp_path: Path) -> N
                 auth = {"Authorization": f"Bearer {TOKEN}"}
                 wait_for(lambda: any(g["glider"] == "ra-1" for g in http.get("/api/gliders").json()), 20.0)
                 assert http.put("/api/gliders/ra-1/alarms", json={"stale_s": 0.5}, headers=auth).status_code == 200
-                dive = wait_for(lambda: http.get("/api/gliders/ra-1").json()["telemetry"]["dive"], 10.0)
+                # listed (liveliness) before its first record may have arrived: wait for the record's dive
+                tel = lambda: http.get("/api/gliders/ra-1").json()["telemetry"] or {}  # noqa: E731
+                dive = wait_for(lambda: tel().get("dive"), 10.0)
                 clock.held.set()  # the vehicle goes silent: the service raises "stale"
                 wait_for(lambda: any(a["alarm"] == "stale" for a in http.get("/api/alarms").json()), 20.0)
                 events = tmp_path / "dives" / dive / "events.jsonl"

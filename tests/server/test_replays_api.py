@@ -84,10 +84,10 @@ def test_a_replay_from_post_to_delete(service: dict[str, Any]) -> None:
     rid, glider = rep["id"], rep["glider"]
     assert glider == "replay-sg-042" and rep["dive"] == DIVE and rep["speed"] == 2.0
     try:
-        # its telemetry may arrive before its liveliness token: wait for both
+        # its telemetry may arrive before its liveliness token, or after it and an event: wait for both
         row = wait_for(lambda: next((g for g in http.get("/api/gliders").json()
-                                     if g["glider"] == glider and g["alive"]), None),
-                       10.0, "the replay's glider in the fleet, alive")
+                                     if g["glider"] == glider and g["alive"] and g["source"]), None),
+                       10.0, "the replay's glider in the fleet, alive, with a record")
         assert row["source"] == "replay"
         listed = http.get("/api/replays").json()
         assert [x["id"] for x in listed] == [rid] and listed[0]["state"] == "playing"
