@@ -338,7 +338,9 @@ class Recorder:
         for d in self._open.values():
             if d.files.unflushed:
                 d.files.flush()
+        # "written" counts rows handed to the OS (what a reader of the CSV, or a kill, finds), not rows buffered
         wall = time.time()
+        self.counts["written"] += len(self._flushed_times)
         self._lags.extend(wall - t for t in self._flushed_times)
         self._flushed_times = []
         self._write_metas(now, final)
@@ -360,8 +362,7 @@ class Recorder:
             d.files.write_rows(recs)
             if self._rerun is not None:
                 self._rerun.rows(dive, recs)
-            self.counts["written"] += len(recs)
-            self._flushed_times.extend(r.wall_time for r in recs)
+            self._flushed_times.extend(r.wall_time for r in recs)  # counted "written" once flushed
         rows.clear()
 
     def _on_telemetry(self, item: Parsed | Refused, rows: dict[str, list[Telemetry]]) -> None:
