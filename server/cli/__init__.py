@@ -11,6 +11,12 @@ import os
 # call and compete with the vehicles' control step on a small machine (measured); the control problems here are
 # far too small for threaded BLAS to pay. A value set in the environment wins.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+# Rerun's default batcher tick for streams created without a batcher config of their own (read when a stream is
+# created; set here, before any thread runs). The ones that matter are the blueprint streams Rerun makes for
+# every dive's default blueprint: nothing is logged to them after it, yet each one's batcher woke five times a
+# second for the life of the process (measured: 100 dives' 0.014 cores). The streams that log live (a dive's)
+# have their own config (server/records/rerun_live.py); the others are flushed when they end.
+os.environ.setdefault("RERUN_FLUSH_TICK_SECS", "10")
 
 import argparse
 import importlib

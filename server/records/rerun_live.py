@@ -235,6 +235,19 @@ def end_stream(rec: rr.RecordingStream, timeout_s: float = 5.0) -> None:
         rec.disconnect()
 
 
+def free_ended_streams() -> None:
+    """Let Rerun drop the streams nothing refers to any more (a closed dive's): dropping the last Python
+    reference to a ``RecordingStream`` only disconnects it, and its threads (a batcher, a file writer, a gRPC
+    client) lived as long as the process, four for every dive ever recorded (measured with rerun-sdk 0.41;
+    ``rr.init`` does the same sweep). The blueprint stream Rerun makes for each dive's default blueprint stays:
+    nothing here can free it (its batcher ticks slowly, see ``server/cli/__init__.py``)."""
+    import rerun_bindings
+
+    cleanup = getattr(rerun_bindings, "flush_and_cleanup_orphaned_recordings", None)
+    if cleanup is not None:
+        cleanup()
+
+
 def rebuild_rrd(folder: Path, glider: str, records: Sequence[Any], events: Sequence[Any],
                 rrd_name: str = "recording.rrd") -> Path:
     """Write ``folder/rrd_name`` anew from a dive's records and events (after a crash), replacing it atomically."""
@@ -368,8 +381,10 @@ class RerunWorker:
             elif kind == "close" and dive in self._streams:
                 self._take_incoming()
                 self._send(dive)
-                rec = self._streams.pop(dive)[0]
+                rec, sink, _ = self._streams.pop(dive)
                 end_stream(rec)
+                del rec, sink
+                free_ended_streams()
         except Exception as exc:  # a view's failure must never stop the recorder
             self.errors += 1
             log.warning("rerun: %s of dive %s failed: %r", kind, dive, exc)
