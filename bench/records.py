@@ -108,6 +108,16 @@ def proc_cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / TICKS
 
 
+def _task_cpu_s(task: Path) -> float:
+    """A thread's CPU s: ``schedstat``'s run time in ns (``stat``'s clock ticks round each of Rerun's ~600
+    threads, each under a tick, down to nothing: 0.04 cores went unseen), else ``stat``."""
+    try:
+        return int((task / "schedstat").read_text().split()[0]) / 1e9
+    except (OSError, ValueError, IndexError):
+        fields = (task / "stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / TICKS
+
+
 def thread_cpu_s(pid: int) -> dict[str, float]:
     """CPU s of each thread of ``pid`` and its live descendants, summed by thread name without its digits
     (``tokio-runtime-w``, ``recorder``, ``rerun-worker``, ...): where a process tree's CPU goes."""
@@ -118,12 +128,12 @@ def thread_cpu_s(pid: int) -> dict[str, float]:
         for task in Path(f"/proc/{p}/task").glob("*"):
             try:
                 name = re.sub(r"[-_:.#]?\d+$", "", (task / "comm").read_text().strip()) or "?"
-                fields = (task / "stat").read_text().rsplit(")", 1)[1].split()
+                cpu = _task_cpu_s(task)
             except OSError:
                 continue
             if p != pid:
                 name = f"child:{name}"
-            out[name] = out.get(name, 0.0) + (int(fields[11]) + int(fields[12])) / TICKS
+            out[name] = out.get(name, 0.0) + cpu
         todo += _children(p)
     return out
 

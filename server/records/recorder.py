@@ -57,6 +57,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import zenoh
 
 from server import bus
@@ -276,18 +277,23 @@ class Recorder:
 
     def stats(self) -> dict[str, Any]:
         """Counts since the start and the put -> flushed delay of the last rows (s)."""
-        lags = sorted(self._lags)
+        # the q-th of the sorted delays, by index, without sorting 200,000 floats (35 ms; partition: 4 ms)
+        lags = np.fromiter(self._lags, dtype=np.float64)
+        n = len(lags)
+        at = {q: min(n - 1, int(q * n)) for q in (0.5, 0.99)}
+        if n:
+            lags.partition(sorted(set(at.values())))
 
         def pct(q: float) -> float | None:
-            return lags[min(len(lags) - 1, int(q * len(lags)))] if lags else None
+            return float(lags[at[q]]) if n else None
 
         rerun = {"dropped": self._rerun.dropped, "errors": self._rerun.errors} if self._rerun else None
         return {**{k: self.counts[k] for k in ("received", "written", "events", "parse_errors", "unattributed",
                                                 "outside_dive", "changes")},
                 "dropped": self._inbox.dropped + self._batch_dropped, "open_dives": len(self._open),
                 "rerun": rerun,
-                "flush_lag_s": {"n": len(lags), "p50": pct(0.5), "p99": pct(0.99),
-                                "max": lags[-1] if lags else None}}
+                "flush_lag_s": {"n": n, "p50": pct(0.5), "p99": pct(0.99),
+                                "max": float(lags.max()) if n else None}}
 
     # --- the writer thread ----------------------------------------------------------------------------------
     def _run(self) -> None:
