@@ -39,6 +39,8 @@ from typing import Any
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+# the glider of this interpreter's environment (a worktree has no .venv of its own; PYTHONPATH picks the tree)
+GLIDER_BIN = shutil.which("glider") or str(Path(sys.executable).with_name("glider"))
 if sys.path and Path(sys.path[0]).resolve() == ROOT / "bench":
     sys.path[0] = str(ROOT)  # run as a script: bench/sim.py must not shadow the sim package
 TOKEN = "flood-bench-token-0123456789"
@@ -135,7 +137,7 @@ def main() -> None:
     load0 = os.getloadavg()[0]
     port, endpoint = free_port(), f"tcp/127.0.0.1:{free_port()}"
     data = Path(tempfile.mkdtemp(prefix="flood-bench-"))
-    system = subprocess.Popen([str(ROOT / ".venv/bin/glider"), "--log-level", "ERROR", "up", "--gliders", "2",
+    system = subprocess.Popen([GLIDER_BIN, "--log-level", "ERROR", "up", "--gliders", "2",
                                "--port", str(port), "--zenoh-listen", endpoint, "--data", str(data)],
                               env={**os.environ, "GLIDER_TOKEN": TOKEN},
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
