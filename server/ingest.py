@@ -68,8 +68,9 @@ class KeyedMailbox:
     max_keys
         Distinct keys kept between two drains; an item of a new key past this is refused (counted as dropped).
     max_items
-        Items kept in all; past it the oldest item of the offering key is dropped (or the item refused, for a new
-        key), counted: the memory bound, whatever the number of keys.
+        Items kept in all; past it the oldest item of the offering key is dropped, counted, if that key holds at
+        least its share (``max_items`` / keys): the memory bound, whatever the number of keys (at most twice
+        ``max_items`` are held: the keys below their share hold less than ``max_items`` together).
     """
 
     def __init__(self, per_key: int = 32, max_keys: int = 4096, max_items: int | None = None) -> None:
@@ -87,11 +88,15 @@ class KeyedMailbox:
         with self._lock:
             q = self._queues.get(key)
             if q is None:
-                if len(self._queues) >= self.max_keys or self._items >= self.max_items:
+                if len(self._queues) >= self.max_keys:
                     self.dropped += 1
                     return
                 q = self._queues[key] = deque()
-            elif len(q) >= self.per_key or self._items >= self.max_items:
+            # Past the total, only a key holding at least its share of it (max_items / keys) loses its oldest: the
+            # keys that flood pay, and a vehicle's few records between two drains are kept (refusing them, as the
+            # total once did, lost real gliders' records to a flood of invented ids: docs/performance.md).
+            if len(q) >= self.per_key or (self._items >= self.max_items
+                                          and len(q) * len(self._queues) >= self.max_items):
                 q.popleft()
                 self.dropped += 1
                 self._items -= 1

@@ -106,8 +106,27 @@ def test_the_mailbox_bounds_its_items_in_all_whatever_the_keys() -> None:
     for i in range(4):
         box.offer("glider/a/telemetry", i)
     box.offer("glider/b/telemetry", "b0")  # the fifth item
-    box.offer("glider/c/telemetry", "c0")  # a new key past the total: refused
-    box.offer("glider/a/telemetry", 4)  # past the total: the key's oldest goes
-    assert box.dropped == 2 and len(box) == 5
+    box.offer("glider/c/telemetry", "c0")  # a new key past the total: kept (it holds less than its share)
+    box.offer("glider/a/telemetry", 4)  # past the total, a key over its share: its oldest goes
+    assert box.dropped == 1 and len(box) == 6
     assert box.drain() == [("glider/a/telemetry", 1), ("glider/a/telemetry", 2), ("glider/a/telemetry", 3),
-                           ("glider/a/telemetry", 4), ("glider/b/telemetry", "b0")]
+                           ("glider/a/telemetry", 4), ("glider/b/telemetry", "b0"), ("glider/c/telemetry", "c0")]
+
+
+def test_a_flood_of_other_keys_never_costs_a_vehicle_its_records() -> None:
+    """The total bound falls on the keys that flood: a glider's records between two drains are all kept (its key
+    new after a drain, or holding a few), and the mailbox never holds more than twice the total."""
+    from server.ingest import KeyedMailbox
+
+    box = KeyedMailbox(per_key=1000, max_keys=100, max_items=1000)
+    for seq in range(5):
+        for i in range(400):  # 50 invented ids, 400 junk items between two of the vehicle's records
+            box.offer(f"glider/fake-{i % 50}/telemetry", b"{junk")
+        box.offer("glider/sg-1/telemetry", seq)
+        assert len(box) <= 2 * 1000
+    assert [item for key, item in box.drain() if key == "glider/sg-1/telemetry"] == [0, 1, 2, 3, 4]
+    for i in range(2000):
+        box.offer(f"glider/fake-{i % 50}/telemetry", b"{junk")
+    assert len(box) >= 1000
+    box.offer("glider/sg-2/telemetry", "new")  # a key first seen after a drain, with the total reached
+    assert ("glider/sg-2/telemetry", "new") in box.drain()
