@@ -1,0 +1,154 @@
+"""Tests written against survivors of mutmut on control/mpc.py (docs/testing.md, run D).
+
+Each judges ``Mpc`` by something it does not compute itself: the exact reference of Eqs. (29)-(34)
+(tests/mpc_reference.py), a projection worked out by hand, or the documented reason of a hold.
+"""
+
+from __future__ import annotations
+
+import math
+
+import mpc_reference as reference
+import numpy as np
+import pytest
+
+from control.arx import paper_fs_zoh
+from control.mpc import X_SCALE_M, Mpc, MpcSettings, MpcWeights
+
+THETA = np.array(paper_fs_zoh().theta)
+N = 5
+
+
+def _u_past(u_prev_m: float) -> np.ndarray:
+    return np.r_[u_prev_m, np.zeros(N - 1)]
+
+
+# --- the reason of a hold: no feasible point, or no certified optimum ------------------------------------------
+def _singular_theta() -> np.ndarray:
+    """b1 = 0 and only b2 left: y(k+p) does not depend on u(k+p-1), so with w2 = 0 the Hessian has a zero
+    row and column exactly (no Cholesky, no LU): OSQP's answer cannot be certified, nor the fallback's."""
+    th = THETA.copy()
+    th[N] = 0.0
+    th[N + 2:] = 0.0
+    return th
+
+
+@pytest.mark.parametrize("u_prev", [0.005, -0.005, 0.001])
+def test_a_hold_from_a_feasible_point_says_no_certified_optimum(u_prev: float) -> None:
+    """Holding u(k-1) is feasible here, also exactly at either bound of Eq. (33) (the hold point touches it):
+    the reason is the optimum, not feasibility."""
+    mpc = Mpc(N, MpcSettings(backend="osqp"), MpcWeights(1.0, 0.0))
+    sol = mpc.solve(_singular_theta(), 0.0, np.zeros(N), _u_past(u_prev), 0.3)
+    assert sol.status == "held" and sol.u_m == u_prev
+    assert sol.notice is not None and sol.notice.endswith("; exact fallback: no certified optimum"), sol.notice
+
+
+@pytest.mark.parametrize("u_prev", [0.0055, -0.0055])
+def test_a_hold_beyond_either_bound_says_no_feasible_point(u_prev: float) -> None:
+    """|u(k-1)| = 5.5 mm: Eq. (33) and Eq. (34) cannot both hold for u(k), on the upper side or the lower."""
+    mpc = Mpc(N, MpcSettings(backend="osqp"), MpcWeights(1.0, 0.0))
+    sol = mpc.solve(_singular_theta(), 0.0, np.zeros(N), _u_past(u_prev), 0.3)
+    assert sol.status == "held" and sol.u_m == u_prev
+    assert sol.notice is not None
+    assert sol.notice.endswith(f"; exact fallback: no feasible point (u(k-1) = {u_prev:.6g} m, bounds ±0.005 m)")
+
+
+# --- Eq. (32) of an absurd plan -------------------------------------------------------------------------------
+def test_the_cost_of_a_plan_whose_residuals_overflow_is_infinite() -> None:
+    """Without a terminal weight the cost is the two sums of Eq. (32): +inf when they overflow, not an error
+    and not NaN."""
+    mpc = Mpc(N, MpcSettings(), MpcWeights(1.0, 0.1))
+    mpc.build(THETA, 0.0, np.zeros(N), np.zeros(N), 0.1)
+    with np.errstate(over="ignore"):
+        assert mpc.cost(np.full(5, 1e300)) == math.inf
+
+
+# --- Eq. (41) as a map (Mpc.linear_term) with a small Hessian ---------------------------------------------------
+def test_the_linear_term_map_gives_eq_43_also_when_the_hessian_trace_is_below_one() -> None:
+    """b halved and w2 = 0: trace(H) is below 1 in the normalized weights. ``x* = -H⁻¹ (Q c_y + d u(k-1))``
+    from ``scaled_qp`` and ``linear_term`` (c_y = ``outputs(0)`` - r) is the exact reference's optimum of a
+    step where no bound binds."""
+    th = THETA.copy()
+    th[N:] *= 0.5
+    y_hist, u_prev, ref = np.full(N, 0.2), 1e-6, 0.2 + 1e-7
+    case = reference.Case(th, y_hist, _u_past(u_prev), ref, 1.0, 0.0)
+    ans = reference.solve(case)
+    assert ans.active == 0
+    mpc = Mpc(N, MpcSettings(), MpcWeights(1.0, 0.0))
+    mpc.build(th, 0.2, y_hist[1:], _u_past(u_prev), ref)
+    H, f, _, _ = mpc.scaled_qp()
+    Q, d = mpc.linear_term()
+    x = -np.linalg.solve(H, Q @ (mpc.outputs(np.zeros(N)) - ref) + d * u_prev)
+    np.testing.assert_allclose(x * X_SCALE_M, ans.u_m, rtol=0.0, atol=1e-12)
+    np.testing.assert_allclose(Q @ (mpc.outputs(np.zeros(N)) - ref) + d * u_prev, f, rtol=1e-12)
+
+
+# --- OSQP's feasibility certificate (Mpc.solve_scaled): an answer just outside a bound is never returned --------
+def _bounds_mm(u_prev_mm: float) -> tuple[np.ndarray, np.ndarray]:
+    """Eqs. (33)-(34) of the paper's structure (p = 5, no blocking) in solver units (mm), written out: five box
+    rows |u(k+i)| <= 5, the first move against u(k-1), then four moves |u(k+i) - u(k+i-1)| <= 0.1."""
+    lo = np.r_[np.full(5, -5.0), -0.1 + u_prev_mm, np.full(4, -0.1)]
+    hi = np.r_[np.full(5, 5.0), 0.1 + u_prev_mm, np.full(4, 0.1)]
+    return lo, hi
+
+
+def _rows_mm(x: np.ndarray) -> np.ndarray:
+    """The rows of Eqs. (33)-(34) at x, as ``_bounds_mm`` bounds them."""
+    return np.r_[x, x[0], np.diff(x)]
+
+
+EPS_MM = 1e-8       # a violation far above the certificate's tolerance (1e-10 mm), far below OSQP's own (1e-5)
+
+
+def _projection_cases() -> list[tuple[str, float, np.ndarray, np.ndarray]]:
+    """(name, u(k-1) mm, target t, the projection of t onto the bounds by hand). With H = I and f = -t the QP
+    is the Euclidean projection of t; each t violates one bound by EPS_MM and leaves every other slack, so the
+    answer moves t onto that bound along the row's normal: a box row sets its entry to the bound; a move row
+    x_i - x_{i-1} <= 0.1 takes EPS/2 off x_i and puts EPS/2 on x_{i-1}."""
+    e = EPS_MM
+    cases = []
+    t = np.array([3.1 + e, 3.1 + e, 3.1 + e, 3.1 + e, 3.1 + e])           # first move, above u(k-1) + 0.1
+    cases.append(("first move up", 3.0, t, np.r_[3.1, t[1:]]))
+    t = np.array([2.9 - e, 2.9 - e, 2.9 - e, 2.9 - e, 2.9 - e])           # first move, below u(k-1) - 0.1
+    cases.append(("first move down", 3.0, t, np.r_[2.9, t[1:]]))
+    t = np.array([4.9, 5.0 + e, 5.0, 4.95, 4.9])                          # a box row above 5
+    cases.append(("box up", 4.9, t, np.array([4.9, 5.0, 5.0, 4.95, 4.9])))
+    t = np.array([-4.9, -4.95, -5.0 - e, -4.95, -4.9])                    # a box row below -5
+    cases.append(("box down", -4.9, t, np.array([-4.9, -4.95, -5.0, -4.95, -4.9])))
+    t = np.array([1.0, 1.05, 1.15 + e, 1.2, 1.25])                        # a later move above 0.1
+    cases.append(("move up", 1.0, t, np.array([1.0, 1.05 + e / 2, 1.15 + e / 2, 1.2, 1.25])))
+    t = np.array([-1.0, -1.05, -1.15 - e, -1.2, -1.25])                   # a later move below -0.1
+    cases.append(("move down", -1.0, t, np.array([-1.0, -1.05 - e / 2, -1.15 - e / 2, -1.2, -1.25])))
+    return cases
+
+
+@pytest.mark.parametrize(("name", "u_prev_mm", "t", "want"), _projection_cases(), ids=lambda v: v
+                         if isinstance(v, str) else "")
+def test_osqp_never_returns_a_point_just_outside_a_bound(name: str, u_prev_mm: float, t: np.ndarray,
+                                                         want: np.ndarray) -> None:
+    """OSQP stops at 1e-5 with multipliers too small to show the bound: its unconstrained candidate lies
+    EPS_MM outside, and only the feasibility certificate (``|A_c x - c_c| <= 1``, rows scaled by their
+    half-width plus the tolerance) can refuse it. The answer must be the exact projection, on the bound."""
+    mpc = Mpc(N, MpcSettings(backend="osqp"))
+    mpc.build(THETA, 0.0, np.zeros(N), _u_past(u_prev_mm * X_SCALE_M), 0.1)   # the certificate's centres
+    lo, hi = _bounds_mm(u_prev_mm)
+    ok, x, _, _, why = mpc.solve_scaled(np.asfortranarray(np.eye(5)), -t, lo, hi)
+    assert ok and x is not None, why
+    np.testing.assert_allclose(x, want, rtol=0.0, atol=1e-12)
+    rows = _rows_mm(x)
+    assert np.all(rows <= hi + 1e-10) and np.all(rows >= lo - 1e-10)
+
+
+def test_osqp_certifies_against_the_bounds_it_is_given_not_the_last_ones() -> None:
+    """``solve_scaled`` after a build and a solve at u(k-1) = 3.05 mm, then at 3 mm: a target EPS_MM above the
+    first move's bound at 3 mm lies inside the bounds at 3.05 mm. Certified against the bounds of the call,
+    the answer is on the bound; against the earlier ones it would be the target itself."""
+    mpc = Mpc(N, MpcSettings(backend="osqp"))
+    mpc.build(THETA, 0.0, np.zeros(N), _u_past(3.05e-3), 0.1)
+    H, t = np.asfortranarray(np.eye(5)), np.full(5, 3.1 + EPS_MM)
+    ok, x, _, _, _ = mpc.solve_scaled(H, -t, *_bounds_mm(3.05))
+    assert ok and x is not None
+    np.testing.assert_allclose(x, t, rtol=0.0, atol=1e-12)                  # inside: the target
+    ok, x, _, _, _ = mpc.solve_scaled(H, -t, *_bounds_mm(3.0))
+    assert ok and x is not None
+    np.testing.assert_allclose(x, np.r_[3.1, t[1:]], rtol=0.0, atol=1e-12)  # outside: on the bound
