@@ -152,3 +152,37 @@ def test_osqp_certifies_against_the_bounds_it_is_given_not_the_last_ones() -> No
     ok, x, _, _, _ = mpc.solve_scaled(H, -t, *_bounds_mm(3.0))
     assert ok and x is not None
     np.testing.assert_allclose(x, np.r_[3.1, t[1:]], rtol=0.0, atol=1e-12)  # outside: on the bound
+
+
+@pytest.mark.parametrize("blocks", [None, (1, 2, 2)])
+@pytest.mark.parametrize("u_prev", [0.0, 3e-3, -3e-3])
+def test_a_step_whose_unconstrained_optimum_is_just_outside_a_bound_gives_the_exact_optimum(
+        blocks: tuple[int, ...] | None, u_prev: float) -> None:
+    """The reference r is chosen so that Eq. (43)'s optimum (affine in r) crosses the first bound it meets
+    by 1e-11 m (1e-8 mm): OSQP's multipliers do not show that bound, so the certificate must refuse the
+    unconstrained point; the plan is then the exact reference's, inside Eqs. (33)-(34), and the command is not
+    clipped. The bounds' centres are those ``build`` sets from u(k-1) (with move blocking every box row shifts
+    with it, without it the first move only)."""
+    y_hist = np.zeros(N)
+    mpc = Mpc(N, MpcSettings(blocks=blocks, backend="osqp"), MpcWeights(1.0, 0.1))
+
+    def margins(ref: float) -> np.ndarray:          # A x* - hi and lo - A x*, m: positive means outside
+        mpc.build(THETA, 0.0, y_hist[1:], _u_past(u_prev), ref)
+        ax = mpc.A_con @ mpc.unconstrained()
+        return np.r_[ax - mpc.hi, mpc.lo - ax]
+
+    v0, v1 = margins(0.0), margins(1e-3)
+    slope = (v1 - v0) / 1e-3
+    first = np.where(slope > 0, -v0 / np.where(slope > 0, slope, 1.0), np.inf)
+    i = int(np.argmin(first))
+    ref = float(first[i] + 1e-11 / slope[i])
+    assert margins(ref)[i] == pytest.approx(1e-11, rel=1e-3)           # outside by 1e-11 m, one bound only
+    assert np.sum(margins(ref) > -1e-9) == 1
+    case = reference.Case(THETA, y_hist, _u_past(u_prev), ref, 1.0, 0.1, blocks=blocks)
+    ans = reference.solve(case)
+    sol = mpc.solve(THETA, 0.0, y_hist[1:], _u_past(u_prev), ref)
+    assert sol.status == "solved" and sol.notice is None, sol.notice
+    np.testing.assert_allclose(sol.z_m, ans.u_m, rtol=0.0, atol=1e-13)
+    z = np.asarray(sol.z_m)
+    assert np.max(np.abs(z)) <= 0.005 + 1e-15
+    assert np.max(np.abs(np.diff(np.r_[u_prev, z]))) <= 1e-4 + 1e-15
