@@ -155,27 +155,31 @@ def test_osqp_certifies_against_the_bounds_it_is_given_not_the_last_ones() -> No
 
 
 @pytest.mark.parametrize("blocks", [None, (1, 2, 2)])
-@pytest.mark.parametrize("u_prev", [0.0, 3e-3, -3e-3])
+@pytest.mark.parametrize("direction", [1.0, -1.0])
+@pytest.mark.parametrize("u_prev", [0.0, 5e-5, -5e-5, 4.95e-3, -4.95e-3])
+@pytest.mark.parametrize("backend", ["osqp", "daqp"])
 def test_a_step_whose_unconstrained_optimum_is_just_outside_a_bound_gives_the_exact_optimum(
-        blocks: tuple[int, ...] | None, u_prev: float) -> None:
-    """The reference r is chosen so that Eq. (43)'s optimum (affine in r) crosses the first bound it meets
-    by 1e-11 m (1e-8 mm): OSQP's multipliers do not show that bound, so the certificate must refuse the
-    unconstrained point; the plan is then the exact reference's, inside Eqs. (33)-(34), and the command is not
-    clipped. The bounds' centres are those ``build`` sets from u(k-1) (with move blocking every box row shifts
-    with it, without it the first move only)."""
+        backend: str, blocks: tuple[int, ...] | None, u_prev: float, direction: float) -> None:
+    """The reference r (above or below y(k)) is chosen so that Eq. (43)'s optimum (affine in r) crosses the
+    first bound it meets by 1e-11 m (1e-8 mm): OSQP's multipliers do not show that bound, so the certificate
+    must refuse the unconstrained point; the plan is then the exact reference's, inside Eqs. (33)-(34), the
+    command is not clipped, and no notice comes with it (the backend solved it, not the fallback). For OSQP the
+    bounds' centres are those ``build`` sets from u(k-1) (with move blocking every box row shifts with it,
+    without it the first move only); u(k-1) = ±0.05 mm puts the point inside the bounds of u(k-1) = 0 or of
+    -u(k-1), and ±4.95 mm makes a box bound the first one met."""
     y_hist = np.zeros(N)
-    mpc = Mpc(N, MpcSettings(blocks=blocks, backend="osqp"), MpcWeights(1.0, 0.1))
+    mpc = Mpc(N, MpcSettings(blocks=blocks, backend=backend), MpcWeights(1.0, 0.1))
 
     def margins(ref: float) -> np.ndarray:          # A x* - hi and lo - A x*, m: positive means outside
         mpc.build(THETA, 0.0, y_hist[1:], _u_past(u_prev), ref)
         ax = mpc.A_con @ mpc.unconstrained()
         return np.r_[ax - mpc.hi, mpc.lo - ax]
 
-    v0, v1 = margins(0.0), margins(1e-3)
-    slope = (v1 - v0) / 1e-3
+    v0, v1 = margins(0.0), margins(direction * 1e-3)
+    slope = (v1 - v0) / 1e-3                        # per unit of |r|
     first = np.where(slope > 0, -v0 / np.where(slope > 0, slope, 1.0), np.inf)
     i = int(np.argmin(first))
-    ref = float(first[i] + 1e-11 / slope[i])
+    ref = direction * float(first[i] + 1e-11 / slope[i])
     assert margins(ref)[i] == pytest.approx(1e-11, rel=1e-3)           # outside by 1e-11 m, one bound only
     assert np.sum(margins(ref) > -1e-9) == 1
     case = reference.Case(THETA, y_hist, _u_past(u_prev), ref, 1.0, 0.1, blocks=blocks)
