@@ -190,3 +190,39 @@ def test_a_step_whose_unconstrained_optimum_is_just_outside_a_bound_gives_the_ex
     z = np.asarray(sol.z_m)
     assert np.max(np.abs(z)) <= 0.005 + 1e-15
     assert np.max(np.abs(np.diff(np.r_[u_prev, z]))) <= 1e-4 + 1e-15
+
+
+# --- the scale of the QP: it changes no answer ------------------------------------------------------------------
+@pytest.mark.parametrize("backend", ["osqp", "daqp"])
+def test_without_input_effect_move_suppression_alone_holds_the_input_and_is_solved(backend: str) -> None:
+    """b = 0: no input moves y, the terminal row of G is zero, and only Eq. (31) depends on the plan. With
+    w2 > 0 (and a terminal weight) the Hessian is w_Δu² FᵀF, not zero: solved, every planned input u(k-1),
+    as the exact reference says."""
+    th = np.r_[THETA[:N], np.zeros(N)]
+    u_prev, ref = 1.5e-3, 0.4
+    mpc = Mpc(N, MpcSettings(terminal_weight=2.0, backend=backend), MpcWeights(1.0, 0.1))
+    sol = mpc.solve(th, 0.1, np.full(N - 1, 0.1), _u_past(u_prev), ref)
+    assert sol.status == "solved", sol.notice
+    ans = reference.solve(reference.Case(th, np.full(N, 0.1), _u_past(u_prev), ref, 1.0, 0.1,
+                                         terminal_weight=2.0))
+    np.testing.assert_allclose(ans.u_m, u_prev, rtol=1e-12)
+    np.testing.assert_allclose(sol.z_m, ans.u_m, rtol=0.0, atol=1e-15)
+    assert sol.cost == pytest.approx(ans.cost, rel=1e-12)
+
+
+@pytest.mark.parametrize("weights", [(1.0, 0.001), (0.01, 0.0), (1e-3, 1e-4)])
+def test_h_and_f_give_eq_43_whatever_the_size_of_the_weights(weights: tuple[float, float]) -> None:
+    """``Mpc.H`` and ``Mpc.f`` (SI units) are Eq. (40) for the true weights, also when the weights are small
+    (the solver works with them normalized): ``unconstrained()`` = -H⁻¹f is the exact reference's optimum of a
+    step where no bound binds."""
+    y_hist, u_prev, ref = np.full(N, 0.2), 1e-6, 0.2 + 1e-7
+    case = reference.Case(THETA, y_hist, _u_past(u_prev), ref, *weights)
+    ans = reference.solve(case)
+    assert ans.active == 0
+    mpc = Mpc(N, MpcSettings(), MpcWeights(*weights))
+    mpc.build(THETA, 0.2, y_hist[1:], _u_past(u_prev), ref)
+    np.testing.assert_allclose(mpc.unconstrained(), ans.u_m, rtol=0.0, atol=1e-13)   # m
+    z = np.asarray(ans.u_m)
+    # Eq. (40): J(z) = zᵀHz + 2fᵀz + const (SI): the cost's change from z to 2z, by the reference's Eq. (32)
+    dj = reference.cost_eq32(case, 2 * z) - reference.cost_eq32(case, z)
+    assert float(3 * z @ mpc.H @ z + 2 * mpc.f @ z) == pytest.approx(dj, rel=1e-7)
