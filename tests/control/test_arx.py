@@ -91,3 +91,35 @@ def test_history_fill_pads_with_last_value() -> None:
     h = ArxHistory(3)
     h.fill([1.0], [2.0, 3.0])
     np.testing.assert_array_equal(h.psi, [1, 1, 1, 2, 3, 3])
+
+
+@pytest.mark.parametrize("size", [0, 1, 3])
+def test_a_theta_of_odd_or_zero_length_is_refused_with_its_length(size: int) -> None:
+    with pytest.raises(ValueError, match=rf"^θ must have even length 2n, got {size}$"):
+        ArxModel.from_theta(np.full(size, 0.1))
+
+
+def test_simulate_starts_from_the_given_past_by_hand() -> None:
+    """Order 2, a = (-0.5, 0.25), b = (2, -1): y(k) = 0.5 y(k-1) - 0.25 y(k-2) + 2 u(k-1) - u(k-2), from
+    y(-1) = 1, y(-2) = 2, u(-1) = 0.1, u(-2) = 0.3 and u(0) = u(1) = 0, by hand."""
+    m = ArxModel(a=(-0.5, 0.25), b=(2.0, -1.0))
+    y = m.simulate([0.0, 0.0, 0.0], y0_rad=[1.0, 2.0], u0_m=[0.1, 0.3])
+    y0 = 0.5 * 1.0 - 0.25 * 2.0 + 2 * 0.1 - 0.3          # -0.1
+    y1 = 0.5 * y0 - 0.25 * 1.0 + 2 * 0.0 - 0.1           # -0.4
+    y2 = 0.5 * y1 - 0.25 * y0                            # -0.175
+    np.testing.assert_allclose(y, [y0, y1, y2], rtol=1e-15, atol=1e-16)
+
+
+def test_simulate_runs_in_double_precision_whatever_the_past_is_given_in() -> None:
+    """Past values given as float32 (a recording) give the outputs of the same values as float64."""
+    m = paper_fs_zoh()
+    rng = np.random.default_rng(8)
+    y0 = rng.normal(0, 1, 5).astype(np.float32)
+    u0 = rng.uniform(-5e-3, 5e-3, 5).astype(np.float32)
+    u = rng.uniform(-5e-3, 5e-3, 30)
+    np.testing.assert_array_equal(m.simulate(u, y0, u0), m.simulate(u, y0.astype(float), u0.astype(float)))
+
+
+def test_regression_vector_refuses_unequal_lengths_with_both() -> None:
+    with pytest.raises(ValueError, match=r"^need as many past outputs as inputs, got 2 and 3$"):
+        regression_vector([0.1, 0.2], [0.0, 0.0, 0.0])
