@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from control.angles import nearest_equivalent, unwrap_next, wrap_pi
+from control.angles import nearest_equivalent, unwrap_next, wrap_pi, wrap_pi_array
 
 finite_angles = st.floats(min_value=-1e6, max_value=1e6, allow_nan=False, allow_infinity=False)
 
@@ -64,3 +65,40 @@ def test_unwrap_sequence_crosses_pi() -> None:
     for s in samples[1:]:
         out.append(unwrap_next(s, out[-1]))
     assert [round(math.degrees(v)) for v in out] == [170, 179, 181, 190, 200]
+
+
+# --- wrap_pi_array: wrap_pi of every element, bit for bit (its docstring) ---------------------------------------
+def _bits_of_wrap_pi(xs: list[float]) -> np.ndarray:
+    return np.array([wrap_pi(x) for x in xs], dtype=np.float64).view(np.int64)
+
+
+_EDGES = [0.0, -0.0, math.pi, -math.pi, np.nextafter(math.pi, 4.0), np.nextafter(-math.pi, -4.0),
+          np.nextafter(math.pi, 0.0), np.nextafter(-math.pi, 0.0), 2 * math.pi, -2 * math.pi, 3 * math.pi,
+          -3 * math.pi, 4 * math.pi, -5 * math.pi, 7.0, -7.0, 1e15, -1e15, 2.0 ** 60, math.inf, -math.inf]
+
+
+def test_wrap_pi_array_is_wrap_pi_bit_for_bit_at_the_edges() -> None:
+    """-π and every odd multiple of π map to +π, values just past ±π wrap, non-finite values pass through."""
+    got = wrap_pi_array(_EDGES)
+    assert got.dtype == np.float64 and got.shape == (len(_EDGES),)
+    np.testing.assert_array_equal(got.view(np.int64), _bits_of_wrap_pi(_EDGES))
+    assert got[3] == math.pi and got[11] == math.pi and got[13] == math.pi
+    assert got[-2] == math.inf and got[-1] == -math.inf
+    nan = wrap_pi_array([math.nan, 1.0])
+    assert math.isnan(nan[0]) and nan[1] == 1.0
+
+
+@given(st.lists(st.floats(min_value=-1e12, max_value=1e12, allow_nan=False), min_size=1, max_size=20))
+def test_wrap_pi_array_is_wrap_pi_bit_for_bit(xs: list[float]) -> None:
+    np.testing.assert_array_equal(wrap_pi_array(xs).view(np.int64), _bits_of_wrap_pi(xs))
+
+
+def test_wrap_pi_array_takes_any_array_like_and_returns_a_new_float_array() -> None:
+    a = np.array([4.0, -4.0])
+    out = wrap_pi_array(a)
+    assert out is not a and a.tolist() == [4.0, -4.0]
+    np.testing.assert_array_equal(out, [4.0 - 2 * math.pi, -4.0 + 2 * math.pi])
+    ints = wrap_pi_array([7, -7, 0])
+    assert ints.dtype == np.float64
+    np.testing.assert_array_equal(ints, [wrap_pi(7.0), wrap_pi(-7.0), 0.0])
+    np.testing.assert_array_equal(wrap_pi_array(np.float32(4.0)), wrap_pi(4.0))
