@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 
@@ -123,3 +125,26 @@ def test_simulate_runs_in_double_precision_whatever_the_past_is_given_in() -> No
 def test_regression_vector_refuses_unequal_lengths_with_both() -> None:
     with pytest.raises(ValueError, match=r"^need as many past outputs as inputs, got 2 and 3$"):
         regression_vector([0.1, 0.2], [0.0, 0.0, 0.0])
+
+
+@pytest.mark.parametrize(("a", "b", "message"), [
+    ((0.1,), (1.0, 2.0), "need na = nb >= 1, got 1 and 2"),
+    ((), (), "need na = nb >= 1, got 0 and 0"),
+    ((0.1, float("nan")), (1.0, 2.0), "ARX coefficients must be finite"),
+    ((0.1,), (float("inf"),), "ARX coefficients must be finite"),
+])
+def test_an_arx_model_refuses_bad_coefficients_with_the_reason(a: tuple, b: tuple, message: str) -> None:
+    with pytest.raises(ValueError, match="^" + re.escape(message) + "$"):
+        ArxModel(a=a, b=b)
+
+
+def test_a_history_of_order_zero_is_refused_with_it() -> None:
+    with pytest.raises(ValueError, match=r"^order must be >= 1, got 0$"):
+        ArxHistory(0)
+
+
+def test_filling_a_history_with_nothing_empties_it_to_zero() -> None:
+    hist = ArxHistory(2)
+    hist.fill([0.5, 0.6], [1e-3, 2e-3])
+    hist.fill([], [])
+    np.testing.assert_array_equal(hist.psi, np.zeros(4))
