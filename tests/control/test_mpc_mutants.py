@@ -119,6 +119,12 @@ def _projection_cases() -> list[tuple[str, float, np.ndarray, np.ndarray]]:
     cases.append(("move up", 1.0, t, np.array([1.0, 1.05 + e / 2, 1.15 + e / 2, 1.2, 1.25])))
     t = np.array([-1.0, -1.05, -1.15 - e, -1.2, -1.25])                   # a later move below -0.1
     cases.append(("move down", -1.0, t, np.array([-1.0, -1.05 - e / 2, -1.15 - e / 2, -1.2, -1.25])))
+    # the first move near u(k-1) = 0, where a centre of the wrong size (or none) still lies near the right one
+    for u_prev, bound, sign in ((0.05, -0.05, -1), (-0.05, 0.05, 1), (0.05, 0.15, 1), (-0.05, -0.15, -1),
+                                (0.15, 0.05, -1)):          # the last: every input small, |t| < 0.05
+        t = np.full(5, bound + sign * e)
+        cases.append((f"first move {'up' if sign > 0 else 'down'} to {bound} from {u_prev}", u_prev, t,
+                      np.r_[bound, t[1:]]))
     return cases
 
 
@@ -154,7 +160,7 @@ def test_osqp_certifies_against_the_bounds_it_is_given_not_the_last_ones() -> No
     np.testing.assert_allclose(x, np.r_[3.1, t[1:]], rtol=0.0, atol=1e-12)  # outside: on the bound
 
 
-@pytest.mark.parametrize("blocks", [None, (1, 2, 2)])
+@pytest.mark.parametrize("blocks", [None, (1, 2, 2), (1, 1, 1, 1, 1)])
 @pytest.mark.parametrize("direction", [1.0, -1.0])
 @pytest.mark.parametrize("u_prev", [0.0, 5e-5, -5e-5, 4.95e-3, -4.95e-3])
 @pytest.mark.parametrize("backend", ["osqp", "daqp"])
@@ -165,8 +171,8 @@ def test_a_step_whose_unconstrained_optimum_is_just_outside_a_bound_gives_the_ex
     must refuse the unconstrained point; the plan is then the exact reference's, inside Eqs. (33)-(34), the
     command is not clipped, and no notice comes with it (the backend solved it, not the fallback). For OSQP the
     bounds' centres are those ``build`` sets from u(k-1) (with move blocking every box row shifts with it,
-    without it the first move only); u(k-1) = ±0.05 mm puts the point inside the bounds of u(k-1) = 0 or of
-    -u(k-1), and ±4.95 mm makes a box bound the first one met."""
+    without it the first move only; five shifted rows are updated as one vector); u(k-1) = ±0.05 mm puts the
+    point inside the bounds of u(k-1) = 0 or of -u(k-1), and ±4.95 mm makes a box bound the first one met."""
     y_hist = np.zeros(N)
     mpc = Mpc(N, MpcSettings(blocks=blocks, backend=backend), MpcWeights(1.0, 0.1))
 
