@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -102,3 +103,11 @@ def test_wrap_pi_array_takes_any_array_like_and_returns_a_new_float_array() -> N
     assert ints.dtype == np.float64
     np.testing.assert_array_equal(ints, [wrap_pi(7.0), wrap_pi(-7.0), 0.0])
     np.testing.assert_array_equal(wrap_pi_array(np.float32(4.0)), wrap_pi(4.0))
+
+
+def test_wrap_pi_array_passes_non_finite_values_without_a_warning() -> None:
+    """±inf and NaN come back unchanged, silently: the model-health and preview paths wrap arrays with gaps."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        out = wrap_pi_array([math.inf, -math.inf, math.nan, 4.0])
+    assert out[0] == math.inf and out[1] == -math.inf and math.isnan(out[2]) and out[3] == wrap_pi(4.0)
