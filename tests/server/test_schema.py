@@ -242,3 +242,27 @@ def test_bridge_telemetry_carries_the_link_and_the_simulator_none() -> None:
     assert schema.Telemetry.model_validate(fixture("telemetry.json")).link is None
     with pytest.raises(ValidationError, match="garbage"):
         schema.Link.model_validate({**fixture("telemetry_bridge.json")["link"], "garbage": -1})
+
+
+# --- REST bodies whose code runs in functions (mutmut survivors "no tests", docs/testing.md) -------------------
+@pytest.mark.parametrize(("given_", "want"), [(15, 15), (15.0, 15), (1.0, 1), (36000.0, 36000)])
+def test_alarm_steps_take_a_whole_number_written_as_a_float(given_: object, want: int) -> None:
+    """JSON Schema's "integer" accepts 15.0: the body reads it as the int 15."""
+    got = schema.AlarmsBody.model_validate({"solver_hold_steps": given_}).solver_hold_steps
+    assert got == want and type(got) is int
+
+
+@pytest.mark.parametrize("bad", [15.5, True, "15", 0.0, 36001.0])
+def test_alarm_steps_refuse_a_fraction_a_bool_a_string_or_out_of_range(bad: object) -> None:
+    with pytest.raises(ValidationError) as err:
+        schema.AlarmsBody.model_validate({"solver_hold_steps": bad})
+    assert err.value.errors()[0]["loc"] == ("solver_hold_steps",)
+
+
+def test_a_preview_candidate_takes_the_bodys_heading_unless_it_has_its_own() -> None:
+    body = schema.PreviewBody.model_validate({"heading_deg": 90.0, "candidates": [
+        {"w1": 1.0, "w2": 0.1}, {"w1": 0.5, "w2": 0.2, "heading_deg": 270.0}, {"w1": 2.0, "w2": 0.0}]})
+    assert body.settings() == [(1.0, 0.1, 90.0), (0.5, 0.2, 270.0), (2.0, 0.0, 90.0)]
+    none = schema.PreviewBody.model_validate({"candidates": [{"w1": 1.0, "w2": 0.1, "heading_deg": 10.0},
+                                                             {"w1": 1.0, "w2": 0.3}]})
+    assert none.settings() == [(1.0, 0.1, 10.0), (1.0, 0.3, None)]
