@@ -156,3 +156,53 @@ def test_a_wrong_guess_that_certifies_nothing_gives_none() -> None:
     A, lo, hi = np.eye(2), np.array([-1.0, -1.0]), np.array([1.0, 1.0])
     assert kkt_polish(H, f, A, lo, hi, np.array([1.0, 1.0]), np.array([1.0, 1.0])) is None
     np.testing.assert_allclose(kkt_polish(H, f, A, lo, hi, np.array([0.3, 0.0]), np.zeros(2)), [0.0, 0.0])
+
+
+def test_kkt_polish_trusts_good_multipliers_when_the_point_is_far() -> None:
+    """The multipliers alone name the active set: from x = 0, far from the optimum (1, 0.5, 0.5) at the box
+    bound of u_1, OSQP-like multipliers give the exact optimum (the primal guess from x = 0 could not). Also
+    for a problem a thousand times smaller, where the multiplier (5e-7) is far below 1e-6 in absolute terms but
+    not against max|f|: the threshold is relative to the cost's own scale."""
+    m = 3
+    A = np.vstack([np.eye(m), np.eye(m) - np.eye(m, k=-1)])
+    for scale in (1.0, 1e-3):
+        H = np.eye(m)
+        f = -scale * np.array([1.0 + 5e-4, 0.5, 0.5])          # the unconstrained u_1 is 5e-4 beyond its bound
+        lo = scale * np.r_[np.full(m, -1.0), -5.0, np.full(m - 1, -5.0)]
+        hi = scale * np.r_[np.full(m, 1.0), 5.0, np.full(m - 1, 5.0)]
+        want = brute_force(H, f, A, lo, hi)
+        np.testing.assert_allclose(want, scale * np.array([1.0, 0.5, 0.5]), atol=1e-12)
+        y = _multipliers(H, f, A, lo, hi, want)
+        assert y[0] == pytest.approx(5e-4 * scale)
+        assert kkt_polish(H, f, A, lo, hi, np.zeros(m)) is None           # the primal guess alone fails
+        x = kkt_polish(H, f, A, lo, hi, np.zeros(m), y)
+        assert x is not None
+        np.testing.assert_allclose(x, want, rtol=0.0, atol=1e-12 * scale)
+
+
+def test_kkt_polish_refuses_a_guess_whose_point_breaks_a_bound() -> None:
+    """Multipliers that say "nothing active" while the unconstrained point is 0.5 beyond a bound: that point is
+    refused (by more than the 1e-10 tolerance), and the primal guess from the optimum gives the optimum."""
+    H, f = np.eye(2), np.array([-1.5, 0.0])
+    A, lo, hi = np.eye(2), np.array([-1.0, -1.0]), np.array([1.0, 1.0])
+    x = kkt_polish(H, f, A, lo, hi, np.array([1.0, 0.0]), np.zeros(2))
+    assert x is not None
+    np.testing.assert_allclose(x, [1.0, 0.0], rtol=0.0, atol=1e-15)
+
+
+def test_exactly_two_dependent_active_rows() -> None:
+    """u(k-1) = 0.6: u_1 <= 1 and u_1 - u(k-1) <= 0.4 are the same bound, both active at the optimum
+    (1, 0.8, 0.8) and no other: the KKT system with both is singular; one of them must be dropped."""
+    m = 3
+    H, f = np.eye(m), -np.array([5.0, 0.8, 0.8])
+    A = np.vstack([np.eye(m), np.eye(m) - np.eye(m, k=-1)])
+    lo = np.r_[np.full(m, -1.0), 0.6 - 0.4, np.full(m - 1, -0.4)]
+    hi = np.r_[np.full(m, 1.0), 0.6 + 0.4, np.full(m - 1, 0.4)]
+    want = np.array([1.0, 0.8, 0.8])
+    np.testing.assert_allclose(brute_force(H, f, A, lo, hi), want, atol=1e-12)
+    y = np.zeros(2 * m)
+    y[0] = y[m] = 2.0                                          # split between the two rows: H x + f + Aᵀy = 0
+    for guess in (y, None):
+        x = kkt_polish(H, f, A, lo, hi, want, guess)
+        assert x is not None
+        np.testing.assert_allclose(x, want, rtol=0.0, atol=1e-12)
