@@ -206,3 +206,189 @@ def test_exactly_two_dependent_active_rows() -> None:
         x = kkt_polish(H, f, A, lo, hi, want, guess)
         assert x is not None
         np.testing.assert_allclose(x, want, rtol=0.0, atol=1e-12)
+
+
+# --- the edges of the tolerances, degenerate and scaled problems (survivors of mutmut on control/qp.py) ---------
+
+def test_a_start_exactly_feas_tol_beyond_a_bound_is_feasible() -> None:
+    """``lo - feas_tol <= A x0 <= hi + feas_tol`` is inclusive: with feas_tol = 2^-30 both sides are exact."""
+    tol = 2.0**-30
+    H, f, A = np.eye(1), np.array([0.0]), np.eye(1)
+    lo, hi = np.array([-1.0]), np.array([1.0])
+    for x0 in (1.0 + tol, -1.0 - tol):
+        x = active_set(H, f, A, lo, hi, np.array([x0]), feas_tol=tol)
+        assert x is not None
+        np.testing.assert_array_equal(x, [0.0])
+        assert active_set(H, f, A, lo, hi, np.array([x0 + np.sign(x0) * tol]), feas_tol=tol) is None
+
+
+def test_kkt_polish_accepts_a_point_exactly_feas_tol_beyond_a_bound() -> None:
+    """The unconstrained optimum lies exactly feas_tol = 2^-30 beyond hi (or lo): it is the answer, within the
+    documented violation of the oracle's optimum at the bound; from x = 0 no bound is near, so no other guess."""
+    tol = 2.0**-30
+    H, A = np.eye(1), np.eye(1)
+    lo, hi = np.array([-1.0]), np.array([1.0])
+    for side in (1.0, -1.0):
+        f = np.array([-side * (1.0 + tol)])
+        want = brute_force(H, f, A, lo, hi)
+        x = kkt_polish(H, f, A, lo, hi, np.zeros(1), feas_tol=tol)
+        assert x is not None
+        np.testing.assert_allclose(x, want, rtol=0.0, atol=tol)
+        assert kkt_polish(H, f, A, lo, hi, np.zeros(1), feas_tol=tol / 2) is None
+
+
+def test_the_guesses_thresholds_are_inclusive() -> None:
+    """guess_tol = 2^-20, so every threshold is exact. A multiplier of exactly guess_tol · max|f| counts as zero
+    (x is far, so only the multipliers can give the answer: the free optimum); a distance to a bound of exactly
+    guess_tol · (hi - lo) counts as touching it (the optimum is at that bound; no multipliers)."""
+    tol = 2.0**-20
+    H, A = np.eye(2), np.eye(2)
+    lo, hi = np.full(2, -2.0), np.full(2, 2.0)
+    f = np.array([1.0, -0.5])                                  # max|f| = 1, the optimum (-1, 0.5) is free
+    want = brute_force(H, f, A, lo, hi)
+    for sign in (1.0, -1.0):
+        x = kkt_polish(H, f, A, lo, hi, np.full(2, 2.0 * sign), np.array([sign * tol, 0.0]), guess_tol=tol)
+        assert x is not None
+        np.testing.assert_allclose(x, want, rtol=0.0, atol=1e-15)
+    lo, hi = np.full(2, -1.0), np.full(2, 1.0)                 # span 2: the distance is 2^-19
+    for sign in (1.0, -1.0):
+        f = np.array([-3.0 * sign, 0.0])                       # the optimum (±1, 0), at the bound
+        near = np.array([sign * (1.0 - 2.0 * tol), 0.0])
+        x = kkt_polish(H, f, A, lo, hi, near, guess_tol=tol)
+        assert x is not None
+        np.testing.assert_allclose(x, brute_force(H, f, A, lo, hi), rtol=0.0, atol=1e-15)
+
+
+@pytest.mark.parametrize("scale", [1e-3, 1e3])
+def test_the_primal_guess_is_relative_to_each_rows_span(scale: float) -> None:
+    """A point 1e-4 of the span inside a bound is free of it and one 1e-7 of the span from it touches it, at
+    any scale (guess_tol = 1e-6 of hi - lo, not of 1 or of 1/(hi - lo)): from the optimum itself, the optimum."""
+    H, A = np.eye(1), np.eye(1)
+    lo, hi = np.array([-scale]), np.array([scale])
+    span = 2.0 * scale
+    for side in (1.0, -1.0):
+        for inside, f in ((1e-4 * span, -side * (scale - 1e-4 * span)), (1e-7 * span, -side * 3.0 * scale)):
+            f = np.array([f])
+            want = brute_force(H, f, A, lo, hi)
+            x = kkt_polish(H, f, A, lo, hi, np.array([side * (scale - inside)]))
+            assert x is not None
+            np.testing.assert_allclose(x, want, rtol=1e-12, atol=0.0)
+
+
+def _weakly_active(rng: np.random.Generator, m: int = 3) -> tuple[np.ndarray, ...]:
+    """A random QP whose free optimum x* lies exactly on one bound (a zero multiplier: round-off gives it either
+    sign) and strictly inside the others; x* is the optimum."""
+    M = rng.normal(size=(m, m))
+    H = M @ M.T + 0.1 * np.eye(m)
+    A = np.vstack([np.eye(m), np.eye(m) - np.eye(m, k=-1)])
+    x = rng.uniform(-0.5, 0.5, m)
+    lo = A @ x - rng.uniform(0.1, 1.0, A.shape[0])
+    hi = A @ x + rng.uniform(0.1, 1.0, A.shape[0])
+    r = int(rng.integers(A.shape[0]))
+    if rng.random() < 0.5:
+        hi[r] = A[r] @ x
+    else:
+        lo[r] = A[r] @ x
+    return H, -(H @ x), A, lo, hi, x
+
+
+@pytest.mark.parametrize("scale", [1.0, 1e4])
+def test_a_weakly_active_bound_is_certified_whatever_the_sign_of_its_round_off(scale: float) -> None:
+    """The multiplier of a bound touched by the free optimum is 0 up to round-off of either sign: a tolerance
+    against the cost's scale max|f| accepts it (not one against the multipliers alone, all round-off here, nor
+    an absolute one: the problem is also 1e4 times larger)."""
+    rng = np.random.default_rng(7)
+    for _ in range(30):
+        H, f, A, lo, hi, x_star = _weakly_active(rng)
+        f, lo, hi, x_star = scale * f, scale * lo, scale * hi, scale * x_star    # x* scales with f and the bounds
+        want = brute_force(H, f, A, lo, hi)
+        np.testing.assert_allclose(want, x_star, rtol=0.0, atol=1e-9 * scale)
+        x = kkt_polish(H, f, A, lo, hi, x_star)                # the primal guess takes the touched bound
+        assert x is not None
+        np.testing.assert_allclose(x, want, rtol=0.0, atol=1e-9 * scale)
+
+
+def test_a_weakly_active_bound_beside_a_strong_one_with_no_linear_term() -> None:
+    """f = 0: the optimum is set by a bound alone (x_1 >= 1, a multiplier of order 1), and another bound is
+    touched with a zero multiplier. The tolerance must use max|λ| when max|f| is 0."""
+    rng = np.random.default_rng(11)
+    m = 3
+    A = np.vstack([np.eye(m), np.eye(m) - np.eye(m, k=-1)])
+    for _ in range(30):
+        M = rng.normal(size=(m, m))
+        H = M @ M.T + 0.1 * np.eye(m)
+        x = np.linalg.solve(H, np.eye(m)[0])
+        x = x / x[0]                                           # the minimizer of ½xᵀHx on x_1 = 1
+        lo, hi = A @ x - rng.uniform(0.1, 1.0, 2 * m), A @ x + rng.uniform(0.1, 1.0, 2 * m)
+        lo[0] = 1.0                                            # strongly active
+        r = int(rng.integers(1, 2 * m))
+        hi[r] = A[r] @ x                                       # touched, zero multiplier
+        f = np.zeros(m)
+        want = brute_force(H, f, A, lo, hi)
+        got = kkt_polish(H, f, A, lo, hi, want)
+        assert got is not None
+        np.testing.assert_allclose(got, want, rtol=0.0, atol=1e-9)
+
+
+@pytest.mark.parametrize("scale", [1e-3, 1.0])
+def test_a_guess_a_little_wrong_is_refused_at_any_scale(scale: float) -> None:
+    """The free optimum is 1e-7 (relative) inside a bound, and both guesses say that bound is active: the
+    point on the bound has a multiplier of the wrong sign, 1e-7 of the cost's scale. It is no optimum (1e-10 ·
+    scale from the oracle's), so the answer is None, also where 1e-7 of the scale is below 1e-9 in absolute
+    terms: the sign test's tolerance is relative to max|f|."""
+    H, A = np.eye(1), np.eye(1)
+    lo, hi = np.array([-scale]), np.array([scale])
+    for side in (1.0, -1.0):
+        f = np.array([-side * scale * (1.0 - 1e-7)])
+        want = brute_force(H, f, A, lo, hi)
+        assert abs(float(want[0]) - side * scale) > 0.5e-7 * scale
+        assert kkt_polish(H, f, A, lo, hi, np.array([side * scale]), np.array([side * 1.0])) is None
+
+
+@pytest.mark.parametrize("scale", [1.0, 1e6])
+def test_dependent_active_rows_with_the_rate_row_first(scale: float) -> None:
+    """u_1 <= 0.6, u_2 <= 1, u_2 - u_1 <= 0.4, all active at the optimum (0.6, 1) of a pull to (5, 5): three
+    rows for two unknowns, the rate row listed first (a norm of √2, not 1), also with every row 1e6 times
+    longer. Dropping the dependent row needs an orthonormal basis and a threshold relative to the row."""
+    H, f = np.eye(2), -np.array([5.0, 5.0])
+    A = scale * np.array([[-1.0, 1.0], [1.0, 0.0], [0.0, 1.0]])
+    lo = scale * np.array([-5.0, -5.0, -5.0])
+    hi = scale * np.array([0.4, 0.6, 1.0])
+    want = brute_force(H, f, A, lo, hi)
+    np.testing.assert_allclose(want, [0.6, 1.0], atol=1e-9)
+    for guess in (None, np.array([4.0, 8.4, 0.0]) / scale):
+        x = kkt_polish(H, f, A, lo, hi, want, guess)
+        assert x is not None
+        np.testing.assert_allclose(x, want, rtol=0.0, atol=1e-12)
+    x = active_set(H, f, A, lo, hi, np.zeros(2))
+    assert x is not None
+    np.testing.assert_allclose(x, want, rtol=0.0, atol=1e-12)
+
+
+def test_a_zero_row_with_a_tight_bound_beside_an_active_bound() -> None:
+    """A row of zeros with 0 <= 0 <= 0 holds for every x; with the active bound u_1 <= 1 both are guessed
+    active, and the KKT system with both is singular: the zero row is dropped, the optimum found."""
+    H, f = np.eye(2), np.array([-3.0, 0.5])
+    A = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
+    lo, hi = np.array([0.0, -1.0, -1.0]), np.array([0.0, 1.0, 1.0])
+    want = brute_force(H, f, A, lo, hi)
+    np.testing.assert_allclose(want, [1.0, -0.5], atol=1e-12)
+    x = kkt_polish(H, f, A, lo, hi, want)
+    assert x is not None
+    np.testing.assert_allclose(x, want, rtol=0.0, atol=1e-12)
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_the_order_of_the_rows_does_not_matter(seed: int) -> None:
+    """The MPC's problems with their rows shuffled (box and rate rows mixed): both methods give the oracle's."""
+    rng = np.random.default_rng(1000 + seed)
+    H, f, A, lo, hi, x0 = _problem(rng)
+    perm = rng.permutation(A.shape[0])
+    A, lo, hi = A[perm], lo[perm], hi[perm]
+    want = brute_force(H, f, A, lo, hi)
+    x = active_set(H, f, A, lo, hi, x0)
+    assert x is not None
+    np.testing.assert_allclose(x, want, rtol=0.0, atol=1e-9)
+    x = kkt_polish(H, f, A, lo, hi, want + 1e-9)
+    assert x is not None
+    np.testing.assert_allclose(x, want, rtol=0.0, atol=1e-9)
