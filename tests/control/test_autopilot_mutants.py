@@ -198,3 +198,86 @@ def test_the_estimate_report_is_theta_and_the_a_priori_prediction() -> None:
         assert est.a == tuple(-v for v in ap.theta[:5]) and est.b == ap.theta[5:]
         assert est.pred_yaw_rad == pytest.approx(math.remainder(pred, 2.0 * math.pi), abs=1e-12)
         assert est.err_rad == pytest.approx(yaw - pred, abs=1e-12)
+
+
+def test_the_configuration_refuses_bad_values_with_their_messages() -> None:
+    for dt in (0.0, -0.1, math.inf, math.nan):
+        with pytest.raises(ValueError) as err:
+            AutopilotConfig(dt_s=dt)
+        assert str(err.value) == f"dt_s must be finite and > 0, got {dt}"
+    with pytest.raises(ValueError) as err:
+        AutopilotConfig(mode="cruise")  # type: ignore[arg-type]
+    assert str(err.value) == "mode must be one of ('auto', 'manual', 'off'), got 'cruise'"
+    with pytest.raises(ValueError) as err:
+        AutopilotConfig(weights=(1.0, 0.1))  # type: ignore[arg-type]
+    assert str(err.value) == "weights must be an MpcWeights"
+    assert AutopilotConfig(dt_s=1e-3).dt_s == 1e-3
+
+
+def test_the_configuration_passes_every_field_on() -> None:
+    cfg = AutopilotConfig(s1_rad=3.0, s2_m=0.02, u_max_m=0.004, du_max_m=0.0002, terminal_weight=0.5,
+                          forgetting=0.98, order=3, p0=10.0, adapting=False)
+    m = cfg.mpc_settings()
+    assert (m.horizon, m.s1_rad, m.s2_m, m.u_max_m, m.du_max_m, m.blocks, m.terminal_weight, m.backend) == (
+        cfg.horizon, 3.0, 0.02, 0.004, 0.0002, cfg.blocks, 0.5, cfg.backend)
+    r = cfg.rls_settings()
+    assert (r.order, r.p0, r.forgetting) == (3, 10.0, 0.98)
+    ap = Autopilot(cfg)
+    assert (ap.adapting, ap.forgetting, ap.order, ap.ref_yaw_rad) == (False, 0.98, 3, 0.0)
+
+
+def test_the_reference_refuses_what_is_not_a_finite_number() -> None:
+    ap = Autopilot(ref_yaw_rad=0.25)
+    for bad in (True, "0.5", None, math.nan, -math.inf):
+        with pytest.raises(ValueError) as err:
+            ap.set_reference(bad)  # type: ignore[arg-type]
+        assert str(err.value) == f"reference must be a finite angle in rad, got {bad!r}"
+    assert ap.ref_yaw_rad == 0.25
+
+
+def test_the_first_sample_fills_the_history_as_rest_and_is_not_learnt_from() -> None:
+    ap = Autopilot(AutopilotConfig.paper(mode="off"))
+    theta0 = ap.theta
+    ap.step(0.3)
+    assert ap.past == ((0.3,) * 5, (0.0,) * 5)
+    for k in range(4):
+        ap.step(0.3 + 0.01 * k)
+        assert ap.theta == theta0, k
+
+
+def test_a_non_finite_sample_holds_and_enters_the_history_as_the_prediction() -> None:
+    """In auto mode a NaN sample holds u(k-1) with the documented report, and the history gets θ̂·Ψ (Eq. 27,
+    computed here from the estimate and the history before the step), not the last yaw."""
+    ap = Autopilot(AutopilotConfig.paper(mode="auto"), ref_yaw_rad=0.4)
+    plant = _run(ap, 15)
+    ap.set_mode("auto")
+    for _ in range(3):
+        plant.step(ap.step(plant.yaw_rad).u_m)
+    theta, (y_past, u_past) = ap.theta, ap.past
+    pred = sum(t * v for t, v in zip(theta, (*y_past, *u_past), strict=True))
+    u_prev = ap.u_m
+    step = ap.step(math.nan)
+    assert step.u_m == u_prev
+    m = step.mpc
+    assert (m.status, m.solve_us, m.iters, m.cost, m.horizon_u_m, m.horizon_yaw_rad, m.notice) == (
+        "held", None, None, None, (), (), "non-finite yaw sample")
+    assert ap.past[0][0] == pytest.approx(pred, abs=1e-12) and ap.past[0][0] != y_past[0]
+
+
+def test_a_solved_step_reports_its_prediction_wrapped_and_manual_steps_report_off() -> None:
+    """Near ±π the predicted headings of a solved step lie in (-π, π] (wrapped, some near -π or π, not all
+    π); in manual and off mode the MPC report is the "off" one."""
+    ap = Autopilot(AutopilotConfig.paper(mode="auto"), ref_yaw_rad=math.pi - 0.05)
+    plant = _run(ap, 15)
+    ap.set_mode("auto")
+    for _ in range(3):
+        step = ap.step(plant.yaw_rad + 3.0)
+        plant.step(step.u_m)
+    m = step.mpc
+    assert m.status == "solved" and len(m.horizon_yaw_rad) == ap.config.horizon
+    assert all(-math.pi < v <= math.pi for v in m.horizon_yaw_rad)
+    assert len(set(m.horizon_yaw_rad)) > 1
+    for mode in ("manual", "off"):
+        ap.set_mode(mode)  # type: ignore[arg-type]
+        m = ap.step(plant.yaw_rad + 3.0).mpc
+        assert (m.status, m.horizon_u_m, m.horizon_yaw_rad, m.notice) == ("off", (), (), None)
