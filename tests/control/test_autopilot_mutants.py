@@ -12,8 +12,8 @@ import math
 
 import pytest
 
-from control.arx import ArxPlant, paper_fs_zoh
-from control.autopilot import Autopilot, AutopilotConfig
+from control.arx import TABLE4_THETA, ArxPlant, paper_fs_zoh
+from control.autopilot import Autopilot, AutopilotConfig, paper_sec52_config
 
 
 class BadSample:
@@ -281,3 +281,9 @@ def test_a_solved_step_reports_its_prediction_wrapped_and_manual_steps_report_of
         ap.set_mode(mode)  # type: ignore[arg-type]
         m = ap.step(plant.yaw_rad + 3.0).mpc
         assert (m.status, m.horizon_u_m, m.horizon_yaw_rad, m.notice) == ("off", (), (), None)
+
+
+def test_the_sec52_start_is_the_paper_with_table_4() -> None:
+    cfg = paper_sec52_config(horizon=7)
+    assert cfg == AutopilotConfig.paper(theta0=TABLE4_THETA, horizon=7)
+    assert cfg.theta0 == TABLE4_THETA and cfg.horizon == 7 and cfg.p0 == AutopilotConfig.paper().p0
