@@ -51,3 +51,51 @@ def test_rms_error_and_time_at_the_limits() -> None:
 def test_bad_construction_is_refused() -> None:
     with pytest.raises(ValueError):
         CostMeter(0.0, 5e-3, 1e-4)
+
+
+# --- survivors of mutmut on control/cost_meter.py ------------------------------------------------------------
+
+def test_every_parameter_must_be_positive_and_small_ones_are_fine() -> None:
+    good = {"dt_s": 0.1, "u_max_m": 0.005, "du_max_m": 1e-4, "window_s": 60.0, "glider_mass_kg": 49.193,
+            "inner_mass_kg": 11.0}
+    for name in good:
+        for bad in (0.0, -1.0):
+            with pytest.raises(ValueError) as err:
+                CostMeter(**{**good, name: bad})
+            assert str(err.value) == "dt_s, bounds, window and masses must be > 0"
+    small = CostMeter(0.1, 0.005, 1e-4, window_s=0.5, glider_mass_kg=0.5, inner_mass_kg=0.25)
+    assert small.since_t_s == 0.0 and small.energy_j == 0.0 and small.rms_err_rad is None
+
+
+def test_a_command_within_limit_rel_of_a_bound_counts_as_at_it_inclusive() -> None:
+    """|u| >= u_max (1 - LIMIT_REL) or |Δu| >= du_max (1 - LIMIT_REL) is a step at a bound: at exactly that
+    value too; a little further inside is not."""
+    from control.cost_meter import LIMIT_REL
+
+    u_max, du_max = 0.005, 1e-4
+    for u in (u_max * (1 - LIMIT_REL), -u_max * (1 - LIMIT_REL), u_max * (1 - 0.5 * LIMIT_REL)):
+        m = CostMeter(0.1, u_max, du_max)
+        m.step(0.0, u)
+        assert m.limit_steps == 1, u
+    m = CostMeter(0.1, u_max, du_max)
+    m.step(0.0, u_max * (1 - 2 * LIMIT_REL))
+    assert m.limit_steps == 0
+    for du in (du_max * (1 - LIMIT_REL), -du_max * (1 - LIMIT_REL)):
+        m = CostMeter(0.1, u_max, du_max)
+        m.step(0.0, 0.0)
+        m.step(0.0, du)
+        assert m.limit_steps == 1, du
+    m.step(0.0, du + du_max * (1 - 2 * LIMIT_REL))             # a move a little inside the rate bound
+    assert m.limit_steps == 1
+
+
+def test_a_window_shorter_than_a_step_holds_the_last_term_and_the_default_is_60_s() -> None:
+    u = _history(200)
+    short = CostMeter(0.1, 0.005, 1e-4, window_s=0.02)          # rounds to 0 steps: one term
+    default = CostMeter(1.0, 0.005, 1e-4)                        # 60 steps of 1 s
+    for v in u:
+        short.step(0.0, float(v))
+        default.step(0.0, float(v))
+    assert short.energy_window_j == pytest.approx(inner_mass_work_j(u[-3:], dt_s=0.1), rel=1e-12)
+    assert default.energy_window_j == pytest.approx(inner_mass_work_j(u[-62:], dt_s=1.0), rel=1e-12)
+
