@@ -335,6 +335,15 @@ class RateLimitedLog:
         self._logger.warning(msg + suffix, *args)
 
 
+def undeclare_all(declared: Sequence[object]) -> None:
+    """Undeclare Zenoh subscribers, publishers or tokens, ignoring those of a session already closed."""
+    for entity in declared:
+        try:
+            entity.undeclare()  # type: ignore[attr-defined]
+        except zenoh.ZError:  # the session may already be closed
+            pass
+
+
 def name_os_thread(name: str) -> None:
     """Give the calling thread ``name`` in the OS too (``top -H``, ``/proc/<pid>/task/<tid>/comm``; 15 bytes at
     most), so that a process's CPU can be told apart by thread (Python 3.11 names its threads for itself only).

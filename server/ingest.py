@@ -43,7 +43,7 @@ from typing import Any
 
 import zenoh
 
-from server.bus import name_os_thread
+from server.bus import name_os_thread, undeclare_all
 from server.schema import ALL_EVENTS, ALL_TELEMETRY, EVENT, Telemetry, glider_of_key
 
 log = logging.getLogger(__name__)
@@ -263,11 +263,7 @@ class BusIngest:
 
     def stop(self) -> None:
         """Undeclare the subscribers, parse and deliver what waits, and end the thread."""
-        for d in self._declared:
-            try:
-                d.undeclare()
-            except zenoh.ZError:  # the session may already be closed
-                pass
+        undeclare_all(self._declared)
         self._declared = []
         self._stop.set()
         self._wake.set()

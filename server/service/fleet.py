@@ -35,7 +35,7 @@ from typing import Any
 import zenoh
 from pydantic import ValidationError
 
-from server.bus import CONSOLIDATION_NONE, RateLimitedLog
+from server.bus import CONSOLIDATION_NONE, RateLimitedLog, undeclare_all
 from server.schema import (
     ALL_ALIVE,
     COMMAND,
@@ -228,11 +228,7 @@ class FleetView:
         self._pruner = self.loop.create_task(self._prune_every(max(0.5, min(self.prune_after_s / 4, 30.0))))
 
     def close(self) -> None:
-        for d in self._declared:
-            try:
-                d.undeclare()
-            except zenoh.ZError:  # the session may already be closed
-                pass
+        undeclare_all(self._declared)
         self._declared = []
         self._ingest.remove_sink(self._handover)
         if self._own_ingest:
