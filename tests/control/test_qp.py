@@ -392,3 +392,28 @@ def test_the_order_of_the_rows_does_not_matter(seed: int) -> None:
     x = kkt_polish(H, f, A, lo, hi, want + 1e-9)
     assert x is not None
     np.testing.assert_allclose(x, want, rtol=0.0, atol=1e-9)
+
+
+def test_an_interior_optimum_takes_the_full_step_then_one_check() -> None:
+    """Alg. 16.3's step length is α = min(1, ...) (Nocedal & Wright, Eq. 16.41): from a feasible x0 the first
+    step goes to the unconstrained minimizer, which the segment from x0 keeps feasible when it is interior, and
+    the second iteration confirms it (no bound to drop). So two iterations suffice, one does not; also where a
+    step twice as long would cross a bound. By hand: H = I, f = (-1, 0), x* = (1, 0) inside |x_i| <= 1.5."""
+    H, f, A = np.eye(2), np.array([-1.0, 0.0]), np.eye(2)
+    lo, hi = np.full(2, -1.5), np.full(2, 1.5)
+    x0 = np.zeros(2)
+    got = active_set(H, f, A, lo, hi, x0, max_iter=2)
+    assert got is not None and np.array_equal(got, [1.0, 0.0])
+    assert active_set(H, f, A, lo, hi, x0, max_iter=1) is None
+    rng, tried = np.random.default_rng(5), 0
+    for _ in range(40):
+        H, f, A, lo, hi, x0 = _problem(rng)
+        want = brute_force(H, f, A, lo, hi)
+        ax, a2 = A @ want, A @ (2.0 * want - x0)
+        if np.min(np.r_[hi - ax, ax - lo]) < 1e-6 or np.all((a2 <= hi) & (a2 >= lo)):
+            continue                                     # on a bound, or a doubled step stays feasible
+        got = active_set(H, f, A, lo, hi, x0, max_iter=2)
+        assert got is not None
+        np.testing.assert_allclose(got, want, rtol=0.0, atol=1e-9)
+        tried += 1
+    assert tried >= 3, tried
