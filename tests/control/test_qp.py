@@ -395,7 +395,7 @@ def test_the_order_of_the_rows_does_not_matter(seed: int) -> None:
 
 
 def test_an_interior_optimum_takes_the_full_step_then_one_check() -> None:
-    """Alg. 16.3's step length is α = min(1, ...) (Nocedal & Wright, Eq. 16.41): from a feasible x0 the first
+    """Alg. 16.3's step length is α = min(1, ...) (Nocedal & Wright): from a feasible x0 the first
     step goes to the unconstrained minimizer, which the segment from x0 keeps feasible when it is interior, and
     the second iteration confirms it (no bound to drop). So two iterations suffice, one does not; also where a
     step twice as long would cross a bound. By hand: H = I, f = (-1, 0), x* = (1, 0) inside |x_i| <= 1.5."""
