@@ -187,3 +187,16 @@ def test_an_overflowing_theta_is_refused_as_non_finite_qp_data_without_a_warning
         warnings.simplefilter("error")
         with pytest.raises(ValueError, match=r"^non-finite QP data \(no input effect and w2 = 0\?\)$"):
             FrozenLaw(mpc, theta)
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.int64])
+def test_theta_is_held_as_float64_whatever_array_it_comes_in(dtype: type) -> None:
+    """A θ̂ handed over as float32 or as integers is the law of the same numbers in float64: its ``theta`` (which
+    ``sim.preview_kernel`` packs) and its command equal those of the float64 θ."""
+    theta = np.round(THETA5 * 100.0).astype(dtype)
+    law = FrozenLaw(Mpc(5, MpcSettings(), MpcWeights(1.0, 0.1)), theta)
+    same = FrozenLaw(Mpc(5, MpcSettings(), MpcWeights(1.0, 0.1)), theta.astype(np.float64))
+    assert law.theta.dtype == np.float64
+    np.testing.assert_array_equal(law.theta, theta.astype(np.float64))
+    s = np.r_[[0.1] * 5, [1e-3] * 4, 0.2]
+    assert law.command(s) == same.command(s)
