@@ -59,7 +59,9 @@ class FrozenLaw:
     numpy.linalg.LinAlgError
         If the Hessian is singular.
     ValueError
-        If θ is not 2n finite numbers or the QP data are not finite (no input effect and w2 = 0: zero Hessian).
+        If θ is not 2n finite numbers, the QP data are not finite (no input effect and w2 = 0: zero Hessian), the
+        order is 1, or the bounds' shift with u(k-1) is not the same in floating point for the lower and the
+        upper bounds: the law declines and a caller steps ``Mpc.solve`` itself (``sim.preview`` falls back).
     """
 
     __slots__ = ("H", "Q", "_z0_first", "_z0_scale", "cert_c", "cert_u", "d", "du_max_m", "hi0", "horizon", "lo0",
@@ -70,6 +72,8 @@ class FrozenLaw:
         n = mpc.order
         if th.shape != (2 * n,) or not np.all(np.isfinite(th)):
             raise ValueError(f"theta must be {2 * n} finite numbers")
+        if n < 2:  # s(k) holds u(k-1) (s[n], which the bounds of Eqs. (33)-(34) shift with) from order 2 on only
+            raise ValueError(f"the frozen law needs order >= 2, got {n}: at order 1 its state has no u(k-1)")
         self.mpc, self.order, self.theta, self.horizon = mpc, n, th, mpc.settings.horizon
         dim = 2 * n
         with np.errstate(all="ignore"):
@@ -87,8 +91,9 @@ class FrozenLaw:
         e_u[n] = 1.0
         _, f, lo, hi = self._build(mpc, th, e_u)
         shift = lo - lo0
+        # the same shift for both in floating point: not so for bounds of centimetres (measured from 0.024 m)
         if not np.array_equal(hi - hi0, shift):
-            raise AssertionError("the bounds do not shift alike with u(k-1)")
+            raise ValueError("the bounds do not shift alike with u(k-1) in floating point at these bounds")
         self.z0_u = float(mpc.inputs(np.zeros(m))[0])   # s0 (1 with move blocking, 0 without)
         # Q, d reproduce the built f there and at a state with every entry set (round-off of unit responses)
         for state in (e_u, np.linspace(0.5, 1.5, dim) * np.r_[[1.0] * n, [1e-3] * (n - 1), 1.0]):

@@ -200,3 +200,25 @@ def test_theta_is_held_as_float64_whatever_array_it_comes_in(dtype: type) -> Non
     np.testing.assert_array_equal(law.theta, theta.astype(np.float64))
     s = np.r_[[0.1] * 5, [1e-3] * 4, 0.2]
     assert law.command(s) == same.command(s)
+
+
+def test_order_one_is_declined_naming_the_order() -> None:
+    """At order 1 the state ``[y(k), r]`` holds no u(k-1), which the bounds of Eqs. (33)-(34) shift with: the
+    law declines with a ValueError (``sim.preview`` then steps the autopilot), where it used to fail its own
+    consistency check with an AssertionError that escaped the preview."""
+    with pytest.raises(ValueError, match=r"^the frozen law needs order >= 2, got 1: at order 1 its state has no "
+                                         r"u\(k-1\)$"):
+        FrozenLaw(Mpc(1, MpcSettings(), MpcWeights(1.0, 0.1)), _theta(1))
+
+
+@pytest.mark.parametrize(("u_max", "du_max", "blocks"), [
+    (1.3756658904315002, 0.0002852297479905831, (1, 2, 2)), (0.0005257727379727929, 0.49192249507583224, None)])
+def test_bounds_whose_shift_rounds_apart_are_declined(u_max: float, du_max: float,
+                                                      blocks: tuple[int, ...] | None) -> None:
+    """Bounds of centimetres or more (two of 275 of 1800 random settings that fail, found by a sweep of u_max
+    0.1 mm-10 m, du_max 1 µm-1 m): ``lo - lo0`` and ``hi - hi0`` differ in their last bits, so no one shift
+    reproduces both; the law declines with a ValueError instead of an AssertionError."""
+    mpc = Mpc(5, MpcSettings(u_max_m=u_max, du_max_m=du_max, blocks=blocks), MpcWeights(1.0, 0.1))
+    with pytest.raises(ValueError, match=r"^the bounds do not shift alike with u\(k-1\) in floating point at "
+                                         r"these bounds$"):
+        FrozenLaw(mpc, THETA5)

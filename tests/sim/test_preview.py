@@ -311,6 +311,26 @@ def test_a_diverging_model_falls_back_to_the_autopilot() -> None:
     np.testing.assert_array_equal(fast.u_m, slow.u_m)
 
 
+@pytest.mark.parametrize("case", ["order 1", "bounds of metres"])
+def test_a_setting_the_frozen_law_declines_is_previewed_by_the_autopilot(case: str) -> None:
+    """Order 1 (the law's state has no u(k-1)) and bounds whose shift rounds apart (tests/control/
+    test_mpc_law_mutants.py): the fast path declines and the answer is ``fast=False``'s bit for bit (the law's
+    AssertionError escaped the preview, and the route would have answered 500)."""
+    if case == "order 1":
+        theta = (EXACT_THETA[0], EXACT_THETA[5])
+        cfg = AutopilotConfig.paper(order=1, theta0=theta)
+    else:
+        theta = EXACT_THETA
+        cfg = AutopilotConfig.paper(theta0=theta, u_max_m=1.3756658904315002, du_max_m=0.0002852297479905831,
+                                    blocks=(1, 2, 2))
+    start = PreviewStart(theta, (0.01,) * 40, (0.0,) * 40, 0.0, cfg.weights)
+    fast = preview(cfg, start, Candidate(1.0, 0.1, 0.3), 20.0)
+    slow = preview(cfg, start, Candidate(1.0, 0.1, 0.3), 20.0, fast=False)
+    assert np.max(np.abs(slow.u_m)) > 0.0                           # it does steer
+    np.testing.assert_array_equal(fast.yaw_rad, slow.yaw_rad)
+    np.testing.assert_array_equal(fast.u_m, slow.u_m)
+
+
 def test_fast_preview_with_the_osqp_backend_is_the_autopilot_loop(honesty: dict[str, object]) -> None:
     """The constrained steps go to whichever backend the vehicle runs: OSQP's answers are certified on the
     bounds given (``Mpc.solve_scaled`` sets the certificate's centres from them, as ``Mpc.build`` does)."""
