@@ -37,7 +37,8 @@ Decisions (docs/operator.md, *Preview*):
   unwrap and the fixed-point rule are the autopilot's. So the loop is ``Autopilot.step``'s to round-off
   (tests/sim/test_preview.py::test_fast_preview_is_the_autopilot_loop: 1e-9 rad, 1e-11 m over saturated 120 s
   spans). It declines (the
-  candidate is then stepped by ``Autopilot.step``, ``fast=False``'s path) on a singular or non-finite law, a
+  candidate is then stepped by ``Autopilot.step``, ``fast=False``'s path) on a singular or non-finite law (or
+  one ``FrozenLaw`` cannot build: order 1, bounds whose shift rounds apart), a
   backend failure or a non-finite or jumping output (a diverging model): the paths where ``Autopilot.step``
   holds or substitutes. The six-DOF preview uses the same law (``sim.preview_kernel.law_step``) on the same
   ``SimulatedGlider``. One priming serves all the candidates of a :func:`preview_many` (it does not depend on
