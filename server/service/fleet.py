@@ -36,6 +36,7 @@ import zenoh
 from pydantic import ValidationError
 
 from server.bus import CONSOLIDATION_NONE, RateLimitedLog, undeclare_all
+from server.ingest import Batch, BusIngest, Parsed
 from server.schema import (
     ALL_ALIVE,
     COMMAND,
@@ -47,7 +48,7 @@ from server.schema import (
     cmd_key,
     config_key,
 )
-from server.service.ingest import Batch, BusIngest, LoopHandover, Parsed
+from server.service.ingest import LoopHandover
 
 log = logging.getLogger(__name__)
 _bad_input = RateLimitedLog(log)  # a flood of garbage on the bus logs once per 5 s per key, with a count

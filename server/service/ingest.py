@@ -18,9 +18,7 @@ import time
 from collections import deque
 from collections.abc import Callable
 
-from server.ingest import Batch, BusIngest, KeyedMailbox, Parsed, Refused
-
-__all__ = ["Batch", "BusIngest", "KeyedMailbox", "LoopHandover", "Parsed", "Refused"]
+from server.ingest import Batch, KeyedMailbox, Refused
 
 log = logging.getLogger(__name__)
 

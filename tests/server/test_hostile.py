@@ -25,10 +25,11 @@ from websockets.frames import Frame, Opcode
 from websockets.sync.client import connect as ws_connect
 
 from server.bus import ZenohOptions, open_session
+from server.ingest import BusIngest, KeyedMailbox
 from server.schema import AckEvent, Change, NoticeEvent, alive_key, cmd_key, config_key, event_key, telemetry_key
 from server.service.app import create_app
 from server.service.history import ChangeHistory
-from server.service.ingest import BusIngest, KeyedMailbox, LoopHandover
+from server.service.ingest import LoopHandover
 from server.service.settings import Settings
 
 pytestmark = pytest.mark.timeout(90)
