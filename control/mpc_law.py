@@ -45,7 +45,8 @@ class FrozenLaw:
     bounds ``lo0 + shift u(k-1)``; ``cert_c``, ``cert_u`` of ``A x* - shift u(k-1) = cert_c c_y + cert_u
     u(k-1)``, to lie in ``[lo0 - tol, hi0 + tol]``; ``u_c``, ``u_u`` of Eq. (43)'s command ``u_c · c_y + u_u
     u(k-1)``; ``z0_row``, ``z0_u`` of the first planned input of any decision, ``z0_row · x + z0_u u(k-1)`` (m;
-    ``z0_u = s₀``, also the factor of u(k-1) that the inputs hold at x = 0).
+    ``z0_u = s₀``, also the factor of u(k-1) that the inputs hold at x = 0); ``z0_first``: that input is
+    ``x[0]`` scaled (``z0_row`` is zero but its first entry).
 
     Parameters
     ----------
@@ -64,8 +65,8 @@ class FrozenLaw:
         upper bounds: the law declines and a caller steps ``Mpc.solve`` itself (``sim.preview`` falls back).
     """
 
-    __slots__ = ("H", "Q", "_z0_first", "_z0_scale", "cert_c", "cert_u", "d", "du_max_m", "hi0", "horizon", "lo0",
-                 "mpc", "order", "shift", "theta", "tol", "u_c", "u_max_m", "u_u", "z0_row", "z0_u")
+    __slots__ = ("H", "Q", "_z0_scale", "cert_c", "cert_u", "d", "du_max_m", "hi0", "horizon", "lo0",
+                 "mpc", "order", "shift", "theta", "tol", "u_c", "u_max_m", "u_u", "z0_first", "z0_row", "z0_u")
 
     def __init__(self, mpc: Mpc, theta: FloatArray) -> None:
         th = np.asarray(theta, dtype=np.float64)
@@ -84,7 +85,7 @@ class FrozenLaw:
         m = H.shape[0]
         # the first planned input of a decision x (solver units): z(k) = X_SCALE (S x)[0] + s0[0] u(k-1)
         self.z0_row = np.array([mpc.inputs(np.eye(m)[i])[0] for i in range(m)]) * X_SCALE_M
-        self._z0_first = bool(np.count_nonzero(self.z0_row) == 1 and self.z0_row[0] != 0.0)
+        self.z0_first = bool(np.count_nonzero(self.z0_row) == 1 and self.z0_row[0] != 0.0)
         self._z0_scale = float(self.z0_row[0])
         # u(k-1) alone: the bounds of Eqs. (33)-(34) shift with it, and the inputs at x = 0 hold s0 u(k-1)
         e_u = np.zeros(dim)
@@ -157,7 +158,7 @@ class FrozenLaw:
         ok, xi, _, _, _ = self.mpc.solve_scaled(self.H, f, lo, hi)
         if not ok or xi is None:
             return None
-        if self._z0_first:                               # S's first row is e₁ (both structures): one scalar
+        if self.z0_first:                               # S's first row is e₁ (both structures): one scalar
             return float(xi[0]) * self._z0_scale + self.z0_u * u_prev
         return float(self.z0_row @ xi) + self.z0_u * u_prev
 

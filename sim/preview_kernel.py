@@ -122,7 +122,7 @@ class Packed:
 
     ``law`` (read-only): the scalars ``tol, u_max, du_max, ref, fix_tol_y, fix_tol_u, z0_u, u_u``, whether the
     constrained steps are solved in the kernel (``qp``: a :class:`CompiledQp` given) and whether the first planned
-    input is ``x[0]`` scaled (``FrozenLaw``'s ``_z0_first``), and the arrays ``θ, cert_c, cert_u, u_c, Q, d,
+    input is ``x[0]`` scaled (``FrozenLaw.z0_first``), and the arrays ``θ, cert_c, cert_u, u_c, Q, d,
     lo0, hi0, shift, z0_row`` of a ``control.mpc_law.FrozenLaw``; ``dims`` =
     ``[n, p, m, rows]``; ``st``: the loop's state ``py, pu, ay, au`` (n each), ``s`` (2n), ``cy`` (p), work
     space (2n) and the QP's data ``qp_f`` (m), ``qp_lo``, ``qp_hi`` (rows each), of which ``s``, ``qp_f``,
@@ -134,9 +134,8 @@ class Packed:
                  compiled_qp: bool = False) -> None:
         L = law
         n, p, m, rows = L.order, L.horizon, L.H.shape[0], L.lo0.size
-        z0_first = bool(np.count_nonzero(L.z0_row) == 1 and L.z0_row[0] != 0.0)
         head = [L.tol, L.u_max_m, L.du_max_m, ref, fix_tol_y, fix_tol_u, L.z0_u, L.u_u, float(compiled_qp),
-                float(z0_first)]
+                float(L.z0_first)]
         self.law = np.concatenate([np.array(head, dtype=np.float64)] + [
             np.ascontiguousarray(a, dtype=np.float64).ravel()
             for a in (L.theta, L.cert_c, L.cert_u, L.u_c, L.Q, L.d, L.lo0, L.hi0, L.shift, L.z0_row)])
