@@ -62,9 +62,9 @@ VECTORS: dict[str, str] = {
     "estimate/b": "estimate.b",
 }
 _STATUS = list(SCALARS).index("mpc/status_code")
-# Every signal of a record in one C call (a tuple: the scalars, then the vectors): the live recorder sends a
-# fleet's rows, 1000 a second, and one getter call per signal and row cost as much as the rest of the send.
-_VALUES = operator.attrgetter(*SCALARS.values(), *VECTORS.values())
+# A record's times and every signal in one C call (a tuple: t_s, wall_time, the scalars, then the vectors): the
+# live recorder sends a fleet's rows, 1000 a second, and one getter call per signal and row cost as much as the
+# rest of the send.
 _ROW = operator.attrgetter("t_s", "wall_time", *SCALARS.values(), *VECTORS.values())
 
 
@@ -76,7 +76,7 @@ def value_row(t: Telemetry) -> tuple[Any, ...]:
 
 def signal_values(t: Telemetry) -> list[Any]:
     """The values of every signal of :data:`SCALARS` then :data:`VECTORS` in a record (``None``: no value)."""
-    values = list(_VALUES(t))
+    values = list(_ROW(t)[2:])
     values[_STATUS] = MPC_STATUS_CODE[values[_STATUS]]
     return values
 
