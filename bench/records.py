@@ -99,13 +99,18 @@ def _children(pid: int) -> list[int]:
     return out
 
 
+def _stat_cpu_s(stat: Path) -> float:
+    """utime + stime of a ``/proc`` ``stat`` file, s."""
+    fields = stat.read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / TICKS
+
+
 def proc_cpu_s(pid: int) -> float:
     """utime + stime of ``pid`` alone, s (0 if it is gone)."""
     try:
-        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return _stat_cpu_s(Path(f"/proc/{pid}/stat"))
     except OSError:
         return 0.0
-    return (int(fields[11]) + int(fields[12])) / TICKS
 
 
 def _task_cpu_s(task: Path) -> float:
@@ -114,8 +119,7 @@ def _task_cpu_s(task: Path) -> float:
     try:
         return int((task / "schedstat").read_text().split()[0]) / 1e9
     except (OSError, ValueError, IndexError):
-        fields = (task / "stat").read_text().rsplit(")", 1)[1].split()
-        return (int(fields[11]) + int(fields[12])) / TICKS
+        return _stat_cpu_s(task / "stat")
 
 
 def thread_cpu_s(pid: int) -> dict[str, float]:
