@@ -43,6 +43,8 @@ ROOT = Path(__file__).resolve().parents[1]
 GLIDER_BIN = shutil.which("glider") or str(Path(sys.executable).with_name("glider"))
 if sys.path and Path(sys.path[0]).resolve() == ROOT / "bench":
     sys.path[0] = str(ROOT)  # run as a script: bench/sim.py must not shadow the sim package
+from bench.proc_cpu import thread_cpu_s  # noqa: E402 (the path first)
+
 TOKEN = "flood-bench-token-0123456789"
 REAL = ("sg-001", "sg-002")
 
@@ -71,24 +73,8 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
-TICKS = os.sysconf("SC_CLK_TCK")
 
 
-def thread_cpu_s(pid: int) -> dict[str, float]:
-    """CPU s of each thread of ``pid``, summed by OS thread name without its digits (``fleet-ingest``,
-    ``recorder``, Zenoh's ``rx``, ..., and ``glider``: threads without a name of their own, the event loop's
-    among them)."""
-    import re
-
-    out: dict[str, float] = {}
-    for task in Path(f"/proc/{pid}/task").glob("*"):
-        try:
-            name = re.sub(r"[-_:.#]?\d+$", "", (task / "comm").read_text().strip()) or "?"
-            fields = (task / "stat").read_text().rsplit(")", 1)[1].split()
-        except OSError:
-            continue
-        out[name] = out.get(name, 0.0) + (int(fields[11]) + int(fields[12])) / TICKS
-    return out
 
 
 def pct(xs: list[float], q: float) -> float:
@@ -165,7 +151,7 @@ def main() -> None:
             t.join()
 
             before, misses0 = http.get("/api/health").json(), misses(http)
-            threads0 = thread_cpu_s(system.pid)
+            threads0 = thread_cpu_s(system.pid, descendants=False)
             flood: list[float] = []
             stop = threading.Event()
             t = threading.Thread(target=probe, args=(http, stop, flood))
@@ -175,7 +161,7 @@ def main() -> None:
             time.sleep(1.0)  # what the flood queued drains
             stop.set()
             t.join()
-            threads1 = thread_cpu_s(system.pid)
+            threads1 = thread_cpu_s(system.pid, descendants=False)
             after, misses1 = http.get("/api/health").json(), misses(http)
             rows = {r["glider"]: r for r in http.get("/api/gliders").json()}
     finally:

@@ -39,9 +39,10 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 if sys.path and Path(sys.path[0]).resolve() == ROOT / "bench":
     sys.path[0] = str(ROOT)  # run as a script: bench/sim.py must not shadow the sim package
+from bench.proc_cpu import proc_cpu_s, thread_cpu_s, tree_cpu_s  # noqa: E402 (the path first)
+
 GLIDER_BIN = shutil.which("glider") or str(Path(sys.executable).with_name("glider"))
 RATE_HZ = 10.0
-TICKS = os.sysconf("SC_CLK_TCK")
 LINK = re.compile(r"dashboard: http://127\.0\.0\.1:(\d+)/")
 
 
@@ -86,75 +87,6 @@ def publish(endpoint: str, n: int, duration_s: float) -> int:
         time.sleep(0.5)
         print(json.dumps({"published": steps * n, "per_glider": steps}), flush=True)
     return 0
-
-
-# --- CPU of a process tree ------------------------------------------------------------------------------------
-def _children(pid: int) -> list[int]:
-    out: list[int] = []
-    for task in Path(f"/proc/{pid}/task").glob("*"):
-        try:
-            out += [int(c) for c in (task / "children").read_text().split()]
-        except OSError:
-            pass
-    return out
-
-
-def _stat_cpu_s(stat: Path) -> float:
-    """utime + stime of a ``/proc`` ``stat`` file, s."""
-    fields = stat.read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / TICKS
-
-
-def proc_cpu_s(pid: int) -> float:
-    """utime + stime of ``pid`` alone, s (0 if it is gone)."""
-    try:
-        return _stat_cpu_s(Path(f"/proc/{pid}/stat"))
-    except OSError:
-        return 0.0
-
-
-def _task_cpu_s(task: Path) -> float:
-    """A thread's CPU s: ``schedstat``'s run time in ns (``stat``'s clock ticks round each of Rerun's ~600
-    threads, each under a tick, down to nothing: 0.04 cores went unseen), else ``stat``."""
-    try:
-        return int((task / "schedstat").read_text().split()[0]) / 1e9
-    except (OSError, ValueError, IndexError):
-        return _stat_cpu_s(task / "stat")
-
-
-def thread_cpu_s(pid: int) -> dict[str, float]:
-    """CPU s of each thread of ``pid`` and its live descendants, summed by thread name without its digits
-    (``tokio-runtime-w``, ``recorder``, ``rerun-worker``, ...): where a process tree's CPU goes."""
-    out: dict[str, float] = {}
-    todo = [pid]
-    while todo:
-        p = todo.pop()
-        for task in Path(f"/proc/{p}/task").glob("*"):
-            try:
-                name = re.sub(r"[-_:.#]?\d+$", "", (task / "comm").read_text().strip()) or "?"
-                cpu = _task_cpu_s(task)
-            except OSError:
-                continue
-            if p != pid:
-                name = f"child:{name}"
-            out[name] = out.get(name, 0.0) + cpu
-        todo += _children(p)
-    return out
-
-
-def tree_cpu_s(pid: int) -> float:
-    """utime + stime of ``pid`` and its live descendants, s."""
-    total = 0.0
-    todo = [pid]
-    while todo:
-        p = todo.pop()
-        try:
-            fields = Path(f"/proc/{p}/stat").read_text().rsplit(")", 1)[1].split()
-        except OSError:
-            continue
-        total += (int(fields[11]) + int(fields[12])) / TICKS
-        todo += _children(p)
-    return total
 
 
 # --- one run --------------------------------------------------------------------------------------------------
