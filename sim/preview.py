@@ -350,7 +350,7 @@ def preview_many(config: AutopilotConfig, start: PreviewStart, candidates: Seque
         return [_preview(config, start, c, span_s, primer, **kwargs) for _, c in jobs]  # type: ignore[arg-type]
 
     concurrent = (executor is not None and len(firsts) > 1 and kwargs.get("plant", "arx") == "arx"
-                  and kwargs.get("fast", True) and config.backend == "daqp" and COMPILED_QP)
+                  and kwargs.get("fast", True) and _kernel_solves_qp(config.backend))
     if concurrent:
         assert executor is not None
         primer.past()                               # primed once, before both threads read it
@@ -407,6 +407,11 @@ def _plant_past(start: PreviewStart, yaw_hist: list[float]) -> tuple[list[float]
     return yp, up
 
 
+def _kernel_solves_qp(backend: str) -> bool:
+    """Whether the kernel solves the constrained steps itself: DAQP, of the version its structs are written for."""
+    return COMPILED_QP and backend == "daqp"
+
+
 def _frozen_law(mpc: Mpc, start: PreviewStart) -> FrozenLaw | None:
     """The frozen law of ``mpc`` on θ̂; None if there is none (module docstring, *Fast path*)."""
     try:
@@ -424,7 +429,7 @@ def _run_arx_fast(mpc: Mpc, start: PreviewStart, ref: float, yaw_hist: list[floa
         return None
     yp, up = _plant_past(start, yaw_hist)
     pk = Packed(law, wrap_pi(ref), FIX_TOL_RAD, FIX_TOL_M, np.array(y_past), np.array(u_past), np.array(yp),
-                np.array(up), compiled_qp=COMPILED_QP and mpc.settings.backend == "daqp")
+                np.array(up), compiled_qp=_kernel_solves_qp(mpc.settings.backend))
     n = start.order
     yaw, u = np.empty(steps), np.empty(steps)
     calm = np.zeros(1, dtype=np.int64)
