@@ -10,9 +10,11 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from support import wait_for
 
-from server.ingest import MAX_NEW_KEYS, BusIngest, Parsed, Refused
+from server.ingest import MAX_NEW_KEYS, BusIngest, Parsed, Refused, parse
 from server.schema import telemetry_key
 
 pytestmark = pytest.mark.timeout(60)
@@ -130,3 +132,39 @@ def test_a_flood_of_other_keys_never_costs_a_vehicle_its_records() -> None:
     assert len(box) >= 1000
     box.offer("glider/sg-2/telemetry", "new")  # a key first seen after a drain, with the total reached
     assert ("glider/sg-2/telemetry", "new") in box.drain()
+
+
+REQUIRED = ("seq", "yaw_rad", "wall_time")
+
+
+@settings(derandomize=True, max_examples=300, deadline=None)
+@given(key_glider=st.sampled_from(["sg-001", "b7"]), body_glider=st.sampled_from(["sg-001", "b7"]),
+       seq=st.integers(0, 2**31), damage=st.sampled_from(["none", "drop", "list", "bytes", "cut"]),
+       junk=st.binary(max_size=64), leaf=st.sampled_from(["telemetry", "event", "x"]))
+def test_parse_never_raises_and_refuses_all_but_a_whole_record_of_its_key(
+        key_glider: str, body_glider: str, seq: int, damage: str, junk: bytes, leaf: str) -> None:
+    """The ingest's parser on fixture records, whole or damaged (a required field dropped or a list in its
+    place, random bytes, a payload cut short), on telemetry, event and foreign keys: it returns, never raises,
+    and accepts exactly a whole record whose glider is its key's, on a telemetry key (the verdicts from the
+    damage done, not from the schema)."""
+    doc: dict[str, Any] = {**FIXTURE, "glider": body_glider, "seq": seq}
+    if damage == "drop":
+        del doc[REQUIRED[seq % len(REQUIRED)]]
+    elif damage == "list":
+        doc[REQUIRED[seq % len(REQUIRED)]] = [1, 2]
+    raw = json.dumps(doc).encode()
+    if damage == "bytes":
+        raw = junk
+    elif damage == "cut":
+        raw = raw[: len(raw) // 2]
+    key = f"glider/{key_glider}/{leaf}"
+    out = parse(key, raw)
+    whole = damage == "none" and leaf == "telemetry"
+    if whole and body_glider == key_glider:
+        assert isinstance(out, Parsed) and out.kind == "telemetry" and out.glider == key_glider
+        assert out.message.seq == seq and out.raw == raw.decode()
+    elif whole:
+        assert isinstance(out, Refused) and out.why == "mismatch" and out.key == key
+    else:   # damaged, or a telemetry record on an event key or a key that is not ours
+        assert isinstance(out, Refused) and out.why == "malformed" and out.key == key
+        assert isinstance(out.detail, str)
