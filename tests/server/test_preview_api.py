@@ -210,22 +210,40 @@ def test_a_diverging_estimate_answers_nulls_and_a_warning_not_a_500(system: dict
 
 
 def test_one_preview_at_a_time_per_client(system: dict[str, Any]) -> None:
+    """While a client's preview runs, its next one is refused (429) and another client's is not. A 100-setting
+    sweep takes a fraction of a second here, so it may end before the small requests arrive: a round counts only
+    if the big preview was still running after both had been answered (else it is tried again)."""
     http, app = system["http"], system["app"]
-    big: dict[str, Any] = {"candidates": [{"w1": 1.0, "w2": 0.05 * (i + 1)} for i in range(6)],
-                           "heading_deg": 30.0, "span_s": 60.0}
-    results: dict[str, int] = {}
-    worker = threading.Thread(target=lambda: results.update(big=_preview(http, **big).status_code))
-    worker.start()
-    # the service's own record of running previews (read from this thread: a test's look, not an API)
-    running = wait_for(lambda: worker.is_alive() and set(getattr(app.state, "previews_running", ())), 30.0,
-                       "the big preview to start")
+    big: dict[str, Any] = {"candidates": [{"w1": 1.0, "w2": 0.01 * (i + 1)} for i in range(100)],
+                           "heading_deg": 30.0, "span_s": 120.0}
     small = {"candidates": [{"w1": 1.0, "w2": 0.1}], "span_s": 1.0}
-    refused = _preview(http, **small)
-    other = _preview(http, headers={**AUTH, "X-Client": "another panel"}, **small)
-    worker.join(60)
-    assert len(running) == 1 and results["big"] == 200
-    assert refused.status_code == 429 and "still running" in refused.json()["detail"]
-    assert other.status_code == 200   # another client is not refused
+
+    def running() -> set[str]:   # the service's own record of running previews (a test's look, not an API)
+        return set(getattr(app.state, "previews_running", ()))
+
+    def one_round() -> tuple[set[str], httpx.Response, httpx.Response, bool]:
+        results: dict[str, int] = {}
+        worker = threading.Thread(target=lambda: results.update(big=_preview(http, **big).status_code))
+        worker.start()
+        wait_for(lambda: running() or not worker.is_alive(), 30.0, "the big preview to start")
+        seen = running()
+        refused = _preview(http, **small)
+        other = _preview(http, headers={**AUTH, "X-Client": "another panel"}, **small)
+        during = bool(seen) and worker.is_alive() and running() == seen   # both answered while it ran
+        worker.join(60)
+        assert results["big"] == 200
+        return seen, refused, other, during
+
+    checked = 0
+    for _ in range(20):
+        seen, refused, other, during = one_round()
+        if during:
+            assert len(seen) == 1
+            assert refused.status_code == 429 and "still running" in refused.json()["detail"]
+            assert other.status_code == 200   # another client is not refused
+            checked += 1
+            break
+    assert checked == 1, "the big preview never outlasted the two small requests"
     assert _preview(http, **small).status_code == 200   # and the first may preview again once it is done
 
 
