@@ -52,6 +52,9 @@ APP_ID = "glider_steering"
 RerunMode = Literal["off", "serve", "spawn", "connect"]
 MODES: tuple[RerunMode, ...] = ("off", "serve", "spawn", "connect")
 DIVE_FLUSH_TICK_S = 1.0  # a dive stream's batcher tick (_dive_batcher)
+# One dive's send per slot at most (RerunWorker): 10 sends a second however large the fleet, each ~1.2 ms of CPU
+# whatever its rows (bench/records.py: 0.05 s slots cost 100 gliders ~0.03 cores more than 0.1 s slots).
+SEND_SLOT_S = 0.1
 
 
 @dataclass(frozen=True)
@@ -276,9 +279,10 @@ class RerunWorker:
     live
         Where the streams go besides their ``.rrd`` (:class:`RerunLive`, started).
     period_s
-        How often waiting rows are sent, s, with few dives open; with many, every ``0.05 s x open dives`` (5 s
-        for 100): Rerun's cost is per call (one record batch per dive, ~1-2 ms of CPU for 50 rows), so the calls
-        per second stay bounded (~20) as the fleet grows, and a big fleet's live view lags more.
+        How often waiting rows are sent, s, with few dives open; with many, every :data:`SEND_SLOT_S` x open
+        dives (10 s for 100): Rerun's cost is per call (one record batch per dive: measured 1.15 ms of CPU fixed
+        plus 2.7 µs a row, the ``.rrd`` writer's share included), so the calls per second stay bounded (10) as
+        the fleet grows, and a big fleet's live view lags more.
     """
 
     def __init__(self, live: RerunLive, period_s: float = 1.0, capacity: int = 100_000) -> None:
@@ -357,7 +361,7 @@ class RerunWorker:
                 for dive in list(self._rows):
                     if dive in self._streams:  # rows of a dive whose "open" is still queued wait for it
                         self._send(dive)
-                next_send = time.monotonic() + max(self.period_s, 0.05 * len(self._streams))
+                next_send = time.monotonic() + max(self.period_s, SEND_SLOT_S * len(self._streams))
 
     def _do(self, kind: str, dive: str, *args: Any) -> None:
         try:

@@ -33,6 +33,7 @@ from pathlib import Path
 from typing import Any, TextIO
 
 from pydantic import BaseModel
+from pydantic_core import to_json
 
 from server.schema import VEHICLE_ALARMS, Estimate, Telemetry
 
@@ -264,7 +265,11 @@ class TelemetryCsvWriter:
     def write_many(self, records: Sequence[Telemetry], flush: bool = True) -> None:
         """Append many records (one flush at the end, or none with ``flush=False``: the caller's schedule)."""
         rows = list(map(self._row, records))
-        self._csv.writerows(rows)
+        lines = list(map(_json_line, rows))
+        if None in lines:  # a cell that needs the csv module's quoting: every row through it, in order
+            self._csv.writerows(rows)
+        else:
+            self._file.write("".join(lines))  # type: ignore[arg-type]
         if flush:
             self._file.flush()
         self.rows += len(rows)
@@ -305,6 +310,24 @@ class TelemetryCsvWriter:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _json_line(cells: list[object]) -> str | None:
+    """A row's CSV line from its cells' JSON array (``pydantic_core.to_json``: compiled, and its shortest
+    round-trip floats cost a fifth of Python's ``repr``; the recorder writes a fleet's 1000 rows a second), or
+    ``None`` where the csv module must write it: a string with a comma or with anything JSON escapes (a quote, a
+    backslash, a control character), which CSV quotes instead, or a non-finite float.
+
+    The same cells as ``csv.writer`` writes: strings unquoted, ``None`` empty, ``true``/``false``, ints as they
+    are; floats in JSON's spelling of the shortest round-trip digits (``0.00001`` where ``repr`` gives ``1e-05``:
+    the same float read back, bit for bit, ``tests/records/test_telemetry_csv.py``)."""
+    if len(cells) < 2:
+        return None  # a lone empty cell: csv writes "" (an empty line reads as no row)
+    text = to_json(cells)
+    if text.count(b",") != len(cells) - 1 or b"\\" in text or b"NaN" in text or b"Infinity" in text:
+        return None  # (a non-finite float: csv spells it nan/inf, JSON NaN/Infinity)
+    # [1:-1] drops the brackets; a null token is the only one that starts ",n" (a string starts with a quote)
+    return (b"," + text[1:-1]).replace(b",null", b",")[1:].replace(b'"', b"").decode() + "\n"
 
 
 def _unflatten(row: Mapping[str, str], widths: Mapping[str, int], line: int,

@@ -14,7 +14,7 @@ from support import wait_for
 
 from server.bus import put_json
 from server.records.catalog import Catalog
-from server.records.dive_files import read_meta
+from server.records.dive_files import json_lines, read_meta, write_json_atomic
 from server.records.recorder import Recorder, RecorderBusy, RecorderOptions
 from server.records.rerun_live import RerunLive, RerunOptions
 from server.records.telemetry_csv import read_telemetry_csv
@@ -217,3 +217,17 @@ def test_parsed_batches_past_the_inbox_are_dropped_oldest_first_and_counted(buse
     assert recorder.stats()["dropped"] == 2
     recorder.stop()
     assert csv_seqs(tmp_path / "dives" / "pd-d1") == [2, 3, 4]
+
+
+def test_meta_json_has_one_key_a_line_and_reads_back_equal(tmp_path: Path) -> None:
+    """``write_json_atomic``'s text (``json_lines``): valid JSON equal to the document, each top-level key on a
+    line of its own (readable, diffable), a non-finite number refused as ``json.dumps(allow_nan=False)`` does."""
+    doc = {"dive": "d-1", "config": {"w1": 1.0, "alarms": {"saturated_s": 30.0}}, "gaps": [{"after_seq": 3}],
+           "end_wall": None, "note": 'a "quoted"\nline', "rows": 12}
+    write_json_atomic(tmp_path / "meta.json", doc)
+    text = (tmp_path / "meta.json").read_text()
+    assert json.loads(text) == doc
+    assert [line.split(":")[0].strip() for line in text.splitlines()[1:-1]] == [f'"{k}"' for k in doc]
+    assert json_lines({}) == "{}\n" and json.loads(json_lines({})) == {}
+    with pytest.raises(ValueError, match="not JSON compliant"):
+        json_lines({"x": math.inf})

@@ -1,14 +1,20 @@
 """server.records.telemetry_csv: columns derived from the schema, flushed rows, exact round trip, clear errors."""
 from __future__ import annotations
 
+import csv
 import io
+import math
+import struct
 from pathlib import Path
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from server.records.telemetry_csv import (
     MAX_ORDER,
     TelemetryCsvWriter,
+    _json_line,
     read_telemetry_csv,
     rows_to_text,
     telemetry_columns,
@@ -118,3 +124,52 @@ def test_malformed_rows_name_their_line() -> None:
         list(read_telemetry_csv(io.StringIO("\n".join([header, ",".join(cells)]) + "\n")))
     with pytest.raises(ValueError, match="header lacks"):
         list(read_telemetry_csv(io.StringIO("glider,seq\nx,1\n")))
+
+
+# --- the compiled row writer (_json_line) against the csv module it stands in for ------------------------------
+_cells = st.lists(st.one_of(st.none(), st.integers(-2**70, 2**70),
+                            st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=12),
+                            st.sampled_from(["sg-042", "null", "", "a,b", 'q"q', "back\\slash", "line\nbreak",
+                                             "NaN", "é"])), min_size=1, max_size=30)
+
+
+def _needs_the_csv_module(cell: object) -> bool:
+    if isinstance(cell, float):
+        return not math.isfinite(cell)
+    return isinstance(cell, str) and (bool(set(cell) & set(',"\\')) or any(ord(ch) < 32 for ch in cell)
+                                      or "NaN" in cell or "Infinity" in cell)
+
+
+def _csv_cells(line: str) -> list[str]:
+    return next(csv.reader(io.StringIO(line)))
+
+
+@settings(max_examples=400, deadline=None)
+@given(_cells)
+def test_a_row_line_reads_back_as_the_csv_modules_row(cells: list[object]) -> None:
+    """Every cell the compiled writer writes reads back (csv.reader) as the csv module's: strings, ints and
+    empty cells the same text, floats the same float bit for bit (-0.0 included); a row it cannot write the same
+    way (a string to quote, a non-finite float) is left to the csv module."""
+    buf = io.StringIO()
+    csv.writer(buf, lineterminator="\n").writerow(cells)
+    line = _json_line(cells)
+    if line is None:
+        assert len(cells) == 1 or any(map(_needs_the_csv_module, cells))
+        return
+    assert line.endswith("\n") and line.count("\n") == 1
+    ours, theirs = _csv_cells(line), _csv_cells(buf.getvalue())
+    assert len(ours) == len(theirs) == len(cells)
+    for cell, a, b in zip(cells, ours, theirs, strict=True):
+        if isinstance(cell, float):
+            assert struct.pack("<d", float(a)) == struct.pack("<d", cell), (a, b)
+        else:
+            assert a == b
+
+
+def test_rows_that_need_quoting_are_written_by_the_csv_module(tmp_path: Path) -> None:
+    """A dive id with a comma (the schema allows it; the recorder would refuse it as a folder name) is quoted and
+    reads back whole, and so do the other rows of the same call."""
+    records = [_record(0).model_copy(update={"dive": "d,1"}), _record(1)]
+    text = rows_to_text(records)
+    assert '"d,1"' in text
+    assert [r.dive for r in read_telemetry_csv(io.StringIO(text))] == ["d,1", "d-1"]
