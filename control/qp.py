@@ -48,7 +48,8 @@ def kkt_polish(H: FloatArray, f: FloatArray, A: FloatArray, lo: FloatArray, hi: 
     Returns
     -------
     ndarray or None
-        The certified optimum.
+        The certified optimum: within ``feas_tol`` of every bound, and each multiplier of its active set of the
+        right sign within ``1e-9 * max(max|f|, max|λ|)`` (round-off of a weakly active bound's zero).
     """
     if y is not None:
         # multipliers are gradients: compare them with the cost's own scale, not with each other
@@ -68,8 +69,16 @@ def active_set(H: FloatArray, f: FloatArray, A: FloatArray, lo: FloatArray, hi: 
     """The certified optimum by a primal active-set method from the feasible point ``x0`` (None if it fails).
 
     Parameters are those of ``kkt_polish``; ``x0`` must satisfy ``lo <= A x0 <= hi`` (within ``feas_tol``).
+    None also when a KKT solve is singular, or when the search has not ended within ``max_iter`` iterations (an
+    iteration is one KKT solve, then a step, blocked or not, or a check of the multipliers that drops a bound
+    or ends).
     The working set is kept linearly independent, so degenerate vertices (more active bounds than variables,
     box and rate bounds meeting) are handled; the final point is re-solved on its working set and certified.
+    Round-off, at the problem's own scale: a step p of at most ``1e-14 * max(1, max|x|)`` counts as zero (x
+    minimizes on its working set); a multiplier of the wrong sign by at most ``1e-12 * max(1, max|f|)`` counts
+    as of the right one; a row with ``|A_i p|`` at most ``1e-12 * max|p| * max|A_i|`` is parallel to the step (it
+    does not block; the step may cross its bound by that much). Of rows that block at the same step length, the
+    first in row order enters the working set.
     """
     m = H.shape[0]
     x = np.array(x0, dtype=float)

@@ -417,3 +417,172 @@ def test_an_interior_optimum_takes_the_full_step_then_one_check() -> None:
         np.testing.assert_allclose(got, want, rtol=0.0, atol=1e-9)
         tried += 1
     assert tried >= 3, tried
+
+
+# --- active_set's round-off thresholds at their edges, each path worked out by hand (Nocedal & Wright, Alg. 16.3):
+# exact binary data, so that a step, a multiplier or a row's A p lands exactly on the documented threshold; each
+# iteration is one KKT solve, so ``max_iter`` shows which path was taken ------------------------------------------
+
+@pytest.mark.parametrize("x0_1", [0.0, 2.0])
+def test_a_step_of_at_most_1e_14_max_x_counts_as_zero(x0_1: float) -> None:
+    """H = I, |x_i| <= 4, from x0 = (x0_1, 0) (max|x0| = 1 or 2). The first step is x* - x0 = (0, s): with s
+    exactly 1e-14 · max(1, max|x0|) it counts as zero, so the first iteration checks (no bound in the working set)
+    and returns x* = -f itself; one ulp more is a real step, taken in full, and the check comes second."""
+    H, A = np.eye(2), np.eye(2)
+    lo, hi = np.full(2, -4.0), np.full(2, 4.0)
+    x0 = np.array([x0_1, 0.0])
+    thr = 1e-14 * max(1.0, x0_1)
+    for s, iters in ((thr, 1), (np.nextafter(thr, 1.0), 2)):
+        f = -(x0 + np.array([0.0, s]))
+        want = np.array([x0_1, s])
+        assert active_set(H, f, A, lo, hi, x0, max_iter=iters - 1) is None
+        got = active_set(H, f, A, lo, hi, x0, max_iter=iters)
+        assert got is not None and np.array_equal(got, want)
+
+
+def _vertex_pull(eps: float, big: float, side: float) -> tuple[np.ndarray, ...]:
+    """H = [[1, -1/2], [-1/2, 1]], bounds x_i <= 0 (side +1) or x_i >= 0 (side -1), f = side · (eps, -big), from
+    the vertex x0 = 0. By hand: the free step -H⁻¹f points out of both bounds; x_1's blocks first (α = 0), then
+    the step along x_1 = 0 (p_2 = side · big) is blocked by x_2's (α = 0); at the vertex the step is 0 and the
+    multipliers are -f, so x_1's is side · (-eps): of the wrong sign by eps. The optimum is (-side · eps, 0)."""
+    H = np.array([[1.0, -0.5], [-0.5, 1.0]])
+    f = side * np.array([eps, -big])
+    lo, hi = (np.full(2, -8.0), np.zeros(2)) if side > 0 else (np.zeros(2), np.full(2, 8.0))
+    return H, f, np.eye(2), lo, hi, np.zeros(2)
+
+
+@pytest.mark.parametrize("side", [1.0, -1.0])
+def test_a_multiplier_wrong_by_at_most_1e_12_max_f_keeps_its_bound(side: float) -> None:
+    """At the threshold (eps = 1e-12 · max|f|, max|f| = 2: exact) the check at the vertex accepts it: the
+    vertex is the answer in 3 iterations (the KKT test allows 1e-9 of the scale). Beyond it (one ulp more, at
+    max|f| = 1, and 1.5e-12 at max|f| = 1) x_1's bound is dropped: a step to (-side · eps, 0) and a check,
+    5 iterations, and there the optimum itself."""
+    H, f, A, lo, hi, x0 = _vertex_pull(1e-12 * 2.0, 2.0, side)
+    assert active_set(H, f, A, lo, hi, x0, max_iter=2) is None
+    got = active_set(H, f, A, lo, hi, x0, max_iter=3)
+    assert got is not None and np.array_equal(got, [0.0, 0.0])
+    for eps in (np.nextafter(1e-12, 1.0), 1.5e-12):
+        H, f, A, lo, hi, x0 = _vertex_pull(eps, 1.0, side)
+        assert active_set(H, f, A, lo, hi, x0, max_iter=4) is None
+        got = active_set(H, f, A, lo, hi, x0, max_iter=5)
+        assert got is not None and np.array_equal(got, [-side * eps, 0.0])
+
+
+@pytest.mark.parametrize("side", [1.0, -1.0])
+def test_a_row_with_a_p_at_most_1e_12_max_p_max_a_does_not_block(side: float) -> None:
+    """H = I, from x0 = 0, on the bound of the row (2, 0) · x <= 0 (side +1) or >= 0 (side -1); f = (-side · d,
+    -2), so the free step is p = (side · d, 2) and that row's A p = side · 2d, against 1e-12 · max|p| · max|A_i|
+    = 4e-12 (exact). With 2d exactly 4e-12 the row does not block: the step is taken in full, crossing the bound
+    by 4e-12 (within feas_tol), and the check returns x* = -f in 2 iterations. One ulp more and it blocks (α = 0):
+    a step along it and a check, 3 iterations, ending on the bound."""
+    H, A = np.eye(2), np.array([[2.0, 0.0], [0.0, 1.0]])
+    lo, hi = (np.array([-8.0, -4.0]), np.array([0.0, 4.0])) if side > 0 else (np.array([0.0, -4.0]),
+                                                                             np.array([8.0, 4.0]))
+    d = 1e-12 * 2.0 * 2.0 / 2.0
+    f = np.array([-side * d, -2.0])
+    assert active_set(H, f, A, lo, hi, np.zeros(2), max_iter=1) is None
+    got = active_set(H, f, A, lo, hi, np.zeros(2), max_iter=2)
+    assert got is not None and np.array_equal(got, [side * d, 2.0])
+    f = np.array([-side * np.nextafter(d, 1.0), -2.0])
+    assert active_set(H, f, A, lo, hi, np.zeros(2), max_iter=2) is None
+    got = active_set(H, f, A, lo, hi, np.zeros(2), max_iter=3)
+    assert got is not None and np.array_equal(got, [0.0, 2.0])
+
+
+@pytest.mark.parametrize("side", [1.0, -1.0])
+def test_of_rows_blocking_at_the_same_step_the_first_enters(side: float) -> None:
+    """H = I, x0 = 0, x* = side · (2, 2); the rows x_1 + x_2 <= 2 and x_1 <= 1 (side -1: >= -2, >= -1) both
+    block the first step at α = 1/2, at side · (1, 1), which is the optimum. With the diagonal row first it
+    enters; the step on it is 0 and the check ends: 2 iterations. With the box row first, it enters instead: a
+    step along x_1 = ±1 is blocked at once by the diagonal row, then the check (the box row's multiplier is 0):
+    3 iterations."""
+    H = np.eye(2)
+    f = -side * np.array([2.0, 2.0])
+    diagonal_first = ([[1.0, 1.0], [1.0, 0.0]], [2.0, 1.0], 2)
+    box_first = ([[1.0, 0.0], [1.0, 1.0]], [1.0, 2.0], 3)
+    for rows, bounds, iters in (diagonal_first, box_first):
+        A, b = np.array(rows), side * np.array(bounds)
+        lo, hi = (np.full(2, -10.0), b) if side > 0 else (b, np.full(2, 10.0))
+        assert active_set(H, f, A, lo, hi, np.zeros(2), max_iter=iters - 1) is None
+        got = active_set(H, f, A, lo, hi, np.zeros(2), max_iter=iters)
+        assert got is not None and np.array_equal(got, side * np.array([1.0, 1.0]))
+
+
+def _arc(n_vertices: int, centre: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Edges 0 ... n of a polygon around the unit circle (tangent lines, normals 0.5° apart from -90°) moved to
+    ``centre``, H = I, x* = centre + 4 · (normal of edge n), from x0 = the tangent point of edge 0."""
+    th = np.deg2rad(-90.0 + 0.5 * np.arange(n_vertices + 1))
+    A = np.c_[np.cos(th), np.sin(th)]
+    hi = 1.0 + A @ centre
+    return np.eye(2), -(centre + 4.0 * A[-1]), A, hi - 100.0, hi, centre + A[0], centre + A[-1]
+
+
+def test_the_search_stops_after_max_iter_iterations_200_by_default() -> None:
+    """A path of exactly 201 iterations, by hand: x* is outside edge 0 at x0, which blocks at once (α = 0, 1
+    iteration); each of the 99 vertices then takes two (a step along the edge, blocked by the next at the vertex;
+    a zero step there whose check drops the edge behind); on the last edge the step to its tangent point and the
+    check (2). The arc is centred 1024 from the origin so that the vertices' steps, round-off of edges 0.5° apart
+    (about 1e-13), are below the zero-step threshold 1e-14 · max|x| (1e-11). 201 iterations find the optimum,
+    200 do not, and neither does the default."""
+    H, f, A, lo, hi, x0, want = _arc(99, np.array([1024.0, 0.0]))
+    got = active_set(H, f, A, lo, hi, x0, max_iter=201)
+    assert got is not None
+    np.testing.assert_allclose(got, want, rtol=0.0, atol=1e-12)
+    assert active_set(H, f, A, lo, hi, x0, max_iter=200) is None
+    assert active_set(H, f, A, lo, hi, x0) is None
+    H, f, A, lo, hi, x0, want = _arc(98, np.array([1024.0, 0.0]))    # 199 iterations: within the default
+    got = active_set(H, f, A, lo, hi, x0)
+    assert got is not None and active_set(H, f, A, lo, hi, x0, max_iter=198) is None
+    np.testing.assert_allclose(got, want, rtol=0.0, atol=1e-12)
+
+
+def test_a_dependent_row_that_blocks_a_round_off_step_is_put_back() -> None:
+    """u(k-1) = 0.6 with a move bound of 0.4: the box row u_1 <= 1 and the first move row u_1 - u(k-1) <= 0.4
+    are the same bound. Pulled hard, the search reaches the vertex of the box row and a second row with the
+    working set full (two rows, two variables), where the step is 0 but for round-off: for these problems above
+    1e-14, so it is taken, and the coincident move row, dependent on the working set, "blocks" it (found when
+    this was written: H = [[3, -1], [-1, 3]], f = -100 · (3, -1) gives a step of 1.7e-14). The row must be put
+    back: a dependent working set makes the KKT system singular. Each is the oracle's optimum."""
+    m = 2
+    A = np.vstack([np.eye(m), np.eye(m) - np.eye(m, k=-1)])
+    lo = np.r_[np.full(m, -1.0), 0.6 - 0.4, np.full(m - 1, -0.4)]
+    hi = np.r_[np.full(m, 1.0), 0.6 + 0.4, np.full(m - 1, 0.4)]
+    H = np.array([[3.0, -1.0], [-1.0, 3.0]])
+    for scale, pull in ((100.0, (3.0, -1.0)), (1e3, (1.0, 0.5)), (1e3, (7.0, -1.0)), (1e4, (3.0, 1.0)),
+                        (1e4, (0.5, 0.5)), (3e3, (0.5, 3.0))):
+        f = -scale * np.array(pull)
+        want = brute_force(H, f, A, lo, hi)
+        got = active_set(H, f, A, lo, hi, np.full(m, 0.6))
+        assert got is not None
+        np.testing.assert_allclose(got, want, rtol=0.0, atol=1e-9)
+
+
+# --- kkt_polish at its edges ------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("side", [1.0, -1.0])
+def test_a_multiplier_wrong_by_exactly_1e_9_of_the_scale_is_accepted(side: float) -> None:
+    """H = I, the bound x_1 <= 0 (side -1: >= 0) guessed active by the multipliers, f = (side · e, -1): the
+    multiplier is -side · e and the scale max(max|f|, max|λ|) is 1. With e = 1e-9 exactly the point (0, 1) on
+    the bound is accepted (1e-9 from the optimum (-side · e, 1)); one ulp more it is refused, and the primal
+    guess from (0, 1) guesses the same bound: None."""
+    H, A = np.eye(2), np.eye(2)
+    lo, hi = (np.full(2, -4.0), np.array([0.0, 4.0])) if side > 0 else (np.array([0.0, -4.0]), np.full(2, 4.0))
+    y = np.array([side, 0.0])
+    got = kkt_polish(H, np.array([side * 1e-9, -1.0]), A, lo, hi, np.array([0.0, 1.0]), y)
+    assert got is not None and np.array_equal(got, [0.0, 1.0])
+    f = np.array([side * np.nextafter(1e-9, 1.0), -1.0])
+    assert kkt_polish(H, f, A, lo, hi, np.array([0.0, 1.0]), y) is None
+
+
+def test_nearly_parallel_active_rows_that_lapack_solves_give_their_vertex() -> None:
+    """x_1 <= 0 and x_1 + 2^-31 x_2 <= 0: dependent within 1e-9 for the retry's test, yet the KKT system with
+    both (H = I/2) is solved exactly. The optimum is their vertex 0 (multipliers 4 and 4 for f = -(8, 2^-29)), and
+    a first solve that certifies is the answer: not the retry without the second row, whose point (0, 2^-28) is
+    3.7e-9 away."""
+    d = 2.0**-31
+    H, A = 0.5 * np.eye(2), np.array([[1.0, 0.0], [1.0, d]])
+    f = -np.array([8.0, 4.0 * d])
+    lo, hi = np.full(2, -8.0), np.zeros(2)
+    for guess in (np.array([4.0, 4.0]), None):
+        got = kkt_polish(H, f, A, lo, hi, np.zeros(2), guess)
+        assert got is not None and np.array_equal(got, [0.0, 0.0])
