@@ -129,8 +129,8 @@ def active_set(H: FloatArray, f: FloatArray, A: FloatArray, lo: FloatArray, hi: 
 def _solve_active(H: FloatArray, f: FloatArray, A: FloatArray, lo: FloatArray, hi: FloatArray,
                   up: npt.NDArray[np.bool_], down: npt.NDArray[np.bool_], feas_tol: float) -> FloatArray | None:
     x = _kkt_point(H, f, A, lo, hi, up, down, feas_tol)
-    if x is None and int(np.count_nonzero(up | down)) > 1:
-        keep = _independent(A, up | down)      # dependent active rows (e.g. box and rate bounds meeting)
+    if x is None and bool(np.any(up | down)):
+        keep = _independent(A, up | down)      # dependent active rows (box and rate bounds meeting, a zero row)
         x = _kkt_point(H, f, A, lo, hi, up & keep, down & keep, feas_tol)
     return x
 

@@ -586,3 +586,17 @@ def test_nearly_parallel_active_rows_that_lapack_solves_give_their_vertex() -> N
     for guess in (np.array([4.0, 4.0]), None):
         got = kkt_polish(H, f, A, lo, hi, np.zeros(2), guess)
         assert got is not None and np.array_equal(got, [0.0, 0.0])
+
+
+def test_a_lone_zero_row_guessed_active_is_dropped() -> None:
+    """A row of zeros with 0 <= 0 <= 0 is always "touched" by the primal guess (its span is 0). Guessed active
+    alone, its KKT system is singular; dropped as dependent, as beside another active row
+    (``test_a_zero_row_with_a_tight_bound_beside_an_active_bound``), it leaves the free optimum."""
+    H, f = np.eye(2), np.array([-0.5, 0.25])
+    A = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
+    lo, hi = np.array([0.0, -1.0, -1.0]), np.array([0.0, 1.0, 1.0])
+    want = brute_force(H, f, A, lo, hi)
+    np.testing.assert_allclose(want, [0.5, -0.25], atol=1e-12)
+    x = kkt_polish(H, f, A, lo, hi, want)
+    assert x is not None
+    np.testing.assert_array_equal(x, [0.5, -0.25])
