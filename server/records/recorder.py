@@ -13,9 +13,9 @@ everything else, on this **flush schedule**:
   their dive's files and hands them to the operating system (``flush``): a record put on the bus is on disk
   (in the page cache: it survives a kill of this process) at most ~0.1 s plus one cycle's work after it
   arrives, well inside the promised 0.2 s (the put -> flushed delay is measured, :meth:`Recorder.stats`);
-* every ``meta_period_s`` (5 s, the dives' turns spread) it rewrites the ``meta.json`` of each dive that
+* every ``meta_period_s`` (10 s, the dives' turns spread) it rewrites the ``meta.json`` of each dive that
   changed (atomically) and its catalog row (what the CSV says is recounted from it after a crash; only parse
-  errors of the last 5 s can be missing then);
+  errors of the last 10 s can be missing then);
 * Rerun has a thread of its own (:class:`server.records.rerun_live.RerunWorker`), so that opening a stream or
   sending to it never delays a CSV row: it sends each dive's new rows column-wise every ``rerun_period_s``
   (1 s, up to 0.1 s x open dives for a big fleet: one record batch per dive; Rerun's cost is per call, not
@@ -120,7 +120,7 @@ class RecorderOptions:
     """
 
     flush_period_s: float = 0.1
-    meta_period_s: float = 5.0
+    meta_period_s: float = 10.0  # an atomic rewrite costs ~0.3 ms: a fleet of 100 dives makes 10 a second
     rerun_period_s: float = 1.0
     end_grace_s: float = 3.0
     idle_close_s: float = 300.0
@@ -312,9 +312,14 @@ class Recorder:
     def _cycle(self, now: float, meta: bool = False, final: bool = False) -> None:
         rows: dict[str, list[Telemetry]] = collections.defaultdict(list)
         events: list[Parsed | Refused] = []
+        received, open_dives = 0, self._open
         for batch in self._take_batches():
             for item in batch:
-                if (item.kind if isinstance(item, Parsed) else item.key.rsplit("/", 1)[-1]) == "telemetry":
+                if isinstance(item, Parsed) and item.kind == "telemetry" and item.message.dive in open_dives:
+                    rows[item.message.dive].append(item.message)  # the common case (a fleet's 1000 a second)
+                    received += 1
+                elif (item.kind if isinstance(item, Parsed) else item.key.rsplit("/", 1)[-1]) == "telemetry":
+                    received += 1
                     try:
                         self._on_telemetry(item, rows)
                     except OSError as exc:  # a dive folder that cannot be made: counted, the others go on
@@ -322,6 +327,9 @@ class Recorder:
                         self.counts["write_errors"] += 1
                 elif isinstance(item, Refused) or item.kind == "event":
                     events.append(item)
+        self.counts["received"] += received
+        for dive in rows:
+            open_dives[dive].last_seen = now
         self._write_pending(rows)
         for item in events:  # after the rows: a dive's end event comes after its last row
             try:
@@ -366,13 +374,13 @@ class Recorder:
             if d is None:
                 continue
             d.files.write_rows(recs)
-            if self._rerun is not None:
-                self._rerun.rows(dive, recs)
             self._flushed_times.extend(r.wall_time for r in recs)  # counted "written" once flushed
+        if self._rerun is not None and rows:
+            self._rerun.rows({dive: recs for dive, recs in rows.items() if dive in self._open})
         rows.clear()
 
     def _on_telemetry(self, item: Parsed | Refused, rows: dict[str, list[Telemetry]]) -> None:
-        self.counts["received"] += 1
+        """A record the common case of ``_cycle`` does not take: refused, outside a dive, or of a dive to open."""
         if isinstance(item, Refused):
             self._refused(item)
             return

@@ -35,7 +35,7 @@ import socket
 import subprocess
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -312,13 +312,15 @@ class RerunWorker:
         """Start the stream of ``dive`` (a resumed one first gets the rows of ``replay_csv`` back)."""
         self._put("open", dive, glider, rrd_path, replay_csv)
 
-    def rows(self, dive: str, records: Sequence[Any]) -> None:
-        """Hand rows over (under a lock, without waking the thread: it takes them at its next send). What waits
-        is each record's :func:`~server.records.rerun_sink.value_row`, not the record: a tuple instead of a
-        record's objects for the garbage collector to walk, for the seconds until the send."""
-        values = [value_row(r) for r in records]
+    def rows(self, records: Mapping[str, Sequence[Any]]) -> None:
+        """Hand rows over, ``{dive: records}`` (the recorder's cycle: one lock for all; the thread is not woken,
+        it takes them at its next send). What waits is each record's
+        :func:`~server.records.rerun_sink.value_row`, not the record: a tuple instead of a record's objects for the
+        garbage collector to walk, for the seconds until the send."""
+        values = {dive: list(map(value_row, recs)) for dive, recs in records.items()}
         with self._lock:
-            self._incoming.setdefault(dive, []).extend(values)
+            for dive, rows in values.items():
+                self._incoming.setdefault(dive, []).extend(rows)
 
     def event(self, dive: str, event: Any) -> None:
         self._put("event", dive, event)

@@ -42,7 +42,7 @@ def test_closed_dives_free_their_stream_threads_and_keep_every_row(tmp_path: Pat
             worker.open(dive, "sg-1", tmp_path / f"{dive}.rrd")
         wait_for(lambda: _threads("ChunkBatcher") >= batchers_before + 2 * len(dives), what="the dives' batchers")
         for dive in dives:
-            worker.rows(dive, [_record(seq) for seq in range(5)])
+            worker.rows({dive: [_record(seq) for seq in range(5)]})
             worker.close(dive)
         wait_for(lambda: _threads("ChunkBatcher") <= batchers_before + len(dives),
                  what="the closed dives' batchers to end")
