@@ -95,7 +95,10 @@ class CostMeter:
 
     @property
     def energy_window_j(self) -> float:
-        """Eq. (44) over the trailing window (or since the setting began, if that is later), J."""
+        """Eq. (44) over the trailing window (or since the setting began, if that is later), J.
+
+        A running sum, re-summed exactly (``math.fsum``) at every ``window``-th term of the setting: the
+        round-off a large term leaves when it drops out of the window lasts fewer than ``window`` steps."""
         return max(0.0, self._win_sum)
 
     @property

@@ -99,3 +99,27 @@ def test_a_window_shorter_than_a_step_holds_the_last_term_and_the_default_is_60_
     assert short.energy_window_j == pytest.approx(inner_mass_work_j(u[-3:], dt_s=0.1), rel=1e-12)
     assert default.energy_window_j == pytest.approx(inner_mass_work_j(u[-62:], dt_s=1.0), rel=1e-12)
 
+
+
+def test_a_large_term_leaves_no_error_behind_after_the_next_re_sum() -> None:
+    """``energy_window_j`` is a running sum (the term that leaves subtracted, the new one added); a term ~1e19
+    times the others swallows them while it is in the window (double precision keeps 16 digits), and its
+    subtraction cannot bring them back. The figure is re-summed exactly (``math.fsum``) at every ``window``-th
+    term of the setting, so the error lasts fewer than ``window`` steps: here the large term (a step of 5 mm,
+    the window's 5th term) leaves it exactly at the 10th, where the re-sum makes the figure Eq. (44) of the
+    window's commands, and it stays so (wiggles of 1e-12 m). Without the re-sum the error stays for good."""
+    win = 5                                                            # 0.5 s of 0.1 s steps
+    u = [5e-3] * win + [0.0] + [1e-12 * (k % 2) for k in range(1, 40)]  # terms: 4 zeros, 5 mm², then tiny
+    for restarted in (False, True):
+        m = CostMeter(0.1, 5e-3, 1e-4, window_s=0.5)
+        first = 0
+        if restarted:          # the count starts again at a restart, whose first term ends at its first command
+            for v in [-5e-3, 0.0, *u[:2]]:
+                m.step(0.0, v)
+            m.restart(1.0)
+            first = 2
+        for i, v in enumerate(u[first:], first):
+            m.step(0.0, v)
+            if i >= 1 + 2 * win:                                       # the 10th term on (term j ends at u[j+1])
+                window = inner_mass_work_j(u[i - win - 1:i + 1])       # the last win terms: win + 2 commands
+                assert window > 0.0 and m.energy_window_j == pytest.approx(window, rel=1e-12, abs=0.0), i
