@@ -12,6 +12,7 @@ import math
 
 import pytest
 
+from control.angles import wrap_pi
 from control.arx import TABLE4_THETA, ArxPlant, paper_fs_zoh
 from control.autopilot import Autopilot, AutopilotConfig, paper_sec52_config
 
@@ -281,6 +282,17 @@ def test_a_solved_step_reports_its_prediction_wrapped_and_manual_steps_report_of
         ap.set_mode(mode)  # type: ignore[arg-type]
         m = ap.step(plant.yaw_rad + 3.0).mpc
         assert (m.status, m.horizon_u_m, m.horizon_yaw_rad, m.notice) == ("off", (), (), None)
+
+
+def test_a_prediction_of_exactly_minus_pi_is_reported_as_pi() -> None:
+    """The reported predictions are wrapped as ``wrap_pi`` wraps, into (-π, π]: a predicted heading of -π (the
+    float nearest it) is reported as π. With b = 0 (θ = [-a₁, b₁] = [1, 0], not adapting) the input moves
+    nothing, G = 0, and Eq. (29) predicts y(k+i) = y(k) exactly: the first sample, -π, is predicted."""
+    ap = Autopilot(AutopilotConfig.paper(order=1, theta0=(1.0, 0.0), adapting=False))
+    m = ap.step(-math.pi).mpc
+    assert ap.theta == (1.0, 0.0) and m.status == "solved" and m.notice is None
+    assert m.horizon_yaw_rad == (math.pi,) * ap.config.horizon == tuple(
+        wrap_pi(-math.pi) for _ in range(ap.config.horizon))
 
 
 def test_the_sec52_start_is_the_paper_with_table_4() -> None:
