@@ -126,9 +126,10 @@ class OsqpBackend:
         self._A_cert, self._c_cert = shape.A_cert, shape.c_cert      # c_cert: refilled by the owner each step
 
     def _run(self) -> tuple[int, int, float, FloatArray]:
+        """One OSQP run: its status, iterations, run time (OSQP's own, s) and multipliers y."""
         self._core.solve()
         info = self._info
-        return info.status_val, info.iter, info.run_time * 1e6, self._solution.y      # ints from the binding
+        return info.status_val, info.iter, info.run_time, self._solution.y      # ints from the binding
 
     def _finish(self, H: FloatArray, f: FloatArray, lo: FloatArray, hi: FloatArray,
                 y: FloatArray) -> tuple[FloatArray | None, bool]:
@@ -158,23 +159,25 @@ class OsqpBackend:
         core = self._core
         if core.update_data_vec(f, lo, hi) or core.update_data_mat(self._px, None, None, None):
             return False, None, None, None, "osqp: data update rejected"
-        core.solve()
-        info = self._info
-        status, iters, us, y = info.status_val, info.iter, info.run_time * 1e6, self._solution.y
-        if status not in (1, 2, 7):                           # solved, solved inaccurate, max iterations
-            return False, None, iters, us, f"osqp: {_osqp_status(status)}"
-        x, _ = self._finish(H, f, lo, hi, y)
-        if x is None:                                         # retry tighter from this point, once
-            self._wrapper.update_settings(eps_abs=1e-11, eps_rel=1e-11)
-            status2, iters2, us2, y = self._run()
-            self._wrapper.update_settings(eps_abs=OSQP_SETTINGS["eps_abs"], eps_rel=OSQP_SETTINGS["eps_rel"])
-            us += us2
-            iters += iters2
-            if status2 in (1, 2, 7):
-                x, _ = self._finish(H, f, lo, hi, y)
-        if x is None:
-            return False, None, iters, us, f"osqp: {_osqp_status(status)}, no certified active set"
-        return True, x, iters, us, None
+        accepted = (1, 2, 7)                                  # solved, solved inaccurate, max iterations
+        status, iters, run_s, y = self._run()
+        solved = status in accepted
+        x = None
+        if solved:
+            x, _ = self._finish(H, f, lo, hi, y)
+            if x is None:                                     # retry tighter from this point, once
+                self._wrapper.update_settings(eps_abs=1e-11, eps_rel=1e-11)
+                status2, iters2, run_s2, y = self._run()
+                self._wrapper.update_settings(eps_abs=OSQP_SETTINGS["eps_abs"], eps_rel=OSQP_SETTINGS["eps_rel"])
+                run_s += run_s2
+                iters += iters2
+                if status2 in accepted:
+                    x, _ = self._finish(H, f, lo, hi, y)
+        us = run_s * 1e6                                      # the runs' seconds, in µs once
+        if x is not None:
+            return True, x, iters, us, None
+        why = ", no certified active set" if solved else ""
+        return False, None, iters, us, f"osqp: {_osqp_status(status)}{why}"
 
 
 def _osqp_core(wrapper: Any) -> Any:

@@ -148,7 +148,95 @@ def test_osqp_reports_its_own_iterations_and_time_in_microseconds() -> None:
     ok, _, iters, us, _ = fx.solve(np.eye(2), np.array([0.5, -3.0]), lo, hi)
     info = fx.backend._info
     assert ok and iters == info.iter
-    assert us == pytest.approx(info.run_time * 1e6, rel=1e-12)
+    assert us == info.run_time * 1e6
+
+
+class _NotedRuns:
+    """The backend's own OSQP solver object (``OsqpBackend._core``), unchanged, with the figures of each run
+    noted as it ends: OSQP's info holds the last run's only, and a retried step makes two."""
+
+    def __init__(self, core: object, info: object) -> None:
+        self._core, self._info = core, info
+        self.run_s: list[float] = []
+        self.iters: list[int] = []
+
+    def solve(self) -> None:
+        self._core.solve()                                    # type: ignore[attr-defined]
+        self.run_s.append(self._info.run_time)                # type: ignore[attr-defined]
+        self.iters.append(self._info.iter)                    # type: ignore[attr-defined]
+
+    def __getattr__(self, name: str) -> object:
+        return getattr(self._core, name)
+
+
+def _noted(fx: Fixture) -> _NotedRuns:
+    noted = _NotedRuns(fx.backend._core, fx.backend._info)
+    fx.backend._core = noted
+    return noted
+
+
+def test_a_retried_step_reports_the_sum_of_both_runs_in_microseconds() -> None:
+    """The step of H = 0 above, each of OSQP's two runs noted: the step's iterations are their sum, its µs the
+    sum of OSQP's own run times (s) times 1e6, exactly; a refused status reports its one run the same way."""
+    A, lo, hi = np.eye(2), -np.ones(2), np.ones(2)
+    fx = Fixture(OsqpBackend, A, lo, hi)
+    runs = _noted(fx)
+    ok, _, iters, us, _ = fx.solve(np.zeros((2, 2)), np.zeros(2), lo, hi)
+    assert not ok and len(runs.run_s) == 2 and min(runs.run_s) > 0.0
+    assert iters == sum(runs.iters) and us == (runs.run_s[0] + runs.run_s[1]) * 1e6
+    A = np.array([[1.0, 0.0], [1.0, 0.0], [0.0, 1.0]])                     # the infeasible rows above
+    lo, hi = np.array([1.0, -1.0, -1.0]), np.array([2.0, 0.0, 1.0])
+    fx = Fixture(OsqpBackend, A, lo, hi)
+    runs = _noted(fx)
+    ok, _, iters, us, why = fx.solve(np.eye(2), np.zeros(2), lo, hi)
+    assert (ok, why, len(runs.run_s)) == (False, "osqp: OSQP_PRIMAL_INFEASIBLE", 1)
+    assert iters == runs.iters[0] and us == runs.run_s[0] * 1e6
+
+
+def test_a_run_that_ends_solved_inaccurate_is_polished_like_a_solved_one() -> None:
+    """Status 2 ("solved inaccurate": stopped at the iteration limit, its residuals within OSQP's relaxed
+    tolerances) is accepted: its point and multipliers name the active set, and the answer is the oracle's."""
+    H, f, lo, hi = _mpc_like(1)
+    fx = Fixture(OsqpBackend, _mpc_rows(3), *_bounds(3, 0.0))
+    fx.backend._wrapper.update_settings(max_iter=22, check_termination=1)
+    ok, x, iters, _, why = fx.solve(H, f, lo, hi)
+    assert fx.backend._info.status_val == osqp.SolverStatus.OSQP_SOLVED_INACCURATE
+    assert ok and why is None and iters == 22
+    np.testing.assert_allclose(x, brute_force(H, f, fx.A, lo, hi), rtol=0.0, atol=1e-12)
+
+
+class _NotedSolves:
+    """The backend's own DAQP model (``DaqpBackend._model``), unchanged, with the info of each solve noted."""
+
+    def __init__(self, model: object) -> None:
+        self._model = model
+        self.infos: list[dict] = []
+
+    def solve(self) -> tuple:
+        out = self._model.solve()                             # type: ignore[attr-defined]
+        self.infos.append(out[3])
+        return out                                            # type: ignore[no-any-return]
+
+    def __getattr__(self, name: str) -> object:
+        return getattr(self._model, name)
+
+
+def test_daqp_reports_its_own_iterations_and_time_in_microseconds() -> None:
+    """DAQP's solve time is in seconds: a solved step and a refused one report its figure times 1e6."""
+    A, lo, hi = np.eye(2), -np.ones(2), np.ones(2)
+    fx = Fixture(DaqpBackend, A, lo, hi)
+    fx.backend._model = noted = _NotedSolves(fx.backend._model)
+    ok, _, iters, us, _ = fx.solve(np.eye(2), np.array([0.5, -3.0]), lo, hi)
+    info = noted.infos[-1]
+    assert ok and iters == info["iterations"] and us == float(info["solve_time"]) * 1e6
+    A = np.array([[1.0, 0.0], [1.0, 0.0], [0.0, 1.0]])                     # the infeasible rows above
+    lo, hi = np.array([1.0, -1.0, -1.0]), np.array([2.0, 0.0, 1.0])
+    fx = Fixture(DaqpBackend, A, lo, hi)
+    fx.backend._model = noted = _NotedSolves(fx.backend._model)
+    ok, _, iters, us, why = fx.solve(np.eye(2), np.zeros(2), lo, hi)
+    info = noted.infos[-1]
+    assert (ok, why) == (False, "daqp: exit flag -1")
+    assert iters == info["iterations"] and us == float(info["solve_time"]) * 1e6
 
 
 def test_an_osqp_run_stopped_by_its_iteration_limit_is_still_polished() -> None:
