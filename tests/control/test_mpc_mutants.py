@@ -232,3 +232,46 @@ def test_h_and_f_give_eq_43_whatever_the_size_of_the_weights(weights: tuple[floa
     # Eq. (40): J(z) = zᵀHz + 2fᵀz + const (SI): the cost's change from z to 2z, by the reference's Eq. (32)
     dj = reference.cost_eq32(case, 2 * z) - reference.cost_eq32(case, z)
     assert float(3 * z @ mpc.H @ z + 2 * mpc.f @ z) == pytest.approx(dj, rel=1e-7)
+
+
+# --- a backend that raises: the exact fallback, not a hold ------------------------------------------------------
+class _RaisesOnce:
+    """The MPC's own backend object, unchanged, except that its next ``solve`` raises (as a solver's own
+    arithmetic on absurd data might): a fault injected around the real backend, not a stand-in for it."""
+
+    def __init__(self, backend: object) -> None:
+        self._backend, self.raised = backend, False
+
+    def solve(self, *args: np.ndarray) -> tuple:
+        if not self.raised:
+            self.raised = True
+            raise FloatingPointError("injected")
+        return self._backend.solve(*args)                     # type: ignore[attr-defined, no-any-return]
+
+
+@pytest.mark.parametrize("backend", ["daqp", "osqp"])
+def test_a_backend_that_raises_is_followed_by_the_exact_fallback(backend: str) -> None:
+    """A backend that gives up or raises is followed by the exact active-set solve (the module's docstring): the
+    step is solved, with the exception named in the notice, and its plan is the exact reference's; the next step
+    is the backend's own again."""
+    mpc = Mpc(N, MpcSettings(backend=backend), MpcWeights(1.0, 0.1))
+    u_prev, ref = 4.95e-3, 0.4                                  # the plan runs into the bound: active rows
+    mpc._backend = _RaisesOnce(mpc._backend)
+    want = reference.solve(reference.Case(THETA, np.full(N, 0.1), _u_past(u_prev), ref, 1.0, 0.1))
+    for notice in (f"{backend}: FloatingPointError('injected'); solved by the exact fallback", None):
+        sol = mpc.solve(THETA, 0.1, np.full(N - 1, 0.1), _u_past(u_prev), ref)
+        assert (sol.status, sol.notice) == ("solved", notice)
+        np.testing.assert_allclose(sol.z_m, want.u_m, rtol=0.0, atol=1e-15)
+        assert sol.cost == pytest.approx(want.cost, rel=1e-9)
+
+
+# --- Eq. (32) of a solved step whose prediction overflows it ------------------------------------------------
+@pytest.mark.parametrize("backend", ["daqp", "osqp"])
+def test_a_solved_step_whose_residuals_overflow_reports_an_infinite_cost(backend: str) -> None:
+    """b = 0 (θ = [-a₁, b₁] = [1, 0]): no input moves y, G = 0, and the QP (move suppression alone) is solved,
+    holding u(k-1); the prediction is y(k) = 1e155 rad all along, whose squared residual overflows. The step is
+    solved and its cost, Eq. (32) summed from its residuals, is +inf: not an error, not a hold."""
+    mpc = Mpc(1, MpcSettings(backend=backend), MpcWeights(1.0, 0.1))
+    sol = mpc.solve(np.array([1.0, 0.0]), 1e155, np.zeros(1), np.zeros(1), 0.0)
+    assert (sol.status, sol.notice, sol.u_m, sol.cost) == ("solved", None, 0.0, math.inf)
+    assert sol.y_rad == (1e155,) * 5
