@@ -53,6 +53,25 @@ def test_a_hold_beyond_either_bound_says_no_feasible_point(u_prev: float) -> Non
     assert sol.notice.endswith(f"; exact fallback: no feasible point (u(k-1) = {u_prev:.6g} m, bounds ±0.005 m)")
 
 
+
+@pytest.mark.parametrize("u_prev", [0.005100000000099999, -0.005100000000099999])
+def test_a_hold_point_exactly_the_tolerance_beyond_the_first_move_bound_is_feasible(u_prev: float) -> None:
+    """Feasible means within ``FEAS_TOL_MM`` of every bound, inclusive (as the certificates and the fallback
+    read it). These u(k-1) (found by stepping one ulp at a time from 5.1000000001 mm) put the hold point, u
+    clipped to ±5 mm, exactly FEAS_TOL_MM beyond the first move's bound, u(k-1) ∓ 0.1 mm, in floating point:
+    still feasible, so the reason is the optimum."""
+    from control.mpc_solvers import FEAS_TOL_MM
+
+    mpc = Mpc(N, MpcSettings(backend="osqp"), MpcWeights(1.0, 0.0))
+    sol = mpc.solve(_singular_theta(), 0.0, np.zeros(N), _u_past(u_prev), 0.3)
+    first_move = mpc.A_con.shape[0] // 2                      # rows: 5 of Eq. (33), then 5 of Eq. (34)
+    hold_mm = mpc.A_con[first_move] @ np.full(N, math.copysign(5.0, u_prev))
+    beyond = mpc._los[first_move] - FEAS_TOL_MM if u_prev > 0 else mpc._his[first_move] + FEAS_TOL_MM
+    assert hold_mm == beyond                                   # the case: exactly at the tolerance
+    assert sol.status == "held" and sol.u_m == u_prev
+    assert sol.notice is not None and sol.notice.endswith("; exact fallback: no certified optimum"), sol.notice
+
+
 # --- Eq. (32) of an absurd plan -------------------------------------------------------------------------------
 def test_the_cost_of_a_plan_whose_residuals_overflow_is_infinite() -> None:
     """Without a terminal weight the cost is the two sums of Eq. (32): +inf when they overflow, not an error
