@@ -164,6 +164,30 @@ def test_osqp_never_returns_a_point_just_outside_a_bound(name: str, u_prev_mm: f
     assert np.all(rows <= hi + 1e-10) and np.all(rows >= lo - 1e-10)
 
 
+
+@pytest.mark.parametrize(("u_prev_mm", "side", "scale", "moves"), [
+    (0.15, -1.0, 10.0, (0.0, 0.0, 0.0, 0.0)),       # down to 0.05 mm: every input small
+    (-0.15, 1.0, 0.1, (0.0, 0.0, 0.0, 0.0)),        # up to -0.05 mm
+    (0.05, 1.0, 10.0, (0.04, 0.01, 0.01, -0.04)),   # up to 0.15 mm from 0.05 mm, then a few moves
+])
+def test_osqp_never_returns_a_point_just_outside_the_first_move_bound_near_zero(
+        u_prev_mm: float, side: float, scale: float, moves: tuple[float, ...]) -> None:
+    """The first move's bound near u(k-1) ≈ 0, where a certificate with the centres or the half-widths of the
+    wrong size still accepts the point: the target t lies EPS_MM beyond u(k-1) ± 0.1 mm (the later moves and
+    |u| <= 5 slack), and H = scale · I, f = -scale · t is the projection of t scaled. OSQP's multipliers are
+    within its absolute tolerance, so the scale decides whether they look zero beside max|f| (the fast path,
+    where only feasibility certifies). The answer is the projection by hand: t with its first entry on the
+    bound."""
+    bound = u_prev_mm + side * 0.1
+    t = np.r_[0.0, np.cumsum(moves)] + bound + side * EPS_MM
+    mpc = Mpc(N, MpcSettings(backend="osqp"))
+    mpc.build(THETA, 0.0, np.zeros(N), _u_past(u_prev_mm * X_SCALE_M), 0.1)
+    lo, hi = _bounds_mm(u_prev_mm)
+    ok, x, _, _, why = mpc.solve_scaled(np.asfortranarray(scale * np.eye(5)), -scale * t, lo, hi)
+    assert ok and x is not None, why
+    np.testing.assert_allclose(x, np.r_[bound, t[1:]], rtol=0.0, atol=1e-12)
+
+
 def test_osqp_certifies_against_the_bounds_it_is_given_not_the_last_ones() -> None:
     """``solve_scaled`` after a build and a solve at u(k-1) = 3.05 mm, then at 3 mm: a target EPS_MM above the
     first move's bound at 3 mm lies inside the bounds at 3.05 mm. Certified against the bounds of the call,
