@@ -449,3 +449,24 @@ def test_the_ack_time_is_from_the_request_to_the_ack_in_ms(system: dict[str, Any
         assert 250.0 <= rec.ack_ms <= elapsed_ms
     finally:
         vehicle.close()
+
+
+def test_an_interval_is_converted_to_milliseconds_exactly() -> None:
+    """``ack_ms`` is the clock's interval in ms: 1.5 s to 1.75 s is 250 ms (binary-exact values, no clock)."""
+    from server.service.routes.commands import _ms
+
+    assert (_ms(1.5, 1.75), _ms(0.0, 0.0), _ms(2.0, 1.0)) == (250.0, 0.0, -1000.0)
+
+
+def test_a_glider_the_fleet_view_no_longer_knows_ends_no_setting_cost(system: dict[str, Any]) -> None:
+    """The state a route meets only in a race (the glider pruned before the send, re-admitted by its ack and
+    pruned again while the ack was confirmed): a weights change of a glider the fleet view does not know ends
+    no measured setting, None, not an error; nor does one of a glider without telemetry."""
+    from server.schema import WeightsCmd
+    from server.service.routes.commands import _ended_cost
+
+    fleet = system["app"].state.fleet
+    for glider in ("rnobody", GLIDER):
+        cmd = WeightsCmd(type="weights", id=fleet.new_cmd_id(), glider=glider, w1=1.0, w2=0.2)
+        assert (fleet.get(glider) is None) == (glider == "rnobody")
+        assert _ended_cost(fleet, glider, cmd) is None

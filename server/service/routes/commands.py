@@ -89,7 +89,7 @@ async def _command(
         raise HTTPException(504, str(exc)) from exc
     except AckUnconfirmed as exc:
         raise HTTPException(502, {"error": str(exc), "cmd_id": cmd.id}) from exc
-    ack_ms = (time.perf_counter() - t0) * 1e3
+    ack_ms = _ms(t0, time.perf_counter())
     if not ack.ok:
         raise HTTPException(409, {"error": ack.error or "refused without a reason", "cmd_id": cmd.id})
     state = fleet.get(glider)
@@ -105,9 +105,15 @@ async def _command(
                          history_seq=record.seq)
 
 
+def _ms(t0_s: float, t1_s: float) -> float:
+    """The time from ``t0_s`` to ``t1_s`` (s, of one clock), ms; the clock is read by the caller."""
+    return (t1_s - t0_s) * 1e3
+
+
 def _ended_cost(fleet: FleetView, glider: str, cmd: Any) -> SettingCost | None:
     """A weights change ends a setting: its final figures are those of the latest record under it, or, if the
-    new weights already show in telemetry, those the fleet view kept from the last record before them."""
+    new weights already show in telemetry, those the fleet view kept from the last record before them; None if
+    the fleet view no longer knows the glider (pruned while the ack was confirmed) or has no telemetry of it."""
     st = fleet.get(glider)
     tel = st.telemetry if st is not None else None
     if cmd.type != "weights" or st is None or tel is None:
