@@ -365,15 +365,18 @@ def test_dependent_active_rows_with_the_rate_row_first(scale: float) -> None:
     np.testing.assert_allclose(x, want, rtol=0.0, atol=1e-12)
 
 
-def test_a_zero_row_with_a_tight_bound_beside_an_active_bound() -> None:
-    """A row of zeros with 0 <= 0 <= 0 holds for every x; with the active bound u_1 <= 1 both are guessed
-    active, and the KKT system with both is singular: the zero row is dropped, the optimum found."""
-    H, f = np.eye(2), np.array([-3.0, 0.5])
+@pytest.mark.parametrize(("f", "want"), [([-3.0, 0.5], [1.0, -0.5]), ([-0.5, 0.25], [0.5, -0.25])],
+                         ids=["beside-an-active-bound", "alone"])
+def test_a_zero_row_with_a_tight_bound_guessed_active_is_dropped(f: list[float], want: list[float]) -> None:
+    """A row of zeros with 0 <= 0 <= 0 holds for every x and is always "touched" by the primal guess (its span is
+    0). Guessed active beside the active bound u_1 <= 1, or alone (a free optimum), its KKT system is singular:
+    it is dropped as dependent and the optimum found."""
+    H = np.eye(2)
     A = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
     lo, hi = np.array([0.0, -1.0, -1.0]), np.array([0.0, 1.0, 1.0])
-    want = brute_force(H, f, A, lo, hi)
-    np.testing.assert_allclose(want, [1.0, -0.5], atol=1e-12)
-    x = kkt_polish(H, f, A, lo, hi, want)
+    best = brute_force(H, np.array(f), A, lo, hi)
+    np.testing.assert_allclose(best, want, atol=1e-12)
+    x = kkt_polish(H, np.array(f), A, lo, hi, best)
     assert x is not None
     np.testing.assert_allclose(x, want, rtol=0.0, atol=1e-12)
 
@@ -588,15 +591,3 @@ def test_nearly_parallel_active_rows_that_lapack_solves_give_their_vertex() -> N
         assert got is not None and np.array_equal(got, [0.0, 0.0])
 
 
-def test_a_lone_zero_row_guessed_active_is_dropped() -> None:
-    """A row of zeros with 0 <= 0 <= 0 is always "touched" by the primal guess (its span is 0). Guessed active
-    alone, its KKT system is singular; dropped as dependent, as beside another active row
-    (``test_a_zero_row_with_a_tight_bound_beside_an_active_bound``), it leaves the free optimum."""
-    H, f = np.eye(2), np.array([-0.5, 0.25])
-    A = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
-    lo, hi = np.array([0.0, -1.0, -1.0]), np.array([0.0, 1.0, 1.0])
-    want = brute_force(H, f, A, lo, hi)
-    np.testing.assert_allclose(want, [0.5, -0.25], atol=1e-12)
-    x = kkt_polish(H, f, A, lo, hi, want)
-    assert x is not None
-    np.testing.assert_array_equal(x, [0.5, -0.25])
