@@ -13,6 +13,8 @@ needs no heuristic to succeed, so the controller holds only when no feasible poi
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import numpy.typing as npt
 from scipy.linalg import lapack
@@ -69,9 +71,11 @@ def active_set(H: FloatArray, f: FloatArray, A: FloatArray, lo: FloatArray, hi: 
     """The certified optimum by a primal active-set method from the feasible point ``x0`` (None if it fails).
 
     Parameters are those of ``kkt_polish``; ``x0`` must satisfy ``lo <= A x0 <= hi`` (within ``feas_tol``).
-    None also when a KKT solve is singular, or when the search has not ended within ``max_iter`` iterations (an
-    iteration is one KKT solve, then a step, blocked or not, or a check of the multipliers that drops a bound
-    or ends).
+    None also when the search has not ended within ``max_iter`` iterations (an iteration is one KKT solve, then a
+    step, blocked or not, or a check of the multipliers that drops a bound or ends). ``H`` may be semidefinite
+    (the MPC's is, to working precision, with w2 = 0): a singular KKT system is stepped along a direction of zero
+    curvature in which the cost falls, to the first bound across it (``_descent_ray``); None if the cost is flat
+    in such a direction too (no unique minimizer on the working set) or no bound blocks it (unbounded).
     The working set is kept linearly independent, so degenerate vertices (more active bounds than variables,
     box and rate bounds meeting) are handled; the final point is re-solved on its working set and certified.
     Round-off, at the problem's own scale: a step p of at most ``1e-14 * max(1, max|x|)`` counts as zero (x
@@ -97,10 +101,13 @@ def active_set(H: FloatArray, f: FloatArray, A: FloatArray, lo: FloatArray, hi: 
         rhs = np.zeros(m + k)
         rhs[:m] = -(H @ x + f)
         _, _, sol, info = _dgesv(K, rhs)
-        if info != 0:
-            return None
+        ray = info != 0                                  # H singular on the working set's null space:
+        if ray:                                          # go down a direction of zero curvature instead
+            sol = _descent_ray(K, rhs, m)
+            if sol is None:
+                return None
         step, mu = sol[:m], sol[m:]                      # H p + g + A_wᵀ μ = 0: μ >= 0 at hi, <= 0 at lo
-        if at_min or float(np.max(np.abs(step))) <= 1e-14 * max(1.0, float(np.max(np.abs(x)))):
+        if not ray and (at_min or float(np.max(np.abs(step))) <= 1e-14 * max(1.0, float(np.max(np.abs(x))))):
             at_min = False
             signed = mu * side[work]
             if k == 0 or float(np.min(signed)) >= -1e-12 * max(1.0, float(np.max(np.abs(f)))):
@@ -109,13 +116,15 @@ def active_set(H: FloatArray, f: FloatArray, A: FloatArray, lo: FloatArray, hi: 
             continue
         ap = A @ step
         ax = A @ x
-        alpha, block, block_side = 1.0, -1, 0
+        alpha, block, block_side = (math.inf if ray else 1.0), -1, 0
         tiny = 1e-12 * float(np.max(np.abs(step))) * np.max(np.abs(A), axis=1)   # round-off of a row's A p
         for r in np.flatnonzero(side == 0):
             if ap[r] > tiny[r] and (hi[r] - ax[r]) < alpha * ap[r]:
                 alpha, block, block_side = max((hi[r] - ax[r]) / ap[r], 0.0), int(r), 1
             elif ap[r] < -tiny[r] and (lo[r] - ax[r]) > alpha * ap[r]:
                 alpha, block, block_side = max((lo[r] - ax[r]) / ap[r], 0.0), int(r), -1
+        if block < 0 and ray:
+            return None                                   # unbounded below (never with Eq. 33's box rows)
         x = x + alpha * step
         at_min = block < 0
         if block >= 0:
@@ -124,6 +133,25 @@ def active_set(H: FloatArray, f: FloatArray, A: FloatArray, lo: FloatArray, hi: 
                 side[block] = 0                           # a dependent row "blocks" only a round-off step:
                 at_min = True                             # x already minimizes on the working set
     return None
+
+
+def _descent_ray(K: FloatArray, rhs: FloatArray, m: int) -> FloatArray | None:
+    """A ray of descent for a singular KKT system ``K = [[H, A_wᵀ], [A_w, 0]]`` (``A_w`` independent, ``H``
+    semidefinite), as ``(d, 0)``; None if there is none.
+
+    ``K`` is singular exactly when some ``d != 0`` has ``H d = 0`` and ``A_w d = 0``: along such a direction the
+    cost is linear, ``gᵀd``. The part of ``-g`` in those directions (``rhs[:m] = -g``), if not zero, is a direction
+    the cost falls along without bound until a bound blocks. (If it is zero, the minimizer on the working set is
+    not unique and the method gives up as before.) Reached with w2 = 0: ``H = GᵀG`` is then singular to working
+    precision when b1 is small against the later coefficients (docs/control.md, *The exact fallback*).
+    """
+    w, V = np.linalg.eigh(K)
+    null = np.abs(w) <= K.shape[0] * np.finfo(float).eps * float(np.max(np.abs(w)))
+    D = V[:m, null]
+    d = D @ (D.T @ rhs[:m])
+    if not float(np.max(np.abs(d), initial=0.0)) > 1e-12 * float(np.max(np.abs(rhs[:m]))):
+        return None
+    return np.concatenate([d, np.zeros(K.shape[0] - m)])
 
 
 def _solve_active(H: FloatArray, f: FloatArray, A: FloatArray, lo: FloatArray, hi: FloatArray,

@@ -380,3 +380,31 @@ def test_osqp_core_api_is_what_the_backend_uses() -> None:
     # something else in its place is refused loudly, not used blindly
     with pytest.raises(RuntimeError, match="internal solver API"):
         _osqp_core(object())
+
+
+def test_the_fallback_solves_a_saturated_turn_whose_hessian_is_singular_to_working_precision() -> None:
+    """Found by the sweep of docs/control.md (*The exact fallback*): the paper's p = 5 with w2 = 0 (Sec. 5.2) in
+    the six-DOF sim, 90 s after a 180° heading step, u(k-1) at -5 mm, b̂1 = -8.3e-4 against b̂2 = -0.088. H = GᵀG
+    in solver units has cond 2e21 and LAPACK meets an exactly zero pivot in the fallback's first KKT solve (H
+    alone, from the saturated hold point). The fallback used to give up there (None: a hold, had the backend
+    failed too); it now goes down the direction of zero curvature to the bounds. The optimum is every input at
+    -5 mm: there the gradient is positive in every input, so no feasible move lowers the cost (the KKT conditions
+    with the lower box bounds active; the reference's own active-set solve meets the singular H too)."""
+    theta = np.array([0.7228749374746017, 0.4413226072875011, 0.18180883638160827, -0.0560654358539076,
+                      -0.2907046218920899, -0.0008314428593799984, -0.08775325918212885, -0.08458937260958874,
+                      -0.04134394893511862, -0.001022710755917304])
+    y_hist = np.array([1.0856072998039734, 1.0845736818150826, 1.0835400644167281, 1.082506447615025,
+                       1.081472831416152])
+    u_hist = np.array([-0.004999999999979536, -0.004999999999988668, -0.0049999999999819356, -0.005, -0.005])
+    want = np.full(5, -0.005)
+    for backend in BACKENDS:
+        mpc = Mpc(5, MpcSettings(backend=backend), MpcWeights(1.0, 0.0))
+        sol = mpc.solve(theta, float(y_hist[0]), np.r_[y_hist[1:], 0.0], u_hist, math.pi)
+        assert sol.status == "solved", (backend, sol.notice)
+        assert float(np.max(np.abs(np.asarray(sol.z_m) - want))) <= 1e-12, backend
+        H, f, _, _ = mpc.scaled_qp()
+        assert np.linalg.cond(H) > 1e19                            # singular to working precision
+        assert np.all(H @ (want / 1e-3) + f > 0.0)                 # the optimality of the vertex
+        x = mpc._fallback()
+        assert x is not None, backend
+        assert float(np.max(np.abs(mpc.inputs(x * 1e-3) - want))) <= 1e-12, backend

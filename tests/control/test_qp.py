@@ -600,3 +600,20 @@ def test_a_lone_zero_row_guessed_active_is_dropped() -> None:
     x = kkt_polish(H, f, A, lo, hi, want)
     assert x is not None
     np.testing.assert_array_equal(x, [0.5, -0.25])
+
+
+def test_a_singular_kkt_system_is_stepped_along_its_ray_of_descent() -> None:
+    """H = diag(1, 0) (semidefinite: the MPC's H = GᵀG with w2 = 0 is so to working precision when b1 is small,
+    test_mpc.py::test_the_fallback_solves_a_saturated_turn_whose_hessian_is_singular_to_working_precision). From
+    x0 = 0 the first KKT system is H alone, exactly singular; the cost falls linearly along x_2 (f_2 = -1), so the
+    method goes down that ray to x_2 = 1 and then to the optimum (1/2, 1), the oracle's. Where the cost is flat
+    along the null direction too (f_2 = 0: no unique minimizer) it still gives up, and without a bound across the
+    ray (x_2 free) the problem is unbounded: None."""
+    H = np.diag([1.0, 0.0])
+    A, lo, hi = np.eye(2), -np.ones(2), np.ones(2)
+    f = np.array([-0.5, -1.0])
+    np.testing.assert_allclose(brute_force(H, f, A, lo, hi), [0.5, 1.0], atol=1e-12)
+    x = active_set(H, f, A, lo, hi, np.zeros(2))
+    assert x is not None and np.array_equal(x, [0.5, 1.0])
+    assert active_set(H, np.array([-0.5, 0.0]), A, lo, hi, np.zeros(2)) is None
+    assert active_set(H, f, A[:1], lo[:1], hi[:1], np.zeros(2)) is None
