@@ -74,8 +74,9 @@ def active_set(H: FloatArray, f: FloatArray, A: FloatArray, lo: FloatArray, hi: 
     None also when the search has not ended within ``max_iter`` iterations (an iteration is one KKT solve, then a
     step, blocked or not, or a check of the multipliers that drops a bound or ends). ``H`` may be semidefinite
     (the MPC's is, to working precision, with w2 = 0): a singular KKT system is stepped along a direction of zero
-    curvature in which the cost falls, to the first bound across it (``_descent_ray``); None if the cost is flat
-    in such a direction too (no unique minimizer on the working set) or no bound blocks it (unbounded).
+    curvature in which the cost falls, to the first bound across it, or, if the cost is flat in every such
+    direction, by its least-squares solution (``_singular_step``). None then if no bound blocks the ray
+    (unbounded), or if the final re-solve on the working set is singular (the optimum is not unique).
     The working set is kept linearly independent, so degenerate vertices (more active bounds than variables,
     box and rate bounds meeting) are handled; the final point is re-solved on its working set and certified.
     Round-off, at the problem's own scale: a step p of at most ``1e-14 * max(1, max|x|)`` counts as zero (x
@@ -101,11 +102,9 @@ def active_set(H: FloatArray, f: FloatArray, A: FloatArray, lo: FloatArray, hi: 
         rhs = np.zeros(m + k)
         rhs[:m] = -(H @ x + f)
         _, _, sol, info = _dgesv(K, rhs)
-        ray = info != 0                                  # H singular on the working set's null space:
-        if ray:                                          # go down a direction of zero curvature instead
-            sol = _descent_ray(K, rhs, m)
-            if sol is None:
-                return None
+        ray = False
+        if info != 0:                                    # H singular on the working set's null space
+            sol, ray = _singular_step(K, rhs, m)
         step, mu = sol[:m], sol[m:]                      # H p + g + A_wᵀ μ = 0: μ >= 0 at hi, <= 0 at lo
         if not ray and (at_min or float(np.max(np.abs(step))) <= 1e-14 * max(1.0, float(np.max(np.abs(x))))):
             at_min = False
@@ -135,23 +134,24 @@ def active_set(H: FloatArray, f: FloatArray, A: FloatArray, lo: FloatArray, hi: 
     return None
 
 
-def _descent_ray(K: FloatArray, rhs: FloatArray, m: int) -> FloatArray | None:
-    """A ray of descent for a singular KKT system ``K = [[H, A_wᵀ], [A_w, 0]]`` (``A_w`` independent, ``H``
-    semidefinite), as ``(d, 0)``; None if there is none.
+def _singular_step(K: FloatArray, rhs: FloatArray, m: int) -> tuple[FloatArray, bool]:
+    """The step of a singular KKT system ``K = [[H, A_wᵀ], [A_w, 0]]`` (``A_w`` independent, ``H`` semidefinite),
+    and whether it is a ray.
 
     ``K`` is singular exactly when some ``d != 0`` has ``H d = 0`` and ``A_w d = 0``: along such a direction the
-    cost is linear, ``gᵀd``. The part of ``-g`` in those directions (``rhs[:m] = -g``), if not zero, is a direction
-    the cost falls along without bound until a bound blocks. (If it is zero, the minimizer on the working set is
-    not unique and the method gives up as before.) Reached with w2 = 0: ``H = GᵀG`` is then singular to working
+    cost is linear, ``gᵀd``. If ``-g`` (``rhs[:m]``) has a part in those directions beyond round-off, that part is
+    a ray the cost falls along until a bound blocks it: returned as ``(d, 0)`` with True. Otherwise the system is
+    consistent and its least-squares (minimum-norm) solution is a minimizer on the working set, with the working
+    set's unique multipliers: returned with False. Reached with w2 = 0: ``H = GᵀG`` is then singular to working
     precision when b1 is small against the later coefficients (docs/control.md, *The exact fallback*).
     """
     w, V = np.linalg.eigh(K)
     null = np.abs(w) <= K.shape[0] * np.finfo(float).eps * float(np.max(np.abs(w)))
     D = V[:m, null]
     d = D @ (D.T @ rhs[:m])
-    if not float(np.max(np.abs(d), initial=0.0)) > 1e-12 * float(np.max(np.abs(rhs[:m]))):
-        return None
-    return np.concatenate([d, np.zeros(K.shape[0] - m)])
+    if float(np.max(np.abs(d), initial=0.0)) > 1e-12 * float(np.max(np.abs(rhs[:m]))):
+        return np.concatenate([d, np.zeros(K.shape[0] - m)]), True
+    return np.linalg.lstsq(K, rhs, rcond=None)[0], False
 
 
 def _solve_active(H: FloatArray, f: FloatArray, A: FloatArray, lo: FloatArray, hi: FloatArray,

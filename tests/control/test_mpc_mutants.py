@@ -33,14 +33,30 @@ def _singular_theta() -> np.ndarray:
     return th
 
 
-@pytest.mark.parametrize("u_prev", [0.005, -0.005, 0.001])
-def test_a_hold_from_a_feasible_point_says_no_certified_optimum(u_prev: float) -> None:
-    """Holding u(k-1) is feasible here, also exactly at either bound of Eq. (33) (the hold point touches it):
-    the reason is the optimum, not feasibility."""
+def test_a_hold_from_a_feasible_point_says_no_certified_optimum() -> None:
+    """Holding u(k-1) is feasible here, exactly at the upper bound of Eq. (33) (the hold point touches it): the
+    reason is the optimum, not feasibility. (u(k+4) does not enter the cost, so the optimum is not unique: the
+    fallback's last working set leaves it free and its final KKT solve is singular.)"""
+    mpc = Mpc(N, MpcSettings(backend="osqp"), MpcWeights(1.0, 0.0))
+    sol = mpc.solve(_singular_theta(), 0.0, np.zeros(N), _u_past(0.005), 0.3)
+    assert sol.status == "held" and sol.u_m == 0.005
+    assert sol.notice is not None and sol.notice.endswith("; exact fallback: no certified optimum"), sol.notice
+
+
+@pytest.mark.parametrize("u_prev", [-0.005, 0.001])
+def test_the_fallback_finds_an_optimum_where_one_input_is_free(u_prev: float) -> None:
+    """The same singular Hessian from two other hold points: the fallback goes down the zero-curvature
+    directions (``control.qp._singular_step``) to a working set that pins u(k+4) too, and certifies an optimum
+    there: one of many (u(k+4) is free), of the cost DAQP's reaches. These used to hold like the case above."""
     mpc = Mpc(N, MpcSettings(backend="osqp"), MpcWeights(1.0, 0.0))
     sol = mpc.solve(_singular_theta(), 0.0, np.zeros(N), _u_past(u_prev), 0.3)
-    assert sol.status == "held" and sol.u_m == u_prev
-    assert sol.notice is not None and sol.notice.endswith("; exact fallback: no certified optimum"), sol.notice
+    assert sol.status == "solved", sol.notice
+    assert sol.notice is not None and sol.notice.endswith("solved by the exact fallback")
+    ref = Mpc(N, MpcSettings(backend="daqp"), MpcWeights(1.0, 0.0))
+    want = ref.solve(_singular_theta(), 0.0, np.zeros(N), _u_past(u_prev), 0.3)
+    assert want.status == "solved" and want.cost is not None and sol.cost is not None
+    assert abs(sol.cost - want.cost) <= 1e-14 * want.cost
+    np.testing.assert_allclose(sol.z_m[:4], want.z_m[:4], rtol=0, atol=1e-12)
 
 
 @pytest.mark.parametrize("u_prev", [0.0055, -0.0055])
