@@ -617,3 +617,20 @@ def test_a_singular_kkt_system_is_stepped_along_its_ray_of_descent() -> None:
     assert x is not None and np.array_equal(x, [0.5, 1.0])
     assert active_set(H, np.array([-0.5, 0.0]), A, lo, hi, np.zeros(2)) is None
     assert active_set(H, f, A[:1], lo[:1], hi[:1], np.zeros(2)) is None
+
+
+def test_singular_kkt_systems_more_ways() -> None:
+    """The ray of descent blocked by row 0 (the same problem as above, rows swapped: the block's index 0 is a
+    block); H = 0 (every direction has zero curvature: the ray is -g, then the second coordinate's ray) gives the
+    vertex (1, 1); H = [[1, 1], [1, 1]] with f = -(3, 3): the cost is flat along (1, -1), the least-squares step
+    (3/2, 3/2) is blocked at (1, 1), the optimum (x_1 + x_2 = 3 is out of reach); with f = -(1, 1) the valley
+    x_1 + x_2 = 1 is reached unblocked and is all optimal: not unique, None."""
+    H, f = np.diag([1.0, 0.0]), np.array([-0.5, -1.0])
+    A, lo, hi = np.array([[0.0, 1.0], [1.0, 0.0]]), -np.ones(2), np.ones(2)
+    x = active_set(H, f, A, lo, hi, np.zeros(2))
+    assert x is not None and np.array_equal(x, [0.5, 1.0])
+    for H, f, want in ((np.zeros((2, 2)), -np.ones(2), [1.0, 1.0]), (np.ones((2, 2)), -3.0 * np.ones(2), [1, 1])):
+        np.testing.assert_allclose(brute_force(H, f, np.eye(2), lo, hi), want, atol=1e-12)
+        x = active_set(H, f, np.eye(2), lo, hi, np.zeros(2))
+        assert x is not None and np.array_equal(x, want)
+    assert active_set(np.ones((2, 2)), -np.ones(2), np.eye(2), lo, hi, np.zeros(2)) is None
