@@ -75,7 +75,10 @@ def test_a_hold_point_exactly_the_tolerance_beyond_the_first_move_bound_is_feasi
     """Feasible means within ``FEAS_TOL_MM`` of every bound, inclusive (as the certificates and the fallback
     read it). These u(k-1) (found by stepping one ulp at a time from 5.1000000001 mm) put the hold point, u
     clipped to ±5 mm, exactly FEAS_TOL_MM beyond the first move's bound, u(k-1) ∓ 0.1 mm, in floating point:
-    still feasible, so the reason is the optimum."""
+    still feasible, so the fallback starts from it. From +5 mm it holds for the reason of the optimum (not
+    unique: ``test_a_hold_from_a_feasible_point_says_no_certified_optimum``); from -5 mm it solves the step
+    (``test_the_fallback_finds_an_optimum_where_one_input_is_free``), which it could not from an infeasible
+    start."""
     from control.mpc_solvers import FEAS_TOL_MM
 
     mpc = Mpc(N, MpcSettings(backend="osqp"), MpcWeights(1.0, 0.0))
@@ -84,8 +87,12 @@ def test_a_hold_point_exactly_the_tolerance_beyond_the_first_move_bound_is_feasi
     hold_mm = mpc.A_con[first_move] @ np.full(N, math.copysign(5.0, u_prev))
     beyond = mpc._los[first_move] - FEAS_TOL_MM if u_prev > 0 else mpc._his[first_move] + FEAS_TOL_MM
     assert hold_mm == beyond                                   # the case: exactly at the tolerance
-    assert sol.status == "held" and sol.u_m == u_prev
-    assert sol.notice is not None and sol.notice.endswith("; exact fallback: no certified optimum"), sol.notice
+    assert sol.notice is not None
+    if u_prev > 0:
+        assert sol.status == "held" and sol.u_m == u_prev
+        assert sol.notice.endswith("; exact fallback: no certified optimum"), sol.notice
+    else:
+        assert sol.status == "solved" and sol.notice.endswith("solved by the exact fallback"), sol.notice
 
 
 # --- Eq. (32) of an absurd plan -------------------------------------------------------------------------------
