@@ -33,14 +33,30 @@ def _singular_theta() -> np.ndarray:
     return th
 
 
-@pytest.mark.parametrize("u_prev", [0.005, -0.005, 0.001])
-def test_a_hold_from_a_feasible_point_says_no_certified_optimum(u_prev: float) -> None:
-    """Holding u(k-1) is feasible here, also exactly at either bound of Eq. (33) (the hold point touches it):
-    the reason is the optimum, not feasibility."""
+def test_a_hold_from_a_feasible_point_says_no_certified_optimum() -> None:
+    """Holding u(k-1) is feasible here, exactly at the upper bound of Eq. (33) (the hold point touches it): the
+    reason is the optimum, not feasibility. (u(k+4) does not enter the cost, so the optimum is not unique: the
+    fallback's last working set leaves it free and its final KKT solve is singular.)"""
+    mpc = Mpc(N, MpcSettings(backend="osqp"), MpcWeights(1.0, 0.0))
+    sol = mpc.solve(_singular_theta(), 0.0, np.zeros(N), _u_past(0.005), 0.3)
+    assert sol.status == "held" and sol.u_m == 0.005
+    assert sol.notice is not None and sol.notice.endswith("; exact fallback: no certified optimum"), sol.notice
+
+
+@pytest.mark.parametrize("u_prev", [-0.005, 0.001])
+def test_the_fallback_finds_an_optimum_where_one_input_is_free(u_prev: float) -> None:
+    """The same singular Hessian from two other hold points: the fallback goes down the zero-curvature
+    directions (``control.qp._singular_step``) to a working set that pins u(k+4) too, and certifies an optimum
+    there: one of many (u(k+4) is free), of the cost DAQP's reaches. These used to hold like the case above."""
     mpc = Mpc(N, MpcSettings(backend="osqp"), MpcWeights(1.0, 0.0))
     sol = mpc.solve(_singular_theta(), 0.0, np.zeros(N), _u_past(u_prev), 0.3)
-    assert sol.status == "held" and sol.u_m == u_prev
-    assert sol.notice is not None and sol.notice.endswith("; exact fallback: no certified optimum"), sol.notice
+    assert sol.status == "solved", sol.notice
+    assert sol.notice is not None and sol.notice.endswith("solved by the exact fallback")
+    ref = Mpc(N, MpcSettings(backend="daqp"), MpcWeights(1.0, 0.0))
+    want = ref.solve(_singular_theta(), 0.0, np.zeros(N), _u_past(u_prev), 0.3)
+    assert want.status == "solved" and want.cost is not None and sol.cost is not None
+    assert abs(sol.cost - want.cost) <= 1e-14 * want.cost
+    np.testing.assert_allclose(sol.z_m[:4], want.z_m[:4], rtol=0, atol=1e-12)
 
 
 @pytest.mark.parametrize("u_prev", [0.0055, -0.0055])
@@ -59,7 +75,10 @@ def test_a_hold_point_exactly_the_tolerance_beyond_the_first_move_bound_is_feasi
     """Feasible means within ``FEAS_TOL_MM`` of every bound, inclusive (as the certificates and the fallback
     read it). These u(k-1) (found by stepping one ulp at a time from 5.1000000001 mm) put the hold point, u
     clipped to ±5 mm, exactly FEAS_TOL_MM beyond the first move's bound, u(k-1) ∓ 0.1 mm, in floating point:
-    still feasible, so the reason is the optimum."""
+    still feasible, so the fallback starts from it. From +5 mm it holds for the reason of the optimum (not
+    unique: ``test_a_hold_from_a_feasible_point_says_no_certified_optimum``); from -5 mm it solves the step
+    (``test_the_fallback_finds_an_optimum_where_one_input_is_free``), which it could not from an infeasible
+    start."""
     from control.mpc_solvers import FEAS_TOL_MM
 
     mpc = Mpc(N, MpcSettings(backend="osqp"), MpcWeights(1.0, 0.0))
@@ -68,8 +87,12 @@ def test_a_hold_point_exactly_the_tolerance_beyond_the_first_move_bound_is_feasi
     hold_mm = mpc.A_con[first_move] @ np.full(N, math.copysign(5.0, u_prev))
     beyond = mpc._los[first_move] - FEAS_TOL_MM if u_prev > 0 else mpc._his[first_move] + FEAS_TOL_MM
     assert hold_mm == beyond                                   # the case: exactly at the tolerance
-    assert sol.status == "held" and sol.u_m == u_prev
-    assert sol.notice is not None and sol.notice.endswith("; exact fallback: no certified optimum"), sol.notice
+    assert sol.notice is not None
+    if u_prev > 0:
+        assert sol.status == "held" and sol.u_m == u_prev
+        assert sol.notice.endswith("; exact fallback: no certified optimum"), sol.notice
+    else:
+        assert sol.status == "solved" and sol.notice.endswith("solved by the exact fallback"), sol.notice
 
 
 # --- Eq. (32) of an absurd plan -------------------------------------------------------------------------------
