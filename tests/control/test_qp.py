@@ -623,3 +623,36 @@ def test_singular_kkt_systems_more_ways() -> None:
         x = active_set(H, f, np.eye(2), lo, hi, np.zeros(2))
         assert x is not None and np.array_equal(x, want)
     assert active_set(np.ones((2, 2)), -np.ones(2), np.eye(2), lo, hi, np.zeros(2)) is None
+
+
+@pytest.mark.parametrize("scale", [1.0, 1e-9])
+def test_the_ray_is_the_part_of_minus_g_in_the_null_directions_only(scale: float) -> None:
+    """H = s·diag(1, 0), f = -s·(1, 1), 0 <= x <= (2, 5), from x0 = 0 (s scales the cost, not the optimum (1, 5),
+    the oracle's). K = H: its null eigenvalue is 0, the other s; the ray is -g's part along x_2 only, (0, s), to
+    x_2 = 5, then the step to x_1 = 1, then the check: 3 iterations. Counting every eigenvalue as null (a
+    threshold n/eps·max|w|, or n·eps/max|w|, which exceeds s = 1e-9 = max|w|) makes the ray -g itself, s·(1, 1),
+    which x_1 = 2 blocks; the method then needs 5 iterations or more."""
+    H, f = scale * np.diag([1.0, 0.0]), -scale * np.ones(2)
+    A, lo, hi = np.eye(2), np.zeros(2), np.array([2.0, 5.0])
+    np.testing.assert_allclose(brute_force(H, f, A, lo, hi), [1.0, 5.0], atol=1e-12)
+    x = active_set(H, f, A, lo, hi, np.zeros(2), max_iter=3)
+    assert x is not None and np.array_equal(x, [1.0, 5.0])
+    assert active_set(H, f, A, lo, hi, np.zeros(2), max_iter=2) is None
+
+
+def test_a_ray_of_exactly_1e_12_max_g_is_round_off() -> None:
+    """H = c·diag(1, 0), f = -c·(1, 1e-12) with c = 1e3 (the oracle's comparison of costs is absolute, 1e-12: c
+    lets it see the pull along x_2), rows x_1, x_2 (within ±10) and x_1 + x_2 <= 2, from x0 = 0: K = H, the ray's
+    part d = (0, c·1e-12) is exactly 1e-12·max|g| (eigh's eigenvectors of a diagonal K are exact), which counts as
+    round-off: the least-squares step (1, 0); there g = (0, -c·1e-12), a ray along x_2 beyond round-off, blocked by
+    x_1 + x_2 <= 2 at (1, 1); the step on that row to the optimum (1 - 1e-12, 1 + 1e-12), the oracle's; the check:
+    4 iterations. Were the first d a ray, the method would go to (0, 2), step, check: 3."""
+    H, f = 1e3 * np.diag([1.0, 0.0]), -1e3 * np.array([1.0, 1e-12])
+    A = np.array([[1.0, 0.0], [0.0, 1.0], [1.0, 1.0]])
+    lo, hi = np.full(3, -10.0), np.array([10.0, 10.0, 2.0])
+    want = brute_force(H, f, A, lo, hi)
+    np.testing.assert_allclose(want, [1.0 - 1e-12, 1.0 + 1e-12], rtol=0, atol=1e-15)
+    x = active_set(H, f, A, lo, hi, np.zeros(2), max_iter=4)
+    assert x is not None
+    np.testing.assert_allclose(x, want, rtol=0, atol=1e-15)
+    assert active_set(H, f, A, lo, hi, np.zeros(2), max_iter=3) is None
