@@ -18,7 +18,7 @@ everything else, on this **flush schedule**:
   errors of the last 10 s can be missing then);
 * Rerun has a thread of its own (:class:`server.records.rerun_live.RerunWorker`), so that opening a stream or
   sending to it never delays a CSV row: it sends each dive's new rows column-wise every ``rerun_period_s``
-  (1 s, up to 0.1 s x open dives for a big fleet: one record batch per dive; Rerun's cost is per call, not
+  (1 s, up to 0.2 s x open dives for a big fleet: one record batch per dive; Rerun's cost is per call, not
   per row);
 * ``fsync`` only when a dive is closed: a power cut (not a process crash) can cost the last seconds the OS had
   not written yet.

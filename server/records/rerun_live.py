@@ -52,9 +52,10 @@ APP_ID = "glider_steering"
 RerunMode = Literal["off", "serve", "spawn", "connect"]
 MODES: tuple[RerunMode, ...] = ("off", "serve", "spawn", "connect")
 DIVE_FLUSH_TICK_S = 1.0  # a dive stream's batcher tick (_dive_batcher)
-# One dive's send per slot at most (RerunWorker): 10 sends a second however large the fleet, each ~1.2 ms of CPU
-# whatever its rows (bench/records.py: 0.05 s slots cost 100 gliders ~0.03 cores more than 0.1 s slots).
-SEND_SLOT_S = 0.1
+# One dive's send per slot at most (RerunWorker): 5 sends a second however large the fleet, each 1.2-2 ms of CPU
+# whatever its rows, Rerun's own threads included (bench/records.py, 100 gliders, the recorder's extra CPU: 0.05 s
+# slots 0.132-0.133 cores, 0.1 s slots 0.110-0.122, 0.2 s slots 0.078-0.083, docs/performance.md).
+SEND_SLOT_S = 0.2
 
 
 @dataclass(frozen=True)
@@ -280,9 +281,10 @@ class RerunWorker:
         Where the streams go besides their ``.rrd`` (:class:`RerunLive`, started).
     period_s
         How often waiting rows are sent, s, with few dives open; with many, every :data:`SEND_SLOT_S` x open
-        dives (10 s for 100): Rerun's cost is per call (one record batch per dive: measured 1.15 ms of CPU fixed
-        plus 2.7 µs a row, the ``.rrd`` writer's share included), so the calls per second stay bounded (10) as
-        the fleet grows, and a big fleet's live view lags more.
+        dives (2 s for 10, 20 s for 100): Rerun's cost is per call (one record batch per dive: measured 1.15 ms
+        of CPU fixed plus 2.7 µs a row, the ``.rrd`` writer's share included), so the calls per second stay
+        bounded (5) as the fleet grows, and a big fleet's live view lags more (the panel's own live view, over
+        the WebSocket, does not).
     """
 
     def __init__(self, live: RerunLive, period_s: float = 1.0, capacity: int = 100_000) -> None:
