@@ -51,7 +51,7 @@ log = logging.getLogger(__name__)
 APP_ID = "glider_steering"
 RerunMode = Literal["off", "serve", "spawn", "connect"]
 MODES: tuple[RerunMode, ...] = ("off", "serve", "spawn", "connect")
-DIVE_FLUSH_TICK_S = 1.0  # a dive stream's batcher tick (_dive_batcher)
+DIVE_FLUSH_TICK_S = 5.0  # a dive stream's batcher tick (_dive_batcher)
 # One dive's send per slot at most (RerunWorker): 5 sends a second however large the fleet, each 1.2-2 ms of CPU
 # whatever its rows, Rerun's own threads included (bench/records.py, 100 gliders, the recorder's extra CPU: 0.05 s
 # slots 0.132-0.133 cores, 0.1 s slots 0.110-0.122, 0.2 s slots 0.078-0.083, docs/performance.md).
@@ -225,9 +225,11 @@ class RerunLive:
 
 
 def _dive_batcher() -> rr.ChunkBatcherConfig:
-    """The default batcher with a 1 s tick instead of 200 ms: the rows already come in batches (every >= 1 s,
-    :class:`RerunWorker`), so the tick only groups the events, and 100 open dives' batcher threads woke 500 times
-    a second (measured: 100 idle streams 0.027 cores with the default tick, 0.018 with a 5 s one)."""
+    """The default batcher with a 5 s tick instead of 200 ms: the rows already come in batches (every >= 1 s,
+    :class:`RerunWorker`), so the tick only groups the events (a live event shows within 5 s; a dive's close
+    flushes its stream), and 100 open dives' batcher threads woke 500 times a second (measured: 100 idle streams
+    0.027 cores with the default tick, 0.018 with a 5 s one; with a file sink alone 0.0031-0.0040 at a 1 s tick,
+    0.0006-0.0009 at 5 s)."""
     return rr.ChunkBatcherConfig(flush_tick=DIVE_FLUSH_TICK_S)
 
 
