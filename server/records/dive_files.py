@@ -155,7 +155,7 @@ def json_lines(doc: dict[str, Any]) -> str:
     """``doc`` as JSON text with one top-level key a line, each value compact (``{"a": 1, "b": [..]}``).
 
     Not ``json.dumps(indent=...)``: an indent makes Python take its pure-Python encoder, and the recorder writes a
-    fleet's ``meta.json`` 20 times a second (measured: 108 µs a document indented, 6 µs compact; the key a line
+    fleet's ``meta.json`` 10 times a second (measured: 108 µs a document indented, 6 µs compact; the key a line
     keeps it readable by eye and by ``diff``)."""
     if not doc:
         return "{}\n"

@@ -53,8 +53,8 @@ RerunMode = Literal["off", "serve", "spawn", "connect"]
 MODES: tuple[RerunMode, ...] = ("off", "serve", "spawn", "connect")
 DIVE_FLUSH_TICK_S = 5.0  # a dive stream's batcher tick (_dive_batcher)
 # One dive's send per slot at most (RerunWorker): 5 sends a second however large the fleet, each 1.2-2 ms of CPU
-# whatever its rows, Rerun's own threads included (bench/records.py, 100 gliders, the recorder's extra CPU: 0.05 s
-# slots 0.132-0.133 cores, 0.1 s slots 0.110-0.122, 0.2 s slots 0.078-0.083, docs/performance.md).
+# whatever its rows, Rerun's own threads included (docs/performance.md, issue 12's sixth session: the Rerun worker
+# thread 0.030-0.036 cores at 100 gliders with 0.05 s slots, 0.024-0.027 with 0.1 s, 0.017-0.024 with 0.2 s).
 SEND_SLOT_S = 0.2
 
 
