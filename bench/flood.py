@@ -73,10 +73,6 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
-
-
-
-
 def pct(xs: list[float], q: float) -> float:
     return float(np.percentile(xs, q)) if xs else float("nan")
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import os
 import re
+from collections.abc import Iterator
 from pathlib import Path
 
 TICKS = os.sysconf("SC_CLK_TCK")
@@ -44,14 +45,22 @@ def _task_cpu_s(task: Path) -> float:
         return _stat_cpu_s(task / "stat")
 
 
+def _tree(pid: int, descendants: bool = True) -> Iterator[int]:
+    """``pid`` and (unless ``descendants`` is False) its live descendants."""
+    todo = [pid]
+    while todo:
+        p = todo.pop()
+        yield p
+        if descendants:
+            todo += _children(p)
+
+
 def thread_cpu_s(pid: int, descendants: bool = True) -> dict[str, float]:
     """CPU s of each thread of ``pid`` (and of its live descendants, named ``child:...``), summed by thread name
     without its digits (``tokio-runtime-w``, ``recorder``, ``rerun-worker``, Zenoh's ``rx``, ``glider``: threads
     without a name of their own, the event loop's among them): where a process tree's CPU goes."""
     out: dict[str, float] = {}
-    todo = [pid]
-    while todo:
-        p = todo.pop()
+    for p in _tree(pid, descendants):
         for task in Path(f"/proc/{p}/task").glob("*"):
             try:
                 name = re.sub(r"[-_:.#]?\d+$", "", (task / "comm").read_text().strip()) or "?"
@@ -61,20 +70,9 @@ def thread_cpu_s(pid: int, descendants: bool = True) -> dict[str, float]:
             if p != pid:
                 name = f"child:{name}"
             out[name] = out.get(name, 0.0) + cpu
-        if descendants:
-            todo += _children(p)
     return out
 
 
 def tree_cpu_s(pid: int) -> float:
     """utime + stime of ``pid`` and its live descendants, s."""
-    total = 0.0
-    todo = [pid]
-    while todo:
-        p = todo.pop()
-        try:
-            total += _stat_cpu_s(Path(f"/proc/{p}/stat"))
-        except OSError:
-            continue
-        todo += _children(p)
-    return total
+    return sum(proc_cpu_s(p) for p in _tree(pid))

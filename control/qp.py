@@ -143,7 +143,7 @@ def _singular_step(K: FloatArray, rhs: FloatArray, m: int) -> tuple[FloatArray, 
     a ray the cost falls along until a bound blocks it: returned as ``(d, 0)`` with True. Otherwise the system is
     consistent and its least-squares (minimum-norm) solution is a minimizer on the working set, with the working
     set's unique multipliers: returned with False. Reached with w2 = 0: ``H = GᵀG`` is then singular to working
-    precision when b1 is small against the later coefficients (docs/control.md, *The exact fallback*).
+    precision when b1 is small against the later coefficients (docs/control.md, *Semidefinite H*).
     """
     w, V = np.linalg.eigh(K)
     null = np.abs(w) <= K.shape[0] * np.finfo(float).eps * float(np.max(np.abs(w)))

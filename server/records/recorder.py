@@ -369,14 +369,16 @@ class Recorder:
                 self._next_status = now + 5 * STATUS_PERIOD_S
 
     def _write_pending(self, rows: dict[str, list[Telemetry]]) -> None:
+        written: dict[str, list[Telemetry]] = {}
         for dive, recs in rows.items():
             d = self._open.get(dive)
             if d is None:
                 continue
             d.files.write_rows(recs)
+            written[dive] = recs
             self._flushed_times.extend(r.wall_time for r in recs)  # counted "written" once flushed
-        if self._rerun is not None and rows:
-            self._rerun.rows({dive: recs for dive, recs in rows.items() if dive in self._open})
+        if self._rerun is not None and written:
+            self._rerun.rows(written)
         rows.clear()
 
     def _on_telemetry(self, item: Parsed | Refused, rows: dict[str, list[Telemetry]]) -> None:
